@@ -1,0 +1,43 @@
+"""ament_python package: `colcon build` installs lib/altitude_lqg/<exe>; `pip install .` gives `altitude-lqg`."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "altitude_lqg"
+
+# Each command is both a `ros2 run altitude_lqg <name>` executable and `altitude-lqg <name>`.
+COMMANDS = {
+    "design": "altitude_lqg.design_cli:main",
+    "controller": "altitude_lqg.nodes.controller_node:main",
+    "plant_simulator": "altitude_lqg.nodes.simulator_node:main",
+    "record": "altitude_lqg.nodes.recorder_node:main",
+    "replay": "altitude_lqg.nodes.replay_node:main",
+    "demo": "altitude_lqg.demo:main",
+    "identify": "altitude_lqg.identification_cli:main",
+    "evaluate": "altitude_lqg.evaluation_cli:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
+        ("share/" + PACKAGE + "/launch", glob("launch/*.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="altitude_lqg maintainers",
+    maintainer_email="maintainers@altitude-lqg.org",
+    description="Robust LQG/LTR altitude controller for a quadrocopter, with ROS 2 nodes",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [f"{name} = {target}" for name, target in COMMANDS.items()]
+        + ["altitude-lqg = altitude_lqg.cli:main"],
+    },
+)
