@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
 from altitude_lqg.design import DigitalGains, ObserverGain
 
-Value = Union[float, np.ndarray]
+Value = float | np.ndarray
 
 
 @dataclass

@@ -179,7 +179,12 @@ def observer_gain(
     p_prior = scipy.linalg.solve_discrete_are(phi.T, design.c.T, qd, r)
     s = (design.c @ p_prior @ design.c.T + r).item()
     gain = (p_prior @ design.c.T / s).ravel()
-    return ObserverGain(l=(float(gain[0]), float(gain[1]), float(gain[2])), innovation_std_m=math.sqrt(s), period_s=period_s, noise_std_m=noise_std_m)
+    return ObserverGain(
+        l=(float(gain[0]), float(gain[1]), float(gain[2])),
+        innovation_std_m=math.sqrt(s),
+        period_s=period_s,
+        noise_std_m=noise_std_m,
+    )
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,9 @@ class PlantBox:
         lo = np.array([getattr(self.low, k) for k in PARAMETER_NAMES])
         hi = np.array([getattr(self.high, k) for k in PARAMETER_NAMES])
         draws = rng.uniform(lo, hi, size=(n, len(PARAMETER_NAMES)))
-        return [PlantParams(g=self.nominal.g, **dict(zip(PARAMETER_NAMES, map(float, row), strict=True))) for row in draws]
+        return [
+            PlantParams(g=self.nominal.g, **dict(zip(PARAMETER_NAMES, map(float, row), strict=True))) for row in draws
+        ]
 
     def to_yaml_dict(self) -> dict:
         return {
@@ -198,7 +200,9 @@ class NonlinearPlant:
     def n(self) -> int:
         return self.state.shape[0]
 
-    def reset(self, z: float | np.ndarray = 0.0, v: float | np.ndarray = 0.0, thrust_n: float | np.ndarray | None = None) -> None:
+    def reset(
+        self, z: float | np.ndarray = 0.0, v: float | np.ndarray = 0.0, thrust_n: float | np.ndarray | None = None
+    ) -> None:
         """Set the state; thrust defaults to hover thrust when airborne and 0 on the ground."""
         self.state[:, 0] = np.maximum(z, 0.0)
         self.state[:, 1] = v
@@ -213,7 +217,11 @@ class NonlinearPlant:
         x = np.einsum("nij,nj->ni", self.phi, self.state)
         x += self.gam[:, :, 0] * u[..., None] if u.ndim else self.gam[:, :, 0] * u
         x += self.gam[:, :, 1] * self.g[:, None]
-        x += self.gam[:, :, 2] * np.asarray(wind_mps, dtype=float)[..., None] if np.ndim(wind_mps) else self.gam[:, :, 2] * wind_mps
+        x += (
+            self.gam[:, :, 2] * np.asarray(wind_mps, dtype=float)[..., None]
+            if np.ndim(wind_mps)
+            else self.gam[:, :, 2] * wind_mps
+        )
         grounded = x[:, 0] <= 0.0
         if grounded.any():
             x[grounded, 0] = 0.0

@@ -85,10 +85,18 @@ class SensorSpec:
 # into thrust commands that saturate most of the time (u std 0.46, 84 % saturated in a 1 m step
 # test); 1e-5 keeps u std near 0.07 and the step overshoot near 4 %, at the cost of recovery.
 DEFAULT_SENSORS: dict[str, SensorSpec] = {
-    "pressure": SensorSpec("pressure", rate_hz=50.0, noise_std_m=0.05, drift_std_m_per_sqrt_s=0.002, input_noise_scale=1e-5),
+    "pressure": SensorSpec(
+        "pressure", rate_hz=50.0, noise_std_m=0.05, drift_std_m_per_sqrt_s=0.002, input_noise_scale=1e-5
+    ),
     "gps": SensorSpec("gps", rate_hz=5.0, noise_std_m=1.0, latency_s=0.1, input_noise_scale=1e-7),
     "slam": SensorSpec(
-        "slam", rate_hz=30.0, noise_std_m=0.01, latency_s=0.03, dropout_rate_hz=0.02, dropout_s=0.5, input_noise_scale=1e-5
+        "slam",
+        rate_hz=30.0,
+        noise_std_m=0.01,
+        latency_s=0.03,
+        dropout_rate_hz=0.02,
+        dropout_s=0.5,
+        input_noise_scale=1e-5,
     ),
 }
 

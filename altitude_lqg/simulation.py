@@ -80,7 +80,7 @@ def simulate(
         ctl.reset(z=z0_m, thrust_n=gains.hover_thrust_n if z0_m > 0 else None)
         controller = ctl
     sens = AltitudeSensorModel(spec, n, rng, dt)
-    steps = int(round(duration_s / dt))
+    steps = round(duration_s / dt)
     k_rec = (steps + record_every - 1) // record_every
     out = {key: np.empty((n, k_rec)) for key in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")}
     t_rec = np.empty(k_rec)
