@@ -1,0 +1,312 @@
+"""`record`: topics -> an ordinary rosbag2 bag (sqlite3 or mcap), since `ros2 bag` is not installable here.
+
+Raw (serialized) subscriptions, so no message is deserialized; message types come from the ROS graph
+and the graph is polled so that topics appearing later are recorded too. Each message is stamped with
+its receive time on the node clock (simulated time with ``--use-sim-time``, so bags of a lockstep run
+have simulated timing) and written by :class:`rosbags.rosbag2.Writer`. SIGINT, SIGTERM or
+``--duration`` end the recording cleanly: pending messages are taken, the writer flushes and closes
+(metadata.yaml with per-topic counts, as ``ros2 bag info`` reads it).
+
+    altitude-lqg record -o BAG [--storage sqlite3|mcap] [--topics T ...] [--all] [--duration S]
+                        [--use-sim-time] [--ros-args ...]
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from types import FrameType
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.typesys import Stores, get_typestore
+
+from altitude_lqg.errors import UserError
+from altitude_lqg.procs import OneLineArgumentParser
+
+STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+
+# What a flight of the controller and simulator nodes publishes (relative names, resolved in the
+# recorder's namespace, so `-r __ns:=/uav1` records vehicle uav1). /clock is left out: replay
+# regenerates it from the bag's timestamps with --clock.
+DEFAULT_TOPICS = (
+    "thrust_cmd",
+    "altitude_setpoint",
+    "sensors/pressure",
+    "sensors/gps",
+    "slam/pose",
+    "ground_truth",
+    "altitude_estimate",
+    "/diagnostics",
+)
+
+GRAPH_POLL_S = 0.5  # how often the graph is searched for topics not yet subscribed
+DRAIN_S = 0.3  # after a stop request: time spent taking messages already delivered
+QUEUE_DEPTH = 1000  # per subscription; a 1 kHz topic may wait up to 1 s for the executor
+
+
+def import_message_type(msgtype: str) -> type:
+    """The rclpy message class of ``pkg/msg/Name`` (also ``pkg/Name``); UserError if not importable."""
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise UserError(f"not a ROS message type name: '{msgtype}'")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError):
+        raise UserError(f"message type {msgtype} is not installed in this Python environment") from None
+
+
+class BagWriter:
+    """A rosbag2 bag being written: topics (connections), message counts, close. No rclpy here.
+
+    ``path`` must not exist (UserError otherwise). Types must be known to rosbags' Jazzy typestore,
+    which carries their definitions (written into the bag as ``ros2 bag`` does).
+    """
+
+    def __init__(self, path: str | Path, storage: str = "sqlite3") -> None:
+        self.path = Path(path)
+        if storage not in STORAGES:
+            raise UserError(f"unknown storage '{storage}' (one of: {', '.join(STORAGES)})")
+        if self.path.exists():
+            raise UserError(f"output path {self.path} exists already; choose a new bag path")
+        if not self.path.parent.is_dir():
+            raise UserError(f"output directory {self.path.parent} does not exist")
+        self.storage = storage
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        try:
+            self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+            self._writer.open()
+        except (WriterError, OSError) as err:
+            raise UserError(f"cannot create bag {self.path}: {err}") from None
+        self._connections: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+        self.types: dict[str, str] = {}
+        self.closed = False
+
+    def knows_type(self, msgtype: str) -> bool:
+        return msgtype in self.typestore.fielddefs
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Iterable[Qos] = ()) -> None:
+        """Add a connection for ``topic`` (fully qualified) of ``msgtype`` (``pkg/msg/Name``)."""
+        conn = self._writer.add_connection(
+            topic, msgtype, typestore=self.typestore, offered_qos_profiles=list(offered_qos)
+        )
+        self._connections[topic] = conn
+        self.counts[topic] = 0
+        self.types[topic] = msgtype
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes) -> None:
+        """Append one serialized (CDR) message received at ``timestamp_ns``."""
+        self._writer.write(self._connections[topic], max(0, int(timestamp_ns)), data)
+        self.counts[topic] += 1
+
+    def close(self) -> None:
+        """Flush and write metadata.yaml; idempotent."""
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
+
+
+def _qos_time(duration_ns: int) -> QosTime:
+    sec, nsec = divmod(int(duration_ns), 1_000_000_000)
+    return QosTime(sec=sec, nsec=nsec)
+
+
+def qos_to_rosbags(profile) -> Qos:
+    """An rclpy QoSProfile as the rosbags Qos stored in the bag's offered_qos_profiles."""
+    return Qos(
+        history=QosHistory[profile.history.name],
+        depth=int(profile.depth),
+        reliability=QosReliability[profile.reliability.name],
+        durability=QosDurability[profile.durability.name],
+        deadline=_qos_time(profile.deadline.nanoseconds),
+        lifespan=_qos_time(profile.lifespan.nanoseconds),
+        liveliness=QosLiveliness[profile.liveliness.name],
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time: bool):
+    """The rclpy recorder node writing to ``writer``; ``topics`` None records every topic (--all)."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    class RecorderNode(Node):
+        """Subscribes (raw) to the wanted topics as they appear in the graph and writes each message."""
+
+        def __init__(self) -> None:
+            super().__init__("recorder", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+            self.writer = writer
+            self.wanted = None if topics is None else [self.resolve_topic_name(t) for t in topics]
+            self.subscribed: dict[str, object] = {}
+            self.skipped: dict[str, str] = {}  # topic -> why it cannot be recorded
+            own = {self.resolve_topic_name(t) for t in ("/rosout", "/parameter_events")}
+            self._own_topics = own
+
+        def poll_graph(self) -> None:
+            """Subscribe to wanted topics that now have a publisher and a type."""
+            for topic, types in self.get_topic_names_and_types():
+                if topic in self.subscribed or topic in self.skipped:
+                    continue
+                if self.wanted is None:
+                    # --all: hidden topics are skipped as ros2 bag does
+                    if any(part.startswith("_") for part in topic.split("/")):
+                        continue
+                elif topic not in self.wanted:
+                    continue
+                publishers = self.get_publishers_info_by_topic(topic)
+                if not publishers and topic in self._own_topics:
+                    continue  # only our own endpoint so far
+                self._subscribe(topic, types, publishers)
+
+        def _subscribe(self, topic: str, types: list[str], publishers: list) -> None:
+            msgtype = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f"{topic} has several types {types}; recording {msgtype}")
+            if not self.writer.knows_type(msgtype):
+                self.skipped[topic] = f"type {msgtype} unknown to the rosbags Jazzy typestore"
+                self.get_logger().warning(f"not recording {topic}: {self.skipped[topic]}")
+                return
+            try:
+                cls = import_message_type(msgtype)
+            except UserError as err:
+                self.skipped[topic] = str(err)
+                self.get_logger().warning(f"not recording {topic}: {err}")
+                return
+            offered = [info.qos_profile for info in publishers]
+            # request no more than every publisher offers, else DDS refuses the match
+            reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=QUEUE_DEPTH,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+            )
+            self.writer.add_topic(topic, msgtype, [qos_to_rosbags(q) for q in offered])
+            clock = self.get_clock()
+
+            def on_message(data: bytes, topic: str = topic) -> None:
+                self.writer.write(topic, clock.now().nanoseconds, data)
+
+            self.subscribed[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+            self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+        def missing(self) -> list[str]:
+            """Wanted topics never seen in the graph."""
+            if self.wanted is None:
+                return []
+            return [t for t in self.wanted if t not in self.subscribed and t not in self.skipped]
+
+    return RecorderNode()
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the spin loop checks it between short waits."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.reason = signal.Signals(signum).name
+
+
+def parse_args(argv: list[str]):
+    parser = OneLineArgumentParser(prog="record", description=__doc__.split("\n\n")[0])
+    parser.add_argument("-o", "--output", required=True, help="bag directory to create (must not exist)")
+    parser.add_argument("--storage", choices=sorted(STORAGES), default="sqlite3", help="storage plugin")
+    parser.add_argument("--topics", nargs="+", metavar="T", help=f"topics (default: {' '.join(DEFAULT_TOPICS)})")
+    parser.add_argument("--all", action="store_true", help="record every (non-hidden) topic of the graph")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="stop after S seconds of the node clock (simulated seconds with --use-sim-time)",
+    )
+    parser.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time")
+    args = parser.parse_args(argv)
+    if args.all and args.topics:
+        parser.error("--all and --topics exclude each other")
+    if args.duration is not None and not args.duration > 0:
+        parser.error("--duration must be a positive number of seconds")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        return _run(argv)
+    except UserError as err:
+        print(f"record: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(argv: list[str]) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.utilities import remove_ros_args
+
+    args = parse_args(remove_ros_args(["record", *argv])[1:])
+    writer = BagWriter(args.output, args.storage)
+    stop = _StopFlag()
+    # rclpy's own handler would shut the context down under us; ours lets the loop finish cleanly
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    node = None
+    try:
+        rclpy.init(args=["record", *argv], signal_handler_options=SignalHandlerOptions.NO)
+        topics = None if args.all else (args.topics or list(DEFAULT_TOPICS))
+        node = make_recorder_node(writer, topics, args.use_sim_time)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        log = node.get_logger()
+        log.info(f"writing {args.storage} bag {writer.path}")
+        start_wall = time.monotonic()
+        start_clock_ns: int | None = None
+        next_poll = 0.0
+        reported_missing = False
+        while stop.reason is None:
+            now_wall = time.monotonic()
+            if now_wall >= next_poll:
+                node.poll_graph()
+                next_poll = now_wall + GRAPH_POLL_S
+                if not reported_missing and now_wall - start_wall > 5.0 and node.missing():
+                    log.warning(f"no publisher yet on {', '.join(node.missing())}; still waiting")
+                    reported_missing = True
+            executor.spin_once(timeout_sec=0.05)
+            if args.duration is not None:
+                now_ns = node.get_clock().now().nanoseconds
+                if start_clock_ns is None and now_ns > 0:  # sim time starts at the first /clock
+                    start_clock_ns = now_ns
+                if start_clock_ns is not None and now_ns - start_clock_ns >= args.duration * 1e9:
+                    stop.reason = "duration"
+        drain_end = time.monotonic() + DRAIN_S
+        while time.monotonic() < drain_end:
+            executor.spin_once(timeout_sec=0.02)
+        for topic in node.missing():
+            log.warning(f"topic {topic} never appeared; not in the bag")
+        total = sum(writer.counts.values())
+        log.info(f"stopped ({stop.reason}): {total} messages on {len(writer.counts)} topics")
+    finally:
+        writer.close()
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    for topic, count in sorted(writer.counts.items()):
+        print(f"  {topic:<32} {writer.types[topic]:<36} {count:>8}")
+    print(f"recorded {sum(writer.counts.values())} messages on {len(writer.counts)} topics to {writer.path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
