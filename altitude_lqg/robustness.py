@@ -1,0 +1,549 @@
+"""Robustness of the LQG/LTR loop (section 4.2): loop shapes, the bounds (14a), (14b), (15), (19), margins.
+
+The loop is broken at the plant input: with the controller written as u = -K y,
+
+    L = K G,   S = 1 / (1 + L),   T = L / (1 + L).
+
+Two loops are analysed:
+
+* continuous: K(s) of :meth:`ContinuousDesign.controller_ss` and the linear plant G(s), on s = j w;
+* sampled: the zero-order-hold plant G_d(z) at the controller rate and the digital controller that
+  flies (:class:`~altitude_lqg.controller.DigitalController` in its linear range, observer corrected
+  every tick with ``gains.observer_every_tick``), on z = exp(j w dt) up to the Nyquist frequency.
+
+Bounds (paper-notes.md): (14a) |L| > 10/w for w <= 1 rad/s; (14b) |L| < 20/w for w >= 200 rad/s;
+(15) |1 + L| > -3 dB; (19) |T| < 1/m(w), m(w) = |dG/G| with the minimum of 1/m over the 16 Table 1
+corners (their ZOH plants for the sampled loop). ``margin_db`` is the worst-case distance to a bound
+over the frequency grid, positive when the bound is met.
+
+:func:`analyse_multirate` evaluates the loop actually flown with one altitude source (observer
+corrected only at the sensor's sample ticks, optionally with its latency): a periodic system, so it is
+lifted over one period of the sensor schedule and judged by the eigenvalues of the lifted closed loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+import scipy.signal
+
+from altitude_lqg.design import ContinuousDesign, DigitalGains, ObserverGain, design_continuous
+from altitude_lqg.model import PlantBox, PlantParams, linear_plant
+
+BOUND_NAMES = ("14a", "14b", "15", "19")
+LOW_BAND_RAD_S = 1.0  # (14a) applies at and below this frequency
+HIGH_BAND_RAD_S = 200.0  # (14b) applies at and above this frequency
+W_MIN_RAD_S = 1e-3
+W_MAX_CONTINUOUS_RAD_S = 1e4
+
+
+# ---------------------------------------------------------------------------------------------------
+# Loops
+# ---------------------------------------------------------------------------------------------------
+
+
+def zoh_plant_ss(plant: PlantParams, dt: float) -> control.StateSpace:
+    """G_d(z): zero-order-hold discretisation of the linear plant (deviation coordinates), period dt [s]."""
+    a, b, c = linear_plant(plant)
+    phi, gam, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")
+    return control.ss(phi, gam, cd, dd, dt)
+
+
+def digital_controller_matrices(
+    gains: DigitalGains, observer: ObserverGain | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Ak (4,4), Bk (4,1), Ck (1,4), Dk (1,1)) of the digital controller from y to -u (r = 0).
+
+    State [x_prior (3), x_I] at the start of a tick; one tick of :class:`DigitalController` in its
+    linear range (no saturation, so no anti-windup action), with a correction every tick:
+
+        x = x_prior + l (y - z_prior)          correct()
+        u = -kx x - ki x_I                       update(): control from the corrected estimate
+        x_I' = x_I - dt z                        integrator of r - z_hat (r = 0)
+        x_prior' = phi x + gamma u               prediction with the applied command
+
+    so that u = -(Ck state + Dk y): the convention of :meth:`ContinuousDesign.controller_ss`.
+    """
+    obs = observer or gains.observer_every_tick
+    l = np.asarray(obs.l, dtype=float).reshape(3, 1)
+    c = np.array([[1.0, 0.0, 0.0]])
+    kx = np.asarray(gains.kd[:3], dtype=float).reshape(1, 3)
+    ki = float(gains.kd[3])
+    phi = np.asarray(gains.phi, dtype=float)
+    gam = np.asarray(gains.gamma, dtype=float).reshape(3, 1)
+    i_lc = np.eye(3) - l @ c
+    f = phi - gam @ kx
+    ak = np.zeros((4, 4))
+    ak[:3, :3] = f @ i_lc
+    ak[:3, 3:] = -gam * ki
+    ak[3, :3] = -gains.dt * (c @ i_lc)[0]
+    ak[3, 3] = 1.0
+    bk = np.vstack([f @ l, -gains.dt * (c @ l)])
+    ck = np.hstack([kx @ i_lc, [[ki]]])
+    dk = kx @ l
+    return ak, bk, ck, dk
+
+
+def digital_controller_ss(gains: DigitalGains, observer: ObserverGain | None = None) -> control.StateSpace:
+    """K(z) of the flown controller (every-tick correction by default), u = -K(z) y; see above."""
+    return control.ss(*digital_controller_matrices(gains, observer), gains.dt)
+
+
+def continuous_loop(design: ContinuousDesign, plant: PlantParams | None = None) -> control.StateSpace:
+    """L(s) = K(s) G(s) with the design's controller and ``plant`` (default: the design plant)."""
+    g = design.plant_ss() if plant is None else control.ss(*linear_plant(plant), np.zeros((1, 1)))
+    return design.controller_ss() * g
+
+
+def sampled_loop(
+    gains: DigitalGains, plant: PlantParams | None = None, observer: ObserverGain | None = None
+) -> control.StateSpace:
+    """L(z) = K(z) G_d(z) with the flown controller and the ZOH of ``plant`` (default: the design plant)."""
+    return digital_controller_ss(gains, observer) * zoh_plant_ss(plant or gains.plant, gains.dt)
+
+
+def frequency_grid(kind: str, dt: float | None = None, n: int = 600) -> np.ndarray:
+    """Log grid [rad/s] from 1e-3 to 1e4 (continuous) or to the Nyquist frequency pi/dt (sampled)."""
+    w_max = W_MAX_CONTINUOUS_RAD_S if kind == "continuous" else math.pi / float(dt)
+    w = np.logspace(math.log10(W_MIN_RAD_S), math.log10(w_max), n)
+    # the band edges of (14a)/(14b) belong to the grid so the bounds are checked where they start
+    return np.unique(np.concatenate([w, [LOW_BAND_RAD_S, HIGH_BAND_RAD_S]]))
+
+
+def response(sys: control.StateSpace, w: np.ndarray) -> np.ndarray:
+    """Complex SISO frequency response at w [rad/s] (s = jw, or z = exp(jw dt) for discrete systems)."""
+    return np.asarray(sys.frequency_response(w).complex).reshape(-1)
+
+
+def inverse_uncertainty(box: PlantBox, w: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """1/m(w): minimum over the 16 corners of |G / (G_corner - G)|, G the nominal plant (ZOH if dt)."""
+    if dt is None:
+        make = lambda p: control.ss(*linear_plant(p), np.zeros((1, 1)))  # noqa: E731
+    else:
+        make = lambda p: zoh_plant_ss(p, dt)  # noqa: E731
+    g0 = response(make(box.nominal), w)
+    inv = np.full(w.shape, np.inf)
+    for p in box.corners():
+        dg = response(make(p), w) - g0
+        with np.errstate(divide="ignore"):
+            inv = np.minimum(inv, np.abs(g0) / np.abs(dg))
+    return inv
+
+
+# ---------------------------------------------------------------------------------------------------
+# Results
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BoundResult:
+    """One bound on one loop: met or not, worst distance [dB] (positive = met) and where [rad/s]."""
+
+    name: str
+    passed: bool
+    margin_db: float
+    worst_w_rad_s: float
+
+    def as_dict(self) -> dict:
+        return {"passed": self.passed, "margin_db": self.margin_db, "worst_w_rad_s": self.worst_w_rad_s}
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Classical and disk margins of L.
+
+    gain_margin_db: how much the loop gain may grow (upper) or shrink (lower, a negative number)
+    before instability (inf when no phase crossover); phase_margin_deg at gain crossover w_gc;
+    stability_margin: min |1 + L|; disk_margin alpha with its gain [dB] and phase [deg] margins
+    (balanced disk, python-control ``disk_margins``).
+    """
+
+    gain_margin_upper_db: float
+    gain_margin_lower_db: float
+    phase_margin_deg: float
+    gain_crossover_rad_s: float
+    stability_margin: float
+    disk_margin: float
+    disk_gain_margin_db: float
+    disk_phase_margin_deg: float
+
+    def as_dict(self) -> dict:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    """Bounds, margins and robust stability of one loop ('continuous' or 'sampled')."""
+
+    kind: str
+    bounds: dict[str, BoundResult]
+    margins: Margins
+    corners_stable: bool  # closed loop with the nominal controller stable on all 16 corners
+    worst_corner_pole: float  # max Re(p) (continuous) or max |p| (sampled) over the corners
+    w: np.ndarray = field(repr=False)  # grid [rad/s]
+    loop: np.ndarray = field(repr=False)  # L(jw), complex
+    inv_m: np.ndarray = field(repr=False)  # 1/m(w)
+
+    @property
+    def worst_margin_db(self) -> float:
+        return min(b.margin_db for b in self.bounds.values())
+
+    @property
+    def all_passed(self) -> bool:
+        return all(b.passed for b in self.bounds.values()) and self.corners_stable
+
+    def as_dict(self) -> dict:
+        return {
+            "bounds": {k: b.as_dict() for k, b in self.bounds.items()},
+            "margins": self.margins.as_dict(),
+            "corners_stable": self.corners_stable,
+            "worst_corner_pole": self.worst_corner_pole,
+        }
+
+
+@dataclass(frozen=True)
+class RobustnessReport:
+    continuous: LoopReport
+    sampled: LoopReport
+
+    def bounds_dict(self) -> dict:
+        """{"14a": {"continuous": {...}, "sampled": {...}}, ...} as the design command prints it."""
+        return {
+            name: {"continuous": self.continuous.bounds[name].as_dict(), "sampled": self.sampled.bounds[name].as_dict()}
+            for name in BOUND_NAMES
+        }
+
+
+def _worst(values_db: np.ndarray, w: np.ndarray, name: str) -> BoundResult:
+    if values_db.size == 0:
+        return BoundResult(name, True, math.inf, math.nan)
+    i = int(np.argmin(values_db))
+    m = float(values_db[i])
+    return BoundResult(name, bool(m > 0), m, float(w[i]))
+
+
+def evaluate_bounds(w: np.ndarray, loop: np.ndarray, inv_m: np.ndarray) -> dict[str, BoundResult]:
+    """The four bounds from L(jw) on grid w and 1/m(w); margins in dB, positive when met."""
+    mag = np.abs(loop)
+    db = lambda x: 20.0 * np.log10(np.maximum(x, 1e-300))  # noqa: E731
+    lo = w <= LOW_BAND_RAD_S
+    hi = w >= HIGH_BAND_RAD_S
+    t = np.abs(loop / (1.0 + loop))
+    return {
+        "14a": _worst(db(mag[lo]) - db(10.0 / w[lo]), w[lo], "14a"),
+        "14b": _worst(db(20.0 / w[hi]) - db(mag[hi]), w[hi], "14b"),
+        "15": _worst(db(np.abs(1.0 + loop)) + 3.0, w, "15"),
+        "19": _worst(db(inv_m) - db(t), w, "19"),
+    }
+
+
+def _spectral_figure(a: np.ndarray, discrete: bool) -> float:
+    """Max |eig| (discrete) or max Re(eig) (continuous): the closed loop is stable when < 1 or < 0."""
+    ev = np.linalg.eigvals(a)
+    return float(np.max(np.abs(ev))) if discrete else float(np.max(ev.real))
+
+
+def _first_unstable(stable: Callable[[float], bool], lo: float, hi: float, n_scan: int = 60) -> float | None:
+    """Smallest x in (lo, hi] (scanned on a grid from lo, then bisected) where ``stable`` fails, else None."""
+    xs = np.linspace(lo, hi, n_scan + 1)
+    prev = lo
+    for x in xs[1:]:
+        if not stable(float(x)):
+            a, b = prev, float(x)
+            for _ in range(30):
+                mid = 0.5 * (a + b)
+                a, b = (mid, b) if stable(mid) else (a, mid)
+            return b
+        prev = float(x)
+    return None
+
+
+def margins_from_closed_loop(
+    a_cl: Callable[[complex], np.ndarray], discrete: bool, max_gain_db: float = 60.0
+) -> tuple[float, float, float]:
+    """(upper gain margin dB, lower gain margin dB, phase margin deg) from closed-loop matrices.
+
+    ``a_cl(k)`` is the closed-loop state matrix (or, for a periodic loop, its monodromy matrix) with
+    the plant input scaled by the complex gain k. The gain margins are the first real k above and
+    below 1 that destabilise, the phase margin the first lag k = exp(-j phi); found by eigenvalues,
+    so no frequency grid or phase unwrapping is involved. A margin not reached within
+    ``max_gain_db`` (or 180 deg) is reported as +-inf.
+    """
+    limit = 1.0 if discrete else 0.0
+
+    def stable_at(k: complex) -> bool:
+        return _spectral_figure(a_cl(k), discrete) < limit
+
+    if not stable_at(1.0):
+        return -math.inf, math.inf, -math.inf  # nominal loop unstable: no margins
+    up = _first_unstable(lambda g: stable_at(10 ** (g / 20)), 0.0, max_gain_db)
+    low = _first_unstable(lambda g: stable_at(10 ** (-g / 20)), 0.0, max_gain_db)
+    ph = _first_unstable(lambda d: stable_at(np.exp(-1j * math.radians(d))), 0.0, 180.0, n_scan=180)
+    return (
+        math.inf if up is None else up,
+        -math.inf if low is None else -low,
+        math.inf if ph is None else ph,
+    )
+
+
+def loop_closed_matrix(loop_sys: control.StateSpace) -> Callable[[complex], np.ndarray]:
+    """k -> state matrix of the loop closed as u = -k L u (negative feedback, input gain k)."""
+    a, b, c, d = (np.asarray(m, dtype=complex) for m in (loop_sys.A, loop_sys.B, loop_sys.C, loop_sys.D))
+
+    def a_cl(k: complex) -> np.ndarray:
+        return a - k * b @ np.linalg.solve(np.eye(d.shape[0]) + k * d, c)
+
+    return a_cl
+
+
+def margins(loop_sys: control.StateSpace, w: np.ndarray) -> Margins:
+    """Gain (upper/lower), phase, stability and disk margins of the loop L.
+
+    Gain and phase margins from closed-loop eigenvalues (:func:`margins_from_closed_loop`), which stays
+    exact for the 1 kHz discrete loop where python-control's polynomial method is ill-conditioned;
+    stability margin min |1 + L| on grid w; disk margins with python-control ``disk_margins``.
+    """
+    up, low, pm = margins_from_closed_loop(loop_closed_matrix(loop_sys), loop_sys.isdtime())
+    l_w = response(loop_sys, w)
+    mag = np.abs(l_w)
+    cross = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    w_gc = float(np.sqrt(w[cross[-1]] * w[cross[-1] + 1])) if cross.size else math.nan
+    dm, dgm, dpm = control.disk_margins(loop_sys, w)
+    return Margins(
+        gain_margin_upper_db=up,
+        gain_margin_lower_db=low,
+        phase_margin_deg=pm,
+        gain_crossover_rad_s=w_gc,
+        stability_margin=float(np.min(np.abs(1.0 + l_w))),
+        disk_margin=float(dm),
+        disk_gain_margin_db=float(dgm),
+        disk_phase_margin_deg=float(dpm),
+    )
+
+
+def closed_loop_poles(loop_sys: control.StateSpace) -> np.ndarray:
+    """Poles of the negative-feedback closed loop L / (1 + L)."""
+    return np.asarray(control.feedback(loop_sys, 1).poles())
+
+
+def _stability_figure(poles: np.ndarray, discrete: bool) -> float:
+    return float(np.max(np.abs(poles))) if discrete else float(np.max(poles.real))
+
+
+def analyse_continuous(
+    design: ContinuousDesign, box: PlantBox, n_w: int = 600, with_margins: bool = True
+) -> LoopReport:
+    """The continuous loop K(s) G(s): bounds, margins, stability on the 16 corners."""
+    w = frequency_grid("continuous", n=n_w)
+    loop_sys = continuous_loop(design)
+    loop = response(loop_sys, w)
+    inv_m = inverse_uncertainty(box, w)
+    worst = max(_stability_figure(closed_loop_poles(continuous_loop(design, p)), False) for p in box.corners())
+    return LoopReport(
+        kind="continuous",
+        bounds=evaluate_bounds(w, loop, inv_m),
+        margins=margins(loop_sys, w) if with_margins else _no_margins(),
+        corners_stable=bool(worst < 0.0),
+        worst_corner_pole=worst,
+        w=w,
+        loop=loop,
+        inv_m=inv_m,
+    )
+
+
+def analyse_sampled(
+    gains: DigitalGains,
+    box: PlantBox,
+    n_w: int = 600,
+    with_margins: bool = True,
+    inv_m: np.ndarray | None = None,
+    observer: ObserverGain | None = None,
+) -> LoopReport:
+    """The sampled-data loop K(z) G_d(z) at the gains' rate: bounds, margins, stability on the 16 corners.
+
+    ``inv_m`` may be passed precomputed (it depends only on the box, the rate and n_w), as the search does.
+    """
+    w = frequency_grid("sampled", gains.dt, n=n_w)
+    loop_sys = sampled_loop(gains, observer=observer)
+    loop = response(loop_sys, w)
+    if inv_m is None:
+        inv_m = inverse_uncertainty(box, w, gains.dt)
+    worst = max(_stability_figure(closed_loop_poles(sampled_loop(gains, p, observer)), True) for p in box.corners())
+    return LoopReport(
+        kind="sampled",
+        bounds=evaluate_bounds(w, loop, inv_m),
+        margins=margins(loop_sys, w) if with_margins else _no_margins(),
+        corners_stable=bool(worst < 1.0),
+        worst_corner_pole=worst,
+        w=w,
+        loop=loop,
+        inv_m=inv_m,
+    )
+
+
+def _no_margins() -> Margins:
+    nan = math.nan
+    return Margins(nan, nan, nan, nan, nan, nan, nan, nan)
+
+
+def analyse(gains: DigitalGains, box: PlantBox, n_w: int = 600) -> RobustnessReport:
+    """Full report for a design: continuous loop of its continuous design, sampled loop of ``gains``."""
+    cont = design_continuous(gains.plant, gains.weights)
+    return RobustnessReport(continuous=analyse_continuous(cont, box, n_w), sampled=analyse_sampled(gains, box, n_w))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Multirate loop: one altitude source, corrections only at its sample ticks
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MultirateReport:
+    """The loop flown with one altitude source, as a periodic system lifted over ``period_ticks``.
+
+    Gain margins: real gain k at the plant input (time-invariant) until the lifted closed loop has an
+    eigenvalue outside the unit circle; phase margin: complex gain exp(-j phi) at the plant input
+    (for an LTI loop this equals the classical phase margin). corners_stable: the nominal controller
+    with this source keeps all 16 Table 1 corner plants stable; spectral radius of the monodromy
+    matrix in ``worst_corner_radius`` (per period). Latency is modelled as in the simulated sensor:
+    a sample of the true altitude is held and corrected with ``latency_ticks`` later.
+    """
+
+    source: str
+    period_ticks: int
+    samples_per_period: int
+    latency_ticks: int
+    observer_l: tuple[float, float, float]
+    gain_margin_upper_db: float
+    gain_margin_lower_db: float
+    phase_margin_deg: float
+    nominal_radius: float
+    corners_stable: bool
+    worst_corner_radius: float
+
+    def as_dict(self) -> dict:
+        out = dict(self.__dict__)
+        out["observer_l"] = list(self.observer_l)
+        return out
+
+
+def sample_schedule(rate_hz: float, sensor_rate_hz: float) -> tuple[int, list[int]]:
+    """(P, ticks): the sensor schedule repeats every P controller ticks; samples at ``ticks`` within it.
+
+    Mirrors :class:`~altitude_lqg.sensors.AltitudeSensorModel`: a sample at the first tick at or after
+    each multiple of the sensor period.
+    """
+    from fractions import Fraction
+
+    ratio = Fraction(rate_hz / sensor_rate_hz).limit_denominator(1000)
+    p, q = ratio.numerator, ratio.denominator
+    ticks = sorted({math.ceil(n * p / q - 1e-9) % p for n in range(q)})
+    return p, ticks
+
+
+def _tick_matrices(
+    gains: DigitalGains, plant: PlantParams, obs: ObserverGain, correct: bool, sample: bool, latency: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """One controller tick of the multirate loop as X' = (A0 + k A1) X, X = [x_plant 3, x_prior 3, x_I, hold].
+
+    k scales the command at the plant input (for margins); ``correct``: a measurement is used this tick
+    (the held sample when ``latency``, else the current altitude); ``sample``: the sensor samples now.
+    """
+    a, b, c = linear_plant(plant)
+    ag, bg, *_ = scipy.signal.cont2discrete((a, b, c, np.zeros((1, 1))), gains.dt, method="zoh")
+    phi = np.asarray(gains.phi)
+    gam = np.asarray(gains.gamma).reshape(3, 1)
+    kx = np.asarray(gains.kd[:3]).reshape(1, 3)
+    ki = float(gains.kd[3])
+    l = np.asarray(obs.l).reshape(3, 1) if correct else np.zeros((3, 1))
+    n = 8
+    ix_g, ix_p, ix_i, ix_h = slice(0, 3), slice(3, 6), 6, 7
+    # y as a row over X: the held sample, or the plant's current altitude
+    y_row = np.zeros((1, n))
+    if latency:
+        y_row[0, ix_h] = 1.0
+    else:
+        y_row[0, 0] = 1.0
+    # corrected estimate x = xp + l (y - c xp), as rows over X
+    x_est = np.zeros((3, n))
+    x_est[:, ix_p] = np.eye(3) - l @ c
+    x_est += l @ y_row
+    u_row = -kx @ x_est
+    u_row[0, ix_i] -= ki
+    a0 = np.zeros((n, n))
+    a1 = np.zeros((n, n))
+    a0[ix_g, ix_g] = ag
+    a1[ix_g, :] = bg @ u_row  # plant sees k u
+    a0[ix_p, :] = phi @ x_est + gam @ u_row  # observer predicts with the command it computed
+    a0[ix_i, :] = -gains.dt * x_est[0]
+    a0[ix_i, ix_i] += 1.0
+    if latency:
+        # hold register: the true altitude sampled now, else keep it (unused, hence 0, without latency)
+        a0[ix_h, 0 if sample else ix_h] = 1.0
+    return a0, a1
+
+
+def _monodromy(
+    gains: DigitalGains, plant: PlantParams, obs: ObserverGain, period: int, samples: list[int], latency_ticks: int
+) -> Callable[[complex], np.ndarray]:
+    released = {(s + latency_ticks) % period for s in samples}
+    sampled = set(samples)
+    latency = latency_ticks > 0
+    kinds = [(j in released, latency and j in sampled) for j in range(period)]
+    # runs of identical ticks (most ticks only predict) are raised to a power instead of multiplied out
+    runs: list[tuple[np.ndarray, np.ndarray, int]] = []
+    for j, kind in enumerate(kinds):
+        if j > 0 and kind == kinds[j - 1]:
+            a0, a1, count = runs[-1]
+            runs[-1] = (a0, a1, count + 1)
+        else:
+            runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency), 1))
+
+    def m(k: complex) -> np.ndarray:
+        out = np.eye(8)
+        for a0, a1, count in runs:
+            step = a0 + k * a1 if isinstance(k, complex) else a0 + float(k) * a1
+            out = np.linalg.matrix_power(step, count) @ out
+        return out
+
+    return m
+
+
+def analyse_multirate(
+    gains: DigitalGains,
+    box: PlantBox,
+    source: str,
+    sensor_rate_hz: float,
+    observer: ObserverGain,
+    latency_s: float = 0.0,
+) -> MultirateReport:
+    """Margins and corner stability of the loop corrected by one source (see :class:`MultirateReport`)."""
+    period, samples = sample_schedule(gains.rate_hz, sensor_rate_hz)
+    latency_ticks = round(latency_s / gains.dt)
+    spacing = min(np.diff([*samples, samples[0] + period]))
+    if latency_ticks >= spacing:
+        raise ValueError(f"{source}: latency {latency_s} s must be shorter than the sample spacing for this analysis")
+    nominal = _monodromy(gains, gains.plant, observer, period, samples, latency_ticks)
+    up, low, pm = margins_from_closed_loop(nominal, discrete=True)
+    radii = [
+        _spectral_figure(_monodromy(gains, p, observer, period, samples, latency_ticks)(1.0), True)
+        for p in box.corners()
+    ]
+    worst = max(radii)
+    return MultirateReport(
+        source=source,
+        period_ticks=period,
+        samples_per_period=len(samples),
+        latency_ticks=latency_ticks,
+        observer_l=tuple(float(v) for v in observer.l),
+        gain_margin_upper_db=up,
+        gain_margin_lower_db=low,
+        phase_margin_deg=pm,
+        nominal_radius=_spectral_figure(nominal(1.0), True),
+        corners_stable=bool(worst < 1.0),
+        worst_corner_radius=worst,
+    )
