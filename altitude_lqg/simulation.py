@@ -7,7 +7,7 @@ controller rate for n vehicles at once (Monte Carlo draws share the time grid, n
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -39,6 +39,44 @@ class SimResult:
     u: np.ndarray
     z_hat: np.ndarray
     wind_mps: np.ndarray
+    saturated_s: np.ndarray | None = None  # (n,) time [s] the command was clipped (u_cmd != u), every tick
+
+
+class PerDrawNoise:
+    """A stand-in for ``np.random.Generator`` that gives each vehicle of a batch its own noise stream.
+
+    ``normal(loc, scale, n)`` returns one standard normal per vehicle from that vehicle's generator
+    (``np.random.default_rng(seeds[i])``), so vehicle i sees the same noise sequence whether it flies
+    alone or in a batch of any size: a Monte Carlo draw can be re-flown alone. Normals are generated
+    per vehicle in chunks (one generator call per vehicle per ``chunk`` calls), so the per-tick cost
+    stays one array read. ``random()`` (a scalar, e.g. the sensor's dropout schedule, which is shared
+    by the batch) comes from a separate generator seeded with ``shared_seed``.
+    """
+
+    def __init__(self, seeds: Sequence[int | Sequence[int]], shared_seed: int = 0, chunk: int = 2048) -> None:
+        self.n = len(seeds)
+        self._gens = [np.random.default_rng(s) for s in seeds]
+        self._shared = np.random.default_rng(shared_seed)
+        self._chunk = int(chunk)
+        self._buf = np.empty((self._chunk, self.n))
+        self._k = self._chunk
+
+    def _refill(self) -> None:
+        for i, g in enumerate(self._gens):
+            self._buf[:, i] = g.standard_normal(self._chunk)
+        self._k = 0
+
+    def normal(self, loc: float = 0.0, scale: float = 1.0, size: int | None = None) -> np.ndarray:
+        if size not in (None, self.n):
+            raise ValueError(f"PerDrawNoise gives one normal per vehicle ({self.n}), not size={size}")
+        if self._k == self._chunk:
+            self._refill()
+        z = self._buf[self._k]
+        self._k += 1
+        return loc + scale * z
+
+    def random(self) -> float:
+        return float(self._shared.random())
 
 
 def step_reference(step_time_s: float, before_m: float, after_m: float) -> Callable[[float], float]:
@@ -57,16 +95,29 @@ def simulate(
     controller: BatchController | None = None,
     record_every: int = 1,
     process_noise_n: float = 0.0,
+    *,
+    noise_seeds: Sequence[int | Sequence[int]] | None = None,
 ) -> SimResult:
     """Fly ``plants`` (one or a batch) for ``duration_s`` under ``reference(t)`` [m].
 
     z0_m = 0 starts on the ground with the trim command; z0_m > 0 starts in hover there.
     ``process_noise_n``: std of a white force disturbance [N] added to the thrust each tick.
+    ``controller``: anything with ``correct``/``update`` (default: the LQG/LTR DigitalController);
+    a given controller is used as it is (the caller resets it).
+    ``noise_seeds``: one seed per vehicle; then each vehicle's sensor and process noise come from
+    its own stream (:class:`PerDrawNoise`) and do not depend on the batch; ``seed`` then only seeds
+    what the batch shares (sensor dropouts). Default (None): one generator seeded with ``seed``.
+    The result's ``saturated_s`` counts, every tick, the time the controller clipped its command.
     """
     plist = [plants] if isinstance(plants, PlantParams) else list(plants)
     n = len(plist)
     dt = gains.dt
-    rng = np.random.default_rng(seed)
+    if noise_seeds is not None:
+        if len(noise_seeds) != n:
+            raise ValueError(f"noise_seeds has {len(noise_seeds)} entries for {n} plants")
+        rng = PerDrawNoise(noise_seeds, shared_seed=seed)
+    else:
+        rng = np.random.default_rng(seed)
     spec = sensor or DEFAULT_SENSORS["pressure"]
     obs = sensor_observer_gain(gains, spec.period_s, spec.noise_std_m, spec.input_noise_scale)
     plant = NonlinearPlant(plist, dt)
@@ -86,6 +137,7 @@ def simulate(
     t_rec = np.empty(k_rec)
     r_rec = np.empty(k_rec)
     force_to_v = dt / np.array([p.m for p in plist])
+    saturated_ticks = np.zeros(n)
     for k in range(steps):
         t = k * dt
         y = sens.step(t, plant.state[:, 0])
@@ -93,6 +145,8 @@ def simulate(
             controller.correct(y, obs)
         r = reference(t)
         u = controller.update(r)
+        u_cmd = getattr(controller, "u_cmd", u)
+        saturated_ticks += u_cmd != u
         w = 0.0 if wind is None else wind(t)
         state = plant.step(u, w)
         if process_noise_n > 0:
@@ -107,4 +161,4 @@ def simulate(
             out["u"][:, j] = u
             out["z_hat"][:, j] = getattr(controller, "z", np.nan)
             out["wind_mps"][:, j] = w
-    return SimResult(t=t_rec, r=r_rec, **out)
+    return SimResult(t=t_rec, r=r_rec, **out, saturated_s=saturated_ticks * dt)
