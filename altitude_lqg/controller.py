@@ -55,8 +55,11 @@ class DigitalController:
         u_min: float = 0.0,
         u_max: float = 1.0,
         batch: int | None = None,
-        ref_time_constant_s: float = 0.0,
+        ref_time_constant_s: float | None = None,
     ) -> None:
+        """``ref_time_constant_s``: reference prefilter; None takes the design's (``gains.ref_time_constant_s``)."""
+        if ref_time_constant_s is None:
+            ref_time_constant_s = float(getattr(gains, "ref_time_constant_s", 0.0))
         if not 0.0 <= u_min < u_max <= 1.0:
             raise ValueError(f"need 0 <= u_min < u_max <= 1, got {u_min}, {u_max}")
         if ref_time_constant_s < 0 or not math.isfinite(ref_time_constant_s):

@@ -210,6 +210,9 @@ class DigitalGains:
     anti_windup_gain: float  # delta: x_I' += delta (u_sat - u_cmd); 1/(-K_I T_t)
     plant: PlantParams = field(repr=False)
     weights: DesignWeights = field(repr=False)
+    # command path: time constant of the first-order reference prefilter the design was tuned with
+    # (0 = the paper's plain error feed-forward); DigitalController uses it unless told otherwise
+    ref_time_constant_s: float = 0.0
 
 
 def digital_gains(

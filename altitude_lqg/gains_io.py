@@ -12,6 +12,7 @@ Layout (wildcard node name, so it applies under any namespace)::
           k_continuous: [4 floats]
           kf_continuous: [3 floats]
           u_trim, hover_thrust_n, thrust_max_n, anti_windup_gain: floats
+          ref_time_constant_s: float    # optional, reference prefilter (0 = plain error feed-forward)
         plant: {m, tau, zeta, tmax, g}      # nominal plant of the design
         weights: {q_z, q_v, q_t, q_i, r, mu, rn0}
 
@@ -50,6 +51,7 @@ def gains_to_dict(gains: DigitalGains) -> dict:
                     "hover_thrust_n": float(gains.hover_thrust_n),
                     "thrust_max_n": float(gains.thrust_max_n),
                     "anti_windup_gain": float(gains.anti_windup_gain),
+                    "ref_time_constant_s": float(gains.ref_time_constant_s),
                 },
                 "plant": plant,
                 "weights": {k: float(v) for k, v in asdict(gains.weights).items()},
@@ -103,8 +105,13 @@ def gains_from_dict(data: object) -> DigitalGains:
     scalars = {
         k: float(_floats(g, k, 1, "gains")[0]) for k in ("u_trim", "hover_thrust_n", "thrust_max_n", "anti_windup_gain")
     }
+    # optional (older files lack it): the reference prefilter time constant, 0 = plain feed-forward
+    ref_tc = float(_floats(g, "ref_time_constant_s", 1, "gains")[0]) if "ref_time_constant_s" in g else 0.0
+    if ref_tc < 0:
+        raise UserError(f"gains file: gains.ref_time_constant_s must be >= 0, got {ref_tc}")
     return DigitalGains(
         rate_hz=rate,
+        ref_time_constant_s=ref_tc,
         dt=dt,
         phi=_floats(g, "phi", 9, "gains").reshape(3, 3),
         gamma=_floats(g, "gamma", 3, "gains"),

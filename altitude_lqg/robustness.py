@@ -547,3 +547,89 @@ def analyse_multirate(
         corners_stable=bool(worst < 1.0),
         worst_corner_radius=worst,
     )
+
+
+# ---------------------------------------------------------------------------------------------------
+# Time-domain figures reported next to the bounds (the bounds do not see the command path)
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """Worst case over the vehicles of a step of ``step_m``: overshoot [% of the step], settling time
+    [s after the step] into a band of ``band`` x step (inf if it never stays inside), mean |error| over
+    the last second [m], fraction of ticks with a saturated command."""
+
+    overshoot_pct: float
+    settling_s: float
+    steady_error_m: float
+    saturated_fraction: float
+
+    def as_dict(self) -> dict:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+def step_metrics(
+    t: np.ndarray, z: np.ndarray, u: np.ndarray, t_step: float, z_before: float, z_after: float, band: float = 0.05
+) -> StepMetrics:
+    """Metrics of altitude records z (n, k) [m] at times t (k,) for a step at t_step; u (n, k) the commands."""
+    z = np.atleast_2d(z)
+    u = np.atleast_2d(u)
+    step = z_after - z_before
+    after = t >= t_step
+    err = (z[:, after] - z_after) * math.copysign(1.0, step)
+    overshoot = float(np.max(err)) / abs(step) * 100.0
+    outside = np.abs(err) > band * abs(step)
+    t_after = t[after]
+    settle = []
+    for row in outside:
+        idx = np.nonzero(row)[0]
+        if idx.size == 0:
+            settle.append(0.0)
+        elif idx[-1] == row.size - 1:
+            settle.append(math.inf)
+        else:
+            settle.append(float(t_after[idx[-1] + 1] - t_step))
+    last = t >= t[-1] - 1.0
+    sat = (u <= 0.0) | (u >= 1.0)
+    return StepMetrics(
+        overshoot_pct=max(overshoot, 0.0),
+        settling_s=max(settle),
+        steady_error_m=float(np.max(np.abs(z[:, last] - z_after).mean(axis=1))),
+        saturated_fraction=float(sat[:, after].mean()),
+    )
+
+
+def ideal_step(
+    gains: DigitalGains,
+    plants: list[PlantParams],
+    ref_time_constant_s: float = 0.0,
+    z_before: float = 1.0,
+    z_after: float = 2.0,
+    t_step: float = 1.0,
+    duration_s: float = 9.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free step of the design loop: nonlinear plants, exact altitude every tick, every-tick observer.
+
+    Starts in hover at z_before (plant at its own hover thrust, controller at its trim); returns
+    (t (k,), z (n, k), u (n, k)).
+    """
+    from altitude_lqg.controller import DigitalController
+    from altitude_lqg.model import NonlinearPlant
+
+    n = len(plants)
+    plant = NonlinearPlant(plants, gains.dt)
+    plant.reset(z=z_before, thrust_n=np.array([p.hover_thrust_n for p in plants]))
+    ctl = DigitalController(gains, batch=n, ref_time_constant_s=ref_time_constant_s)
+    ctl.reset(z=z_before, thrust_n=gains.hover_thrust_n)
+    steps = round(duration_s / gains.dt)
+    t = (np.arange(steps) + 1) * gains.dt
+    zs = np.empty((n, steps))
+    us = np.empty((n, steps))
+    obs = gains.observer_every_tick
+    for k in range(steps):
+        ctl.correct(plant.state[:, 0], obs)
+        u = ctl.update(z_after if k * gains.dt >= t_step else z_before)
+        zs[:, k] = plant.step(u)[:, 0]
+        us[:, k] = u
+    return t, zs, us
