@@ -121,7 +121,8 @@ class NodeProcess:
 
     def log_text(self) -> str:
         """Everything the process has written so far (stdout and stderr interleaved)."""
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         try:
             return self.log_path.read_text(errors="replace")
         except OSError:
