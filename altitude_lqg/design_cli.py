@@ -1,0 +1,490 @@
+"""`altitude-lqg design`: LQG/LTR design, robustness report, gains file and figures.
+
+    altitude-lqg design [--plant FILE] [--q-i X] [--mu X] [--r X] [--rate HZ] [--search] [--out DIR] [--json]
+
+Writes DIR/gains.yaml (the ROS 2 parameters file the controller node loads) and the PNG figures of
+:mod:`altitude_lqg.design_figures` into DIR (default ``design_out``). With --json prints one JSON
+object (non-finite numbers, e.g. an infinite gain margin, are printed as null); otherwise a readable
+report. Bad input -> one line on stderr, exit status 2.
+
+--search looks for design weights (R, q_v, q_t, q_I, mu; q_z = 1 fixes the scale, since scaling Q and
+R together leaves K unchanged) whose 1 kHz sampled-data loop meets every bound with the largest
+worst-case margin: a coarse log grid, then Nelder-Mead (scipy) from the best grid points. Then it
+picks the reference prefilter time constant (the command path, which no bound sees) for which the
+noise-free 1 m step of the nominal plant and the 16 corners tracks best.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.optimize
+
+from altitude_lqg.design import DEFAULT_RATE_HZ, DesignWeights, DigitalGains, design_continuous, digital_gains
+from altitude_lqg.errors import UserError
+from altitude_lqg.gains_io import write_gains_file
+from altitude_lqg.model import PlantBox, load_plant
+from altitude_lqg.robustness import (
+    BOUND_NAMES,
+    RobustnessReport,
+    StepMetrics,
+    analyse,
+    analyse_multirate,
+    evaluate_bounds,
+    frequency_grid,
+    ideal_step,
+    inverse_uncertainty,
+    response,
+    sampled_loop,
+    step_metrics,
+)
+from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.simulation import simulate, step_reference
+
+STEP = {"z_before": 1.0, "z_after": 2.0, "t_step": 1.0}  # hover at 1 m, 1 m step at 1 s
+STEP_DURATION_S = 9.0
+NOISY_PROCESS_NOISE_N = 1.0
+PREFILTER_CANDIDATES_S = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5)
+TRACKING_GOAL = {"nominal_overshoot_pct": 5.0, "corner_overshoot_pct": 20.0}  # paper section 5
+
+# search space: log10 of each weight (q_z = 1)
+SEARCH_SPACE = {
+    "r": (-4.0, 0.0),
+    "q_v": (-3.0, 1.0),
+    "q_t": (-8.0, -2.0),
+    "q_i": (-3.0, 1.0),
+    "mu": (-4.0, 0.0),
+}
+SEARCH_N_W = 200
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad flag as one UserError line instead of usage + exit."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UserError(message)
+
+
+def _positive(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+        return v
+
+    return parse
+
+
+def _non_negative(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = DesignWeights()
+    p = _Parser(prog="altitude-lqg design", description="LQG/LTR altitude design, robustness report, gains file.")
+    p.add_argument("--plant", metavar="FILE", help="plant file (config/plant.yaml layout; default: packaged Table 1)")
+    p.add_argument("--q-z", type=_positive("--q-z"), default=d.q_z, help=f"LQR weight on z (default {d.q_z})")
+    p.add_argument("--q-v", type=_non_negative("--q-v"), default=d.q_v, help=f"LQR weight on z' (default {d.q_v})")
+    p.add_argument("--q-t", type=_non_negative("--q-t"), default=d.q_t, help=f"LQR weight on T (default {d.q_t})")
+    p.add_argument("--q-i", type=_positive("--q-i"), default=d.q_i, help=f"LQR weight on x_I (default {d.q_i})")
+    p.add_argument("--r", type=_positive("--r"), default=d.r, help=f"LQR input weight R (default {d.r})")
+    p.add_argument("--mu", type=_positive("--mu"), default=d.mu, help=f"LTR parameter mu (default {d.mu})")
+    p.add_argument("--rn0", type=_positive("--rn0"), default=d.rn0, help=f"observer Rn0 (default {d.rn0})")
+    p.add_argument("--rate", type=_positive("--rate"), default=DEFAULT_RATE_HZ, help="controller rate [Hz]")
+    p.add_argument(
+        "--ref-time-constant",
+        type=_non_negative("--ref-time-constant"),
+        default=None,
+        help="reference prefilter time constant [s] (default 0 = error feed-forward; --search picks one)",
+    )
+    p.add_argument("--search", action="store_true", help="search weights maximising the sampled-loop margins")
+    p.add_argument(
+        "--search-points",
+        type=int,
+        default=3,
+        help="grid points per searched weight (default 3; 2 is a quick check)",
+    )
+    p.add_argument("--out", metavar="DIR", default="design_out", help="output directory (default design_out)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    return p
+
+
+# ---------------------------------------------------------------------------------------------------
+# Time domain
+# ---------------------------------------------------------------------------------------------------
+
+
+def tracking(gains: DigitalGains, box: PlantBox, ref_time_constant_s: float) -> tuple[StepMetrics, StepMetrics]:
+    """Noise-free 1 m step metrics (nominal plant, worst of the 16 corners) of the design loop."""
+    plants = [box.nominal, *box.corners()]
+    t, z, u = ideal_step(gains, plants, ref_time_constant_s, duration_s=STEP_DURATION_S, **STEP)
+    nominal = step_metrics(t, z[:1], u[:1], STEP["t_step"], STEP["z_before"], STEP["z_after"])
+    corners = step_metrics(t, z[1:], u[1:], STEP["t_step"], STEP["z_before"], STEP["z_after"])
+    return nominal, corners
+
+
+def noisy_step(gains: DigitalGains, seed: int = 1) -> StepMetrics:
+    """The flown loop: nominal plant, barometer (50 Hz, 5 cm) observer and noise, process noise (as Fig. 9)."""
+    res = simulate(
+        gains.plant,
+        gains,
+        STEP_DURATION_S,
+        step_reference(STEP["t_step"], STEP["z_before"], STEP["z_after"]),
+        sensor=DEFAULT_SENSORS["pressure"],
+        seed=seed,
+        z0_m=STEP["z_before"],
+        process_noise_n=NOISY_PROCESS_NOISE_N,
+    )
+    return step_metrics(res.t, res.z, res.u, STEP["t_step"], STEP["z_before"], STEP["z_after"])
+
+
+def choose_prefilter(gains: DigitalGains, box: PlantBox) -> tuple[float, list[dict]]:
+    """Prefilter time constant for the best tracking: shortest worst-case settling among the candidates
+    meeting the paper's overshoot figures (nominal <= 5 %, corners <= 20 %), else the least overshoot."""
+    rows = []
+    for tc in PREFILTER_CANDIDATES_S:
+        nom, cor = tracking(gains, box, tc)
+        rows.append({"ref_time_constant_s": tc, "nominal": nom.as_dict(), "corners": cor.as_dict()})
+    ok = [
+        r
+        for r in rows
+        if r["nominal"]["overshoot_pct"] <= TRACKING_GOAL["nominal_overshoot_pct"]
+        and r["corners"]["overshoot_pct"] <= TRACKING_GOAL["corner_overshoot_pct"]
+    ]
+    if ok:
+        best = min(
+            ok, key=lambda r: (max(r["nominal"]["settling_s"], r["corners"]["settling_s"]), r["ref_time_constant_s"])
+        )
+    else:
+        best = min(rows, key=lambda r: (r["corners"]["overshoot_pct"], r["nominal"]["overshoot_pct"]))
+    return float(best["ref_time_constant_s"]), rows
+
+
+# ---------------------------------------------------------------------------------------------------
+# Search
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    weights: DesignWeights
+    worst_margin_db: float
+    margins_db: dict[str, float]
+    all_met: bool
+    evaluations: int
+    seconds: float
+    ranges: dict[str, tuple[float, float]]
+
+
+def _weights_from(theta: np.ndarray, base: DesignWeights) -> DesignWeights:
+    values = {}
+    for (name, (lo, hi)), x in zip(SEARCH_SPACE.items(), theta, strict=True):
+        values[name] = 10.0 ** float(np.clip(x, lo, hi))
+    return dataclasses.replace(base, **values)
+
+
+def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) -> SearchResult:
+    """Weights maximising the worst-case margin of the four bounds on the sampled loop (see module doc)."""
+    start = time.perf_counter()
+    dt = 1.0 / rate_hz
+    w = frequency_grid("sampled", dt, n=SEARCH_N_W)
+    inv_m = inverse_uncertainty(box, w, dt)  # depends only on the box and the rate
+    count = 0
+
+    def margins_of(theta: np.ndarray) -> dict[str, float] | None:
+        nonlocal count
+        count += 1
+        try:
+            gains = digital_gains(design_continuous(box.nominal, _weights_from(theta, base)), rate_hz)
+            loop = response(sampled_loop(gains), w)
+        except (UserError, ValueError, np.linalg.LinAlgError, ArithmeticError):
+            return None  # no stabilising Riccati solution or a non-integrating design: not a candidate
+        if not np.all(np.isfinite(loop)):
+            return None
+        return {k: b.margin_db for k, b in evaluate_bounds(w, loop, inv_m).items()}
+
+    def cost(theta: np.ndarray) -> float:
+        m = margins_of(theta)
+        return 1e3 if m is None else -min(m.values())
+
+    axes = [np.linspace(lo, hi, max(points, 2)) for lo, hi in SEARCH_SPACE.values()]
+    scored = [(cost(np.array(th)), np.array(th)) for th in itertools.product(*axes)]
+    scored.sort(key=lambda s: s[0])
+    best_cost, best_theta = scored[0]
+    span = np.array([hi - lo for lo, hi in SEARCH_SPACE.values()])
+    for _c, theta0 in scored[:3]:
+        simplex = np.vstack([theta0, theta0 + np.diag(span / (2 * max(points, 2)))])
+        res = scipy.optimize.minimize(
+            cost,
+            theta0,
+            method="Nelder-Mead",
+            options={"initial_simplex": simplex, "maxfev": 150, "xatol": 1e-3, "fatol": 1e-3},
+        )
+        if res.fun < best_cost:
+            best_cost, best_theta = float(res.fun), res.x
+    lo = np.array([lo for lo, _ in SEARCH_SPACE.values()])
+    hi = np.array([hi for _, hi in SEARCH_SPACE.values()])
+    best_theta = np.clip(best_theta, lo, hi)
+    margins = margins_of(best_theta) or {}
+    worst = min(margins.values()) if margins else -math.inf
+    return SearchResult(
+        weights=_weights_from(best_theta, base),
+        worst_margin_db=worst,
+        margins_db=margins,
+        all_met=bool(worst > 0),
+        evaluations=count,
+        seconds=time.perf_counter() - start,
+        ranges={k: (10**lo_, 10**hi_) for k, (lo_, hi_) in SEARCH_SPACE.items()},
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------------------------------
+
+
+def _clean(obj: object) -> object:
+    """JSON-safe copy: numpy to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -> dict:
+    """The --json object (before cleaning): gains, bounds, margins, multirate loops, time-domain figures."""
+    multirate = {}
+    observers = {}
+    for name, spec in DEFAULT_SENSORS.items():
+        from altitude_lqg.design import observer_gain
+
+        obs = observer_gain(
+            design_continuous(gains.plant, gains.weights), spec.period_s, spec.noise_std_m, spec.input_noise_scale
+        )
+        observers[name] = {
+            "l": list(obs.l),
+            "period_s": spec.period_s,
+            "noise_std_m": spec.noise_std_m,
+            "input_noise_scale": spec.input_noise_scale,
+        }
+        try:
+            multirate[name] = analyse_multirate(gains, box, name, spec.rate_hz, obs, spec.latency_s).as_dict()
+        except ValueError as exc:
+            multirate[name] = {"error": str(exc)}
+    nominal, corners = tracking(gains, box, gains.ref_time_constant_s)
+    noisy = noisy_step(gains)
+    return {
+        "plant": {**gains.plant.as_dict(), "g": gains.plant.g},
+        "weights": dataclasses.asdict(gains.weights),
+        "rate_hz": gains.rate_hz,
+        "K": list(gains.k_continuous),
+        "Kf": list(gains.kf_continuous),
+        "Kd": list(gains.kd),
+        "L": list(gains.observer_every_tick.l),
+        "phi": gains.phi.tolist(),
+        "gamma": list(gains.gamma),
+        "u_trim": gains.u_trim,
+        "hover_thrust_n": gains.hover_thrust_n,
+        "thrust_max_n": gains.thrust_max_n,
+        "anti_windup_gain": gains.anti_windup_gain,
+        "ref_time_constant_s": gains.ref_time_constant_s,
+        "observers": observers,
+        "bounds": robust.bounds_dict(),
+        "all_bounds_met": {
+            "continuous": all(b.passed for b in robust.continuous.bounds.values()),
+            "sampled": all(b.passed for b in robust.sampled.bounds.values()),
+        },
+        "worst_margin_db": {"continuous": robust.continuous.worst_margin_db, "sampled": robust.sampled.worst_margin_db},
+        "margins": {"continuous": robust.continuous.margins.as_dict(), "sampled": robust.sampled.margins.as_dict()},
+        "corners_stable": {
+            "continuous": robust.continuous.corners_stable,
+            "sampled": robust.sampled.corners_stable,
+            "worst_pole_continuous_real": robust.continuous.worst_corner_pole,
+            "worst_pole_sampled_abs": robust.sampled.worst_corner_pole,
+        },
+        "multirate": multirate,
+        "time_domain": {
+            "step": dict(STEP, duration_s=STEP_DURATION_S, settle_band="5 % of the step"),
+            "nominal_step": nominal.as_dict(),
+            "corners_step": corners.as_dict(),
+            "noisy_step": {
+                **noisy.as_dict(),
+                "sensor": "pressure",
+                "process_noise_n": NOISY_PROCESS_NOISE_N,
+            },
+        },
+    }
+
+
+def _fmt(v: float, unit: str = "") -> str:
+    return "inf" if v == math.inf else "-inf" if v == -math.inf else f"{v:.2f}{unit}"
+
+
+def text_report(rep: dict, robust: RobustnessReport) -> str:
+    w = rep["weights"]
+    lines = [
+        f"LQG/LTR design: q = [{w['q_z']:.4g}, {w['q_v']:.4g}, {w['q_t']:.4g}, {w['q_i']:.4g}], R = {w['r']:.4g}, "
+        f"mu = {w['mu']:.4g}, rate {rep['rate_hz']:g} Hz",
+        "  K  = [" + ", ".join(f"{v:.4g}" for v in rep["K"]) + "]   (u = -K [z, z', T - m g, x_I], T in N)",
+        "  Kf = [" + ", ".join(f"{v:.4g}" for v in rep["Kf"]) + "]",
+        "  Kd = [" + ", ".join(f"{v:.4g}" for v in rep["Kd"]) + "]   (1 kHz, flown)",
+        f"  u_trim = {rep['u_trim']:.4f}, prefilter {rep['ref_time_constant_s']:g} s",
+        "",
+        "bound                      continuous          sampled (1 kHz)",
+    ]
+    labels = {
+        "14a": "(14a) |L| > 10/w, w<=1",
+        "14b": "(14b) |L| < 20/w, w>=200",
+        "15": "(15) |1+L| > -3 dB",
+        "19": "(19) |T| < 1/m(w)",
+    }
+    for name in BOUND_NAMES:
+        c, s = robust.continuous.bounds[name], robust.sampled.bounds[name]
+        lines.append(
+            f"  {labels[name]:<25}{'met' if c.passed else 'FAILS':<6}{_fmt(c.margin_db, ' dB'):>10}   "
+            f"{'met' if s.passed else 'FAILS':<6}{_fmt(s.margin_db, ' dB'):>10}"
+        )
+    for kind in ("continuous", "sampled"):
+        m = getattr(robust, kind).margins
+        lines.append(
+            f"  {kind:<11} GM +{_fmt(m.gain_margin_upper_db)}/{_fmt(m.gain_margin_lower_db)} dB, "
+            f"PM {_fmt(m.phase_margin_deg)} deg, "
+            f"disk {m.disk_margin:.3f} (+-{m.disk_gain_margin_db:.2f} dB, {m.disk_phase_margin_deg:.1f} deg), "
+            f"min|1+L| {m.stability_margin:.3f}; "
+            f"16 corners {'stable' if getattr(robust, kind).corners_stable else 'UNSTABLE'}"
+        )
+    lines.append("")
+    lines.append("flown multirate loops (observer corrected at the sensor rate, with latency):")
+    for name, mr in rep["multirate"].items():
+        if "error" in mr:
+            lines.append(f"  {name}: {mr['error']}")
+            continue
+        lines.append(
+            f"  {name:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
+            f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
+        )
+    td = rep["time_domain"]
+    lines.append("")
+    lines.append("1 m step from hover (5 % band):")
+    for key, label in (
+        ("nominal_step", "nominal, noise-free"),
+        ("corners_step", "16 corners, worst"),
+        ("noisy_step", "nominal, baro+process noise"),
+    ):
+        m = td[key]
+        lines.append(
+            f"  {label:<28} overshoot {m['overshoot_pct']:.1f} %, settling {_fmt(m['settling_s'], ' s')}, "
+            f"steady error {m['steady_error_m'] * 100:.1f} cm, saturated {m['saturated_fraction'] * 100:.1f} % of ticks"
+        )
+    if "search" in rep:
+        s = rep["search"]
+        lines.append("")
+        verdict = (
+            "meets every bound" if s["all_met"] else "NO design in the searched range meets every bound; best trade-off"
+        )
+        lines.append(
+            f"search: {verdict}, worst sampled margin {_fmt(s['worst_margin_db'], ' dB')} "
+            f"({s['evaluations']} designs, {s['seconds']:.1f} s)"
+        )
+    if "files" in rep:
+        lines.append("")
+        lines.append("wrote " + ", ".join(rep["files"]["written"]))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------------
+
+
+def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
+    box = load_plant(args.plant)
+    weights = DesignWeights(q_z=args.q_z, q_v=args.q_v, q_t=args.q_t, q_i=args.q_i, r=args.r, mu=args.mu, rn0=args.rn0)
+    search_info = None
+    if args.search:
+        if args.search_points < 2 or args.search_points > 8:
+            raise UserError(f"--search-points must be 2..8, got {args.search_points}")
+        found = search(box, args.rate, weights, args.search_points)
+        weights = found.weights
+        search_info = found
+    gains = digital_gains(design_continuous(box.nominal, weights), args.rate)
+    prefilter_rows = None
+    if args.ref_time_constant is not None:
+        gains = dataclasses.replace(gains, ref_time_constant_s=args.ref_time_constant)
+    elif args.search:
+        tc, prefilter_rows = choose_prefilter(gains, box)
+        gains = dataclasses.replace(gains, ref_time_constant_s=tc)
+    robust = analyse(gains, box)
+    rep = build_report(gains, box, robust)
+    if search_info is not None:
+        rep["search"] = {
+            "all_met": search_info.all_met,
+            "worst_margin_db": search_info.worst_margin_db,
+            "margins_db": search_info.margins_db,
+            "weights": dataclasses.asdict(search_info.weights),
+            "ranges": {k: list(v) for k, v in search_info.ranges.items()},
+            "evaluations": search_info.evaluations,
+            "seconds": search_info.seconds,
+            "prefilter_candidates": prefilter_rows,
+            "tracking_goal": TRACKING_GOAL,
+        }
+    out = Path(args.out)
+    try:
+        written = [write_gains_file(gains, out / "gains.yaml")]
+        if not args.no_figures:
+            from altitude_lqg.design_figures import write_figures
+
+            written += write_figures(gains, box, out)
+    except OSError as exc:
+        raise UserError(f"cannot write to {out}: {exc.strerror or exc}") from None
+    rep["files"] = {"gains": str(written[0]), "written": [str(p) for p in written]}
+    return rep, robust
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+        rep, robust = run(args)
+    except UserError as exc:
+        print(f"altitude-lqg design: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(_clean(rep), allow_nan=False))
+    else:
+        print(text_report(rep, robust))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
