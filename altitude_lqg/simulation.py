@@ -97,6 +97,7 @@ def simulate(
     process_noise_n: float = 0.0,
     *,
     noise_seeds: Sequence[int | Sequence[int]] | None = None,
+    saturation_from_s: float = 0.0,
 ) -> SimResult:
     """Fly ``plants`` (one or a batch) for ``duration_s`` under ``reference(t)`` [m].
 
@@ -107,7 +108,8 @@ def simulate(
     ``noise_seeds``: one seed per vehicle; then each vehicle's sensor and process noise come from
     its own stream (:class:`PerDrawNoise`) and do not depend on the batch; ``seed`` then only seeds
     what the batch shares (sensor dropouts). Default (None): one generator seeded with ``seed``.
-    The result's ``saturated_s`` counts, every tick, the time the controller clipped its command.
+    The result's ``saturated_s`` counts, every tick from ``saturation_from_s`` on, the time the
+    controller clipped its command (u_cmd != u).
     """
     plist = [plants] if isinstance(plants, PlantParams) else list(plants)
     n = len(plist)
@@ -146,7 +148,8 @@ def simulate(
         r = reference(t)
         u = controller.update(r)
         u_cmd = getattr(controller, "u_cmd", u)
-        saturated_ticks += u_cmd != u
+        if t >= saturation_from_s:
+            saturated_ticks += u_cmd != u
         w = 0.0 if wind is None else wind(t)
         state = plant.step(u, w)
         if process_noise_n > 0:

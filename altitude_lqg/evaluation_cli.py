@@ -1,0 +1,111 @@
+"""`altitude-lqg evaluate`: Monte Carlo, steps, gusts and turbulence for LQG/LTR and the PX4-style baseline.
+
+    evaluate [--plant FILE] [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
+             [--source pressure|gps|slam] [--no-gusts]
+
+Writes evaluation.md, evaluation.json and PNG figures into DIR (default ./evaluation); ``--json``
+prints the JSON object on stdout, otherwise a short summary. Bad input: one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from altitude_lqg.design import design
+from altitude_lqg.errors import UserError
+from altitude_lqg.evaluation import evaluate, to_markdown
+from altitude_lqg.gains_io import load_gains_file
+from altitude_lqg.model import load_plant
+from altitude_lqg.sensors import DEFAULT_SENSORS
+
+MAX_DRAWS = 100_000
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line instead of usage + message
+        raise UserError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="altitude-lqg evaluate", description=__doc__.splitlines()[0])
+    p.add_argument("--plant", help="plant file (config/plant.yaml layout); default: the package's Table 1")
+    p.add_argument("--gains", help="gains file written by 'design'; default: design for the nominal plant")
+    p.add_argument("--draws", default="1000", help="random draws in the Table 1 box besides the 16 corners")
+    p.add_argument("--seed", default="0", help="seed of the plant draws and every noise stream")
+    p.add_argument("--out", default="evaluation", help="output directory for Markdown, JSON and PNG")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--source", default="pressure", help="altitude sensor: " + ", ".join(DEFAULT_SENSORS))
+    p.add_argument("--no-gusts", action="store_true", help="skip the gust and turbulence scenarios")
+    return p
+
+
+def _int(text: str, name: str, lo: int, hi: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise UserError(f"--{name} must be an integer, got {text!r}") from None
+    if not lo <= value <= hi:
+        raise UserError(f"--{name} must be in [{lo}, {hi}], got {value}")
+    return value
+
+
+def _fmt(x: float | None, scale: float, unit: str) -> str:
+    return "n/a" if x is None else f"{x * scale:.3g}{unit}"
+
+
+def run(argv: list[str] | None) -> int:
+    args = _parser().parse_args(argv)
+    draws = _int(args.draws, "draws", 0, MAX_DRAWS)
+    seed = _int(args.seed, "seed", 0, 2**63 - 1)
+    if args.source not in DEFAULT_SENSORS:
+        raise UserError(f"--source must be one of {', '.join(DEFAULT_SENSORS)}, got {args.source!r}")
+    box = load_plant(args.plant)
+    gains = load_gains_file(args.gains) if args.gains else design(box.nominal)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output directory {out}: {exc.strerror or exc}") from None
+    t0 = time.perf_counter()
+    kwargs = {"gust_cases": (), "turbulence_sigmas": ()} if args.no_gusts else {}
+    report = evaluate(box, gains, DEFAULT_SENSORS[args.source], draws=draws, seed=seed, **kwargs)
+    elapsed = time.perf_counter() - t0
+    from altitude_lqg.evaluation_figures import write_figures
+
+    try:
+        figures = [p.name for p in write_figures(report, out)]
+        data = report.to_json()
+        data["config"]["wall_time_s"] = round(elapsed, 2)
+        (out / "evaluation.json").write_text(json.dumps(data, indent=2) + "\n")
+        (out / "evaluation.md").write_text(to_markdown(report, figures))
+    except OSError as exc:
+        raise UserError(f"cannot write results into {out}: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps(data))
+    else:
+        for kind, key in (("LQG/LTR", "monte_carlo"), ("baseline", "baseline")):
+            s = data[key]
+            print(
+                f"{kind:9s} {s['draws']} draws: stable {_fmt(s['stable_fraction'], 100, '%')}, overshoot max "
+                f"{_fmt(s['overshoot_max'], 100, '%')} p95 {_fmt(s['overshoot_p95'], 100, '%')}, trimmed "
+                f"{_fmt(s['trimmed_fraction'], 100, '%')} (max {_fmt(s['trim_time_max_trimmed_s'], 1, ' s')}), "
+                f"hover RMS {_fmt(s['hover_rms_m'], 1, ' m')}"
+            )
+        print(f"wrote {out / 'evaluation.md'}, evaluation.json, {', '.join(figures)} in {elapsed:.1f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return run(argv)
+    except UserError as exc:
+        print(f"altitude-lqg evaluate: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
