@@ -44,7 +44,7 @@ DEFAULT_TOPICS = (
     "/diagnostics",
 )
 
-GRAPH_POLL_S = 0.5  # how often the graph is searched for topics not yet subscribed
+GRAPH_POLL_S = 0.1  # how often the graph is searched for topics not yet subscribed (cheap: a local cache)
 DRAIN_S = 0.3  # after a stop request: time spent taking messages already delivered
 QUEUE_DEPTH = 1000  # per subscription; a 1 kHz topic may wait up to 1 s for the executor
 
