@@ -1,0 +1,637 @@
+"""Identification of the plant (section 4.1, eq. 10) from recorded thrust command and altitude.
+
+Model (eqs 7-8 divided by m; only these three parameters follow from altitude and thrust, see
+paper-notes.md "Identifiability")::
+
+    z'' = a f - g - b z',   f' = (Tc - f) / tau,   a = Tmax / m,  b = zeta / m
+
+Method
+------
+1. Altitude from the source exactly as the controller converts it (``sensors.pressure_altitude_array``
+   relative to the first valid pressure, GPS altitude relative to the first valid fix, pose z relative
+   to the first pose), on the sensor's header stamps when they share the log clock (so a sensor's
+   latency is not mistaken for thrust lag), else on the log times. The thrust command is held (ZOH)
+   from each log time to the next.
+2. Airborne part: smoothed altitude above a threshold set by the measured noise, minus a margin
+   after each take-off and before each landing (ground contact is not in the model). It is cut into
+   windows of equal length (a few seconds; longer for a slow, noisy source).
+3. Simulation of the linear model from the recorded command, exactly (modal form, each first-order
+   mode discretised exactly for a piecewise-constant input, ``scipy.signal.lfilter``), once over the
+   whole record. Within each window the response is this particular solution plus a homogeneous one
+   with three free coefficients (the initial z, z', T of the window); for fixed (tau, a, b) they are
+   solved in closed form (variable projection), so the fit is driven by the dynamics and open-loop
+   drift never accumulates.
+4. Cost J of eq. (10): sum (z_sim - z)^2 + alpha1 (z'_sim - z')^2 + alpha2 (z''_sim - z'')^2, where the
+   derivatives of BOTH the measurement and the simulation are taken with the same Savitzky-Golay
+   filter (window from the source's noise and rate). Smoothing the measurement only would bias the
+   fit (the smoothed z'' lags and is attenuated); applying the same linear filter to both keeps the
+   cost unbiased while keeping the paper's weighting of derivatives. Minimised with
+   ``scipy.optimize.least_squares`` over (log tau, a, b), from a few starting values of tau.
+5. Uncertainty: from the Jacobian at the optimum, with the residual covariance estimated per window
+   (cluster-robust "sandwich": residuals within a window are strongly correlated by the smoothing
+   and the closed loop, windows are nearly independent), never smaller than the i.i.d. estimate;
+   95 % intervals with Student-t quantiles for (windows - 1) degrees of freedom. tau's interval is
+   formed on log tau (positive, asymmetric).
+
+Gravity is known (plant file, 9.81) and no constant acceleration bias is fitted: with a bias, Tmax/m
+would no longer be fixed by the hover trim (a u_trim = g), the strongest information in any flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.optimize
+import scipy.signal
+import scipy.stats
+from numpy.lib.stride_tricks import sliding_window_view
+
+from altitude_lqg.bags import TopicSeries, read_topics
+from altitude_lqg.errors import UserError
+from altitude_lqg.model import GRAVITY, PlantBox, PlantParams
+from altitude_lqg.sensors import SOURCES, pressure_altitude_array
+
+THRUST_TOPIC = "thrust_cmd"
+SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose"}
+SOURCE_TYPES = {
+    "pressure": ("sensor_msgs/msg/FluidPressure",),
+    "gps": ("sensor_msgs/msg/NavSatFix",),
+    "slam": ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"),
+}
+THRUST_TYPES = ("std_msgs/msg/Float64",)
+
+ACC_NOISE_TARGET = 0.3  # [m/s^2] std of the smoothed z'' the Savitzky-Golay window is chosen for
+SG_POLYORDER = 3
+MIN_WINDOW_S = 6.0
+MARGIN_S = 1.0  # excluded after take-off and before landing
+MIN_WINDOWS = 2
+TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
+B_BOUNDS = (1e-3, 2.0)  # [1/s]
+TAU_REL_HALFWIDTH_MAX = 0.10  # tau "poorly determined" when its 95 % interval is wider than +-10 %
+ZETA_REL_HALFWIDTH_MAX = 0.25
+TAU_SCAN = (0.005, 0.01, 0.02, 0.035, 0.05, 0.08, 0.12, 0.2)  # [s] starting values tried
+MIN_EXCITATION_M = 0.5  # peak-to-peak of the smoothed altitude below this: hover only
+
+
+@dataclass
+class FlightData:
+    """One bag's flight. t_u (k,), u (k,): thrust command log times [s] and values (normalised Tc);
+    t_y (n,), y (n,): altitude times [s] and altitude [m] above the first valid sample. Times are
+    seconds from the first thrust message."""
+
+    bag: str
+    source: str
+    t_u: np.ndarray
+    u: np.ndarray
+    t_y: np.ndarray
+    y: np.ndarray
+    time_base: str  # "header" (sensor stamps) or "log" (receive times)
+    rejected_samples: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+def _altitude(series: TopicSeries, source: str) -> tuple[np.ndarray, int]:
+    """Altitude [m] of each sample as the controller converts it; NaN for rejected samples."""
+    v = series.values.astype(float).copy()
+    if source == "pressure":
+        v[~(np.isfinite(v) & (v > 0))] = np.nan
+    else:
+        v[~np.isfinite(v)] = np.nan
+    valid = np.isfinite(v)
+    if not valid.any():
+        raise UserError(f"topic {series.topic} has no valid {source} sample")
+    first = v[np.argmax(valid)]
+    z = pressure_altitude_array(v, first) if source == "pressure" else v - first
+    return z, int((~valid).sum())
+
+
+def _source_of(msgtype: str) -> str | None:
+    return next((s for s, types in SOURCE_TYPES.items() if msgtype in types), None)
+
+
+def load_flight(
+    bag: str | Path,
+    source: str | None = None,
+    thrust_topic: str = THRUST_TOPIC,
+    altitude_topic: str | None = None,
+) -> FlightData:
+    """Read thrust command and altitude of one bag; UserError on every bad input."""
+    if source is not None and source not in SOURCES:
+        raise UserError(f"unknown altitude source '{source}' (one of: {', '.join(SOURCES)})")
+    topic = altitude_topic or SOURCE_TOPICS[source or "pressure"]
+    allowed = SOURCE_TYPES[source] if source else tuple(t for ts in SOURCE_TYPES.values() for t in ts)
+    series = read_topics(bag, [thrust_topic, topic], {thrust_topic: THRUST_TYPES, topic: allowed})
+    thrust, alt = series[thrust_topic], series[topic]
+    source = source or _source_of(alt.msgtype) or "pressure"
+    u = thrust.values
+    bad = ~(np.isfinite(u) & (u >= -1e-9) & (u <= 1.0 + 1e-9))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise UserError(
+            f"bag {bag}: {bad.sum()} thrust commands on {thrust.topic} outside [0, 1] (first {u[i]!r} at "
+            f"{thrust.log_time_s[i] - thrust.log_time_s[0]:.3f} s); expected the normalised command Tc"
+        )
+    u = np.clip(u, 0.0, 1.0)
+    z, rejected = _altitude(alt, source)
+    warnings: list[str] = []
+    time_base = "log"
+    t_alt = alt.log_time_s
+    # a publisher that leaves the header empty stamps every message 0; sim-time stamps may start at 0
+    if alt.stamp_s is not None and np.any(alt.stamp_s + alt.origin_ns / 1e9 != 0):
+        lag = np.median(alt.log_time_s - alt.stamp_s)
+        if -0.05 <= lag <= 1.0:
+            t_alt, time_base = alt.stamp_s, "header"
+        else:
+            warnings.append(
+                f"header stamps of {alt.topic} are {lag:.3g} s off the log clock (another clock); "
+                "using log times, so the sensor latency adds to the identified thrust lag"
+            )
+    if rejected:
+        warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix / not finite)")
+    keep = np.isfinite(z)
+    t0 = thrust.log_time_s[0]
+    t_y, z = t_alt[keep] - t0, z[keep]
+    order = np.argsort(t_y, kind="stable")
+    t_y, z = t_y[order], z[order]
+    uniq = np.concatenate([[True], np.diff(t_y) > 0])
+    return FlightData(
+        bag=str(bag),
+        source=source,
+        t_u=thrust.log_time_s - t0,
+        u=u,
+        t_y=t_y[uniq],
+        y=z[uniq],
+        time_base=time_base,
+        rejected_samples=rejected,
+        warnings=warnings,
+    )
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A parameter estimate with its standard error and 95 % confidence interval (same units)."""
+
+    value: float
+    std: float
+    ci95: tuple[float, float]
+
+
+@dataclass
+class FitTrace:
+    """Measured vs simulated signals of the fit windows, for the Fig. 4 plot: arrays (windows, n)."""
+
+    t: np.ndarray
+    z_meas: np.ndarray
+    z_sim: np.ndarray
+    v_meas: np.ndarray  # Savitzky-Golay derivatives of the measurement (NaN at window edges)
+    v_sim: np.ndarray  # exact derivatives of the simulation
+    a_meas: np.ndarray
+    a_sim: np.ndarray
+
+
+@dataclass
+class FlightFit:
+    """Result for one flight; ratio parameters [s, m/s^2 per unit Tc, 1/s] and physical ones [kg, N, kg/s]."""
+
+    bag: str
+    source: str
+    tau: Estimate
+    tmax_over_m: Estimate
+    zeta_over_m: Estimate
+    m: Estimate
+    tmax: Estimate
+    zeta: Estimate
+    mass_from: str
+    cost: float
+    windows: int
+    airborne_s: float
+    samples: int
+    noise_std_m: float
+    sg_window_s: float
+    window_s: float
+    rms_z_m: float
+    time_base: str
+    excited: bool
+    tau_poorly_determined: bool
+    zeta_poorly_determined: bool
+    warnings: list[str]
+    trace: FitTrace | None = field(default=None, repr=False)
+
+    def to_json(self) -> dict:
+        out: dict = {"bag": self.bag, "source": self.source}
+        for name in ("tau", "tmax_over_m", "zeta_over_m", "m", "tmax", "zeta"):
+            e: Estimate = getattr(self, name)
+            out[name] = e.value
+            out[f"{name}_std"] = e.std
+            out[f"{name}_ci95"] = list(e.ci95)
+        out.update(
+            mass_from=self.mass_from,
+            cost=self.cost,
+            windows=self.windows,
+            airborne_s=self.airborne_s,
+            samples=self.samples,
+            noise_std_m=self.noise_std_m,
+            sg_window_s=self.sg_window_s,
+            window_s=self.window_s,
+            rms_z_m=self.rms_z_m,
+            time_base=self.time_base,
+            excited=self.excited,
+            tau_poorly_determined=self.tau_poorly_determined,
+            zeta_poorly_determined=self.zeta_poorly_determined,
+            warnings=list(self.warnings),
+        )
+        return out
+
+
+def _robust_std(x: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def estimate_noise_std(y: np.ndarray, window: int = 11) -> float:
+    """White-noise std [m] of a sampled altitude: robust spread of the residual from a local cubic
+    (which follows the flight's accelerations), corrected for the part the local fit absorbs."""
+    window = min(window, y.shape[0] - (1 - y.shape[0] % 2))
+    if window < 7:
+        return _robust_std(np.diff(y)) / math.sqrt(2.0)
+    c = scipy.signal.savgol_coeffs(window, SG_POLYORDER, use="dot")
+    resid = y[window // 2 : y.shape[0] - window // 2] - sliding_window_view(y, window) @ c
+    return _robust_std(resid) / math.sqrt(1.0 - c[window // 2])
+
+
+def sg_window(noise_std_m: float, period_s: float, max_len: int) -> int:
+    """Smallest odd Savitzky-Golay length whose z'' noise is at most ACC_NOISE_TARGET."""
+    length = SG_POLYORDER + 2 + (SG_POLYORDER + 1) % 2  # 5
+    while length < max_len:
+        c = scipy.signal.savgol_coeffs(length, SG_POLYORDER, deriv=2, delta=period_s, use="dot")
+        if noise_std_m * float(np.linalg.norm(c)) <= ACC_NOISE_TARGET:
+            break
+        length += 2
+    return min(length, max_len if max_len % 2 else max_len - 1)
+
+
+def airborne_mask(t: np.ndarray, z_smooth: np.ndarray, threshold_m: float, margin_s: float = MARGIN_S) -> np.ndarray:
+    """True where airborne: above ``threshold_m`` and at least ``margin_s`` from every crossing."""
+    above = z_smooth > threshold_m
+    edges = np.flatnonzero(np.diff(above.astype(np.int8)) != 0)
+    keep = above.copy()
+    for i in edges:
+        tc = 0.5 * (t[i] + t[i + 1])
+        keep &= np.abs(t - tc) >= margin_s
+    return keep
+
+
+class _Problem:
+    """The vectorised cost of one flight: residual(theta) for theta = (log tau, a, b)."""
+
+    def __init__(
+        self,
+        data: FlightData,
+        windows: np.ndarray,
+        period_s: float,
+        sg_len: int,
+        alpha1: float,
+        alpha2: float,
+        g: float,
+    ) -> None:
+        self.g = g
+        self.idx = windows  # (G, N) sample indices
+        self.t = data.t_y[windows]
+        self.s = self.t - self.t[:, :1]
+        self.y = data.y[windows]
+        self.sg_len = sg_len
+        self.c1 = scipy.signal.savgol_coeffs(sg_len, SG_POLYORDER, deriv=1, delta=period_s, use="dot")
+        self.c2 = scipy.signal.savgol_coeffs(sg_len, SG_POLYORDER, deriv=2, delta=period_s, use="dot")
+        self.w1, self.w2 = math.sqrt(alpha1), math.sqrt(alpha2)
+        # fine grid for the exact simulation: the thrust log period, ZOH of the command at log times
+        dtu = np.diff(data.t_u)
+        h = float(np.median(dtu)) if dtu.size else 0.0
+        if not h > 0:
+            raise UserError(f"bag {data.bag}: thrust command log times do not advance")
+        h = min(max(h, 2e-4), 0.02)
+        t_end = float(self.t.max()) + 2 * h
+        self.h = h
+        self.t_grid = np.arange(data.t_u[0], t_end, h)
+        j = np.searchsorted(data.t_u, self.t_grid, side="right") - 1
+        self.u_grid = data.u[np.clip(j, 0, None)]
+        self.ry = self._op(self.y)
+
+    def _op(self, x: np.ndarray) -> np.ndarray:
+        """Residual operator [x; sqrt(a1) SG'(x); sqrt(a2) SG''(x)] per window: (..., N) -> (..., Nr)."""
+        win = sliding_window_view(x, self.sg_len, axis=-1)
+        return np.concatenate([x, self.w1 * (win @ self.c1), self.w2 * (win @ self.c2)], axis=-1)
+
+    def _modes(self, tau: float, a: float, b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Modal states of the particular solution on the grid: poles, residues, states (3, M)."""
+        w = self.u_grid - self.g / a
+        poles = np.array([0.0, -b, -1.0 / tau])
+        gain = a / tau
+        res = np.array(
+            [
+                gain / ((poles[0] - poles[1]) * (poles[0] - poles[2])),
+                gain / ((poles[1] - poles[0]) * (poles[1] - poles[2])),
+                gain / ((poles[2] - poles[0]) * (poles[2] - poles[1])),
+            ]
+        )
+        x = np.empty((3, w.shape[0]))
+        x[0, 0] = 0.0
+        x[0, 1:] = np.cumsum(w[:-1]) * self.h
+        for i in (1, 2):
+            lam = math.exp(poles[i] * self.h)
+            x[i] = scipy.signal.lfilter([0.0, (lam - 1.0) / poles[i]], [1.0, -lam], w)
+        return poles, res, x
+
+    def _particular(self, tau: float, a: float, b: float, derivs: int = 0) -> list[np.ndarray]:
+        poles, res, x = self._modes(tau, a, b)
+        out = []
+        for d in range(derivs + 1):
+            sig = (res * poles**d) @ x
+            out.append(np.interp(self.t, self.t_grid, sig))
+        return out
+
+    def _basis(self, tau: float, b: float, deriv: int = 0) -> np.ndarray:
+        """Homogeneous responses (G, N, 3): constant z, the velocity mode, the thrust-lag mode."""
+        s = self.s
+        eb = np.exp(-b * s)
+        et = np.exp(-s / tau)
+        if deriv == 0:
+            cols = (np.ones_like(s), (1.0 - eb) / b, tau * tau * et)
+        elif deriv == 1:
+            cols = (np.zeros_like(s), eb, -tau * et)
+        else:
+            cols = (np.zeros_like(s), -b * eb, et)
+        return np.stack(cols, axis=-1)
+
+    def solve(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projected residuals (G, Nr) and the optimal window coefficients (G, 3) for theta."""
+        tau, a, b = math.exp(theta[0]), float(theta[1]), float(theta[2])
+        (zp,) = self._particular(tau, a, b)
+        target = self.ry - self._op(zp)
+        basis = self._basis(tau, b)
+        rb = np.moveaxis(self._op(np.moveaxis(basis, -1, 1)), 1, -1)  # (G, Nr, 3)
+        scale = np.linalg.norm(rb, axis=1, keepdims=True)
+        scale[scale == 0] = 1.0
+        rbs = rb / scale
+        normal = np.einsum("gik,gil->gkl", rbs, rbs) + 1e-12 * np.eye(3)
+        rhs = np.einsum("gik,gi->gk", rbs, target)
+        coef = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        resid = target - np.einsum("gik,gk->gi", rbs, coef)
+        return resid, coef / scale[:, 0, :]
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        return self.solve(theta)[0].ravel()
+
+    def trace(self, theta: np.ndarray) -> FitTrace:
+        tau, a, b = math.exp(theta[0]), float(theta[1]), float(theta[2])
+        _, coef = self.solve(theta)
+        parts = self._particular(tau, a, b, derivs=2)
+        sims = [p + np.einsum("gnk,gk->gn", self._basis(tau, b, d), coef) for d, p in enumerate(parts)]
+        half = self.sg_len // 2
+        meas = []
+        for c in (self.c1, self.c2):
+            m = np.full_like(self.y, np.nan)
+            m[:, half : self.y.shape[1] - half] = sliding_window_view(self.y, self.sg_len, axis=-1) @ c
+            meas.append(m)
+        return FitTrace(self.t, self.y, sims[0], meas[0], sims[1], meas[1], sims[2])
+
+
+def _windows(mask: np.ndarray, t: np.ndarray, period_s: float, n: int) -> np.ndarray:
+    """Index arrays (G, n) of consecutive samples inside ``mask`` runs without gaps."""
+    gap = np.concatenate([[True], np.diff(t) > 2.5 * period_s])
+    out = []
+    i, size = 0, mask.shape[0]
+    while i < size:
+        if not mask[i]:
+            i += 1
+            continue
+        j = i + 1
+        while j < size and mask[j] and not gap[j]:
+            j += 1
+        count = (j - i) // n
+        start = i + ((j - i) - count * n) // 2
+        out.extend(np.arange(start + k * n, start + (k + 1) * n) for k in range(count))
+        i = j
+    return np.array(out, dtype=int).reshape(len(out), n)
+
+
+def _estimate(value: float, std: float, lo: float, hi: float) -> Estimate:
+    return Estimate(float(value), float(std), (float(lo), float(hi)))
+
+
+def fit_flight(
+    data: FlightData,
+    mass_kg: float,
+    mass_from: str = "--mass",
+    g: float = GRAVITY,
+    alpha1: float = 1.0,
+    alpha2: float = 0.5,
+    prior: PlantParams | None = None,
+    window_s: float | None = None,
+    keep_trace: bool = False,
+) -> FlightFit:
+    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta)."""
+    for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
+    if not (math.isfinite(mass_kg) and mass_kg > 0):
+        raise UserError(f"mass must be a positive number of kg, got {mass_kg!r}")
+    prior = prior or PlantParams()
+    warnings = list(data.warnings)
+    bag = data.bag
+    if data.t_y.shape[0] < 20 or data.t_u.shape[0] < 20:
+        raise UserError(
+            f"bag {bag}: flight too short ({data.t_u.shape[0]} thrust commands, {data.t_y.shape[0]} altitude samples)"
+        )
+    period = float(np.median(np.diff(data.t_y)))
+    noise = max(estimate_noise_std(data.y), 1e-4)
+    smooth_len = sg_window(noise, period, max_len=max(5, min(data.y.shape[0] // 4, 401)))
+    if data.y.shape[0] > smooth_len:
+        z_smooth = scipy.signal.savgol_filter(data.y, smooth_len, SG_POLYORDER, mode="interp")
+    else:
+        z_smooth = data.y
+    c0 = scipy.signal.savgol_coeffs(smooth_len, SG_POLYORDER, use="dot")[smooth_len // 2]
+    threshold = max(0.1, 4.0 * noise * math.sqrt(c0))
+    # only where the thrust command is known: not before the first or after the last command
+    known = (data.t_y >= data.t_u[0]) & (data.t_y <= data.t_u[-1])
+    mask = airborne_mask(data.t_y, z_smooth, threshold) & known
+    if not mask.any():
+        raise UserError(f"bag {bag}: never airborne (smoothed altitude never above {threshold:.2f} m for > 2 s)")
+    if window_s is None:
+        window_s = max(MIN_WINDOW_S, 2.0 * smooth_len * period)
+    n_win = round(window_s / period)
+    if n_win < 2 * smooth_len:
+        n_win = 2 * smooth_len
+    windows = _windows(mask, data.t_y, period, n_win)
+    airborne_s = float(mask.sum() * period)
+    if windows.shape[0] < MIN_WINDOWS:
+        raise UserError(
+            f"bag {bag}: flight too short: {airborne_s:.1f} s airborne in gap-free stretches, need at least "
+            f"{MIN_WINDOWS} windows of {n_win * period:.1f} s"
+        )
+    problem = _Problem(data, windows, period, smooth_len, alpha1, alpha2, g)
+    u_air = np.interp(data.t_y[mask], problem.t_grid, problem.u_grid)
+    a0 = g / max(float(np.median(u_air)), 1e-3)
+    a0 = min(max(a0, g * 1.05), g * 50)
+    b0 = min(max(prior.zeta / prior.m, B_BOUNDS[0] * 2), B_BOUNDS[1] / 2)
+    lower = [math.log(TAU_BOUNDS[0]), g * 1.0001, B_BOUNDS[0]]
+    upper = [math.log(TAU_BOUNDS[1]), g * 100.0, B_BOUNDS[1]]
+    # coarse scan over tau at the starting (a, b), then one bounded fit from the best point
+    scan = [(float(np.sum(problem.residual(np.array([math.log(t0), a0, b0])) ** 2)), t0) for t0 in TAU_SCAN]
+    tau0 = min((c, t0) for c, t0 in scan if np.isfinite(c))[1] if any(np.isfinite(c) for c, _ in scan) else 0.05
+    try:
+        best = scipy.optimize.least_squares(
+            problem.residual,
+            np.array([math.log(tau0), a0, b0]),
+            bounds=(lower, upper),
+            x_scale=[0.5, 0.05 * a0, 0.05],
+            method="trf",
+        )
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise UserError(f"bag {bag}: fit failed: {exc}") from None
+    if not np.isfinite(best.cost):
+        raise UserError(f"bag {bag}: fit failed (non-finite cost)")
+    theta = best.x
+    resid = best.fun
+    jac = best.jac
+    groups, per = windows.shape[0], resid.shape[0] // windows.shape[0]
+    try:
+        bread = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        bread = np.linalg.pinv(jac.T @ jac)
+    scores = np.einsum("gik,gi->gk", jac.reshape(groups, per, 3), resid.reshape(groups, per))
+    cov_cluster = bread @ (scores.T @ scores) @ bread * groups / max(groups - 1, 1)
+    dof = max(resid.shape[0] - 3 - 3 * groups, 1)
+    cov_iid = bread * float(resid @ resid) / dof
+    se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
+    tq = float(scipy.stats.t.ppf(0.975, max(groups - 1, 1)))
+    log_tau, a, b = theta
+    tau = math.exp(log_tau)
+    # intervals clipped to what the model admits: the search range of tau, a > g, b >= 0
+    tau_ci = (
+        max(math.exp(log_tau - tq * se[0]), TAU_BOUNDS[0]),
+        min(math.exp(log_tau + tq * se[0]), TAU_BOUNDS[1]),
+    )
+    a_ci = (max(a - tq * se[1], g), a + tq * se[1])
+    b_ci = (max(b - tq * se[2], 0.0), b + tq * se[2])
+    at_bound = any(abs(theta[i] - lim[i]) < 1e-3 * max(1.0, abs(lim[i])) for i in range(3) for lim in (lower, upper))
+    tau_rel = (math.exp(tq * se[0]) - math.exp(-tq * se[0])) / 2  # relative half-width before clipping
+    tau_poor = tau_rel > TAU_REL_HALFWIDTH_MAX or abs(log_tau - lower[0]) < 1e-3 or abs(log_tau - upper[0]) < 1e-3
+    zeta_poor = tq * se[2] / b > ZETA_REL_HALFWIDTH_MAX
+    ptp = float(np.ptp(z_smooth[mask]))
+    excited = ptp >= MIN_EXCITATION_M
+    if not excited:
+        warnings.append(
+            f"the flight does not excite the dynamics (hover only: altitude varies {ptp:.2f} m); "
+            "only Tmax/m (from the hover trim) is determined, tau and zeta/m are not"
+        )
+    if tau_poor:
+        warnings.append(
+            f"tau is poorly determined: 95 % interval [{tau_ci[0]:.4g}, {tau_ci[1]:.4g}] s around {tau:.4g} s "
+            f"({'+-' + format(100 * tau_rel, '.0f') + ' %' if tau_rel < 10 else 'the whole search range'}); "
+            f"the {data.source} altitude cannot resolve the thrust lag"
+        )
+    if zeta_poor:
+        warnings.append(f"zeta/m is poorly determined: 95 % interval [{b_ci[0]:.4g}, {b_ci[1]:.4g}] 1/s")
+    if at_bound and not tau_poor:
+        warnings.append("a parameter ended at its search bound; the estimate is unreliable")
+    m = mass_kg
+    rms_z = float(np.sqrt(np.mean(resid.reshape(groups, per)[:, : windows.shape[1]] ** 2)))
+    return FlightFit(
+        bag=bag,
+        source=data.source,
+        tau=_estimate(tau, tau * se[0], *tau_ci),
+        tmax_over_m=_estimate(a, se[1], *a_ci),
+        zeta_over_m=_estimate(b, se[2], *b_ci),
+        m=_estimate(m, 0.0, m, m),
+        tmax=_estimate(a * m, se[1] * m, a_ci[0] * m, a_ci[1] * m),
+        zeta=_estimate(b * m, se[2] * m, b_ci[0] * m, b_ci[1] * m),
+        mass_from=mass_from,
+        cost=float(best.cost),
+        windows=int(groups),
+        airborne_s=airborne_s,
+        samples=int(windows.size),
+        noise_std_m=float(noise),
+        sg_window_s=float(smooth_len * period),
+        window_s=float(n_win * period),
+        rms_z_m=rms_z,
+        time_base=data.time_base,
+        excited=excited,
+        tau_poorly_determined=bool(tau_poor),
+        zeta_poorly_determined=bool(zeta_poor),
+        warnings=warnings,
+        trace=problem.trace(theta) if keep_trace else None,
+    )
+
+
+TABLE_PARAMS = ("m", "tau", "zeta", "tmax")
+RATIO_PARAMS = ("tau", "tmax_over_m", "zeta_over_m")
+
+
+def summarize(fits: list[FlightFit]) -> dict:
+    """Table 1 style summary: nominal = median over flights, min and max of the per-flight estimates.
+
+    With a single flight the min/max are its 95 % interval (there is no spread to take them from).
+    """
+    if not fits:
+        raise UserError("no flights to summarise")
+    out: dict = {"flights": len(fits), "nominal": {}, "min": {}, "max": {}}
+    for name in (*TABLE_PARAMS, "tmax_over_m", "zeta_over_m"):
+        est = [getattr(f, name) for f in fits]
+        vals = np.array([e.value for e in est])
+        out["nominal"][name] = float(np.median(vals))
+        if len(fits) == 1:
+            lo, hi = est[0].ci95
+        else:
+            lo, hi = float(vals.min()), float(vals.max())
+        out["min"][name] = float(lo)
+        out["max"][name] = float(hi)
+    out["box_from"] = "95 % interval of the single flight" if len(fits) == 1 else "spread of the per-flight estimates"
+    out["tau_poorly_determined"] = any(f.tau_poorly_determined for f in fits)
+    return out
+
+
+def plant_box(summary: dict, g: float = GRAVITY) -> PlantBox:
+    """The summary as a :class:`PlantBox` (config/plant.yaml layout); bounds kept positive."""
+
+    def params(key: str) -> PlantParams:
+        sec = summary[key]
+        return PlantParams(g=g, **{k: max(float(sec[k]), 1e-6) for k in TABLE_PARAMS})
+
+    return PlantBox(nominal=params("nominal"), low=params("min"), high=params("max"))
+
+
+def plot_fit(fit: FlightFit, path: str | Path) -> Path:
+    """Fig. 4 style figure: measured vs simulated z, z', z'' over the fit windows, as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = fit.trace
+    if tr is None:
+        raise ValueError("fit has no trace; call fit_flight(..., keep_trace=True)")
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    rows: list[tuple[str, np.ndarray, np.ndarray]] = [
+        ("z [m]", tr.z_meas, tr.z_sim),
+        ("z' [m/s]", tr.v_meas, tr.v_sim),
+        ("z'' [m/s²]", tr.a_meas, tr.a_sim),
+    ]
+    for ax, (label, meas, sim) in zip(axes, rows, strict=True):
+        for g in range(tr.t.shape[0]):
+            ax.plot(tr.t[g], meas[g], color="tab:gray", lw=0.8, label="measured (smoothed)" if g == 0 else None)
+            ax.plot(tr.t[g], sim[g], color="tab:red", lw=1.2, label="simulated" if g == 0 else None)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right")
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title(
+        f"{Path(fit.bag).name} ({fit.source}): tau = {fit.tau.value:.4f} s, Tmax/m = {fit.tmax_over_m.value:.3f}, "
+        f"zeta/m = {fit.zeta_over_m.value:.4f}"
+    )
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
