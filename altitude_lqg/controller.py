@@ -10,6 +10,11 @@ Per tick, in this order:
     1. ``correct(y, gain)`` whenever a measurement arrived (any number of times, any source);
     2. ``update(r)``: control from the corrected estimate, integrator with anti-windup,
        observer prediction with the command actually applied (after saturation).
+
+The integrator integrates r - y (eq. 9) with y the latest measurement, held between samples. An
+integrator of r - z_hat would not be one: through the observer it becomes a leaky state (pole at
+about -0.015 rad/s with the paper's weights), so a plant unlike the design model (a heavy corner of
+Table 1) would hover below the setpoint for good.
 """
 
 from __future__ import annotations
@@ -91,6 +96,7 @@ class DigitalController:
         self.v = zero + v
         self.dt_n = zero + (0.0 if thrust_n is None else thrust_n - self._t_hover)
         self.x_i = zero + x_i
+        self.y_last = self.z  # the integrator's measurement until the first one arrives
         self.u = zero + self._u_trim
         self.u_cmd = zero + self._u_trim
         self.r_filtered: Value | None = None
@@ -98,6 +104,7 @@ class DigitalController:
     def correct(self, y: Value, gain: ObserverGain) -> Value:
         """Measurement update with altitude y [m]; returns the innovation y - z_hat (before update)."""
         e = y - self.z
+        self.y_last = y + 0.0  # a copy: the caller may reuse its array
         l0, l1, l2 = gain.l
         self.z = self.z + l0 * e
         self.v = self.v + l1 * e
@@ -107,6 +114,7 @@ class DigitalController:
     def shift(self, dz: Value) -> None:
         """Move the altitude estimate and the reference frame by dz (bumpless re-referencing)."""
         self.z = self.z + dz
+        self.y_last = self.y_last + dz
 
     def update(self, r: Value) -> Value:
         """Control for this tick with reference r [m]; returns the applied command Tc in [u_min, u_max]."""
@@ -119,8 +127,8 @@ class DigitalController:
         z, v, dtn = self.z, self.v, self.dt_n
         u_cmd = self._u_trim - (kz * (z - rf) + kv * v + kt * dtn + ki * self.x_i)
         u = self._clip(u_cmd, self.u_min, self.u_max)
-        # integrator channel with back-calculation anti-windup (the paper's Delta = [0 0 delta]')
-        self.x_i = self.x_i + self._dt * ((rf - z) + self._aw * (u - u_cmd))
+        # integrator channel of r - y (eq. 9) with back-calculation anti-windup (the paper's Delta = [0 0 delta]')
+        self.x_i = self.x_i + self._dt * ((rf - self.y_last) + self._aw * (u - u_cmd))
         du = u - self._u_trim
         p = self._p
         g0, g1, g2 = self._g

@@ -193,7 +193,8 @@ class DigitalGains:
 
     Observer model in deviation coordinates x = [z, z', T - m g], u = Tc - u_trim:
         x_prior[k+1] = phi x[k] + gamma (u_applied[k] - u_trim)
-    Control law: u = u_trim - kd [z_hat - r, z'_hat, T_hat - m g, x_I]; x_I[k+1] = x_I[k] + dt (r - z_hat).
+    Control law: u = u_trim - kd [z_hat - r, z'_hat, T_hat - m g, x_I]; x_I[k+1] = x_I[k] + dt (r - y), y the
+    latest altitude measurement (eq. 9).
     """
 
     rate_hz: float

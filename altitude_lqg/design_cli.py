@@ -16,6 +16,13 @@ noise-free 1 m step of the nominal plant and the 16 corners tracks best.
 
 from __future__ import annotations
 
+import os
+
+# The search solves a few thousand 4x4 Riccati equations: OpenBLAS threads only add contention on
+# matrices this small (10x slower on a loaded 2-core machine). Effective when this module is the
+# first to import numpy, as under `altitude-lqg design`.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import dataclasses
 import itertools
@@ -240,7 +247,7 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
             cost,
             theta0,
             method="Nelder-Mead",
-            options={"initial_simplex": simplex, "maxfev": 150, "xatol": 1e-3, "fatol": 1e-3},
+            options={"initial_simplex": simplex, "maxfev": 50 * points, "xatol": 1e-3, "fatol": 1e-3},
         )
         if res.fun < best_cost:
             best_cost, best_theta = float(res.fun), res.x

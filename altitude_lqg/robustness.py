@@ -63,7 +63,7 @@ def digital_controller_matrices(
 
         x = x_prior + l (y - z_prior)          correct()
         u = -kx x - ki x_I                       update(): control from the corrected estimate
-        x_I' = x_I - dt z                        integrator of r - z_hat (r = 0)
+        x_I' = x_I - dt y                        integrator of r - y (r = 0), eq. (9)
         x_prior' = phi x + gamma u               prediction with the applied command
 
     so that u = -(Ck state + Dk y): the convention of :meth:`ContinuousDesign.controller_ss`.
@@ -80,9 +80,8 @@ def digital_controller_matrices(
     ak = np.zeros((4, 4))
     ak[:3, :3] = f @ i_lc
     ak[:3, 3:] = -gam * ki
-    ak[3, :3] = -gains.dt * (c @ i_lc)[0]
     ak[3, 3] = 1.0
-    bk = np.vstack([f @ l, -gains.dt * (c @ l)])
+    bk = np.vstack([f @ l, [[-gains.dt]]])
     ck = np.hstack([kx @ i_lc, [[ki]]])
     dk = kx @ l
     return ak, bk, ck, dk
@@ -448,10 +447,11 @@ def sample_schedule(rate_hz: float, sensor_rate_hz: float) -> tuple[int, list[in
 def _tick_matrices(
     gains: DigitalGains, plant: PlantParams, obs: ObserverGain, correct: bool, sample: bool, latency: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One controller tick of the multirate loop as X' = (A0 + k A1) X, X = [x_plant 3, x_prior 3, x_I, hold].
+    """One controller tick of the multirate loop as X' = (A0 + k A1) X, X = [x_plant 3, x_prior 3, x_I, hold, y_last].
 
     k scales the command at the plant input (for margins); ``correct``: a measurement is used this tick
     (the held sample when ``latency``, else the current altitude); ``sample``: the sensor samples now.
+    y_last is the measurement the integrator integrates, held between corrections.
     """
     a, b, c = linear_plant(plant)
     ag, bg, *_ = scipy.signal.cont2discrete((a, b, c, np.zeros((1, 1))), gains.dt, method="zoh")
@@ -460,8 +460,8 @@ def _tick_matrices(
     kx = np.asarray(gains.kd[:3]).reshape(1, 3)
     ki = float(gains.kd[3])
     l = np.asarray(obs.l).reshape(3, 1) if correct else np.zeros((3, 1))
-    n = 8
-    ix_g, ix_p, ix_i, ix_h = slice(0, 3), slice(3, 6), 6, 7
+    n = 9
+    ix_g, ix_p, ix_i, ix_h, ix_y = slice(0, 3), slice(3, 6), 6, 7, 8
     # y as a row over X: the held sample, or the plant's current altitude
     y_row = np.zeros((1, n))
     if latency:
@@ -479,8 +479,10 @@ def _tick_matrices(
     a0[ix_g, ix_g] = ag
     a1[ix_g, :] = bg @ u_row  # plant sees k u
     a0[ix_p, :] = phi @ x_est + gam @ u_row  # observer predicts with the command it computed
-    a0[ix_i, :] = -gains.dt * x_est[0]
+    y_int = y_row[0] if correct else np.eye(n)[ix_y]  # this tick's measurement, else the held one
+    a0[ix_i, :] = -gains.dt * y_int
     a0[ix_i, ix_i] += 1.0
+    a0[ix_y, :] = y_int
     if latency:
         # hold register: the true altitude sampled now, else keep it (unused, hence 0, without latency)
         a0[ix_h, 0 if sample else ix_h] = 1.0
@@ -504,7 +506,7 @@ def _monodromy(
             runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency), 1))
 
     def m(k: complex) -> np.ndarray:
-        out = np.eye(8)
+        out = np.eye(9)
         for a0, a1, count in runs:
             step = a0 + k * a1 if isinstance(k, complex) else a0 + float(k) * a1
             out = np.linalg.matrix_power(step, count) @ out
