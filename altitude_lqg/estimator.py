@@ -1,0 +1,644 @@
+"""Altitude-source manager: the ROS-free heart of the controller node.
+
+Wraps one :class:`~altitude_lqg.controller.DigitalController` and feeds it measurements from three
+altitude sources (``pressure``, ``gps``, ``slam``), each with an observer gain matched to its own
+sample period and noise (:func:`~altitude_lqg.design.sensor_observer_gain`, the paper's "adaptable
+for different types of input sensor data"). The node calls :meth:`AltitudeEstimator.submit` from
+its message callbacks and :meth:`AltitudeEstimator.tick` from its timer (or once per /clock tick in
+lockstep); ``tick(now)`` returns the thrust command, always finite and inside [u_min, u_max].
+
+Measurement path (per source):
+    converter (pressure -> ISA altitude, GPS -> above home, SLAM -> above first pose)
+    -> validation at arrival (non-finite, out of range, stamp in the future / stale / out of order /
+       duplicate; each reason counted) -> queued -> applied at the next tick, in arrival order
+       (asynchronous correction at the source's own rate).
+
+Frames and bumpless switching: the altitude frame is the frame of the first source that initialises
+the estimate (with the defaults: 0 = where the vehicle started). Every other source that delivers
+data gets an offset ``b_s``, a running mean of ``y_s - z_hat`` over a growing window capped at the
+source's ``offset_time_constant_s`` (GPS noise of 1 m needs about a minute). The active source's
+offset is frozen and its correction uses ``y - b``; on a switch the new source's tracked offset is
+taken over, so the innovation, the estimate and the thrust do not jump.
+
+Gating: an active-source measurement whose innovation exceeds ``gate_sigma`` times the steady-state
+innovation std is rejected (counted); ``gate_max_consecutive`` rejections in a row mark the source
+faulted: the estimator falls back to another source and the faulted source's offset is re-learned
+from scratch (so a sensor that jumped becomes usable again, in the new alignment). An inactive
+source is gated the same way against its offset.
+
+Selection: the requested source (``sensor_source``) is used while it is healthy (data within its
+``timeout_s``, not faulted). Otherwise the first healthy source of ``source_priority`` takes over
+(a fallback, counted). When the requested source has delivered again for ``recovery_s`` it takes
+over again. With no source left the output ramps over ``failsafe_ramp_s`` to
+``u_trim - failsafe_margin``, so the vehicle sinks slowly (about 1 m/s at the nominal plant with
+margin 0.01); when a source returns, the estimate is re-initialised from it and control resumes.
+Before the first measurement the same failsafe output is given (on the ground the vehicle stays
+there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from altitude_lqg.controller import DigitalController
+from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
+from altitude_lqg.errors import UserError
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_m
+
+# Rejection reasons (diagnostics keys). 'gated' is counted at the tick, the others at arrival.
+REASONS = (
+    "non_finite",
+    "out_of_range",
+    "no_fix",
+    "future_stamp",
+    "stale",
+    "out_of_order",
+    "duplicate",
+    "gated",
+)
+
+# Validation limits for "absurd" values
+MIN_PRESSURE_PA = 1.0e3  # far above any multicopter's ceiling
+MAX_PRESSURE_PA = 2.0e5
+MAX_ABS_ALTITUDE_M = 1.0e4  # altitude relative to the source's origin
+
+DEFAULT_TIMEOUT_S = {"pressure": 0.2, "gps": 1.0, "slam": 0.3}
+DEFAULT_OFFSET_TIME_CONSTANT_S = {"pressure": 2.0, "gps": 60.0, "slam": 2.0}
+DEFAULT_PRIORITY = ("slam", "pressure", "gps")
+
+
+@dataclass(frozen=True)
+class SourceSettings:
+    """What the estimator assumes of one source.
+
+    ``spec``: rate_hz (expected sample rate -> observer period), noise_std_m, input_noise_scale;
+    ``timeout_s``: no accepted sample for this long -> source unhealthy;
+    ``offset_time_constant_s``: averaging window of the offset tracker.
+    """
+
+    spec: SensorSpec
+    timeout_s: float
+    offset_time_constant_s: float
+
+    def __post_init__(self) -> None:
+        for name in ("timeout_s", "offset_time_constant_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise UserError(f"source {self.spec.name}: {name} must be positive, got {v!r}")
+
+
+def default_sources() -> dict[str, SourceSettings]:
+    return {
+        name: SourceSettings(DEFAULT_SENSORS[name], DEFAULT_TIMEOUT_S[name], DEFAULT_OFFSET_TIME_CONSTANT_S[name])
+        for name in SOURCES
+    }
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Settings of :class:`AltitudeEstimator` (the controller node's parameters, same names)."""
+
+    sensor_source: str = "pressure"
+    source_priority: tuple[str, ...] = DEFAULT_PRIORITY
+    sources: dict[str, SourceSettings] = field(default_factory=default_sources)
+    gate_sigma: float = 6.0
+    gate_max_consecutive: int = 10
+    max_measurement_age_s: float = 0.5
+    future_tolerance_s: float = 0.05
+    recovery_s: float = 1.0
+    min_altitude_m: float = 0.0
+    max_altitude_m: float = 100.0
+    max_climb_rate_mps: float = 0.0
+    failsafe_margin: float = 0.01
+    failsafe_ramp_s: float = 2.0
+    reference_time_constant_s: float = 0.0
+    u_min: float = 0.0
+    u_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_source(self.sensor_source)
+        if not self.source_priority:
+            raise UserError("source_priority must name at least one source")
+        for s in self.source_priority:
+            check_source(s)
+        if len(set(self.source_priority)) != len(self.source_priority):
+            raise UserError(f"source_priority has duplicates: {list(self.source_priority)}")
+        if set(self.sources) != set(SOURCES):
+            raise UserError(f"sources must configure exactly {', '.join(SOURCES)}")
+        positive = ("gate_sigma", "max_measurement_age_s", "failsafe_ramp_s")
+        nonneg = ("future_tolerance_s", "recovery_s", "max_climb_rate_mps", "failsafe_margin")
+        for name in positive:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise UserError(f"{name} must be positive, got {v!r}")
+        for name in (*nonneg, "reference_time_constant_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise UserError(f"{name} must be >= 0, got {v!r}")
+        if self.gate_max_consecutive < 1:
+            raise UserError(f"gate_max_consecutive must be >= 1, got {self.gate_max_consecutive}")
+        if not (math.isfinite(self.min_altitude_m) and math.isfinite(self.max_altitude_m)):
+            raise UserError("altitude limits must be finite")
+        if self.min_altitude_m >= self.max_altitude_m:
+            raise UserError(f"min_altitude_m {self.min_altitude_m} must be below max_altitude_m {self.max_altitude_m}")
+        if not 0.0 <= self.u_min < self.u_max <= 1.0:
+            raise UserError(f"need 0 <= u_min < u_max <= 1, got {self.u_min}, {self.u_max}")
+
+    def with_(self, **changes: object) -> EstimatorConfig:
+        return replace(self, **changes)
+
+
+def check_source(name: object) -> str:
+    if name not in SOURCES:
+        raise UserError(f"unknown altitude source {name!r} (one of: {', '.join(SOURCES)})")
+    return str(name)
+
+
+# ----------------------------------------------------------------------------------------------
+# Conversions: message fields -> altitude [m] relative to the source's origin, or a rejection reason
+
+
+class PressureConverter:
+    """Static pressure [Pa] -> ISA altitude [m] above the reference pressure.
+
+    ``reference_pa`` 0 takes the first valid sample as the reference (altitude 0 at start).
+    """
+
+    def __init__(self, reference_pa: float = 0.0) -> None:
+        ok = reference_pa == 0 or MIN_PRESSURE_PA <= reference_pa <= MAX_PRESSURE_PA
+        if not (math.isfinite(reference_pa) and ok):
+            raise UserError(f"reference pressure must be 0 (first sample) or in [1e3, 2e5] Pa, got {reference_pa!r}")
+        self.reference_pa = float(reference_pa)
+
+    def __call__(self, pressure_pa: float) -> float | str:
+        if not math.isfinite(pressure_pa):
+            return "non_finite"
+        if not MIN_PRESSURE_PA <= pressure_pa <= MAX_PRESSURE_PA:
+            return "out_of_range"
+        if self.reference_pa == 0.0:
+            self.reference_pa = float(pressure_pa)
+        return pressure_altitude_m(pressure_pa, self.reference_pa)
+
+
+class GpsConverter:
+    """NavSatFix altitude [m] -> altitude above home; home = mean of the first ``home_samples`` fixes.
+
+    ``status`` < 0 (NavSatStatus.STATUS_NO_FIX) and NaN altitude are rejected. Until home is
+    established the converter returns the reason 'initialising' (not a rejection).
+    """
+
+    def __init__(self, home_altitude_m: float = math.nan, home_samples: int = 10) -> None:
+        if home_samples < 1:
+            raise UserError(f"gps home_samples must be >= 1, got {home_samples}")
+        self.home_samples = int(home_samples)
+        self._sum = 0.0
+        self._n = 0
+        self.home_m = float(home_altitude_m) if math.isfinite(home_altitude_m) else math.nan
+
+    def __call__(self, status: int, altitude_m: float) -> float | str:
+        if status < 0:
+            return "no_fix"
+        if not math.isfinite(altitude_m):
+            return "non_finite"
+        if abs(altitude_m) > 2 * MAX_ABS_ALTITUDE_M:
+            return "out_of_range"
+        if math.isnan(self.home_m):
+            self._sum += altitude_m
+            self._n += 1
+            if self._n < self.home_samples:
+                return "initialising"
+            self.home_m = self._sum / self._n
+        return altitude_m - self.home_m
+
+
+class SlamConverter:
+    """SLAM pose z [m] -> altitude above the first valid pose (``origin_z_m`` if given)."""
+
+    def __init__(self, origin_z_m: float = math.nan) -> None:
+        self.origin_m = float(origin_z_m)
+
+    def __call__(self, z_m: float) -> float | str:
+        if not math.isfinite(z_m):
+            return "non_finite"
+        if abs(z_m) > MAX_ABS_ALTITUDE_M:
+            return "out_of_range"
+        if math.isnan(self.origin_m):
+            self.origin_m = float(z_m)
+        return z_m - self.origin_m
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+class _Source:
+    """Run-time state of one source."""
+
+    def __init__(self, name: str, settings: SourceSettings, gain: ObserverGain) -> None:
+        self.name = name
+        self.settings = settings
+        self.gain = gain
+        self.gate_m = 0.0
+        self.alpha_min = 1.0 - math.exp(-settings.spec.period_s / settings.offset_time_constant_s)
+        self.last_stamp = -math.inf
+        self.last_arrival = -math.inf
+        self.fresh_since = -math.inf
+        self.offset_m = 0.0
+        self.offset_n = 0
+        self.gate_streak = 0
+        self.faulted = False
+        self.accepted = 0
+        self.applied = 0
+        self.last_value_m = math.nan
+        self.rejected = dict.fromkeys(REASONS, 0)
+        self.offset_resets = 0
+        self.faults = 0
+
+    def fresh(self, now: float) -> bool:
+        return now - self.last_arrival <= self.settings.timeout_s
+
+    def reset_offset(self) -> None:
+        self.offset_m = 0.0
+        self.offset_n = 0
+        self.gate_streak = 0
+
+
+@dataclass
+class TickInfo:
+    """What happened at the last tick (for the node's diagnostics)."""
+
+    u: float = 0.0
+    r_m: float = 0.0
+    failsafe: bool = True
+    saturated: bool = False
+
+
+class AltitudeEstimator:
+    """Source selection, validation, gating, bumpless offsets and the digital controller, no ROS.
+
+    ``now`` arguments are seconds on the node's clock (simulated time in lockstep).
+    """
+
+    def __init__(self, gains: DigitalGains, config: EstimatorConfig | None = None) -> None:
+        self.gains = gains
+        self.config = config or EstimatorConfig()
+        cfg = self.config
+        self.ctl = DigitalController(
+            gains, u_min=cfg.u_min, u_max=cfg.u_max, ref_time_constant_s=cfg.reference_time_constant_s
+        )
+        self.sources: dict[str, _Source] = {}
+        for name in SOURCES:
+            st = cfg.sources[name]
+            gain = sensor_observer_gain(gains, st.spec.period_s, st.spec.noise_std_m, st.spec.input_noise_scale)
+            self.sources[name] = _Source(name, st, gain)
+        self.requested = cfg.sensor_source
+        self.active: str | None = None
+        self.initialised = False
+        self._user_switch = True
+        self._pending: list[tuple[str, float]] = []
+        self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
+        self._r_m = self._setpoint_m
+        self._last_now: float | None = None
+        self._start: float | None = None
+        u_trim = float(gains.u_trim)
+        self._u_failsafe = self._clip(u_trim - cfg.failsafe_margin)
+        self._fs_from_u = self._clip(u_trim)
+        self._fs_since: float | None = None
+        self.u = self._fs_from_u
+        self.info = TickInfo(u=self.u, r_m=self._r_m)
+        # counters
+        self.ticks = 0
+        self.fallbacks = 0
+        self.switches = 0
+        self.failsafe_entries = 0
+        self.failsafe_ticks = 0
+        self.saturated_ticks = 0
+        self.setpoints_rejected = 0
+        self.setpoints_clamped = 0
+        self.forced_accepts = 0
+        self.nonfinite_guard = 0
+        self.events: list[str] = []  # human-readable log lines for the node to emit, drained by it
+
+    # -- configuration changes (the node's post-set callback) ---------------------------------
+
+    def request_source(self, name: str) -> None:
+        """Switch to ``name`` (bumpless) at the next tick where it is healthy."""
+        self.requested = check_source(name)
+        self._user_switch = True
+
+    def set_priority(self, priority: tuple[str, ...]) -> None:
+        self.config = self.config.with_(source_priority=tuple(priority))
+
+    def set_limits(
+        self,
+        min_altitude_m: float | None = None,
+        max_altitude_m: float | None = None,
+        max_climb_rate_mps: float | None = None,
+    ) -> None:
+        changes = {
+            k: v
+            for k, v in (
+                ("min_altitude_m", min_altitude_m),
+                ("max_altitude_m", max_altitude_m),
+                ("max_climb_rate_mps", max_climb_rate_mps),
+            )
+            if v is not None
+        }
+        self.config = self.config.with_(**changes)
+        self._setpoint_m = min(max(self._setpoint_m, self.config.min_altitude_m), self.config.max_altitude_m)
+
+    def set_gate(self, gate_sigma: float | None = None, gate_max_consecutive: int | None = None) -> None:
+        changes: dict[str, object] = {}
+        if gate_sigma is not None:
+            changes["gate_sigma"] = gate_sigma
+        if gate_max_consecutive is not None:
+            changes["gate_max_consecutive"] = gate_max_consecutive
+        self.config = self.config.with_(**changes)
+
+    def set_source_settings(self, name: str, settings: SourceSettings) -> None:
+        """New noise/rate/timeout for a source: recomputes its observer gain, keeps its offset."""
+        s = self.sources[check_source(name)]
+        gain = sensor_observer_gain(
+            self.gains, settings.spec.period_s, settings.spec.noise_std_m, settings.spec.input_noise_scale
+        )
+        self.config = self.config.with_(sources={**self.config.sources, name: settings})
+        s.settings = settings
+        s.gain = gain
+        s.alpha_min = 1.0 - math.exp(-settings.spec.period_s / settings.offset_time_constant_s)
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def set_setpoint(self, altitude_m: float) -> str | None:
+        """New altitude setpoint [m]; returns a reason if rejected ('non_finite') or 'clamped'."""
+        if not math.isfinite(altitude_m):
+            self.setpoints_rejected += 1
+            return "non_finite"
+        lo, hi = self.config.min_altitude_m, self.config.max_altitude_m
+        if altitude_m < lo or altitude_m > hi:
+            self.setpoints_clamped += 1
+            self._setpoint_m = min(max(altitude_m, lo), hi)
+            return "clamped"
+        self._setpoint_m = float(altitude_m)
+        return None
+
+    @property
+    def setpoint_m(self) -> float:
+        return self._setpoint_m
+
+    def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
+        """A converted measurement (altitude [m] or a converter's reason) arriving at ``now_s``.
+
+        ``stamp_s`` is the message's header stamp (0 = not stamped: the stamp checks are skipped).
+        Returns None if accepted (queued for the next tick), else the rejection reason (counted).
+        """
+        s = self.sources[source]
+        if isinstance(value, str):
+            if value == "initialising":
+                return value
+            return self._reject(s, value)
+        if not math.isfinite(value):
+            return self._reject(s, "non_finite")
+        if abs(value) > MAX_ABS_ALTITUDE_M:
+            return self._reject(s, "out_of_range")
+        if stamp_s != 0.0:
+            if not math.isfinite(stamp_s):
+                return self._reject(s, "non_finite")
+            if stamp_s > now_s + self.config.future_tolerance_s:
+                return self._reject(s, "future_stamp")
+            if now_s - stamp_s > self.config.max_measurement_age_s:
+                return self._reject(s, "stale")
+            if stamp_s < s.last_stamp:
+                return self._reject(s, "out_of_order")
+            if stamp_s == s.last_stamp:
+                return self._reject(s, "duplicate")
+            s.last_stamp = stamp_s
+        if not s.fresh(now_s):
+            s.fresh_since = now_s
+        s.last_arrival = now_s
+        s.accepted += 1
+        s.last_value_m = float(value)
+        self._pending.append((source, float(value)))
+        return None
+
+    def _reject(self, s: _Source, reason: str) -> str:
+        s.rejected[reason] = s.rejected.get(reason, 0) + 1
+        return reason
+
+    # -- the tick --------------------------------------------------------------------------------
+
+    def tick(self, now_s: float) -> float:
+        """Apply the measurements that arrived since the last tick, select the source, control.
+
+        Returns the thrust command Tc, finite and in [u_min, u_max].
+        """
+        if self._start is None:
+            self._start = now_s
+            # a source that has not delivered yet gets its timeout, counted from the first tick, before
+            # the estimator falls back from it (a start-up grace period)
+            for s in self.sources.values():
+                if s.last_arrival == -math.inf:
+                    s.last_arrival = now_s
+        dt = 0.0 if self._last_now is None else min(max(now_s - self._last_now, 0.0), 0.1)
+        self._last_now = now_s
+        self.ticks += 1
+        if self.active is None:
+            self._select(now_s)  # so that the first sample can initialise the estimate at this tick
+        pending, self._pending = self._pending, []
+        for name, y in pending:
+            self._apply(self.sources[name], y, now_s)
+        self._select(now_s)
+        self._advance_reference(dt)
+        if self.active is None or not self.initialised:
+            u = self._failsafe(now_s)
+            sat = False
+        else:
+            self._fs_since = None
+            u = self.ctl.update(self._r_m)
+            sat = self.ctl.u_cmd != u
+            if not (math.isfinite(u) and math.isfinite(self.ctl.z) and math.isfinite(self.ctl.v)):
+                # cannot happen with finite gains and validated inputs; never fly it if it does
+                self.nonfinite_guard += 1
+                self.events.append("non-finite controller state: estimate re-initialised, failsafe output")
+                self.initialised = False
+                self.active = None
+                u = self._failsafe(now_s)
+                sat = False
+        if sat:
+            self.saturated_ticks += 1
+        self.u = u
+        self.info = TickInfo(u=u, r_m=self._r_m, failsafe=self.active is None or not self.initialised, saturated=sat)
+        return u
+
+    def _clip(self, u: float) -> float:
+        return min(max(u, self.config.u_min), self.config.u_max)
+
+    def _failsafe(self, now_s: float) -> float:
+        if self._fs_since is None:
+            self._fs_since = now_s
+            self._fs_from_u = self._clip(self.u if math.isfinite(self.u) else self.gains.u_trim)
+        self.failsafe_ticks += 1
+        frac = min(1.0, (now_s - self._fs_since) / self.config.failsafe_ramp_s)
+        return self._clip(self._fs_from_u + frac * (self._u_failsafe - self._fs_from_u))
+
+    def _advance_reference(self, dt: float) -> None:
+        target = self._setpoint_m
+        rate = self.config.max_climb_rate_mps
+        if rate <= 0 or not self.initialised:
+            self._r_m = target
+            return
+        step = rate * dt
+        self._r_m += min(max(target - self._r_m, -step), step)
+
+    def _apply(self, s: _Source, y: float, now_s: float) -> None:
+        ctl = self.ctl
+        if not self.initialised:
+            if self.active is not None and s.name == self.active:
+                self._initialise(s, y)
+            return
+        cfg = self.config
+        if s.name == self.active:
+            e = (y - s.offset_m) - ctl.z
+            if abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
+                s.rejected["gated"] += 1
+                s.gate_streak += 1
+                if s.gate_streak >= cfg.gate_max_consecutive:
+                    self._fault(s, now_s)
+                return
+            s.gate_streak = 0
+            ctl.correct(y - s.offset_m, s.gain)
+            s.applied += 1
+            return
+        # inactive source: learn its offset against the current estimate
+        d = y - ctl.z
+        if s.offset_n >= 10 and self.active is not None:
+            active_std = self.sources[self.active].gain.innovation_std_m
+            gate = cfg.gate_sigma * math.hypot(s.settings.spec.noise_std_m, active_std)
+            if abs(d - s.offset_m) > gate:
+                s.rejected["gated"] += 1
+                s.gate_streak += 1
+                if s.gate_streak >= cfg.gate_max_consecutive:
+                    s.offset_resets += 1
+                    s.reset_offset()
+                    self.events.append(f"{s.name}: {cfg.gate_max_consecutive} samples off its offset, re-learning it")
+                return
+        s.gate_streak = 0
+        s.faulted = False
+        s.offset_n += 1
+        alpha = max(1.0 / s.offset_n, s.alpha_min)
+        s.offset_m += alpha * (d - s.offset_m)
+        s.applied += 1
+
+    def _initialise(self, s: _Source, y: float) -> None:
+        """First estimate (or re-initialisation after failsafe) from source s: z = y - b_s."""
+        ctl = self.ctl
+        # after a failsafe keep the integrator (it holds the trim correction) and start from the thrust
+        # being commanded; at the very first initialisation start at hover trim (the paper's guess)
+        x_i = ctl.x_i if self.failsafe_entries > 0 else 0.0
+        thrust_n = None if self.failsafe_entries == 0 else self.u * self.gains.thrust_max_n
+        ctl.reset(z=y - s.offset_m, v=0.0, thrust_n=thrust_n, x_i=x_i)
+        if s.offset_n == 0:
+            s.offset_n = 1  # defines the frame
+        self.initialised = True
+        self.events.append(f"estimate initialised from {s.name} at {y - s.offset_m:.3f} m")
+
+    def _fault(self, s: _Source, now_s: float) -> None:
+        others = [n for n in self.config.source_priority if n != s.name and self._healthy(self.sources[n], now_s)]
+        if not others:
+            # nothing to fall back to: the model is more likely wrong than the only sensor; accept it
+            self.forced_accepts += 1
+            s.gate_streak = 0
+            self.events.append(f"{s.name}: innovation gate exceeded with no other source; accepting it again")
+            return
+        s.faults += 1
+        s.faulted = True
+        s.reset_offset()
+        self.events.append(f"{s.name}: {self.config.gate_max_consecutive} gated samples in a row, source faulted")
+
+    def _healthy(self, s: _Source, now_s: float) -> bool:
+        if s.faulted or not s.fresh(now_s):
+            return False
+        # a source without a learnt offset can only serve to initialise the estimate
+        return s.offset_n > 0 or not self.initialised or s.name == self.active
+
+    def _select(self, now_s: float) -> None:
+        req = self.sources[self.requested]
+        active = self.sources.get(self.active) if self.active else None
+        target: str | None
+        if self._healthy(req, now_s) and (
+            self.active == req.name
+            or self._user_switch
+            or not self.initialised
+            or now_s - req.fresh_since >= self.config.recovery_s
+        ):
+            target = req.name
+        elif active is not None and self._healthy(active, now_s):
+            target = active.name
+        else:
+            target = next((n for n in self.config.source_priority if self._healthy(self.sources[n], now_s)), None)
+        if self._user_switch and target == self.requested:
+            self._user_switch = False
+        if target == self.active:
+            return
+        old = self.active
+        self.active = target
+        if target is None:
+            self.failsafe_entries += 1
+            self.initialised = False
+            self.events.append(f"no altitude source left (last: {old}): failsafe descent")
+            return
+        new = self.sources[target]
+        new.gate_streak = 0
+        if old is not None and self.initialised:
+            self.switches += 1
+            if target != self.requested:
+                self.fallbacks += 1
+            self.events.append(
+                f"altitude source {old} -> {target}"
+                + ("" if target == self.requested else f" (fallback; {self.requested} unavailable)")
+            )
+        elif not self.initialised and (old is not None or self.failsafe_entries > 0):
+            if target != self.requested:
+                self.fallbacks += 1
+            self.events.append(f"altitude source {target} selected")
+
+    # -- output ----------------------------------------------------------------------------------
+
+    def status(self, now_s: float) -> dict[str, object]:
+        """Everything the diagnostics report, as plain values."""
+        out: dict[str, object] = {
+            "requested_source": self.requested,
+            "active_source": self.active or "none",
+            "initialised": self.initialised,
+            "failsafe": self.info.failsafe,
+            "fallback": self.active is not None and self.active != self.requested,
+            "fallbacks": self.fallbacks,
+            "switches": self.switches,
+            "failsafe_entries": self.failsafe_entries,
+            "setpoint_m": self._setpoint_m,
+            "reference_m": self._r_m,
+            "z_hat_m": float(self.ctl.z),
+            "v_hat_mps": float(self.ctl.v),
+            "thrust_hat_n": float(self.ctl.dt_n + self.gains.hover_thrust_n),
+            "integrator_m_s": float(self.ctl.x_i),
+            "thrust_cmd": self.u,
+            "saturated": self.info.saturated,
+            "saturated_fraction": self.saturated_ticks / self.ticks if self.ticks else 0.0,
+            "setpoints_rejected": self.setpoints_rejected,
+            "setpoints_clamped": self.setpoints_clamped,
+            "forced_accepts": self.forced_accepts,
+        }
+        for name, s in self.sources.items():
+            age = now_s - s.last_arrival
+            out[f"{name}.age_s"] = age if math.isfinite(age) else -1.0
+            out[f"{name}.healthy"] = self._healthy(s, now_s)
+            out[f"{name}.accepted"] = s.accepted
+            out[f"{name}.offset_m"] = s.offset_m
+            out[f"{name}.offset_samples"] = s.offset_n
+            out[f"{name}.faults"] = s.faults
+            out[f"{name}.observer_gain"] = list(s.gain.l)
+            for reason, n in s.rejected.items():
+                out[f"{name}.rejected.{reason}"] = n
+        return out
+
+    def rejected_total(self) -> int:
+        return sum(sum(s.rejected.values()) for s in self.sources.values())
