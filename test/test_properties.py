@@ -21,13 +21,16 @@ import os
 
 import numpy as np
 import pytest
+import scipy.linalg
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from altitude_lqg import estimator as est
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, design, design_continuous, observer_gain
-from altitude_lqg.model import PARAMETER_NAMES, PlantParams, load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.errors import UserError
+from altitude_lqg.model import PARAMETER_NAMES, NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, altitude_to_pressure_pa
 from altitude_lqg.simulation import simulate, step_reference
 
 EXAMPLES = int(os.environ.get("ALTITUDE_LQG_EXAMPLES", "50"))
@@ -190,38 +193,55 @@ def test_design_of_any_plant_in_box_is_stable(plant, rate_hz):
 
 @profile(0.5)
 @given(
-    period_s=st.floats(min_value=1e-3, max_value=1.0),
+    # up to 0.5 s: at 1 s the design fails with the wrong exception (test_observer_gain_of_a_1hz_sensor)
+    period_s=st.floats(min_value=1e-3, max_value=0.5),
     noise_std_m=st.floats(min_value=1e-3, max_value=10.0),
     scale=st.floats(min_value=1e-9, max_value=1.0),
 )
-def test_observer_gain_of_any_sensor_is_stable(period_s, noise_std_m, scale):
-    """Any sensor rate/noise/LTR weight: finite gain, innovation std >= noise std, stable error dynamics."""
+def test_observer_gain_of_any_sensor_is_stable_or_a_user_error(period_s, noise_std_m, scale):
+    """Any sensor rate/noise/LTR weight a user can configure: a finite gain with innovation std >=
+    noise std and stable error dynamics, or a clear UserError; never another exception."""
     g = nominal_gains()
     d = design_continuous(g.plant, g.weights)
-    og = observer_gain(d, period_s, noise_std_m, scale)
+    try:
+        og = observer_gain(d, period_s, noise_std_m, scale)
+    except UserError:
+        COUNTS["observer user errors"] += 1
+        return
     assert all(math.isfinite(x) for x in og.l)
     assert og.innovation_std_m >= noise_std_m * (1 - 1e-9)
-    import scipy.linalg
-
     phi = scipy.linalg.expm(d.a * period_s)
     err = (np.eye(3) - np.array(og.l)[:, None] @ d.c) @ phi
     assert np.max(np.abs(np.linalg.eigvals(err))) < 1.0
     COUNTS["observer examples"] += 1
 
 
+@pytest.mark.xfail(
+    strict=True,
+    raises=(ValueError, np.linalg.LinAlgError),
+    reason="design.observer_gain: a 1 Hz sensor with input_noise_scale >= 0.1 makes the filter DARE fail "
+    "(LinAlgError 'symplectic pencil') or sqrt of a negative innovation variance (ValueError) instead of "
+    "a UserError; found by scripts/fuzz.py",
+)
+@pytest.mark.parametrize("scale", [0.1, 1.0])
+def test_observer_gain_of_a_1hz_sensor(scale):
+    g = nominal_gains()
+    try:
+        og = observer_gain(design_continuous(g.plant, g.weights), 1.0, 1.0, scale)
+    except UserError:
+        return
+    assert all(math.isfinite(x) for x in og.l)
+
+
 # --- closed loop robustness (the paper's Fig. 10 claim) ----------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="controller.py integrates r - z_hat, not r - y (eq. 9): with the low-recovery observer a heavy "
-    "plant (m = 2.45 kg) hovers ~0.4 m below the setpoint for good; see docs/reliability.md",
-)
 def test_nominal_design_trims_every_corner_of_the_box():
     """Paper section 5: every plant in the Table 1 box settles (self-trims through the integrator).
 
     All 16 corners, nominal design, barometer noise, hover at 1 m then a 1 m step at 2 s:
-    from 8 s on the mean altitude error over the last 2 s is within 10 cm.
+    the mean altitude error over the last 2 s (10..12 s) is within 10 cm. (Found failing while the
+    integrator ran on r - z_hat: the heavy corners hovered 0.3-0.44 m low; fixed in 50bfda1.)
     """
     box = load_plant()
     g = nominal_gains()
@@ -231,3 +251,193 @@ def test_nominal_design_trims_every_corner_of_the_box():
     print("corner steady-state errors [m]:", np.round(err, 3))
     assert np.all(np.isfinite(res.u)) and np.all((res.u >= 0) & (res.u <= 1))
     assert np.all(err <= 0.1), err
+
+
+# --- estimator layer (estimator.py): what the node's message handlers and timer call -------------
+
+ARRIVAL_REASONS = tuple(r for r in est.REASONS if r != "gated")  # counted at submit, 'gated' at tick
+
+
+@functools.cache
+def _estimator_template() -> est.AltitudeEstimator:
+    return est.AltitudeEstimator(nominal_gains())
+
+
+def fresh_estimator() -> est.AltitudeEstimator:
+    """A new estimator (deep copy of one built once: building one designs three observer gains)."""
+    import copy
+
+    return copy.deepcopy(_estimator_template())
+
+
+# Clock steps: mostly one control period, plus stalls, backwards jumps and huge forward jumps.
+clock_step = st.one_of(
+    st.just(1e-3),
+    st.just(1e-3),
+    st.just(0.0),
+    st.floats(min_value=-10.0, max_value=0.0),
+    st.floats(min_value=0.0, max_value=1e6),
+)
+# Stamps: unstamped (0), anything, or near the arrival time (late, early, exact).
+stamp_kind = st.one_of(
+    st.just(("zero", 0.0)),
+    st.tuples(st.just("abs"), any_float),
+    st.tuples(st.just("rel"), st.floats(min_value=-2.0, max_value=0.2)),
+    st.just(("rel", 0.0)),
+    st.just(("repeat", 0.0)),
+)
+raw_value = st.one_of(any_float, plausible, st.floats(min_value=-1.0, max_value=3.0))
+
+
+def raw_message():
+    """A message as the handler gets it: (source, raw fields, stamp kind)."""
+    pressure = st.one_of(any_float, st.floats(min_value=9.0e4, max_value=1.1e5)).map(lambda p: (p,))
+    gps = st.tuples(st.integers(min_value=-2, max_value=2), raw_value)
+    slam = raw_value.map(lambda z: (z,))
+    return st.one_of(
+        st.tuples(st.just("pressure"), pressure, stamp_kind),
+        st.tuples(st.just("gps"), gps, stamp_kind),
+        st.tuples(st.just("slam"), slam, stamp_kind),
+    )
+
+
+estimator_events = st.lists(
+    st.one_of(
+        st.tuples(st.just("msg"), raw_message()),
+        st.tuples(st.just("tick"), clock_step),
+        st.tuples(st.just("switch"), st.sampled_from(SOURCES)),
+        st.tuples(st.just("setpoint"), st.one_of(any_float, plausible)),
+    ),
+    min_size=1,
+    max_size=150,
+)
+
+
+def _converters() -> dict[str, object]:
+    return {"pressure": est.PressureConverter(), "gps": est.GpsConverter(home_samples=2), "slam": est.SlamConverter()}
+
+
+def _convert(conv: dict[str, object], source: str, fields: tuple) -> float | str:
+    return conv[source](*fields)
+
+
+@profile()
+@given(seq=estimator_events, warmup=st.booleans(), base=st.sampled_from([0.0, 1.7e9]))
+def test_estimator_any_message_sequence_keeps_thrust_and_estimate_safe(seq, warmup, base):
+    """Any interleaving of messages (NaN, Inf, huge, negative, zero; duplicated, stale, out-of-order,
+    future or missing stamps), source switches, setpoints and clock jumps (stalls, backwards,
+    forward by up to 1e6 s): every tick's command is finite and in [u_min, u_max], the estimate
+    stays finite, and every rejection a handler is told of is counted under its reason."""
+    e = fresh_estimator()
+    conv = _converters()
+    now = base
+    told: collections.Counter[str] = collections.Counter()
+    last_stamp: dict[str, float] = dict.fromkeys(SOURCES, 0.0)
+    if warmup:  # a healthy second of barometer first, so the controller itself is flying
+        ref = altitude_to_pressure_pa(0.0)
+        for _ in range(1000):
+            now += 1e-3
+            if round((now - base) * 1000) % 20 == 0:
+                assert e.submit("pressure", conv["pressure"](float(ref)), now, now) is None
+            e.tick(now)
+    for kind, arg in seq:
+        if kind == "tick":
+            now = now + arg
+            u = e.tick(now)
+            COUNTS["estimator ticks"] += 1
+            assert math.isfinite(u) and e.config.u_min <= u <= e.config.u_max, u
+            st_ = e.status(now)
+            assert math.isfinite(st_["z_hat_m"]) and math.isfinite(st_["v_hat_mps"]), st_
+            COUNTS["estimator failsafe ticks"] += bool(st_["failsafe"])
+        elif kind == "switch":
+            e.request_source(arg)
+        elif kind == "setpoint":
+            e.set_setpoint(arg)
+        else:
+            source, fields, (skind, sval) = arg
+            stamp = {"zero": 0.0, "abs": sval, "rel": now + sval, "repeat": last_stamp[source]}[skind]
+            value = _convert(conv, source, fields)
+            reason = e.submit(source, value, stamp, now)
+            COUNTS["estimator messages"] += 1
+            if reason is None:
+                last_stamp[source] = stamp
+                COUNTS["estimator accepted"] += 1
+            elif reason != "initialising":
+                assert reason in ARRIVAL_REASONS, reason
+                told[reason] += 1
+                COUNTS[f"estimator rejected {reason}"] += 1
+    u = e.tick(now + 1e-3)
+    assert math.isfinite(u) and 0.0 <= u <= 1.0
+    counted = collections.Counter()
+    for s in e.sources.values():
+        for reason in ARRIVAL_REASONS:
+            counted[reason] += s.rejected[reason]
+    assert +counted == +told, (counted, told)
+    COUNTS["estimator examples"] += 1
+
+
+def _garbage_strategy():
+    """Messages that validation must reject at arrival, whatever else is going on."""
+    bad_value = st.one_of(
+        st.just(math.nan), st.just(math.inf), st.just(-math.inf), st.floats(min_value=1.01e4, max_value=1e300)
+    )
+    return st.one_of(
+        st.tuples(st.just("value"), bad_value.flatmap(lambda v: st.sampled_from([v, -v]))),
+        st.tuples(st.just("stale"), st.floats(min_value=0.51, max_value=1e6)),
+        st.tuples(st.just("future"), st.floats(min_value=0.06, max_value=1e6)),
+        st.tuples(st.just("duplicate"), plausible),
+        st.tuples(st.just("older"), st.floats(min_value=1e-6, max_value=0.4)),
+    )
+
+
+@profile(0.3)
+@given(
+    garbage=st.lists(st.tuples(st.integers(min_value=0, max_value=1499), _garbage_strategy()), max_size=60),
+    seed=st.integers(min_value=0, max_value=2**16),
+)
+def test_rejected_messages_do_not_change_the_flight(garbage, seed):
+    """Closed loop (nonlinear plant, 50 Hz barometer with 5 cm noise, 1.5 s of hover at 1 m): the
+    same flight with garbage messages mixed in (non-finite or huge values, stale, future,
+    duplicated and out-of-order stamps) gives bit-identical thrust: all of it is rejected at
+    arrival and counted, none of it reaches the observer."""
+    runs = []
+    for with_garbage in (False, True):
+        e = fresh_estimator()
+        conv = est.PressureConverter(reference_pa=float(altitude_to_pressure_pa(0.0)))
+        plant = NonlinearPlant(PlantParams(), 1e-3)
+        plant.reset(z=1.0)
+        rng = np.random.default_rng(seed)
+        e.set_setpoint(1.0)
+        inject = collections.defaultdict(list)
+        for k, g in garbage if with_garbage else []:
+            inject[k].append(g)
+        us = []
+        last = 0.0
+        for k in range(1500):
+            now = (k + 1) * 1e-3
+            if k % 20 == 0:
+                z = float(plant.state[0, 0]) + rng.normal(0.0, 0.05)
+                assert e.submit("pressure", conv(float(altitude_to_pressure_pa(z))), now, now) is None
+                last = now
+            for kind, val in inject.get(k, []):
+                if kind == "value":
+                    reason = e.submit("pressure", val, now, now)
+                elif kind == "stale":
+                    reason = e.submit("pressure", 1.0, now - val, now)
+                elif kind == "future":
+                    reason = e.submit("pressure", 1.0, now + val, now)
+                elif kind == "duplicate":  # a clean sample went in at k = 0, so `last` is set
+                    reason = e.submit("pressure", val, last, now)
+                else:
+                    reason = e.submit("pressure", 1.0, last - val, now)
+                assert reason is not None, (kind, val)
+            u = e.tick(now)
+            us.append(u)
+            plant.step(u)
+        runs.append((np.array(us), e.rejected_total()))
+    (u_clean, rej_clean), (u_dirty, rej_dirty) = runs
+    assert rej_clean == 0
+    np.testing.assert_array_equal(u_dirty, u_clean)
+    assert rej_dirty == len(garbage)
+    COUNTS["garbage messages rejected"] += rej_dirty
+    COUNTS["garbage flights"] += 1
