@@ -133,7 +133,7 @@ class PX4AltitudeController:
         a_hat = self.g * (self.u / self.u_hover - 1.0) + self.b  # estimated acceleration (D term, 0 by default)
         a_sp = p.mpc_z_vel_p_acc * e_v + self.vel_int - p.mpc_z_vel_d_acc * a_hat
         u_cmd = self.u_hover * (1.0 + a_sp / self.g)
-        u = np.clip(np.nan_to_num(u_cmd, nan=self.u_min), self.u_min, self.u_max)
+        u = np.fmin(np.fmax(u_cmd, self.u_min), self.u_max)  # fmax ignores NaN: a NaN command gives u_min
         # PX4's vertical anti-windup: no integration that would push further into a thrust limit
         frozen = ((u <= self.u_min) & (e_v <= 0.0)) | ((u >= self.u_max) & (e_v >= 0.0))
         self.vel_int = np.clip(self.vel_int + np.where(frozen, 0.0, p.mpc_z_vel_i_acc * e_v * self.dt), -self.g, self.g)

@@ -427,6 +427,7 @@ def gust_rejection(
     seed: int,
     cases: Sequence[tuple[float, float]] = DEFAULT_GUSTS,
     settle_s: float = 6.0,
+    start_s: float = GUST_START_S,
 ) -> tuple[list[dict], dict[str, Trace]]:
     """1-cosine gusts on the nominal plant and the 16 corners; one batch per controller, same noise.
 
@@ -437,8 +438,8 @@ def gust_rejection(
     plants = [box.nominal, *box.corners()]
     per = len(plants)
     all_plants = plants * len(cases)
-    gusts = [Gust(GUST_START_S, d, a) for (a, d) in cases for _ in plants]
-    duration = GUST_START_S + max(d for _, d in cases) + settle_s
+    gusts = [Gust(start_s, d, a) for (a, d) in cases for _ in plants]
+    duration = start_s + max(d for _, d in cases) + settle_s
     rows = [{"amplitude_mps": a, "duration_s": d} for a, d in cases]
     traces: dict[str, Trace] = {}
     strongest = int(np.argmax([a / d for a, d in cases]))
@@ -457,9 +458,9 @@ def gust_rejection(
             record_every=5,
             process_noise_n=PROCESS_NOISE_N,
             noise_seeds=draw_seeds(seed, len(all_plants), offset=20_000),
-            saturation_from_s=GUST_START_S,
+            saturation_from_s=start_s,
         )
-        peak, rms = _deviation_stats(res, GUST_START_S)
+        peak, rms = _deviation_stats(res, start_s)
         sat = res.saturated_s
         for c, row in enumerate(rows):
             sl = slice(c * per, (c + 1) * per)

@@ -213,7 +213,8 @@ class NonlinearPlant:
 
     def step(self, tc: float | np.ndarray, wind_mps: float | np.ndarray = 0.0) -> np.ndarray:
         """Advance one dt under thrust command tc (clipped to [0, 1]); returns the state (n, 3)."""
-        u = np.clip(np.nan_to_num(np.asarray(tc, dtype=float), nan=0.0), 0.0, 1.0)
+        # fmax ignores NaN, so a NaN command becomes 0 (as nan_to_num + clip did, at a fraction of the cost)
+        u = np.fmin(np.fmax(np.asarray(tc, dtype=float), 0.0), 1.0)
         x = np.einsum("nij,nj->ni", self.phi, self.state)
         x += self.gam[:, :, 0] * u[..., None] if u.ndim else self.gam[:, :, 0] * u
         x += self.gam[:, :, 1] * self.g[:, None]
