@@ -12,15 +12,16 @@ Method
    to the first pose), on the sensor's header stamps when they share the log clock (so a sensor's
    latency is not mistaken for thrust lag), else on the log times. The thrust command is held (ZOH)
    from each log time to the next.
-2. Airborne part: smoothed altitude above a threshold set by the measured noise, minus a margin
-   after each take-off and before each landing (ground contact is not in the model). It is cut into
-   windows of equal length (a few seconds; longer for a slow, noisy source).
+2. Airborne part: smoothed altitude above the ground level (its 1st percentile) by a threshold set
+   by the measured noise, minus a margin after each take-off and before each landing (ground
+   contact is not in the model). It is cut into windows of equal length (a few seconds; longer for
+   a slow, noisy source).
 3. Simulation of the linear model from the recorded command, exactly (modal form, each first-order
    mode discretised exactly for a piecewise-constant input, ``scipy.signal.lfilter``), once over the
    whole record. Within each window the response is this particular solution plus a homogeneous one
-   with three free coefficients (the initial z, z', T of the window); for fixed (tau, a, b) they are
-   solved in closed form (variable projection), so the fit is driven by the dynamics and open-loop
-   drift never accumulates.
+   with two free coefficients (the window's initial z and z'; the thrust state needs none, it follows
+   the known command); for fixed (tau, a, b) they are solved in closed form (variable projection), so
+   the fit is driven by the dynamics and open-loop drift never accumulates.
 4. Cost J of eq. (10): sum (z_sim - z)^2 + alpha1 (z'_sim - z')^2 + alpha2 (z''_sim - z'')^2, where the
    derivatives of BOTH the measurement and the simulation are taken with the same Savitzky-Golay
    filter (window from the source's noise and rate). Smoothing the measurement only would bias the
@@ -188,8 +189,10 @@ class FitTrace:
     z_sim: np.ndarray
     v_meas: np.ndarray  # Savitzky-Golay derivatives of the measurement (NaN at window edges)
     v_sim: np.ndarray  # exact derivatives of the simulation
+    v_sim_smoothed: np.ndarray  # the simulation through the same filter: what the cost compares
     a_meas: np.ndarray
     a_sim: np.ndarray
+    a_sim_smoothed: np.ndarray
 
 
 @dataclass
@@ -351,30 +354,33 @@ class _Problem:
             out.append(np.interp(self.t, self.t_grid, sig))
         return out
 
-    def _basis(self, tau: float, b: float, deriv: int = 0) -> np.ndarray:
-        """Homogeneous responses (G, N, 3): constant z, the velocity mode, the thrust-lag mode."""
+    def _basis(self, b: float, deriv: int = 0) -> np.ndarray:
+        """Homogeneous responses (G, N, 2): constant z and the velocity mode, from each window start.
+
+        The thrust-lag state is not free: f follows the recorded command from the start of the record
+        and forgets its initial value within a few tau, long before the first window (take-off margin).
+        """
         s = self.s
         eb = np.exp(-b * s)
-        et = np.exp(-s / tau)
         if deriv == 0:
-            cols = (np.ones_like(s), (1.0 - eb) / b, tau * tau * et)
+            cols = (np.ones_like(s), (1.0 - eb) / b)
         elif deriv == 1:
-            cols = (np.zeros_like(s), eb, -tau * et)
+            cols = (np.zeros_like(s), eb)
         else:
-            cols = (np.zeros_like(s), -b * eb, et)
+            cols = (np.zeros_like(s), -b * eb)
         return np.stack(cols, axis=-1)
 
     def solve(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Projected residuals (G, Nr) and the optimal window coefficients (G, 3) for theta."""
+        """Projected residuals (G, Nr) and the optimal window coefficients (G, 2) for theta."""
         tau, a, b = math.exp(theta[0]), float(theta[1]), float(theta[2])
         (zp,) = self._particular(tau, a, b)
         target = self.ry - self._op(zp)
-        basis = self._basis(tau, b)
-        rb = np.moveaxis(self._op(np.moveaxis(basis, -1, 1)), 1, -1)  # (G, Nr, 3)
+        basis = self._basis(b)
+        rb = np.moveaxis(self._op(np.moveaxis(basis, -1, 1)), 1, -1)  # (G, Nr, 2)
         scale = np.linalg.norm(rb, axis=1, keepdims=True)
         scale[scale == 0] = 1.0
         rbs = rb / scale
-        normal = np.einsum("gik,gil->gkl", rbs, rbs) + 1e-12 * np.eye(3)
+        normal = np.einsum("gik,gil->gkl", rbs, rbs) + 1e-12 * np.eye(rbs.shape[-1])
         rhs = np.einsum("gik,gi->gk", rbs, target)
         coef = np.linalg.solve(normal, rhs[..., None])[..., 0]
         resid = target - np.einsum("gik,gk->gi", rbs, coef)
@@ -387,14 +393,25 @@ class _Problem:
         tau, a, b = math.exp(theta[0]), float(theta[1]), float(theta[2])
         _, coef = self.solve(theta)
         parts = self._particular(tau, a, b, derivs=2)
-        sims = [p + np.einsum("gnk,gk->gn", self._basis(tau, b, d), coef) for d, p in enumerate(parts)]
+        sims = [p + np.einsum("gnk,gk->gn", self._basis(b, d), coef) for d, p in enumerate(parts)]
         half = self.sg_len // 2
-        meas = []
-        for c in (self.c1, self.c2):
-            m = np.full_like(self.y, np.nan)
-            m[:, half : self.y.shape[1] - half] = sliding_window_view(self.y, self.sg_len, axis=-1) @ c
-            meas.append(m)
-        return FitTrace(self.t, self.y, sims[0], meas[0], sims[1], meas[1], sims[2])
+
+        def smoothed(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+            out = np.full_like(x, np.nan)
+            out[:, half : x.shape[1] - half] = sliding_window_view(x, self.sg_len, axis=-1) @ c
+            return out
+
+        return FitTrace(
+            self.t,
+            self.y,
+            sims[0],
+            smoothed(self.y, self.c1),
+            sims[1],
+            smoothed(sims[0], self.c1),
+            smoothed(self.y, self.c2),
+            sims[2],
+            smoothed(sims[0], self.c2),
+        )
 
 
 def _windows(mask: np.ndarray, t: np.ndarray, period_s: float, n: int) -> np.ndarray:
@@ -452,12 +469,19 @@ def fit_flight(
     else:
         z_smooth = data.y
     c0 = scipy.signal.savgol_coeffs(smooth_len, SG_POLYORDER, use="dot")[smooth_len // 2]
-    threshold = max(0.1, 4.0 * noise * math.sqrt(c0))
+    # ground level: a low percentile of the smoothed altitude, not 0, since the reference sample
+    # itself is noisy (a GPS home fix is off by about a metre); a bag that never lands loses its
+    # lowest level this way, which costs data but no accuracy
+    ground = float(np.percentile(z_smooth, 1.0))
+    threshold = ground + max(0.1, 4.0 * noise * math.sqrt(c0))
     # only where the thrust command is known: not before the first or after the last command
     known = (data.t_y >= data.t_u[0]) & (data.t_y <= data.t_u[-1])
     mask = airborne_mask(data.t_y, z_smooth, threshold) & known
     if not mask.any():
-        raise UserError(f"bag {bag}: never airborne (smoothed altitude never above {threshold:.2f} m for > 2 s)")
+        raise UserError(
+            f"bag {bag}: never airborne (smoothed altitude never more than {threshold - ground:.2f} m above the "
+            f"ground level for over {2 * MARGIN_S:.0f} s)"
+        )
     if window_s is None:
         window_s = max(MIN_WINDOW_S, 2.0 * smooth_len * period)
     n_win = round(window_s / period)
@@ -502,21 +526,19 @@ def fit_flight(
         bread = np.linalg.pinv(jac.T @ jac)
     scores = np.einsum("gik,gi->gk", jac.reshape(groups, per, 3), resid.reshape(groups, per))
     cov_cluster = bread @ (scores.T @ scores) @ bread * groups / max(groups - 1, 1)
-    dof = max(resid.shape[0] - 3 - 3 * groups, 1)
+    dof = max(resid.shape[0] - 3 - 2 * groups, 1)
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
     tq = float(scipy.stats.t.ppf(0.975, max(groups - 1, 1)))
     log_tau, a, b = theta
     tau = math.exp(log_tau)
     # intervals clipped to what the model admits: the search range of tau, a > g, b >= 0
-    tau_ci = (
-        max(math.exp(log_tau - tq * se[0]), TAU_BOUNDS[0]),
-        min(math.exp(log_tau + tq * se[0]), TAU_BOUNDS[1]),
-    )
+    half_log = min(tq * se[0], 50.0) if math.isfinite(se[0]) else 50.0
+    tau_ci = (max(math.exp(log_tau - half_log), TAU_BOUNDS[0]), min(math.exp(log_tau + half_log), TAU_BOUNDS[1]))
     a_ci = (max(a - tq * se[1], g), a + tq * se[1])
     b_ci = (max(b - tq * se[2], 0.0), b + tq * se[2])
     at_bound = any(abs(theta[i] - lim[i]) < 1e-3 * max(1.0, abs(lim[i])) for i in range(3) for lim in (lower, upper))
-    tau_rel = (math.exp(tq * se[0]) - math.exp(-tq * se[0])) / 2  # relative half-width before clipping
+    tau_rel = math.sinh(half_log)  # relative half-width of the interval before clipping
     tau_poor = tau_rel > TAU_REL_HALFWIDTH_MAX or abs(log_tau - lower[0]) < 1e-3 or abs(log_tau - upper[0]) < 1e-3
     zeta_poor = tq * se[2] / b > ZETA_REL_HALFWIDTH_MAX
     ptp = float(np.ptp(z_smooth[mask]))
@@ -613,15 +635,25 @@ def plot_fit(fit: FlightFit, path: str | Path) -> Path:
     if tr is None:
         raise ValueError("fit has no trace; call fit_flight(..., keep_trace=True)")
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-    rows: list[tuple[str, np.ndarray, np.ndarray]] = [
-        ("z [m]", tr.z_meas, tr.z_sim),
-        ("z' [m/s]", tr.v_meas, tr.v_sim),
-        ("z'' [m/s²]", tr.a_meas, tr.a_sim),
+    rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]] = [
+        ("z [m]", tr.z_meas, tr.z_sim, None),
+        ("z' [m/s]", tr.v_meas, tr.v_sim, tr.v_sim_smoothed),
+        ("z'' [m/s²]", tr.a_meas, tr.a_sim, tr.a_sim_smoothed),
     ]
-    for ax, (label, meas, sim) in zip(axes, rows, strict=True):
+    for ax, (label, meas, sim, sim_s) in zip(axes, rows, strict=True):
         for g in range(tr.t.shape[0]):
-            ax.plot(tr.t[g], meas[g], color="tab:gray", lw=0.8, label="measured (smoothed)" if g == 0 else None)
-            ax.plot(tr.t[g], sim[g], color="tab:red", lw=1.2, label="simulated" if g == 0 else None)
+            first = g == 0
+            ax.plot(tr.t[g], meas[g], color="tab:gray", lw=0.8, label="measured (smoothed)" if first else None)
+            ax.plot(tr.t[g], sim[g], color="tab:red", lw=0.8, alpha=0.5, label="simulated" if first else None)
+            if sim_s is not None:
+                ax.plot(
+                    tr.t[g],
+                    sim_s[g],
+                    color="tab:red",
+                    lw=1.2,
+                    ls="--",
+                    label="simulated, same smoothing" if first else None,
+                )
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right")

@@ -1,0 +1,198 @@
+"""`altitude-lqg identify BAG [BAG ...]`: plant parameters with uncertainty from rosbag2 flights.
+
+Per bag: thrust command and altitude are read, the airborne part is fitted (see
+:mod:`altitude_lqg.identification`), and tau, Tmax/m, zeta/m with standard errors and 95 % intervals
+are reported, scaled to m, Tmax, zeta by the mass (``--mass`` or the plant file's nominal m). Several
+bags give a Table 1 style summary (nominal = median, min, max) that ``--out`` writes as a plant file
+``design --plant FILE`` reads. Progress and warnings go to stderr; bad input exits 2 with one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import yaml
+
+from altitude_lqg.errors import UserError
+from altitude_lqg.identification import (
+    SOURCE_TOPICS,
+    THRUST_TOPIC,
+    FlightFit,
+    fit_flight,
+    load_flight,
+    plant_box,
+    plot_fit,
+    summarize,
+)
+from altitude_lqg.model import load_plant
+from altitude_lqg.sensors import SOURCES
+
+PROG = "identify"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not usage + error
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def _mass(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"mass must be positive, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog=PROG,
+        description="Identify tau, Tmax/m, zeta/m (and m, Tmax, zeta from the mass) from rosbag2 bags.",
+    )
+    p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 bag directories (sqlite3 or mcap)")
+    p.add_argument("--mass", type=_mass, help="vehicle mass [kg] (default: nominal m of the plant file)")
+    p.add_argument("--plant", help="plant file for the default mass and g (default: config/plant.yaml)")
+    p.add_argument("--thrust-topic", default=THRUST_TOPIC, help=f"thrust command topic (default {THRUST_TOPIC})")
+    p.add_argument("--altitude-topic", help="altitude topic (default: the source's topic, e.g. sensors/pressure)")
+    p.add_argument(
+        "--source",
+        choices=SOURCES,
+        help="altitude source (default: from the altitude topic's type, else pressure); "
+        + ", ".join(f"{k}: {v}" for k, v in SOURCE_TOPICS.items()),
+    )
+    p.add_argument("--alpha1", type=_finite_float, default=1.0, help="weight of z' in J, eq. (10) (default 1)")
+    p.add_argument("--alpha2", type=_finite_float, default=0.5, help="weight of z'' in J, eq. (10) (default 0.5)")
+    p.add_argument("--out", help="write the Table 1 style summary as a plant file (config/plant.yaml layout)")
+    p.add_argument("--plot", metavar="DIR", help="write a Fig. 4 style PNG per flight into DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    return p
+
+
+def _clean(obj: object) -> object:
+    """JSON-safe copy: non-finite floats become null (never NaN in the output)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _fmt(fit: FlightFit, name: str, digits: int) -> str:
+    e = getattr(fit, name)
+    return f"{e.value:.{digits}f} ± {e.std:.{digits}f} [{e.ci95[0]:.{digits}f}, {e.ci95[1]:.{digits}f}]"
+
+
+def _report(fits: list[FlightFit], summary: dict) -> str:
+    lines = []
+    for f in fits:
+        lines.append(f"{f.bag} ({f.source}, {f.windows} windows of {f.window_s:.1f} s, {f.airborne_s:.0f} s airborne)")
+        lines.append(f"  tau      {_fmt(f, 'tau', 4)} s{'   POORLY DETERMINED' if f.tau_poorly_determined else ''}")
+        lines.append(f"  Tmax/m   {_fmt(f, 'tmax_over_m', 3)} m/s^2")
+        lines.append(f"  zeta/m   {_fmt(f, 'zeta_over_m', 4)} 1/s")
+        lines.append(
+            f"  m {f.m.value:.3f} kg ({f.mass_from}), Tmax {_fmt(f, 'tmax', 2)} N, zeta {_fmt(f, 'zeta', 4)} kg/s"
+        )
+    lines.append(f"combined over {summary['flights']} flight(s) (min/max: {summary['box_from']}):")
+    lines.append(f"  {'':8}{'nominal':>10}{'min':>10}{'max':>10}")
+    for name, unit in (("m", "kg"), ("tau", "s"), ("zeta", "kg/s"), ("tmax", "N")):
+        row = [summary[k][name] for k in ("nominal", "min", "max")]
+        lines.append(f"  {name:8}" + "".join(f"{v:10.4f}" for v in row) + f"  {unit}")
+    return "\n".join(lines)
+
+
+def _write_plant(path: Path, summary: dict, g: float, bags: list[str]) -> None:
+    box = plant_box(summary, g)
+    header = (
+        "# Plant identified by `altitude-lqg identify` (SI units, config/plant.yaml layout).\n"
+        f"# nominal: median over {summary['flights']} flight(s); min/max: {summary['box_from']}.\n"
+        f"# bags: {', '.join(bags)}\n"
+    )
+    if summary.get("tau_poorly_determined"):
+        header += "# tau was poorly determined by the data (see the identify report).\n"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(header + yaml.safe_dump(box.to_yaml_dict(), sort_keys=False))
+    except OSError as exc:
+        raise UserError(f"cannot write plant file {path}: {exc.strerror or exc}") from None
+    load_plant(path)  # what `design --plant` will do; fails loudly here rather than there
+
+
+def run(args: argparse.Namespace) -> int:
+    plant_file = load_plant(args.plant)
+    mass = args.mass if args.mass is not None else plant_file.nominal.m
+    mass_from = "--mass" if args.mass is not None else f"plant file nominal m ({args.plant or 'config/plant.yaml'})"
+    g = plant_file.nominal.g
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None:
+        try:
+            plot_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create plot directory {plot_dir}: {exc.strerror or exc}") from None
+    fits: list[FlightFit] = []
+    n = len(args.bags)
+    for i, bag in enumerate(args.bags, 1):
+        print(f"{PROG}: [{i}/{n}] {bag}: reading", file=sys.stderr, flush=True)
+        data = load_flight(bag, args.source, args.thrust_topic, args.altitude_topic)
+        print(f"{PROG}: [{i}/{n}] {bag}: fitting {data.source} altitude", file=sys.stderr, flush=True)
+        fit = fit_flight(
+            data,
+            mass,
+            mass_from=mass_from,
+            g=g,
+            alpha1=args.alpha1,
+            alpha2=args.alpha2,
+            prior=plant_file.nominal,
+            keep_trace=plot_dir is not None,
+        )
+        for w in fit.warnings:
+            print(f"{PROG}: warning: {bag}: {w}", file=sys.stderr)
+        if plot_dir is not None:
+            png = plot_dir / f"{Path(bag).name or 'bag'}_fit.png"
+            if any(png.name == f"{Path(b).name}_fit.png" for b in args.bags[: i - 1]):
+                png = plot_dir / f"{i:02d}_{Path(bag).name}_fit.png"
+            plot_fit(fit, png)
+            fit.trace = None
+            print(f"{PROG}: [{i}/{n}] wrote {png}", file=sys.stderr)
+        fits.append(fit)
+    summary = summarize(fits)
+    if args.out:
+        _write_plant(Path(args.out), summary, g, list(args.bags))
+        print(f"{PROG}: wrote plant file {args.out}", file=sys.stderr)
+    if args.json:
+        out = {"flights": [f.to_json() for f in fits], "combined": summary}
+        print(json.dumps(_clean(out), indent=2, allow_nan=False))
+    else:
+        print(_report(fits, summary))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    try:
+        return run(args)
+    except UserError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
