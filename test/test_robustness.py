@@ -1,0 +1,192 @@
+"""Robustness analysis: bound arithmetic on known loops, the flown K(z), margins, corners, lifting."""
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from altitude_lqg.controller import DigitalController
+from altitude_lqg.design import design, design_continuous, sensor_observer_gain
+from altitude_lqg.model import PlantBox, PlantParams, load_plant
+from altitude_lqg.robustness import (
+    _monodromy,
+    analyse,
+    analyse_multirate,
+    continuous_loop,
+    digital_controller_matrices,
+    evaluate_bounds,
+    frequency_grid,
+    inverse_uncertainty,
+    margins,
+    response,
+    sample_schedule,
+    zoh_plant_ss,
+)
+from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+
+
+@pytest.fixture(scope="module")
+def box() -> PlantBox:
+    return load_plant()
+
+
+@pytest.fixture(scope="module")
+def gains(box):
+    return design(box.nominal)
+
+
+@pytest.fixture(scope="module")
+def report(gains, box):
+    return analyse(gains, box)
+
+
+def test_bounds_on_an_integrator_loop():
+    """L = 100/s: (14a) met by exactly 20 dB, (14b) fails by 14 dB, (15) met by 3 dB, (19) by 1/m."""
+    w = frequency_grid("continuous", n=400)
+    loop = 100.0 / (1j * w)
+    inv_m = np.full(w.shape, 2.0)  # 1/m = 2 (+6 dB): |T| <= 1 everywhere for this loop
+    b = evaluate_bounds(w, loop, inv_m)
+    assert b["14a"].passed and b["14a"].margin_db == pytest.approx(20.0, abs=1e-9)
+    assert not b["14b"].passed and b["14b"].margin_db == pytest.approx(20 * math.log10(0.2), abs=1e-9)
+    assert b["15"].passed and b["15"].margin_db == pytest.approx(3.0, abs=1e-3)
+    assert b["19"].passed and b["19"].margin_db == pytest.approx(20 * math.log10(2.0), abs=1e-3)
+
+
+@pytest.mark.parametrize("dt", [None, 1e-3])
+def test_uncertainty_of_a_pure_gain_variation(box, dt):
+    """Only Tmax varies by +-5 %: G scales with Tmax, so m(w) = 0.05 at every frequency."""
+    nom = box.nominal
+    lo = PlantParams(m=nom.m, tau=nom.tau, zeta=nom.zeta, tmax=nom.tmax * 0.95)
+    hi = PlantParams(m=nom.m, tau=nom.tau, zeta=nom.zeta, tmax=nom.tmax * 1.05)
+    w = np.logspace(-2, 3, 50) if dt is None else np.logspace(-2, math.log10(math.pi / dt), 50)
+    inv = inverse_uncertainty(PlantBox(nominal=nom, low=lo, high=hi), w, dt)
+    np.testing.assert_allclose(inv, 1 / 0.05, rtol=1e-6)
+
+
+def test_flown_controller_state_space_equals_digital_controller(gains):
+    """K(z) from digital_controller_matrices against DigitalController in its linear range (r = 0)."""
+    ak, bk, ck, dk = digital_controller_matrices(gains)
+    rng = np.random.default_rng(7)
+    ctl = DigitalController(gains)
+    ctl.reset()
+    x = np.zeros(4)
+    for y in rng.normal(0.0, 1e-3, 500):  # small: u never saturates
+        ctl.correct(float(y), gains.observer_every_tick)
+        u = ctl.update(0.0)
+        u_ss = -(ck @ x + dk[:, 0] * y).item()
+        x = ak @ x + bk[:, 0] * y
+        assert u - gains.u_trim == pytest.approx(u_ss, abs=1e-12)
+        assert 0.0 < u < 1.0
+
+
+def test_closed_loop_stable_on_all_16_corners(report):
+    assert report.continuous.corners_stable and report.continuous.worst_corner_pole < 0
+    assert report.sampled.corners_stable and report.sampled.worst_corner_pole < 1
+
+
+def test_every_corner_stable_checked_directly(gains, box):
+    """Independent of analyse(): eigenvalues of feedback(K G_corner) for each corner, both loops."""
+    cont = design_continuous(box.nominal, gains.weights)
+    for p in box.corners():
+        assert np.max(control.feedback(continuous_loop(cont, p), 1).poles().real) < 0
+        gd = control.c2d(control.ss(*_plant_matrices(p), 0), gains.dt, method="zoh")
+        kz = control.ss(*digital_controller_matrices(gains), gains.dt)
+        assert np.max(np.abs(control.feedback(kz * gd, 1).poles())) < 1
+
+
+def _plant_matrices(p: PlantParams):
+    a = np.array([[0, 1, 0], [0, -p.zeta / p.m, 1 / p.m], [0, 0, -1 / p.tau]])
+    b = np.array([[0], [0], [p.tmax / p.tau]])
+    return a, b, np.array([[1.0, 0, 0]])
+
+
+def test_sampled_loop_is_close_to_continuous_at_1khz(report):
+    for name, b in report.continuous.bounds.items():
+        assert report.sampled.bounds[name].margin_db == pytest.approx(b.margin_db, abs=0.1), name
+    mc, ms = report.continuous.margins, report.sampled.margins
+    assert ms.phase_margin_deg == pytest.approx(mc.phase_margin_deg, abs=1.0)
+    assert ms.gain_margin_upper_db == pytest.approx(mc.gain_margin_upper_db, abs=0.2)
+
+
+def test_eigenvalue_margins_agree_with_python_control(gains):
+    loop = continuous_loop(design_continuous(gains.plant, gains.weights))
+    m = margins(loop, frequency_grid("continuous"))
+    gm, pm, *_ = control.stability_margins(loop, returnall=True)
+    gm_db = 20 * np.log10(np.asarray(gm))
+    assert m.gain_margin_upper_db == pytest.approx(gm_db[gm_db > 0].min(), abs=1e-3)
+    assert m.gain_margin_lower_db == pytest.approx(gm_db[gm_db < 0].max(), abs=1e-3)
+    assert m.phase_margin_deg == pytest.approx(np.min(np.abs(pm)), abs=1e-3)
+    # a disk margin is never larger than the classical margins it implies
+    assert m.disk_gain_margin_db <= m.gain_margin_upper_db + 1e-9
+    assert m.disk_phase_margin_deg <= m.phase_margin_deg + 1e-9
+
+
+def test_paper_design_figures_are_reported_honestly(report):
+    """The paper's weights: low- and high-frequency bounds met, (15) and (19) missed (by about 3-4 dB)."""
+    for loop in (report.continuous, report.sampled):
+        assert loop.bounds["14a"].passed and loop.bounds["14b"].passed
+        assert not loop.bounds["15"].passed and not loop.bounds["19"].passed
+        assert -6.0 < loop.worst_margin_db < 0.0
+
+
+def test_lifted_loop_with_every_tick_correction_equals_the_lti_analysis(gains, box, report):
+    mr = analyse_multirate(gains, box, "tick", gains.rate_hz, gains.observer_every_tick)
+    assert mr.period_ticks == 1
+    m = report.sampled.margins
+    assert mr.gain_margin_upper_db == pytest.approx(m.gain_margin_upper_db, abs=1e-6)
+    assert mr.gain_margin_lower_db == pytest.approx(m.gain_margin_lower_db, abs=1e-6)
+    assert mr.phase_margin_deg == pytest.approx(m.phase_margin_deg, abs=1e-6)
+    assert mr.corners_stable
+
+
+@pytest.mark.parametrize("source", ["pressure", "slam"])
+def test_lifted_loop_matches_a_simulation_of_the_flown_controller(gains, box, source):
+    """The monodromy matrix against DigitalController flying the linear ZOH plant for periods of the
+    sensor schedule (SLAM: 3 samples per 100 ticks, each corrected 30 ticks after it was taken)."""
+    spec = DEFAULT_SENSORS[source]
+    obs = sensor_observer_gain(gains, spec.period_s, spec.noise_std_m, spec.input_noise_scale)
+    period, samples = sample_schedule(gains.rate_hz, spec.rate_hz)
+    lat = round(spec.latency_s / gains.dt)
+    monodromy = _monodromy(gains, gains.plant, obs, period, samples, lat)(1.0)
+    gd = zoh_plant_ss(gains.plant, gains.dt)
+    rng = np.random.default_rng(3)
+    xg = rng.normal(0, 1e-3, 3) * [1, 1, 1e2]
+    ctl = DigitalController(gains)
+    ctl.reset(z=1e-3, v=-2e-3, thrust_n=gains.hover_thrust_n + 0.05, x_i=1e-3)
+    ctl.y_last = 4e-4
+    hold = 2e-4  # a sample taken before the window (released in it when there is latency)
+    state0 = np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, hold if lat else 0.0, ctl.y_last])
+    released = {(k + lat) % period for k in samples}
+    for k in range(period):
+        if lat and k in released:
+            ctl.correct(hold, obs)
+        if lat and k in samples:
+            hold = float(xg[0])
+        if not lat and k in samples:
+            ctl.correct(float(xg[0]), obs)
+        u = ctl.update(0.0)
+        assert 0.0 < u < 1.0
+        xg = gd.A @ xg + gd.B[:, 0] * (u - gains.u_trim)
+    state1 = np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, hold if lat else 0.0, ctl.y_last])
+    np.testing.assert_allclose(monodromy @ state0, state1, rtol=1e-9, atol=1e-13)
+    mr = analyse_multirate(gains, box, source, spec.rate_hz, obs, spec.latency_s)
+    assert mr.corners_stable and mr.nominal_radius < 1.0
+    assert mr.gain_margin_upper_db > 0 and mr.phase_margin_deg > 0
+
+
+def test_sample_schedule_matches_the_sensor_model():
+    for rate in (50.0, 30.0, 5.0):
+        period, ticks = sample_schedule(1000.0, rate)
+        model = AltitudeSensorModel(
+            DEFAULT_SENSORS["pressure"].with_(rate_hz=rate, noise_std_m=0.01), 1, np.random.default_rng(0), 1e-3
+        )
+        seen = [k for k in range(3 * period) if model.step(k * 1e-3, np.zeros(1)) is not None]
+        expected = [k + j * period for j in range(3) for k in ticks]
+        assert seen == expected, rate
+
+
+def test_response_uses_the_unit_circle_for_discrete_systems(gains):
+    g = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], gains.dt)
+    w = np.array([1.0, 100.0])
+    np.testing.assert_allclose(response(g, w), 1.0 / (np.exp(1j * w * gains.dt) - 0.5))
