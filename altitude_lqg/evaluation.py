@@ -189,8 +189,10 @@ def step_metrics(res: SimResult, scenario: StepScenario | None = None) -> StepMe
             trim[i] = th[idx[-1] + 1]
     h0, h1 = sc.hover_window_s
     win = (t >= h0) & (t < h1)
-    hover_rms = np.sqrt(np.mean(e[:, win] ** 2, axis=1))
-    steady = np.mean(e[:, t >= t[-1] - sc.steady_window_s + 1e-9], axis=1)
+    n = z.shape[0]
+    hover_rms = np.sqrt(np.mean(e[:, win] ** 2, axis=1)) if win.any() else np.full(n, np.nan)
+    steady_sel = t >= t[-1] - sc.steady_window_s + 1e-9
+    steady = np.mean(e[:, steady_sel], axis=1)
     sat = res.saturated_s if res.saturated_s is not None else np.full(z.shape[0], np.nan)
     return StepMetrics(
         stable=stable,

@@ -1,0 +1,54 @@
+"""Benchmark: the vectorised Monte Carlo (corners + N draws x 20 s at 1 kHz) for both controllers.
+
+    python benchmarks/bench_evaluate.py [--draws 1000] [--duration 20] [--profile]
+
+Prints the wall time per controller and the ratio draw-seconds simulated per wall second (the
+issue's target: 1000 draws x 20 s in about 30 s, i.e. about 670 draw-s/s). Figures, not assertions:
+the machine is shared, so the numbers vary with load (the CPU time is printed next to the wall time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import time
+
+from altitude_lqg.design import design
+from altitude_lqg.evaluation import CONTROLLERS, StepScenario, monte_carlo
+from altitude_lqg.model import load_plant
+from altitude_lqg.sensors import DEFAULT_SENSORS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--draws", type=int, default=1000)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--profile", action="store_true", help="print the 12 most expensive functions")
+    args = ap.parse_args()
+    box = load_plant()
+    gains = design(box.nominal)
+    d = args.duration
+    sc = StepScenario(duration_s=d, step_time_s=d / 2, hover_window_s=(0.3 * d, 0.5 * d), stable_window_s=0.2 * d)
+    for kind in CONTROLLERS:
+        prof = cProfile.Profile() if args.profile else None
+        w0, c0 = time.perf_counter(), time.process_time()
+        if prof:
+            prof.enable()
+        mc = monte_carlo(box, gains, kind, DEFAULT_SENSORS["pressure"], args.draws, seed=0, scenario=sc)
+        if prof:
+            prof.disable()
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        n = len(mc.plants)
+        ticks = round(args.duration * gains.rate_hz)
+        print(
+            f"{kind:8s}: {n} vehicles x {args.duration:g} s at {gains.rate_hz:g} Hz: wall {wall:.1f} s "
+            f"(cpu {cpu:.1f} s), {n * args.duration / wall:.0f} draw-s per wall s, "
+            f"{wall / ticks * 1e6:.0f} us per tick for the batch, stable {mc.summary['stable_fraction']:.3f}"
+        )
+        if prof:
+            pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+
+
+if __name__ == "__main__":
+    main()
