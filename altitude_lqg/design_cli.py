@@ -436,6 +436,9 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
 
 
 def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a directory")
     box = load_plant(args.plant)
     weights = DesignWeights(q_z=args.q_z, q_v=args.q_v, q_t=args.q_t, q_i=args.q_i, r=args.r, mu=args.mu, rn0=args.rn0)
     search_info = None
@@ -466,7 +469,6 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
             "prefilter_candidates": prefilter_rows,
             "tracking_goal": TRACKING_GOAL,
         }
-    out = Path(args.out)
     try:
         written = [write_gains_file(gains, out / "gains.yaml")]
         if not args.no_figures:
