@@ -60,7 +60,7 @@ from altitude_lqg.simulation import simulate, step_reference
 STEP = {"z_before": 1.0, "z_after": 2.0, "t_step": 1.0}  # hover at 1 m, 1 m step at 1 s
 STEP_DURATION_S = 9.0
 NOISY_PROCESS_NOISE_N = 1.0
-PREFILTER_CANDIDATES_S = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5)
+PREFILTER_CANDIDATES_S = (0.0, 0.1, 0.2, 0.35, 0.5, 1.0)
 TRACKING_GOAL = {"nominal_overshoot_pct": 5.0, "corner_overshoot_pct": 20.0}  # paper section 5
 
 # search space: log10 of each weight (q_z = 1)
