@@ -91,7 +91,9 @@ class NodeProcess:
         log_path: str | Path,
         env: Mapping[str, str] | None = None,
         cwd: str | Path | None = None,
+        nice: int = 0,
     ) -> None:
+        """``nice`` > 0 lowers the child's CPU priority (e.g. the lockstep loop, so a recorder keeps up)."""
         self.name = name
         self.argv = list(argv)
         self.log_path = Path(log_path)
@@ -107,6 +109,11 @@ class NodeProcess:
             start_new_session=True,  # own process group: signals reach the node and its children only
         )
         self.started_at = time.monotonic()
+        if nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+            except OSError:
+                pass  # the child exited already, or the priority is not ours to change: keep the default
 
     @property
     def pid(self) -> int:
@@ -188,8 +195,8 @@ class ProcessSet:
         self.env = dict(env) if env is not None else ros_env()
         self.procs: list[NodeProcess] = []
 
-    def start(self, name: str, argv: Sequence[str]) -> NodeProcess:
-        proc = NodeProcess(name, argv, self.log_dir / f"{name}.log", env=self.env)
+    def start(self, name: str, argv: Sequence[str], nice: int = 0) -> NodeProcess:
+        proc = NodeProcess(name, argv, self.log_dir / f"{name}.log", env=self.env, nice=nice)
         self.procs.append(proc)
         return proc
 

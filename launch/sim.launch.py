@@ -7,7 +7,8 @@
 
 Arguments: sensor_source (pressure | gps | slam), plant_draw (nominal | random), seed (of the random
 draw and the sensor noise), lockstep (the simulator advances one control period per thrust command
-and publishes /clock), use_sim_time (default: the value of lockstep), namespace (default: none).
+and publishes /clock), use_sim_time (of the controller; default: the value of lockstep), namespace
+(default: none).
 Without ros2 launch (pip-only), `altitude-lqg demo` starts the same nodes as processes.
 """
 
@@ -46,7 +47,7 @@ def generate_launch_description() -> LaunchDescription:
                 description="simulator publishes /clock and advances one control period per thrust command",
             ),
             DeclareLaunchArgument(
-                "use_sim_time", default_value=lockstep, description="both nodes on /clock time (default: lockstep)"
+                "use_sim_time", default_value=lockstep, description="controller on /clock time (default: lockstep)"
             ),
             DeclareLaunchArgument("namespace", default_value="", description="namespace of both nodes (vehicle)"),
             Node(
@@ -57,7 +58,8 @@ def generate_launch_description() -> LaunchDescription:
                 output="screen",
                 parameters=[
                     PathJoinSubstitution([config, "simulator.yaml"]),
-                    {"plant_draw": plant_draw, "seed": seed, "lockstep": lockstep, "use_sim_time": use_sim_time},
+                    # no use_sim_time here: in lockstep the simulator publishes /clock, on its own wall clock
+                    {"plant_draw": plant_draw, "seed": seed, "lockstep": lockstep},
                 ],
             ),
             Node(
@@ -68,7 +70,7 @@ def generate_launch_description() -> LaunchDescription:
                 output="screen",
                 parameters=[
                     PathJoinSubstitution([config, "controller.yaml"]),
-                    {"sensor_source": sensor_source, "use_sim_time": use_sim_time},
+                    {"sensor_source": sensor_source, "lockstep": lockstep, "use_sim_time": use_sim_time},
                 ],
             ),
         ]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import signal
+import struct
 import sys
 import time
 from collections.abc import Iterable
@@ -133,23 +134,56 @@ def qos_to_rosbags(profile) -> Qos:
     )
 
 
+def clock_ns_from_cdr(data: bytes) -> int | None:
+    """The time [ns] in a serialized rosgraph_msgs/msg/Clock (CDR: 4-byte header, int32 sec, uint32 nanosec)."""
+    if len(data) < 12:
+        return None
+    # encapsulation header: 0x00 0x01 = little-endian CDR, 0x00 0x00 = big-endian
+    sec, nsec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time: bool):
-    """The rclpy recorder node writing to ``writer``; ``topics`` None records every topic (--all)."""
+    """The rclpy recorder node writing to ``writer``; ``topics`` None records every topic (--all).
+
+    Throughput: rclpy's executor rebuilds its wait set for every message it hands out, which caps a
+    Python subscriber at a few thousand messages per second on these machines. So each callback
+    also takes whatever else is already queued on its subscription (the executor's own take call)
+    before returning. For the same reason the simulated clock is tracked from a raw /clock
+    subscription drained the same way, instead of rclpy's TimeSource (a full callback per tick).
+    """
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
 
     class RecorderNode(Node):
         """Subscribes (raw) to the wanted topics as they appear in the graph and writes each message."""
 
         def __init__(self) -> None:
-            super().__init__("recorder", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+            super().__init__("recorder")
             self.writer = writer
             self.wanted = None if topics is None else [self.resolve_topic_name(t) for t in topics]
             self.subscribed: dict[str, object] = {}
             self.skipped: dict[str, str] = {}  # topic -> why it cannot be recorded
-            own = {self.resolve_topic_name(t) for t in ("/rosout", "/parameter_events")}
-            self._own_topics = own
+            self.use_sim_time = use_sim_time
+            self.sim_now_ns = 0  # latest /clock [ns]; 0 until the first one
+            if use_sim_time:
+                # best effort matches a reliable /clock publisher too; only the latest tick matters
+                qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+                self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, qos, raw=True)
+
+        def now_ns(self) -> int:
+            """Receive time: the latest /clock with --use-sim-time, else the system clock (as ROS time)."""
+            return self.sim_now_ns if self.use_sim_time else time.time_ns()
+
+        def _on_clock(self, data: bytes) -> None:
+            self._set_clock(data)
+            _drain(self._clock_sub, Clock, self._set_clock)
+
+        def _set_clock(self, data: bytes) -> None:
+            t = clock_ns_from_cdr(data)
+            if t is not None and t > self.sim_now_ns:
+                self.sim_now_ns = t
 
         def poll_graph(self) -> None:
             """Subscribe to wanted topics that now have a publisher and a type."""
@@ -163,8 +197,9 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
                 elif topic not in self.wanted:
                     continue
                 publishers = self.get_publishers_info_by_topic(topic)
-                if not publishers and topic in self._own_topics:
-                    continue  # only our own endpoint so far
+                if not publishers:
+                    # only subscribers so far: wait for a publisher, whose QoS the subscription must match
+                    continue
                 self._subscribe(topic, types, publishers)
 
         def _subscribe(self, topic: str, types: list[str], publishers: list) -> None:
@@ -192,10 +227,13 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )
             self.writer.add_topic(topic, msgtype, [qos_to_rosbags(q) for q in offered])
-            clock = self.get_clock()
+
+            def write(data: bytes, topic: str = topic) -> None:
+                self.writer.write(topic, self.now_ns(), data)
 
             def on_message(data: bytes, topic: str = topic) -> None:
-                self.writer.write(topic, clock.now().nanoseconds, data)
+                write(data)
+                _drain(self.subscribed[topic], cls, write)
 
             self.subscribed[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
@@ -207,6 +245,25 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             return [t for t in self.wanted if t not in self.subscribed and t not in self.skipped]
 
     return RecorderNode()
+
+
+DRAIN_MAX = 500  # messages taken per callback at most, so that one busy topic cannot starve the others
+
+
+def _drain(sub, cls: type, handle) -> None:
+    """Take and handle what is already queued on ``sub`` (raw), as the executor's own take would."""
+    try:
+        with sub.handle:
+            for _ in range(DRAIN_MAX):
+                taken = sub.handle.take_message(cls, True)
+                if taken is None:
+                    return
+                handle(taken[0])
+    except AttributeError:
+        return  # another rclpy version: the executor delivers the rest one by one
+    except Exception as err:  # InvalidHandle while shutting down
+        if type(err).__name__ != "InvalidHandle":
+            raise
 
 
 class _StopFlag:
@@ -284,7 +341,7 @@ def _run(argv: list[str]) -> int:
                     reported_missing = True
             executor.spin_once(timeout_sec=0.05)
             if args.duration is not None:
-                now_ns = node.get_clock().now().nanoseconds
+                now_ns = node.now_ns()
                 if start_clock_ns is None and now_ns > 0:  # sim time starts at the first /clock
                     start_clock_ns = now_ns
                 if start_clock_ns is not None and now_ns - start_clock_ns >= args.duration * 1e9:

@@ -1,0 +1,704 @@
+"""`demo`: the closed loop over real ROS 2, for pip-only users: a flight, a rosbag2 bag, plots, a summary.
+
+Starts the plant simulator, the altitude controller and the recorder as separate processes (DDS on
+loopback, the caller's ROS domain), then flies a scenario from a small rclpy node of its own:
+
+    take-off from the ground to the hover altitude, hover on the first source,
+    a 5 m step as in the paper's Fig. 12, hover,
+    source switches during hover (pressure -> slam -> gps with the defaults), each a real
+    SetParameters service call on /altitude_controller, as `ros2 param set` makes it.
+
+Default is lockstep (the simulator publishes /clock and advances one control period per thrust
+command, all nodes on sim time): deterministic and independent of machine load. ``--realtime``
+runs everything on the wall clock instead. Afterwards the bag is read back (rosbags) and DIR gets
+``bag/`` (rosbag2, sqlite3), ``flight.png`` (reference, estimate and true altitude; thrust; active
+source), ``step.png`` (the 5 m step), ``switches.png``, ``summary.md`` / ``summary.json`` (overshoot,
+settling, hover RMS per source, switch shifts, achieved controller rate) and ``logs/``.
+
+    altitude-lqg demo [--out DIR] [--source pressure|gps|slam] [--lockstep|--realtime] [--short]
+                      [--plant-draw nominal|random] [--seed N] [--storage sqlite3|mcap]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from altitude_lqg.errors import UserError
+from altitude_lqg.procs import OneLineArgumentParser, ProcessSet, command, ros_args, ros_env
+from altitude_lqg.sensors import SOURCES
+
+MARKER = ".altitude_lqg_demo"  # marks DIR as a demo output that a new run may overwrite
+CONTROLLER_NODE = "altitude_controller"
+BAG_TOPICS = (
+    "thrust_cmd",
+    "altitude_setpoint",
+    "ground_truth",
+    "altitude_estimate",
+    "controller_state",
+    "/diagnostics",
+    "sensors/pressure",
+    "sensors/gps",
+    "slam/pose",
+)
+START_TIMEOUT_S = 60.0  # wall time for the nodes to come up and the first data to arrive
+LOCKSTEP_NICE = 5  # CPU priority of the lockstep loop below the recorder's (see fly())
+STALL_TIMEOUT_S = 30.0  # wall time without the (sim) clock advancing -> the run failed
+
+
+class DemoFailed(Exception):
+    """The flight could not be flown (a node died, no data); one line for the user, exit 1."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Times [s after the start of the flight] and altitudes [m above the start point]."""
+
+    takeoff_s: float
+    hover_m: float
+    step_s: float
+    step_to_m: float
+    switches: tuple[tuple[float, str], ...]  # (time, new source)
+    end_s: float
+    first_source: str
+    settle_window_s: float  # time allowed to settle before a hover window starts
+
+    def setpoint(self, t: float) -> float:
+        if t < self.takeoff_s:
+            return 0.0
+        return self.step_to_m if t >= self.step_s else self.hover_m
+
+    def hover_windows(self) -> list[tuple[str, float, float, float]]:
+        """(source, start, end, setpoint) of the steady hover segments the summary reports RMS on."""
+        marks = [(self.step_s, self.first_source), *self.switches]
+        out = [(self.first_source, self.takeoff_s + self.settle_window_s, self.step_s, self.hover_m)]
+        for (t0, src), (t1, _) in zip(marks, [*marks[1:], (self.end_s, "")], strict=True):
+            out.append((src, t0 + self.settle_window_s, t1, self.step_to_m))
+        return [w for w in out if w[2] - w[1] > 0.5]
+
+
+def make_scenario(first_source: str, short: bool) -> Scenario:
+    """The full Fig. 12 flight, or a short one (about 14 s) for tests."""
+    others = [s for s in ("pressure", "slam", "gps") if s != first_source]
+    if short:
+        return Scenario(
+            takeoff_s=0.5,
+            hover_m=1.0,
+            step_s=4.0,
+            step_to_m=2.0,
+            switches=((9.0, others[0]), (11.5, others[1])),
+            end_s=14.0,
+            first_source=first_source,
+            settle_window_s=2.0,
+        )
+    return Scenario(
+        takeoff_s=1.0,
+        hover_m=2.0,
+        step_s=15.0,
+        step_to_m=7.0,
+        switches=((30.0, others[0]), (45.0, others[1])),
+        end_s=65.0,
+        first_source=first_source,
+        settle_window_s=5.0,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# The flight (processes + a small rclpy node for setpoints and parameter calls)
+
+
+@dataclass
+class FlightLog:
+    """What the demo saw live: start time on the node clock, switch calls, wall duration."""
+
+    t0_ns: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    switches: list[dict[str, object]] = field(default_factory=list)
+
+
+def fly(scenario: Scenario, out: Path, args) -> FlightLog:
+    """Start the nodes, fly ``scenario``, stop everything; the bag is in ``out / 'bag'``."""
+    lockstep = not args.realtime
+    env = ros_env()
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    procs = ProcessSet(out / "logs", env=env)
+    # the simulator owns the time in lockstep (it publishes /clock): it runs on the wall clock itself
+    sim_params: dict[str, object] = {
+        "lockstep": lockstep,
+        "plant_draw": args.plant_draw,
+        "seed": args.seed,
+    }
+    ctl_params: dict[str, object] = {
+        "sensor_source": scenario.first_source,
+        "lockstep": lockstep,
+        "use_sim_time": lockstep,
+    }
+    rec_argv = ["-o", str(out / "bag"), "--storage", args.storage, "--topics", *BAG_TOPICS]
+    if lockstep:
+        rec_argv.append("--use-sim-time")
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    log = FlightLog()
+    with procs:
+        recorder = procs.start("recorder", command("record", *rec_argv))
+        if not recorder.wait_for_log(r"writing \w+ bag", 30):
+            raise DemoFailed(f"the recorder did not start: {recorder.last_line()}")
+        # Lockstep results do not depend on how fast the loop runs, so the loop gets a lower CPU
+        # priority: otherwise it takes both cores and the recorder falls behind and loses messages.
+        nice = LOCKSTEP_NICE if lockstep else 0
+        procs.start("plant_simulator", command("plant_simulator", *ros_args(sim_params)), nice=nice)
+        procs.start(CONTROLLER_NODE, command("controller", *ros_args(ctl_params)), nice=nice)
+        rclpy.init(args=["demo"], signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            _fly_node(scenario, procs, log)
+        finally:
+            rclpy.shutdown()
+        codes = procs.stop_all()
+    if codes.get("recorder", 0) != 0:
+        raise DemoFailed(f"the recorder exited with status {codes['recorder']}: see {out / 'logs' / 'recorder.log'}")
+    return log
+
+
+def _fly_node(scenario: Scenario, procs: ProcessSet, log: FlightLog) -> None:
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from std_msgs.msg import Float64
+
+    # The flight's time is the ground truth's stamp (simulated time in lockstep): the pilot needs no
+    # /clock subscription of its own, which at 1 kHz would take CPU from the loop and the recorder.
+    node = rclpy.create_node("demo_pilot")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    setpoint_pub = node.create_publisher(
+        Float64, "altitude_setpoint", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    )
+    stamp_ns = [-1]  # latest ground_truth stamp [ns]
+
+    def on_truth(msg: Odometry) -> None:
+        stamp_ns[0] = max(stamp_ns[0], msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    node.create_subscription(Odometry, "ground_truth", on_truth, 10)
+    client = node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
+
+    def spin(timeout_s: float = 0.02) -> None:
+        executor.spin_once(timeout_sec=timeout_s)
+        dead = procs.dead()
+        if dead:
+            p = dead[0]
+            raise DemoFailed(f"{p.name} exited (status {p.returncode}): {p.last_line()}")
+
+    # wait for the loop to run: ground truth arrives, the controller's parameter service is up
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while not (stamp_ns[0] >= 0 and client.service_is_ready()):
+        if time.monotonic() > deadline:
+            what = "no ground_truth from the simulator" if stamp_ns[0] < 0 else "no parameter service on the controller"
+            raise DemoFailed(f"{what} after {START_TIMEOUT_S:.0f} s (logs in {procs.log_dir})")
+        spin(0.05)
+    t0_ns = stamp_ns[0]
+    log.t0_ns = t0_ns
+    wall0 = time.monotonic()
+    pending = list(scenario.switches)
+    last_sp: float | None = None
+    last_pub_wall = 0.0
+    last_t = -1.0
+    last_progress_wall = time.monotonic()
+    future = None
+    future_rec: dict[str, object] | None = None
+    while True:
+        t = (stamp_ns[0] - t0_ns) / 1e9
+        if t > last_t:
+            last_t, last_progress_wall = t, time.monotonic()
+        elif time.monotonic() - last_progress_wall > STALL_TIMEOUT_S:
+            raise DemoFailed(f"the simulation stopped advancing at t = {t:.2f} s (logs in {procs.log_dir})")
+        if t >= scenario.end_s:
+            break
+        sp = scenario.setpoint(t)
+        # publish on change, and again every second so that a late subscriber has it too
+        if sp != last_sp or time.monotonic() - last_pub_wall > 1.0:
+            setpoint_pub.publish(Float64(data=sp))
+            last_sp, last_pub_wall = sp, time.monotonic()
+        if future is None and pending and t >= pending[0][0]:
+            t_req, source = pending.pop(0)
+            request = SetParameters.Request()
+            request.parameters = [
+                Parameter(
+                    name="sensor_source",
+                    value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=source),
+                )
+            ]
+            future = client.call_async(request)
+            future_rec = {"scheduled_s": t_req, "requested_s": t, "source": source}
+        if future is not None and future.done():
+            result = future.result()
+            assert future_rec is not None
+            ok = bool(result and result.results and result.results[0].successful)
+            future_rec.update(
+                done_s=(stamp_ns[0] - t0_ns) / 1e9,
+                successful=ok,
+                reason="" if ok or not result or not result.results else result.results[0].reason,
+            )
+            log.switches.append(future_rec)
+            if not ok:
+                node.get_logger().error(f"switch to {future_rec['source']} refused: {future_rec['reason']}")
+            future, future_rec = None, None
+        spin()
+    log.wall_s = time.monotonic() - wall0
+    log.sim_s = last_t
+    node.destroy_node()
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading the bag back, the figures
+
+
+@dataclass
+class Series:
+    t: np.ndarray  # [s] since the flight start (header stamp if the type has one, else receive time)
+    y: np.ndarray
+
+
+@dataclass
+class FlightData:
+    truth: Series  # z [m]
+    truth_v: Series  # z' [m/s]
+    estimate: Series  # z_hat [m]
+    thrust: Series  # Tc [1]
+    setpoint: Series  # [m]
+    source_t: np.ndarray  # diagnostics times [s]
+    source: list[str]  # active source at those times
+    reference: Series  # the controller's (possibly shaped) reference, from controller_state
+    diagnostics: list[tuple[float, dict[str, str]]] = field(default_factory=list)  # the controller's
+
+
+def _stamp_ns(stamp: object) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)  # type: ignore[attr-defined]
+
+
+def read_flight(bag: Path, t0_ns: int) -> FlightData:
+    """The demo's topics from ``bag``, times relative to ``t0_ns`` (UserError if it lacks one)."""
+    from rosbags.highlevel import AnyReader
+
+    want = {
+        "/ground_truth",
+        "/altitude_estimate",
+        "/thrust_cmd",
+        "/altitude_setpoint",
+        "/diagnostics",
+        "/controller_state",
+    }
+    cols: dict[str, list[tuple[float, ...]]] = {k: [] for k in want}
+    sources: list[tuple[float, str]] = []
+    refs: list[tuple[float, float]] = []
+    diag: list[tuple[float, dict[str, str]]] = []
+    try:
+        reader = AnyReader([bag])
+        reader.open()
+    except Exception as err:  # rosbags raises several error types for damaged bags
+        raise UserError(f"cannot read bag {bag}: {err}") from None
+    try:
+        conns = [c for c in reader.connections if c.topic in want]
+        missing = want - {c.topic for c in conns if c.msgcount > 0}
+        if missing - {"/altitude_estimate", "/diagnostics", "/controller_state"}:
+            have = ", ".join(sorted(c.topic for c in reader.connections)) or "none"
+            raise UserError(f"bag {bag} has no messages on {', '.join(sorted(missing))} (it has: {have})")
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            t = (t_ns - t0_ns) / 1e9
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/diagnostics":
+                ts = _stamp_ns(msg.header.stamp)
+                t = (ts - t0_ns) / 1e9 if ts > 0 else t
+                for status in msg.status:
+                    kv = {v.key: v.value for v in status.values}
+                    if "active_source" in kv:
+                        sources.append((t, kv["active_source"]))
+                    if "active_source" in kv:
+                        diag.append((t, kv))
+            elif conn.topic == "/controller_state":
+                labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
+                if "reference_m" in labels and len(msg.data) == len(labels):
+                    refs.append((t, float(msg.data[labels.index("reference_m")])))
+            elif conn.msgtype == "nav_msgs/msg/Odometry":
+                # the state's own stamp (exact simulated time), not when the recorder got it
+                ts = _stamp_ns(msg.header.stamp)
+                t = (ts - t0_ns) / 1e9 if ts > 0 else t
+                cols[conn.topic].append((t, msg.pose.pose.position.z, msg.twist.twist.linear.z))
+            elif conn.msgtype == "geometry_msgs/msg/PoseStamped":
+                cols[conn.topic].append((t, msg.pose.position.z, math.nan))
+            elif hasattr(msg, "data"):
+                cols[conn.topic].append((t, float(msg.data)))
+    finally:
+        reader.close()
+
+    def series(topic: str, col: int = 1) -> Series:
+        rows = cols[topic]
+        if not rows:
+            return Series(np.zeros(0), np.zeros(0))
+        arr = np.array(rows, dtype=float)
+        return Series(arr[:, 0], arr[:, col])
+
+    ref = np.array(refs, dtype=float).reshape(-1, 2)
+    return FlightData(
+        truth=series("/ground_truth"),
+        truth_v=series("/ground_truth", 2),
+        estimate=series("/altitude_estimate"),
+        thrust=series("/thrust_cmd"),
+        setpoint=series("/altitude_setpoint"),
+        source_t=np.array([s[0] for s in sources]),
+        source=[s[1] for s in sources],
+        reference=Series(ref[:, 0], ref[:, 1]),
+        diagnostics=diag,
+    )
+
+
+def _window(s: Series, t0: float, t1: float) -> np.ndarray:
+    return s.y[(s.t >= t0) & (s.t < t1)]
+
+
+def _mean(x: np.ndarray) -> float | None:
+    return float(np.mean(x)) if x.size else None
+
+
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+
+def step_figures(truth: Series, t_step: float, t_end: float, before_m: float, after_m: float) -> dict[str, object]:
+    """Overshoot [%], 10-90 % rise time [s], settling time [s] into +-2 % of the step (at least 10 cm)."""
+    sel = (truth.t >= t_step) & (truth.t < t_end)
+    t, z = truth.t[sel] - t_step, truth.y[sel]
+    size = after_m - before_m
+    band = max(0.02 * abs(size), 0.1)
+    if t.size < 2 or size == 0:
+        return {"step_m": size, "overshoot_pct": None, "rise_time_s": None, "settling_time_s": None}
+    frac = (z - before_m) / size
+    overshoot = max(0.0, float(np.max(frac) - 1.0) * 100.0)
+    t10 = t[np.argmax(frac >= 0.1)] if np.any(frac >= 0.1) else None
+    t90 = t[np.argmax(frac >= 0.9)] if np.any(frac >= 0.9) else None
+    outside = np.nonzero(np.abs(z - after_m) > band)[0]
+    if outside.size == 0:
+        settling: float | None = 0.0
+    elif outside[-1] + 1 < t.size:
+        settling = float(t[outside[-1] + 1])
+    else:
+        settling = None  # never settled inside the window
+    return {
+        "step_m": size,
+        "band_m": band,
+        "overshoot_pct": overshoot,
+        "rise_time_s": None if t10 is None or t90 is None else float(t90 - t10),
+        "settling_time_s": settling,
+        "peak_m": float(np.max(z)),
+    }
+
+
+def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, object]:
+    """The summary's figures (plain JSON values)."""
+    first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
+    takeoff = step_figures(data.truth, scenario.takeoff_s, scenario.step_s, 0.0, scenario.hover_m)
+    step = step_figures(data.truth, scenario.step_s, first_switch, scenario.hover_m, scenario.step_to_m)
+    hover = []
+    for source, t0, t1, r in scenario.hover_windows():
+        err = _window(data.truth, t0, t1) - r
+        est_err = _window(data.estimate, t0, t1) - r
+        hover.append(
+            {
+                "source": source,
+                "from_s": t0,
+                "to_s": t1,
+                "rms_m": _rms(err),
+                "mean_error_m": _mean(err),
+                "max_abs_error_m": float(np.max(np.abs(err))) if err.size else None,
+                "estimate_rms_m": _rms(est_err),
+            }
+        )
+    switches = []
+    for rec in log.switches:
+        ts = float(rec.get("done_s", rec["requested_s"]))
+        window = 2.0 if scenario.end_s < 30 else 3.0
+        before, after = (ts - window, ts), (ts, ts + window)
+        z_b, z_a = _mean(_window(data.truth, *before)), _mean(_window(data.truth, *after))
+        u_b, u_a = _mean(_window(data.thrust, *before)), _mean(_window(data.thrust, *after))
+        e_b = _window(data.estimate, ts - 0.05, ts)
+        e_a = _window(data.estimate, ts, ts + 0.05)
+        r = scenario.setpoint(ts)
+        dev = _window(data.truth, *after) - r
+        active_after = [s for t, s in zip(data.source_t, data.source, strict=True) if t > ts]
+        switches.append(
+            {
+                **rec,
+                "active_after": active_after[0] if active_after else None,
+                "window_s": window,
+                "mean_altitude_shift_m": None if z_b is None or z_a is None else z_a - z_b,
+                "mean_thrust_shift": None if u_b is None or u_a is None else u_a - u_b,
+                "estimate_jump_m": float(e_a[0] - e_b[-1]) if e_a.size and e_b.size else None,
+                "max_abs_deviation_after_m": float(np.max(np.abs(dev))) if dev.size else None,
+            }
+        )
+    dt = np.diff(data.thrust.t)
+    span = float(data.thrust.t[-1] - data.thrust.t[0]) if data.thrust.t.size > 1 else 0.0
+    rate = {
+        "thrust_messages": int(data.thrust.t.size),
+        "achieved_rate_hz": (data.thrust.t.size - 1) / span if span > 0 else None,
+        "period_p50_ms": float(np.percentile(dt, 50) * 1e3) if dt.size else None,
+        "period_p99_ms": float(np.percentile(dt, 99) * 1e3) if dt.size else None,
+        "period_max_ms": float(np.max(dt) * 1e3) if dt.size else None,
+    }
+    return {"takeoff": takeoff, "step": step, "hover": hover, "switches": switches, "controller_rate": rate}
+
+
+def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
+    """flight.png, step.png, switches.png in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    order = list(SOURCES)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]})
+    ax = axes[0]
+    if data.setpoint.t.size:
+        ax.step(data.setpoint.t, data.setpoint.y, where="post", color="k", lw=1, label="setpoint")
+    if data.reference.t.size:
+        ax.plot(data.reference.t, data.reference.y, color="0.5", lw=1, ls="--", label="reference (controller)")
+    if data.estimate.t.size:
+        ax.plot(data.estimate.t, data.estimate.y, color="tab:orange", lw=0.8, label="estimate")
+    ax.plot(data.truth.t, data.truth.y, color="tab:blue", lw=1.2, label="true altitude")
+    ax.set_ylabel("altitude [m]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    axes[1].plot(data.thrust.t, data.thrust.y, color="tab:red", lw=0.6)
+    axes[1].set_ylabel("thrust command Tc")
+    axes[1].set_ylim(-0.05, 1.05)
+    axes[1].grid(alpha=0.3)
+    if data.source_t.size:
+        idx = [order.index(s) if s in order else -1 for s in data.source]
+        axes[2].step(data.source_t, idx, where="post", color="tab:green")
+    axes[2].set_yticks(range(-1, len(order)), ["none", *order])
+    axes[2].set_ylabel("active source")
+    axes[2].set_xlabel("time [s]")
+    axes[2].grid(alpha=0.3)
+    for t, _src in scenario.switches:
+        for a in axes:
+            a.axvline(t, color="tab:green", lw=0.6, ls=":")
+    fig.suptitle("altitude_lqg demo: take-off, hover, 5 m step, source switches")
+    fig.tight_layout()
+    paths.append(out / "flight.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
+    t0, t1 = scenario.step_s - 1.0, min(first_switch, scenario.step_s + 15.0)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for s, label, kw in (
+        (data.setpoint, "setpoint", {"color": "k", "lw": 1}),
+        (data.estimate, "estimate", {"color": "tab:orange", "lw": 0.8}),
+        (data.truth, "true altitude", {"color": "tab:blue", "lw": 1.2}),
+    ):
+        sel = (s.t >= t0) & (s.t <= t1)
+        ax[0].plot(s.t[sel] - scenario.step_s, s.y[sel], label=label, **kw)
+    ax[0].set_ylabel("altitude [m]")
+    ax[0].legend(fontsize=8)
+    ax[0].grid(alpha=0.3)
+    sel = (data.thrust.t >= t0) & (data.thrust.t <= t1)
+    ax[1].plot(data.thrust.t[sel] - scenario.step_s, data.thrust.y[sel], color="tab:red", lw=0.6)
+    ax[1].set_ylabel("thrust command Tc")
+    ax[1].set_xlabel("time after the step [s]")
+    ax[1].grid(alpha=0.3)
+    fig.suptitle(f"{scenario.step_to_m - scenario.hover_m:g} m step (cf. Fig. 12)")
+    fig.tight_layout()
+    paths.append(out / "step.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    n = max(1, len(scenario.switches))
+    fig, axes = plt.subplots(2, n, figsize=(5 * n, 6), squeeze=False, sharey="row")
+    for k, (ts, src) in enumerate(scenario.switches):
+        w0, w1 = ts - 3.0, ts + 5.0
+        for s, label, kw in (
+            (data.estimate, "estimate", {"color": "tab:orange", "lw": 0.8}),
+            (data.truth, "true altitude", {"color": "tab:blue", "lw": 1.2}),
+        ):
+            sel = (s.t >= w0) & (s.t <= w1)
+            axes[0][k].plot(s.t[sel] - ts, s.y[sel], label=label, **kw)
+        axes[0][k].axhline(scenario.setpoint(ts), color="k", lw=0.8)
+        axes[0][k].set_title(f"switch to {src} at {ts:g} s")
+        sel = (data.thrust.t >= w0) & (data.thrust.t <= w1)
+        axes[1][k].plot(data.thrust.t[sel] - ts, data.thrust.y[sel], color="tab:red", lw=0.6)
+        axes[1][k].set_xlabel("time after the switch request [s]")
+        for a in (axes[0][k], axes[1][k]):
+            a.axvline(0.0, color="tab:green", lw=0.6, ls=":")
+            a.grid(alpha=0.3)
+    axes[0][0].set_ylabel("altitude [m]")
+    axes[0][0].legend(fontsize=8)
+    axes[1][0].set_ylabel("thrust command Tc")
+    fig.tight_layout()
+    paths.append(out / "switches.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def _fmt(v: object, unit: str = "", digits: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}{unit}"
+    return f"{v}{unit}"
+
+
+def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
+    """summary.json (everything) and summary.md (the same figures as tables)."""
+    js = out / "summary.json"
+    js.write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    f = summary["figures"]
+    run = summary["run"]
+    lines = [
+        "# altitude_lqg demo",
+        "",
+        f"Mode: {run['mode']}, plant: {run['plant_draw']} (seed {run['seed']}), first source: {run['first_source']}, "
+        f"simulated {_fmt(run['sim_s'], ' s')} in {_fmt(run['wall_s'], ' s')} wall "
+        f"(real-time factor {_fmt(run['real_time_factor'])}). Bag: `{run['bag']}`.",
+        "",
+        "## Take-off and step (true altitude)",
+        "",
+        "| manoeuvre | step | overshoot | rise 10-90 % | settling (band) |",
+        "|---|---|---|---|---|",
+    ]
+    for name in ("takeoff", "step"):
+        s = f[name]
+        lines.append(
+            f"| {name} | {_fmt(s['step_m'], ' m')} | {_fmt(s['overshoot_pct'], ' %')} | {_fmt(s['rise_time_s'], ' s')} "
+            f"| {_fmt(s['settling_time_s'], ' s')} (+-{_fmt(s.get('band_m'), ' m')}) |"
+        )
+    lines += ["", "## Hover (true altitude minus setpoint)", "", "| source | window | RMS | mean | max abs |"]
+    lines.append("|---|---|---|---|---|")
+    for h in f["hover"]:
+        lines.append(
+            f"| {h['source']} | {h['from_s']:g}-{h['to_s']:g} s | {_fmt(h['rms_m'], ' m')} | "
+            f"{_fmt(h['mean_error_m'], ' m')} | {_fmt(h['max_abs_error_m'], ' m')} |"
+        )
+    lines += ["", "## Source switches (SetParameters on /altitude_controller)", ""]
+    lines += [
+        "| to | accepted | active after | mean altitude shift | mean thrust shift | estimate jump | max dev. after |"
+    ]
+    lines.append("|---|---|---|---|---|---|---|")
+    for s in f["switches"]:
+        lines.append(
+            f"| {s['source']} | {s.get('successful')} | {s['active_after']} | {_fmt(s['mean_altitude_shift_m'], ' m')} "
+            f"| {_fmt(s['mean_thrust_shift'])} | {_fmt(s['estimate_jump_m'], ' m')} "
+            f"| {_fmt(s['max_abs_deviation_after_m'], ' m')} |"
+        )
+    r = f["controller_rate"]
+    lines += [
+        "",
+        "## Controller rate (thrust_cmd as recorded)",
+        "",
+        f"{r['thrust_messages']} commands, {_fmt(r['achieved_rate_hz'], ' Hz')} on the {run['clock']} clock, "
+        f"period p50 {_fmt(r['period_p50_ms'], ' ms')}, p99 {_fmt(r['period_p99_ms'], ' ms')}, "
+        f"max {_fmt(r['period_max_ms'], ' ms')}.",
+        "",
+        "Plots: `flight.png`, `step.png`, `switches.png`. Node logs: `logs/`.",
+        "",
+    ]
+    md = out / "summary.md"
+    md.write_text("\n".join(lines))
+    return js, md
+
+
+# ----------------------------------------------------------------------------------------------
+# Command line
+
+
+def parse_args(argv: list[str]):
+    parser = OneLineArgumentParser(prog="demo", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
+    parser.add_argument("--source", choices=SOURCES, default="pressure", help="altitude source at take-off")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="simulated time, deterministic (default)")
+    mode.add_argument("--realtime", action="store_true", help="wall-clock time")
+    parser.add_argument("--short", action="store_true", help="a shortened scenario (about 14 s) for tests")
+    parser.add_argument("--plant-draw", choices=("nominal", "random"), default="nominal", help="simulated plant")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the plant draw and the sensor noise")
+    parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage")
+    return parser.parse_args(argv)
+
+
+def prepare_out(out: Path) -> None:
+    """Create ``out``; clear the products of an earlier demo there, refuse to touch anything else."""
+    bag = out / "bag"
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a directory")
+    if bag.exists():
+        if not (out / MARKER).exists():
+            raise UserError(f"{bag} exists and is not from an earlier demo; choose another --out")
+        shutil.rmtree(bag)
+        for name in ("flight.png", "step.png", "switches.png", "summary.md", "summary.json"):
+            (out / name).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("written by `altitude-lqg demo`; a new demo run may replace bag/, plots, summary\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
+    out = Path(args.out)
+    try:
+        prepare_out(out)
+        scenario = make_scenario(args.source, args.short)
+        wall0 = time.monotonic()
+        log = fly(scenario, out, args)
+        data = read_flight(out / "bag", log.t0_ns)
+        if data.truth.t.size == 0 or data.thrust.t.size == 0:
+            raise DemoFailed(f"no flight data in {out / 'bag'}")
+        figures = analyse(data, scenario, log)
+        plots = plot(data, scenario, out)
+    except UserError as err:
+        print(f"demo: error: {err}", file=sys.stderr)
+        return 2
+    except DemoFailed as err:
+        print(f"demo: failed: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("demo: interrupted", file=sys.stderr)
+        return 130
+    summary = {
+        "run": {
+            "mode": "realtime" if args.realtime else "lockstep",
+            "clock": "wall" if args.realtime else "simulated",
+            "plant_draw": args.plant_draw,
+            "seed": args.seed,
+            "first_source": args.source,
+            "short": args.short,
+            "sim_s": log.sim_s,
+            "wall_s": log.wall_s,
+            "real_time_factor": log.sim_s / log.wall_s if log.wall_s > 0 else None,
+            "total_wall_s": time.monotonic() - wall0,
+            "bag": str(out / "bag"),
+            "plots": [p.name for p in plots],
+        },
+        "scenario": asdict(scenario),
+        "figures": figures,
+    }
+    js, md = write_summary(summary, out)
+    print(md.read_text())
+    print(f"demo: wrote {out / 'bag'}, {', '.join(p.name for p in plots)}, {md.name}, {js.name} in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
