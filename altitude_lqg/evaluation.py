@@ -435,7 +435,7 @@ def gust_rejection(
 
     Returns one row per (amplitude, duration) with, per controller, the nominal plant's peak and
     RMS deviation and saturation time and the worst over the corners; plus nominal traces of the
-    strongest gust for the figure.
+    gust with the largest air displacement (A d / 2) for the figure.
     """
     plants = [box.nominal, *box.corners()]
     per = len(plants)
@@ -444,7 +444,7 @@ def gust_rejection(
     duration = start_s + max(d for _, d in cases) + settle_s
     rows = [{"amplitude_mps": a, "duration_s": d} for a, d in cases]
     traces: dict[str, Trace] = {}
-    strongest = int(np.argmax([a / d for a, d in cases]))
+    strongest = int(np.argmax([abs(a) * d for a, d in cases]))  # the largest air displacement A d / 2
     for kind in CONTROLLERS:
         wind = GustBatch(gusts)
         res = simulate(

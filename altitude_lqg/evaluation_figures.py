@@ -64,7 +64,7 @@ def steps_figure(report: EvaluationReport, path: Path) -> Path:
 
 
 def gust_figure(report: EvaluationReport, path: Path) -> Path:
-    """The nominal plant in the steepest gust of the table: altitude deviation and the wind."""
+    """The nominal plant in the gust of the table that moves the air furthest: altitude deviation, wind."""
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for kind in CONTROLLERS:
         tr = report.gust_traces[kind]
