@@ -37,6 +37,7 @@ from altitude_lqg.procs import OneLineArgumentParser, ProcessSet, command, ros_a
 from altitude_lqg.sensors import SOURCES
 
 MARKER = ".altitude_lqg_demo"  # marks DIR as a demo output that a new run may overwrite
+PRODUCTS = ("flight.png", "step.png", "switches.png", "summary.md", "summary.json")
 CONTROLLER_NODE = "altitude_controller"
 BAG_TOPICS = (
     "thrust_cmd",
@@ -69,7 +70,8 @@ class Scenario:
     switches: tuple[tuple[float, str], ...]  # (time, new source)
     end_s: float
     first_source: str
-    settle_window_s: float  # time allowed to settle before a hover window starts
+    settle_window_s: float  # time allowed to settle after take-off and the step before a hover window
+    switch_settle_s: float  # the same after a source switch (bumpless: short)
 
     def setpoint(self, t: float) -> float:
         if t < self.takeoff_s:
@@ -78,15 +80,23 @@ class Scenario:
 
     def hover_windows(self) -> list[tuple[str, float, float, float]]:
         """(source, start, end, setpoint) of the steady hover segments the summary reports RMS on."""
-        marks = [(self.step_s, self.first_source), *self.switches]
-        out = [(self.first_source, self.takeoff_s + self.settle_window_s, self.step_s, self.hover_m)]
-        for (t0, src), (t1, _) in zip(marks, [*marks[1:], (self.end_s, "")], strict=True):
-            out.append((src, t0 + self.settle_window_s, t1, self.step_to_m))
+        first_switch = self.switches[0][0] if self.switches else self.end_s
+        out = [
+            (self.first_source, self.takeoff_s + self.settle_window_s, self.step_s, self.hover_m),
+            (self.first_source, self.step_s + self.settle_window_s, first_switch, self.step_to_m),
+        ]
+        ends = [t for t, _ in self.switches[1:]] + [self.end_s]
+        for (t0, src), t1 in zip(self.switches, ends, strict=True):
+            out.append((src, t0 + self.switch_settle_s, t1, self.step_to_m))
         return [w for w in out if w[2] - w[1] > 0.5]
+
+    @property
+    def step_m(self) -> float:
+        return self.step_to_m - self.hover_m
 
 
 def make_scenario(first_source: str, short: bool) -> Scenario:
-    """The full Fig. 12 flight, or a short one (about 14 s) for tests."""
+    """The full Fig. 12 flight (65 s), or a short one (14 s, a 1 m step) for tests."""
     others = [s for s in ("pressure", "slam", "gps") if s != first_source]
     if short:
         return Scenario(
@@ -94,10 +104,11 @@ def make_scenario(first_source: str, short: bool) -> Scenario:
             hover_m=1.0,
             step_s=4.0,
             step_to_m=2.0,
-            switches=((9.0, others[0]), (11.5, others[1])),
+            switches=((8.0, others[0]), (11.0, others[1])),
             end_s=14.0,
             first_source=first_source,
             settle_window_s=2.0,
+            switch_settle_s=1.0,
         )
     return Scenario(
         takeoff_s=1.0,
@@ -108,6 +119,7 @@ def make_scenario(first_source: str, short: bool) -> Scenario:
         end_s=65.0,
         first_source=first_source,
         settle_window_s=5.0,
+        switch_settle_s=2.0,
     )
 
 
@@ -282,6 +294,7 @@ class FlightData:
     source: list[str]  # active source at those times
     reference: Series  # the controller's (possibly shaped) reference, from controller_state
     diagnostics: list[tuple[float, dict[str, str]]] = field(default_factory=list)  # the controller's
+    sim_diagnostics: list[tuple[float, dict[str, str]]] = field(default_factory=list)  # the simulator's
 
 
 def _stamp_ns(stamp: object) -> int:
@@ -304,6 +317,7 @@ def read_flight(bag: Path, t0_ns: int) -> FlightData:
     sources: list[tuple[float, str]] = []
     refs: list[tuple[float, float]] = []
     diag: list[tuple[float, dict[str, str]]] = []
+    sim_diag: list[tuple[float, dict[str, str]]] = []
     try:
         reader = AnyReader([bag])
         reader.open()
@@ -327,6 +341,8 @@ def read_flight(bag: Path, t0_ns: int) -> FlightData:
                         sources.append((t, kv["active_source"]))
                     if "active_source" in kv:
                         diag.append((t, kv))
+                    elif "sim_to_wall_ratio" in kv:
+                        sim_diag.append((t, kv))
             elif conn.topic == "/controller_state":
                 labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
                 if "reference_m" in labels and len(msg.data) == len(labels):
@@ -361,6 +377,7 @@ def read_flight(bag: Path, t0_ns: int) -> FlightData:
         source=[s[1] for s in sources],
         reference=Series(ref[:, 0], ref[:, 1]),
         diagnostics=diag,
+        sim_diagnostics=sim_diag,
     )
 
 
@@ -436,11 +453,15 @@ def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, o
         e_a = _window(data.estimate, ts, ts + 0.05)
         r = scenario.setpoint(ts)
         dev = _window(data.truth, *after) - r
-        active_after = [s for t, s in zip(data.source_t, data.source, strict=True) if t > ts]
+        # the source the controller reports until the next event (diagnostics come at a few Hz)
+        next_event = min([t for t, _ in scenario.switches if t > ts + 1e-6] + [scenario.end_s])
+        reported = [(t, src) for t, src in zip(data.source_t, data.source, strict=True) if ts < t <= next_event]
+        new_seen = [t for t, src in reported if src == rec["source"]]
         switches.append(
             {
                 **rec,
-                "active_after": active_after[0] if active_after else None,
+                "active_after": reported[-1][1] if reported else None,
+                "first_reported_after_s": new_seen[0] - ts if new_seen else None,
                 "window_s": window,
                 "mean_altitude_shift_m": None if z_b is None or z_a is None else z_a - z_b,
                 "mean_thrust_shift": None if u_b is None or u_a is None else u_a - u_b,
@@ -448,16 +469,45 @@ def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, o
                 "max_abs_deviation_after_m": float(np.max(np.abs(dev))) if dev.size else None,
             }
         )
-    dt = np.diff(data.thrust.t)
-    span = float(data.thrust.t[-1] - data.thrust.t[0]) if data.thrust.t.size > 1 else 0.0
-    rate = {
-        "thrust_messages": int(data.thrust.t.size),
-        "achieved_rate_hz": (data.thrust.t.size - 1) / span if span > 0 else None,
-        "period_p50_ms": float(np.percentile(dt, 50) * 1e3) if dt.size else None,
-        "period_p99_ms": float(np.percentile(dt, 99) * 1e3) if dt.size else None,
-        "period_max_ms": float(np.max(dt) * 1e3) if dt.size else None,
+    return {
+        "takeoff": takeoff,
+        "step": step,
+        "hover": hover,
+        "switches": switches,
+        "controller_rate": rate_figures(data, scenario),
     }
-    return {"takeoff": takeoff, "step": step, "hover": hover, "switches": switches, "controller_rate": rate}
+
+
+def _diag_float(values: dict[str, str], key: str) -> float | None:
+    try:
+        v = float(values[key])
+    except (KeyError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def rate_figures(data: FlightData, scenario: Scenario) -> dict[str, object]:
+    """Commands per second of the bag's clock, and the controller's own tick statistics (wall clock)."""
+    t = data.thrust.t
+    # away from the start and the end, where the nodes come up and are stopped
+    a, b = 1.0, scenario.end_s - 1.0
+    n_inside = int(np.count_nonzero((t >= a) & (t < b)))
+    ctl = data.diagnostics[-1][1] if data.diagnostics else {}
+    sim = data.sim_diagnostics[-1][1] if data.sim_diagnostics else {}
+    sim_commands = _diag_float(sim, "commands")
+    return {
+        "thrust_messages": int(t.size),
+        "commands_per_s": n_inside / (b - a) if b > a else None,
+        "simulator_commands": None if sim_commands is None else int(sim_commands),
+        "simulator_sim_to_wall": _diag_float(sim, "sim_to_wall_ratio"),
+        "tick_rate_hz_wall": _diag_float(ctl, "tick.rate_hz"),
+        "tick_period_p50_ms": _diag_float(ctl, "tick.period_p50_ms"),
+        "tick_period_p99_ms": _diag_float(ctl, "tick.period_p99_ms"),
+        "tick_period_max_ms": _diag_float(ctl, "tick.period_max_ms"),
+        "tick_missed_deadlines": _diag_float(ctl, "tick.missed_deadlines"),
+        "tick_compute_p50_us": _diag_float(ctl, "tick.compute_p50_us"),
+        "tick_compute_p99_us": _diag_float(ctl, "tick.compute_p99_us"),
+    }
 
 
 def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
@@ -495,7 +545,7 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     for t, _src in scenario.switches:
         for a in axes:
             a.axvline(t, color="tab:green", lw=0.6, ls=":")
-    fig.suptitle("altitude_lqg demo: take-off, hover, 5 m step, source switches")
+    fig.suptitle(f"altitude_lqg demo: take-off, hover, {scenario.step_m:g} m step, source switches")
     fig.tight_layout()
     paths.append(out / "flight.png")
     fig.savefig(paths[-1], dpi=110)
@@ -519,7 +569,7 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     ax[1].set_ylabel("thrust command Tc")
     ax[1].set_xlabel("time after the step [s]")
     ax[1].grid(alpha=0.3)
-    fig.suptitle(f"{scenario.step_to_m - scenario.hover_m:g} m step (cf. Fig. 12)")
+    fig.suptitle(f"{scenario.step_m:g} m step (cf. the paper's Fig. 12)")
     fig.tight_layout()
     paths.append(out / "step.png")
     fig.savefig(paths[-1], dpi=110)
@@ -593,25 +643,34 @@ def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
             f"{_fmt(h['mean_error_m'], ' m')} | {_fmt(h['max_abs_error_m'], ' m')} |"
         )
     lines += ["", "## Source switches (SetParameters on /altitude_controller)", ""]
-    lines += [
-        "| to | accepted | active after | mean altitude shift | mean thrust shift | estimate jump | max dev. after |"
-    ]
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append(
+        "| to | accepted | reported active | after | mean altitude shift | mean thrust shift | estimate jump "
+        "| max abs dev. |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|")
     for s in f["switches"]:
         lines.append(
-            f"| {s['source']} | {s.get('successful')} | {s['active_after']} | {_fmt(s['mean_altitude_shift_m'], ' m')} "
+            f"| {s['source']} | {s.get('successful')} | {s['active_after']} "
+            f"| {_fmt(s['first_reported_after_s'], ' s')} | {_fmt(s['mean_altitude_shift_m'], ' m')} "
             f"| {_fmt(s['mean_thrust_shift'])} | {_fmt(s['estimate_jump_m'], ' m')} "
             f"| {_fmt(s['max_abs_deviation_after_m'], ' m')} |"
         )
     r = f["controller_rate"]
     lines += [
         "",
-        "## Controller rate (thrust_cmd as recorded)",
+        "## Controller rate",
         "",
-        f"{r['thrust_messages']} commands, {_fmt(r['achieved_rate_hz'], ' Hz')} on the {run['clock']} clock, "
-        f"period p50 {_fmt(r['period_p50_ms'], ' ms')}, p99 {_fmt(r['period_p99_ms'], ' ms')}, "
-        f"max {_fmt(r['period_max_ms'], ' ms')}.",
-        "",
+        f"Recorded: {r['thrust_messages']} thrust commands (the simulator counted {_fmt(r['simulator_commands'])}), "
+        f"{_fmt(r['commands_per_s'], ' per second', 4)} of {run['clock']} time. "
+        f"The controller's own tick statistics (wall clock): {_fmt(r['tick_rate_hz_wall'], ' Hz', 4)}, "
+        f"period p50 {_fmt(r['tick_period_p50_ms'], ' ms')}, p99 {_fmt(r['tick_period_p99_ms'], ' ms')}, "
+        f"max {_fmt(r['tick_period_max_ms'], ' ms')}, missed deadlines {_fmt(r['tick_missed_deadlines'])}, "
+        f"compute p50 {_fmt(r['tick_compute_p50_us'], ' us')}, p99 {_fmt(r['tick_compute_p99_us'], ' us')}"
+        + (
+            " (in lockstep the tick rate is the simulation speed, not a deadline).\n"
+            if run["mode"] == "lockstep"
+            else ".\n"
+        ),
         "Plots: `flight.png`, `step.png`, `switches.png`. Node logs: `logs/`.",
         "",
     ]
@@ -647,7 +706,7 @@ def prepare_out(out: Path) -> None:
         if not (out / MARKER).exists():
             raise UserError(f"{bag} exists and is not from an earlier demo; choose another --out")
         shutil.rmtree(bag)
-        for name in ("flight.png", "step.png", "switches.png", "summary.md", "summary.json"):
+        for name in PRODUCTS:
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / MARKER).write_text("written by `altitude-lqg demo`; a new demo run may replace bag/, plots, summary\n")
