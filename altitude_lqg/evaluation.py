@@ -22,7 +22,8 @@ self-trim), a 1 m step to r = 2 m at t = 10 s, end at t = 20 s; white process fo
   never reaches the new setpoint);
 * trim time [s]: first recorded time t* such that |e| <= 0.1 m at every sample in [t*, step time)
   (self-trimming take-off to steady hover); NaN if |e| > 0.1 m at the end of the hover phase;
-* hover RMS [m]: RMS of e over the hover window [6 s, 10 s) (after the paper's 6 s);
+* hover RMS [m] and hover peak [m]: RMS and max of |e| over the hover window [6 s, 10 s) (after the
+  paper's 6 s);
 * steady error [m]: mean of e over the last 2 s (after the step);
 * saturation time [s]: total time the controller clipped its command (u_cmd outside its limits,
   counted every tick: [0, 1] for the LQG controller, [0.12, 1] for the baseline).
@@ -101,6 +102,7 @@ class StepMetrics:
     overshoot: np.ndarray
     trim_time_s: np.ndarray
     hover_rms_m: np.ndarray
+    hover_peak_m: np.ndarray
     steady_error_m: np.ndarray
     saturation_s: np.ndarray
 
@@ -191,6 +193,7 @@ def step_metrics(res: SimResult, scenario: StepScenario | None = None) -> StepMe
     win = (t >= h0) & (t < h1)
     n = z.shape[0]
     hover_rms = np.sqrt(np.mean(e[:, win] ** 2, axis=1)) if win.any() else np.full(n, np.nan)
+    hover_peak = np.max(np.abs(e[:, win]), axis=1) if win.any() else np.full(n, np.nan)
     steady_sel = t >= t[-1] - sc.steady_window_s + 1e-9
     steady = np.mean(e[:, steady_sel], axis=1)
     sat = res.saturated_s if res.saturated_s is not None else np.full(z.shape[0], np.nan)
@@ -199,6 +202,7 @@ def step_metrics(res: SimResult, scenario: StepScenario | None = None) -> StepMe
         overshoot=overshoot,
         trim_time_s=trim,
         hover_rms_m=hover_rms,
+        hover_peak_m=hover_peak,
         steady_error_m=steady,
         saturation_s=np.asarray(sat, dtype=float),
     )
@@ -238,6 +242,8 @@ def aggregate(m: StepMetrics, corners: int = 16) -> dict[str, float | int | None
         "hover_rms_m": stat(m.hover_rms_m, np.mean),
         "hover_rms_p95_m": stat(m.hover_rms_m, lambda v: np.percentile(v, 95)),
         "hover_rms_max_m": stat(m.hover_rms_m, np.max),
+        "hover_peak_p95_m": stat(m.hover_peak_m, lambda v: np.percentile(v, 95)),
+        "hover_peak_max_m": stat(m.hover_peak_m, np.max),
         "steady_error_max_m": stat(np.abs(m.steady_error_m), np.max),
         "saturation_time_mean_s": stat(m.saturation_s, np.mean),
         "saturation_time_max_s": stat(m.saturation_s, np.max),
@@ -643,6 +649,8 @@ def to_markdown(report: EvaluationReport, figures: Sequence[str] = ()) -> str:
         f"| hover error RMS mean [m] (6-10 s) | about 0.2 (flight) | {_num(lq['hover_rms_m'])} "
         f"| {_num(bl['hover_rms_m'])} |",
         f"| hover error RMS p95 [m] | | {_num(lq['hover_rms_p95_m'])} | {_num(bl['hover_rms_p95_m'])} |",
+        f"| hover peak error p95 / max [m] | +-0.2 (flight) | {_num(lq['hover_peak_p95_m'])} / "
+        f"{_num(lq['hover_peak_max_m'])} | {_num(bl['hover_peak_p95_m'])} / {_num(bl['hover_peak_max_m'])} |",
         f"| steady error max [m] (last 2 s) | 0 | {_num(lq['steady_error_max_m'])} "
         f"| {_num(bl['steady_error_max_m'])} |",
         f"| saturation time mean / max [s] | | {_num(lq['saturation_time_mean_s'])} / "

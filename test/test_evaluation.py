@@ -58,6 +58,7 @@ def _direct_metrics(res: SimResult, sc: StepScenario) -> dict[str, float]:
         "overshoot": overshoot,
         "trim": trim,
         "hover_rms": float(np.sqrt(np.mean(np.square(win)))),
+        "hover_peak": float(np.max(np.abs(win))),
         "stable": stable,
         "saturation": float(res.saturated_s[0]),
     }
@@ -88,6 +89,7 @@ def test_monte_carlo_statistics_equal_those_of_single_simulate_runs(box, gains):
     np.testing.assert_allclose(m.overshoot, [d["overshoot"] for d in direct], rtol=0, atol=1e-9)
     np.testing.assert_allclose(m.trim_time_s, [d["trim"] for d in direct], rtol=0, atol=1e-9)
     np.testing.assert_allclose(m.hover_rms_m, [d["hover_rms"] for d in direct], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(m.hover_peak_m, [d["hover_peak"] for d in direct], rtol=0, atol=1e-9)
     np.testing.assert_allclose(m.saturation_s, [d["saturation"] for d in direct], rtol=0, atol=1e-9)
     assert list(m.stable) == [d["stable"] for d in direct]
     s = mc.summary
@@ -167,6 +169,7 @@ def test_aggregate_percentiles_and_empty_input():
         overshoot=rng.uniform(0, 0.2, n),
         trim_time_s=rng.uniform(1, 5, n),
         hover_rms_m=rng.uniform(0, 0.1, n),
+        hover_peak_m=rng.uniform(0, 0.3, n),
         steady_error_m=rng.normal(0, 0.01, n),
         saturation_s=rng.uniform(0, 1, n),
     )
@@ -174,6 +177,7 @@ def test_aggregate_percentiles_and_empty_input():
     assert s["overshoot_p95"] == pytest.approx(np.percentile(m.overshoot, 95))
     assert s["trim_time_max_s"] == pytest.approx(m.trim_time_s.max())
     assert s["hover_rms_p95_m"] == pytest.approx(np.percentile(m.hover_rms_m, 95))
+    assert s["hover_peak_max_m"] == pytest.approx(m.hover_peak_m.max())
     empty = aggregate(
         StepMetrics(*(np.empty(0, dtype=bool if f == "stable" else float) for f in StepMetrics.__dataclass_fields__))
     )
