@@ -1,0 +1,138 @@
+"""`demo`: the figures on known curves, the output directory rules, and one short lockstep flight.
+
+The flight runs the real nodes as processes over Fast DDS in lockstep (simulated time), so what it
+checks does not depend on how loaded the machine is: the bag, the plots and the summary exist and
+hold the scenario's events; the controller's performance targets are test_nodes' business, here
+the figures only have to be present, finite and plausible.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from altitude_lqg.demo import (
+    MARKER,
+    FlightData,
+    FlightLog,
+    Series,
+    analyse,
+    main,
+    make_scenario,
+    prepare_out,
+    step_figures,
+)
+from altitude_lqg.errors import UserError
+
+
+def _second_order(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:
+    wd = wn * math.sqrt(1 - zeta**2)
+    return 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
+
+
+def test_step_figures_of_a_known_response() -> None:
+    t = np.arange(0, 20, 0.001)
+    zeta, wn = 0.5, 2.0
+    z = 2.0 + 5.0 * _second_order(t, zeta, wn)
+    fig = step_figures(Series(t + 10.0, z), 10.0, 30.0, 2.0, 7.0)
+    assert fig["overshoot_pct"] == pytest.approx(100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)), abs=0.01)
+    # settling into +-2 %: the envelope exp(-zeta wn t) / sqrt(1 - zeta^2) bounds it from above
+    assert 0 < fig["settling_time_s"] < -math.log(0.02 * math.sqrt(1 - zeta**2)) / (zeta * wn)
+    assert 0.5 < fig["rise_time_s"] < 1.0
+    never = step_figures(Series(t, 2.0 + 0.5 * t / 20), 0.0, 20.0, 2.0, 7.0)
+    assert never["settling_time_s"] is None and never["overshoot_pct"] == 0.0
+
+
+def test_scenario_switches_through_the_other_sources() -> None:
+    for first in ("pressure", "slam", "gps"):
+        sc = make_scenario(first, short=False)
+        assert [s for _, s in sc.switches] == [s for s in ("pressure", "slam", "gps") if s != first]
+        assert sc.step_to_m - sc.hover_m == 5.0  # Fig. 12's step
+        windows = sc.hover_windows()
+        assert [w[0] for w in windows] == [first, first, *[s for _, s in sc.switches]]
+        assert all(sc.setpoint(0.5 * (w[1] + w[2])) == w[3] for w in windows)
+    assert make_scenario("pressure", short=True).end_s < 20
+
+
+def test_analyse_switch_shift_on_synthetic_flight() -> None:
+    sc = make_scenario("pressure", short=True)
+    t = np.arange(0, sc.end_s, 0.001)
+    z = np.array([sc.setpoint(x) for x in t])
+    z[t >= 9.5] += 0.03  # a 3 cm shift after the first switch
+    u = np.full_like(t, 0.383)
+    data = FlightData(
+        truth=Series(t, z),
+        truth_v=Series(t, np.zeros_like(t)),
+        estimate=Series(t, z),
+        thrust=Series(t, u),
+        setpoint=Series(t, np.array([sc.setpoint(x) for x in t])),
+        source_t=np.array([1.0, 9.6]),
+        source=["pressure", "slam"],
+        reference=Series(np.zeros(0), np.zeros(0)),
+    )
+    log = FlightLog(
+        t0_ns=0, wall_s=1.0, sim_s=sc.end_s, switches=[{"requested_s": 9.5, "done_s": 9.5, "source": "slam"}]
+    )
+    figures = analyse(data, sc, log)
+    sw = figures["switches"][0]
+    assert sw["mean_altitude_shift_m"] == pytest.approx(0.03, abs=1e-3)
+    assert sw["mean_thrust_shift"] == pytest.approx(0.0, abs=1e-12)
+    assert sw["active_after"] == "slam"
+    assert figures["controller_rate"]["commands_per_s"] == pytest.approx(1000.0, rel=1e-3)
+    assert figures["step"]["overshoot_pct"] == 0.0 and figures["step"]["settling_time_s"] == 0.0
+
+
+def test_out_directory_rules(tmp_path: Path) -> None:
+    foreign = tmp_path / "foreign"
+    (foreign / "bag").mkdir(parents=True)
+    with pytest.raises(UserError, match="not from an earlier demo"):
+        prepare_out(foreign)
+    assert (foreign / "bag").is_dir()  # untouched
+    ours = tmp_path / "ours"
+    prepare_out(ours)
+    (ours / "bag").mkdir()
+    (ours / "summary.json").write_text("{}")
+    prepare_out(ours)  # a rerun replaces the earlier demo's products
+    assert (ours / MARKER).is_file() and not (ours / "bag").exists() and not (ours / "summary.json").exists()
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["--out", str(afile), "--short"]) == 2
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "demo"
+    code = main(["--out", str(out), "--short", "--lockstep"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err + "\n".join(
+        f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((out / "logs").glob("*.log"))
+    )
+    for name in ("flight.png", "step.png", "switches.png", "summary.md", "summary.json"):
+        path = out / name
+        assert path.is_file() and path.stat().st_size > 0, name
+    assert (out / "flight.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((out / "summary.json").read_text())
+    sc = make_scenario("pressure", short=True)
+    run, fig = summary["run"], summary["figures"]
+    assert run["mode"] == "lockstep" and run["sim_s"] >= sc.end_s
+    # the scenario happened: took off and climbed the step, both switches accepted and active
+    assert fig["takeoff"]["peak_m"] > 0.9 * sc.hover_m
+    assert fig["step"]["peak_m"] > 0.9 * sc.step_to_m
+    assert [s["source"] for s in fig["switches"]] == ["slam", "gps"]
+    assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
+    for h in fig["hover"]:
+        assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
+    rate = fig["controller_rate"]
+    # how many commands the recorder kept under this machine's load is reported, not asserted
+    assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
+    with AnyReader([out / "bag"]) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+    for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
+        assert topics.get(topic, 0) > 0, topics
+    assert "Source switches" in (out / "summary.md").read_text()
