@@ -1,0 +1,248 @@
+"""Sensor faults against the controller's estimator, offline (no ROS), deterministic.
+
+The loop is the lockstep loop of the nodes without the transport: the simulator's
+:class:`SimulatedVehicle` (nonlinear plant, three sensors with noise, latency, drift) with a
+:class:`~altitude_lqg.faults.FaultInjector` on its sensor hooks, the controller node's converters
+and :class:`~altitude_lqg.estimator.AltitudeEstimator` (validation, innovation gating, fallback).
+
+Every scenario is flown twice with the same noise seeds, without and with the fault, so the
+"altitude deviation" printed is the fault's own effect: max |z_fault - z_clean| after the fault.
+Run with ``-s`` to see the figures (also in docs/reliability.md).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from altitude_lqg.design import DigitalGains, design
+from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
+from altitude_lqg.faults import Fault, FaultInjector
+from altitude_lqg.model import PlantParams
+from altitude_lqg.nodes.simulator_node import SimulatedVehicle
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+
+HOME_M = 350.0
+DT = 1e-3
+
+
+@functools.cache
+def gains() -> DigitalGains:
+    return design(PlantParams())
+
+
+@dataclass
+class Flight:
+    t: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    active: list[str | None]
+    estimator: AltitudeEstimator
+
+    def status(self) -> dict[str, object]:
+        return self.estimator.status(float(self.t[-1]))
+
+    def count(self, what: str) -> dict[str, int]:
+        st = self.status()
+        return {n: int(st[f"{n}.{what}"]) for n in SOURCES}
+
+
+def fly(
+    source: str,
+    faults: list[Fault],
+    duration_s: float,
+    switch: tuple[float, str] | None = None,
+    setpoints: tuple[tuple[float, float], ...] = (),
+    seed: int = 7,
+) -> Flight:
+    """Hover at 2 m on ``source`` (the estimate starts right: converters referenced to the truth)."""
+    sensors = {"slam": DEFAULT_SENSORS["slam"].with_(dropout_rate_hz=0.0)}  # only injected dropouts
+    v = SimulatedVehicle(PlantParams(), DT, sensors=sensors, seed=seed, z0_m=2.0, home_altitude_m=HOME_M)
+    e = AltitudeEstimator(gains(), EstimatorConfig(sensor_source=source))
+    conv = {
+        "pressure": PressureConverter(v.reference_pressure_pa),
+        "gps": GpsConverter(HOME_M),
+        "slam": SlamConverter(0.0),
+    }
+    e.set_setpoint(2.0)
+    injector = FaultInjector(faults)
+    n = round(duration_s / DT)
+    t_out, z_out, u_out, active = np.empty(n), np.empty(n), np.empty(n), []
+    pending = sorted(setpoints)
+    for k in range(n):
+        now = v.t
+        if switch is not None and abs(now - switch[0]) < DT / 2:
+            e.request_source(switch[1])
+        while pending and now >= pending[0][0] - DT / 2:
+            e.set_setpoint(pending.pop(0)[1])
+        injector.apply(v)
+        for s in v.samples():
+            value = conv["gps"](0, s.value) if s.source == "gps" else conv[s.source](s.value)
+            e.submit(s.source, value, s.stamp_s, now)
+        u = e.tick(now)
+        assert math.isfinite(u) and 0.0 <= u <= 1.0
+        v.step(u)
+        t_out[k], z_out[k], u_out[k] = v.t, v.z, u
+        active.append(e.active)
+    return Flight(t_out, z_out, u_out, active, e)
+
+
+def deviation(clean: Flight, faulty: Flight, after_s: float) -> float:
+    """The fault's own effect on the altitude: max |z_fault - z_clean| from after_s on [m]."""
+    m = clean.t >= after_s
+    return float(np.max(np.abs(faulty.z[m] - clean.z[m])))
+
+
+def sources_used(f: Flight, after_s: float) -> list[str | None]:
+    seq: list[str | None] = []
+    for t, a in zip(f.t, f.active, strict=True):
+        if t >= after_s and (not seq or seq[-1] != a):
+            seq.append(a)
+    return seq
+
+
+def report(name: str, clean: Flight, faulty: Flight, fault_s: float) -> dict[str, object]:
+    gated = {k: v - clean.count("rejected.gated")[k] for k, v in faulty.count("rejected.gated").items()}
+    fig = {
+        "deviation_m": round(deviation(clean, faulty, fault_s), 4),
+        "gated": gated,
+        "faults": faulty.count("faults"),
+        "fallbacks": int(faulty.status()["fallbacks"]) - int(clean.status()["fallbacks"]),
+        "sources": sources_used(faulty, fault_s - 0.5),
+    }
+    print(f"\n{name}: {fig}")
+    return fig
+
+
+# --- the fault model itself ---------------------------------------------------------------------
+
+
+def test_fault_schedule_validates_and_offsets():
+    with pytest.raises(UserError):
+        Fault("sonar", "step", 1.0)
+    with pytest.raises(UserError):
+        Fault("gps", "explode", 1.0)
+    with pytest.raises(UserError):
+        Fault("gps", "jump", -1.0)
+    with pytest.raises(UserError):
+        Fault("gps", "jump", 1.0, duration_s=0.0)
+    f = Fault("pressure", "drift", 2.0, duration_s=3.0, magnitude=0.5)
+    assert f.offset_m(1.9) == 0.0 and f.offset_m(4.0) == pytest.approx(1.0) and f.offset_m(5.0) == 0.0
+    assert Fault("gps", "jump", 1.0, magnitude=5.0).offset_m(100.0) == 5.0
+
+
+def test_injector_acts_on_the_vehicle_sensors():
+    v = SimulatedVehicle(PlantParams(), DT, seed=1, z0_m=2.0, home_altitude_m=HOME_M)
+    inj = FaultInjector([Fault("slam", "dropout", 0.1, 0.2), Fault("gps", "freeze", 0.0), Fault("gps", "jump", 0.0)])
+    seen = {n: [] for n in SOURCES}
+    for _ in range(400):
+        inj.apply(v)
+        for s in v.samples():
+            seen[s.source].append((v.t, s.value))
+        v.step(v.params.u_trim)
+    slam_t = np.array([t for t, _ in seen["slam"]])
+    assert not np.any((slam_t > 0.1 + 0.04) & (slam_t < 0.3))  # nothing released during the dropout
+    assert np.any(slam_t > 0.31)  # back afterwards
+    gps = [val for _, val in seen["gps"]]
+    assert len(gps) >= 2 and len(set(gps)) == 1  # frozen at its first value
+    assert v.sensors["slam"].enabled
+
+
+# --- detection and fallback ------------------------------------------------------------------------
+
+
+@functools.cache
+def clean_flight(source: str, duration_s: float, switch=None, setpoints=()) -> Flight:
+    return fly(source, [], duration_s, switch, setpoints)
+
+
+def test_barometer_step_is_gated_and_falls_back():
+    """Barometer steps by 2 m at 5 s and stays: gated, faulted, another source flies; once the
+    barometer's new offset is learnt it is requested again; the vehicle barely notices."""
+    faults = [Fault("pressure", "step", 5.0, magnitude=2.0)]
+    clean, faulty = clean_flight("pressure", 12.0), fly("pressure", faults, 12.0)
+    fig = report("barometer step +2 m", clean, faulty, 5.0)
+    assert fig["gated"]["pressure"] >= EstimatorConfig().gate_max_consecutive
+    assert fig["faults"]["pressure"] == 1 and fig["fallbacks"] >= 1
+    assert fig["sources"][0] == "pressure" and len(fig["sources"]) >= 2 and fig["sources"][-1] == "pressure"
+    assert fig["deviation_m"] <= 0.10
+
+
+def test_slam_jump_is_gated_and_falls_back():
+    """SLAM re-localises 1 m off at 5 s: gated within a few samples, falls back, re-aligns, < 5 cm."""
+    faults = [Fault("slam", "jump", 5.0, magnitude=1.0)]
+    clean, faulty = clean_flight("slam", 10.0), fly("slam", faults, 10.0)
+    fig = report("SLAM jump +1 m", clean, faulty, 5.0)
+    assert fig["gated"]["slam"] >= 1
+    assert fig["fallbacks"] >= 1 and "pressure" in fig["sources"]
+    assert fig["deviation_m"] <= 0.05
+
+
+def test_slam_dropout_falls_back_and_returns():
+    """SLAM silent for 3 s: timeout, fallback to the next source of the priority list, back to SLAM."""
+    faults = [Fault("slam", "dropout", 5.0, 3.0)]
+    clean, faulty = clean_flight("slam", 10.0), fly("slam", faults, 10.0)
+    fig = report("SLAM dropout 3 s", clean, faulty, 5.0)
+    assert fig["sources"] == ["slam", "pressure", "slam"]
+    assert fig["fallbacks"] == 1
+    assert fig["deviation_m"] <= 0.05
+
+
+GPS_SWITCH = (6.0, "gps")  # hover on the barometer first, so the GPS offset is learnt, then fly on GPS
+
+
+def test_gps_jump_beyond_the_gate_falls_back():
+    """GPS jumps 20 m at 10 s (on GPS since 6 s): gated, faulted, fallback; the vehicle holds."""
+    faults = [Fault("gps", "jump", 10.0, magnitude=20.0)]
+    clean = clean_flight("pressure", 16.0, GPS_SWITCH)
+    faulty = fly("pressure", faults, 16.0, GPS_SWITCH)
+    fig = report("GPS jump +20 m", clean, faulty, 10.0)
+    assert fig["gated"]["gps"] >= EstimatorConfig().gate_max_consecutive
+    assert fig["faults"]["gps"] >= 1 and fig["fallbacks"] >= 1
+    assert fig["deviation_m"] <= 0.5  # GPS noise (1 m) moves the clean flight itself by tens of cm
+
+
+def test_gps_jump_inside_the_gate_is_flown_measured():
+    """A 5 m GPS jump is inside the 6-sigma gate (GPS innovation std about 1 m): it is not detected
+    and the slow GPS observer walks the vehicle toward 5 m below the setpoint. Measured, and bounded
+    by what the observer allows in 6 s; detection would need a cross-check against the barometer."""
+    faults = [Fault("gps", "jump", 10.0, magnitude=5.0)]
+    clean = clean_flight("pressure", 16.0, GPS_SWITCH)
+    faulty = fly("pressure", faults, 16.0, GPS_SWITCH)
+    fig = report("GPS jump +5 m (inside the gate)", clean, faulty, 10.0)
+    assert fig["faults"]["gps"] == 0  # documents the limitation: a jump inside the gate is flown
+    assert fig["deviation_m"] < 5.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="limitation: a frozen GPS (fresh stamps, same value) is only caught once the innovation exceeds 6 sigma "
+    "(about 6 m): with a 1 m setpoint step it is flown with no rejection at all (about 0.6 m off in 6 s)",
+)
+def test_gps_freeze_is_detected():
+    """GPS freezes at 10 s, setpoint +1 m at 11 s: the estimator should notice the stuck value."""
+    faults = [Fault("gps", "freeze", 10.0)]
+    sp = ((11.0, 3.0),)
+    clean = clean_flight("pressure", 16.0, GPS_SWITCH, sp)
+    faulty = fly("pressure", faults, 16.0, GPS_SWITCH, sp)
+    fig = report("GPS freeze + 1 m setpoint step", clean, faulty, 10.0)
+    assert fig["gated"]["gps"] > 0 or fig["fallbacks"] > 0
+    assert fig["deviation_m"] <= 1.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="limitation: a slow barometer drift (0.1 m/s) stays inside the 6-sigma gate and the inactive sources' "
+    "offset trackers (2 s window) follow it; the vehicle sinks with the drift and nothing is rejected",
+)
+def test_barometer_drift_is_detected():
+    """Barometer drifts 0.1 m/s from 5 s: the estimator should notice before the vehicle is 0.5 m off."""
+    faults = [Fault("pressure", "drift", 5.0, magnitude=0.1)]
+    clean, faulty = clean_flight("pressure", 12.0), fly("pressure", faults, 12.0)
+    fig = report("barometer drift 0.1 m/s", clean, faulty, 5.0)
+    assert fig["deviation_m"] <= 0.5
