@@ -29,7 +29,10 @@ source is gated the same way against its offset.
 Selection: the requested source (``sensor_source``) is used while it is healthy (data within its
 ``timeout_s``, not faulted). Otherwise the first healthy source of ``source_priority`` takes over
 (a fallback, counted). When the requested source has delivered again for ``recovery_s`` it takes
-over again. With no source left the output ramps over ``failsafe_ramp_s`` to
+over again. A planned switch (request or recovery) waits until the new source's offset has been
+averaged over ``min_switch_samples`` samples. GPS serves only after ``gps_home_samples`` fixes
+(its home altitude); a GPS requested at start-up is therefore preceded by a fallback.
+With no source left the output ramps over ``failsafe_ramp_s`` to
 ``u_trim - failsafe_margin``, so the vehicle sinks slowly (about 1 m/s at the nominal plant with
 margin 0.01); when a source returns, the estimate is re-initialised from it and control resumes.
 Before the first measurement the same failsafe output is given (on the ground the vehicle stays
@@ -74,12 +77,18 @@ class SourceSettings:
 
     ``spec``: rate_hz (expected sample rate -> observer period), noise_std_m, input_noise_scale;
     ``timeout_s``: no accepted sample for this long -> source unhealthy;
-    ``offset_time_constant_s``: averaging window of the offset tracker.
+    ``offset_time_constant_s``: averaging window of the offset tracker;
+    ``integrate_estimate``: the integrator (eq. 9) integrates r - z_hat (held from this source's
+    corrections) instead of r - y. The controller integrates the raw measurement y, which keeps the
+    integrator a true one (no leak through the observer, so off-nominal plants hover at the
+    setpoint); with 1 m of GPS noise that injects the raw noise into the thrust (hover wander
+    0.2-0.45 m RMS after a 1 m step in the offline loop, 4 seeds), while z_hat gives 0.04-0.2 m.
     """
 
     spec: SensorSpec
     timeout_s: float
     offset_time_constant_s: float
+    integrate_estimate: bool = False
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "offset_time_constant_s"):
@@ -88,9 +97,17 @@ class SourceSettings:
                 raise UserError(f"source {self.spec.name}: {name} must be positive, got {v!r}")
 
 
+DEFAULT_INTEGRATE_ESTIMATE = {"pressure": False, "gps": True, "slam": False}
+
+
 def default_sources() -> dict[str, SourceSettings]:
     return {
-        name: SourceSettings(DEFAULT_SENSORS[name], DEFAULT_TIMEOUT_S[name], DEFAULT_OFFSET_TIME_CONSTANT_S[name])
+        name: SourceSettings(
+            DEFAULT_SENSORS[name],
+            DEFAULT_TIMEOUT_S[name],
+            DEFAULT_OFFSET_TIME_CONSTANT_S[name],
+            DEFAULT_INTEGRATE_ESTIMATE[name],
+        )
         for name in SOURCES
     }
 
@@ -107,6 +124,7 @@ class EstimatorConfig:
     max_measurement_age_s: float = 0.5
     future_tolerance_s: float = 0.05
     recovery_s: float = 1.0
+    min_switch_samples: int = 10
     min_altitude_m: float = 0.0
     max_altitude_m: float = 100.0
     max_climb_rate_mps: float = 0.0
@@ -136,6 +154,8 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise UserError(f"{name} must be >= 0, got {v!r}")
+        if self.min_switch_samples < 1:
+            raise UserError(f"min_switch_samples must be >= 1, got {self.min_switch_samples}")
         if self.gate_max_consecutive < 1:
             raise UserError(f"gate_max_consecutive must be >= 1, got {self.gate_max_consecutive}")
         if not (math.isfinite(self.min_altitude_m) and math.isfinite(self.max_altitude_m)):
@@ -506,6 +526,8 @@ class AltitudeEstimator:
                 return
             s.gate_streak = 0
             ctl.correct(y - s.offset_m, s.gain)
+            if s.settings.integrate_estimate:
+                ctl.y_last = ctl.z
             s.applied += 1
             return
         # inactive source: learn its offset against the current estimate
@@ -564,11 +586,18 @@ class AltitudeEstimator:
         req = self.sources[self.requested]
         active = self.sources.get(self.active) if self.active else None
         target: str | None
-        if self._healthy(req, now_s) and (
-            self.active == req.name
-            or self._user_switch
-            or not self.initialised
-            or now_s - req.fresh_since >= self.config.recovery_s
+        # a planned switch (user request, recovery) waits until the source's offset is averaged over
+        # min_switch_samples samples; a fallback takes any source with a learnt offset
+        ready = not self.initialised or self.active == req.name or req.offset_n >= self.config.min_switch_samples
+        if (
+            self._healthy(req, now_s)
+            and ready
+            and (
+                self.active == req.name
+                or self._user_switch
+                or not self.initialised
+                or now_s - req.fresh_since >= self.config.recovery_s
+            )
         ):
             target = req.name
         elif active is not None and self._healthy(active, now_s):

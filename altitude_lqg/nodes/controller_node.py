@@ -25,6 +25,7 @@ from typing import Any
 from altitude_lqg.design import DesignWeights, DigitalGains, design
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import (
+    DEFAULT_INTEGRATE_ESTIMATE,
     DEFAULT_OFFSET_TIME_CONSTANT_S,
     DEFAULT_PRIORITY,
     DEFAULT_TIMEOUT_S,
@@ -51,7 +52,14 @@ STATE_LABELS = (
     "setpoint_m",
     "failsafe",
 )
-SOURCE_FIELDS = ("rate_hz", "noise_std_m", "input_noise_scale", "timeout_s", "offset_time_constant_s")
+SOURCE_FIELDS = (
+    "rate_hz",
+    "noise_std_m",
+    "input_noise_scale",
+    "timeout_s",
+    "offset_time_constant_s",
+    "integrate_estimate",
+)
 # parameters of EstimatorConfig with the same name
 CONFIG_FIELDS = (
     "gate_sigma",
@@ -59,6 +67,7 @@ CONFIG_FIELDS = (
     "max_measurement_age_s",
     "future_tolerance_s",
     "recovery_s",
+    "min_switch_samples",
     "min_altitude_m",
     "max_altitude_m",
     "max_climb_rate_mps",
@@ -81,7 +90,8 @@ Parameters (docs/nodes.md documents each; config/controller.yaml lists the defau
   slam_msg_type (pose|odometry), reference_pressure_pa (0 = first sample), gps_home_samples,
   min_altitude_m, max_altitude_m, max_climb_rate_mps (0 = no limit), gate_sigma,
   gate_max_consecutive, max_measurement_age_s, recovery_s, failsafe_margin, failsafe_ramp_s,
-  pressure|gps|slam.{rate_hz,noise_std_m,input_noise_scale,timeout_s,offset_time_constant_s},
+  pressure|gps|slam.{rate_hz,noise_std_m,input_noise_scale,timeout_s,offset_time_constant_s,
+  integrate_estimate},
   estimate_rate_hz, diagnostics_rate_hz.
 Topics: sub altitude_setpoint (std_msgs/Float64, m above the start point), sensors/pressure
   (sensor_msgs/FluidPressure), sensors/gps (sensor_msgs/NavSatFix), slam/pose (geometry_msgs/
@@ -167,6 +177,16 @@ def parameter_table() -> list[tuple[str, Any, dict[str, Any]]]:
             },
         ),
         (
+            "min_switch_samples",
+            cfg.min_switch_samples,
+            {
+                "description": "a planned switch waits until the new source's offset has this many samples",
+                "lo": 1,
+                "hi": 1000000,
+                "integer": True,
+            },
+        ),
+        (
             "min_altitude_m",
             cfg.min_altitude_m,
             {"description": "lowest setpoint [m above start]", "lo": -1e4, "hi": 1e4},
@@ -248,6 +268,11 @@ def parameter_table() -> list[tuple[str, Any, dict[str, Any]]]:
                 DEFAULT_OFFSET_TIME_CONSTANT_S[name],
                 {"description": f"{name} offset averaging window for bumpless switching [s]", "lo": 0.001, "hi": 1e5},
             ),
+            (
+                f"{name}.integrate_estimate",
+                DEFAULT_INTEGRATE_ESTIMATE[name],
+                {"description": f"{name}: integrator on r - z_hat instead of r - y (for a noisy source)"},
+            ),
         ]
     return t
 
@@ -265,16 +290,19 @@ def config_from(values: dict[str, Any]) -> EstimatorConfig:
         if not (math.isfinite(spec.input_noise_scale) and spec.input_noise_scale > 0):
             raise UserError(f"{name}.input_noise_scale must be positive, got {spec.input_noise_scale}")
         sources[name] = SourceSettings(
-            spec, float(values[f"{name}.timeout_s"]), float(values[f"{name}.offset_time_constant_s"])
+            spec,
+            float(values[f"{name}.timeout_s"]),
+            float(values[f"{name}.offset_time_constant_s"]),
+            bool(values[f"{name}.integrate_estimate"]),
         )
     prio = tuple(str(s) for s in values["source_priority"])
     kwargs = {k: values[k] for k in CONFIG_FIELDS}
-    kwargs["gate_max_consecutive"] = int(kwargs["gate_max_consecutive"])
+    ints = ("gate_max_consecutive", "min_switch_samples")
     return EstimatorConfig(
         sensor_source=check_source(values["sensor_source"]),
         source_priority=prio,
         sources=sources,
-        **{k: (float(v) if k != "gate_max_consecutive" else v) for k, v in kwargs.items()},
+        **{k: (int(v) if k in ints else float(v)) for k, v in kwargs.items()},
     )
 
 

@@ -1,0 +1,200 @@
+"""Closed loop over real rclpy + Fast DDS: controller and simulator as separate processes, in lockstep.
+
+Lockstep (the simulator publishes /clock and advances one control period per thrust command) makes
+these runs deterministic and independent of the machine load; the simulator's ``pause_at_s``
+parameter stops the simulated time while the test sends a setpoint or switches the source, so both
+act at exact simulated times. No assertion depends on wall-clock timing (waits have generous
+timeouts that only turn a hang into a failure). Figures are printed (pytest -s shows them).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from nodes_harness import CTL_MODULE, SIM_MODULE, Observer, log_dir, logs, node_argv, start_pair, window
+
+from altitude_lqg.procs import ProcessSet, ros_env
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = ProcessSet(log_dir(tmp_path), env=ros_env())
+    try:
+        yield ps
+    finally:
+        ps.stop_all(grace_s=5.0)
+
+
+@pytest.fixture
+def observers():
+    made: list[Observer] = []
+
+    def make(ns: str = "", clock_topic: str = "/clock") -> Observer:
+        obs = Observer(ns, clock_topic)
+        made.append(obs)
+        return obs
+
+    yield make
+    for obs in made:
+        obs.close()
+
+
+def test_help_and_bad_override_exit_cleanly():
+    env = ros_env()
+    for module in (CTL_MODULE, SIM_MODULE):
+        res = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, env=env)
+        assert res.returncode == 0, res.stderr
+        assert "usage:" in res.stdout
+    res = subprocess.run(
+        node_argv(CTL_MODULE, {"sensor_source": "sonar"}), capture_output=True, text=True, env=env, timeout=120
+    )
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "sonar" in lines[0], res.stderr
+    res = subprocess.run(
+        node_argv(SIM_MODULE, {"plant_draw": "median"}), capture_output=True, text=True, env=env, timeout=120
+    )
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert "median" in res.stderr and "Traceback" not in res.stderr
+
+
+# GPS: a fallback flies while GPS averages its home, then the slow GPS loop settles (about 10 s)
+STEP_AT = {"pressure": 3.0, "slam": 3.0, "gps": 20.0}
+
+
+@pytest.mark.parametrize("source", ["pressure", "slam", "gps"])
+def test_step_from_hover(procs, observers, source):
+    """1 m step from hover at 2 m on the nominal plant, measured on ground_truth."""
+    obs = observers()
+    # SLAM dropouts off: this is the step on SLAM (dropouts and fallback have their own test)
+    start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": source})
+    t_step = STEP_AT[source]
+    end = t_step + 15.0
+    obs.run_to(t_step, procs)
+    obs.publish_setpoint(1.0)
+    obs.run_to(end, procs)
+    t, z = obs.truth()
+    ts, st = obs.states()
+    applied = ts[st[:, 6] == 1.0]
+    assert applied.size and applied[0] <= t_step + 0.05, f"setpoint applied at {applied[:1]} s, expected {t_step}"
+    hover = window(t, z, t_step - 2.0, t_step).mean()
+    target = hover + 1.0
+    after = window(t, z, t_step, end)
+    overshoot = (after.max() - target) / 1.0
+    late = window(t, z, t_step + 5.0, end) - target
+    print(
+        f"\n{source}: hover {hover:.3f} m, overshoot {100 * overshoot:.1f} %, error from 5 s after the step: "
+        f"max {np.abs(late).max():.3f} m, mean {late.mean():+.3f} m, RMS {np.sqrt(np.mean(late**2)):.3f} m"
+    )
+    # the requested source flew the whole step (GPS starts on a fallback while it averages its home)
+    flown = {d["active_source"] for t_d, _, _, d in obs.rec.diag if t_d >= t_step - 2.0}
+    assert flown == {source}, flown
+    if source == "gps":
+        assert abs(late.mean()) <= 0.3
+    else:
+        assert overshoot <= 0.10
+        assert np.abs(late).max() <= 0.10
+
+
+def test_bumpless_switch_pressure_slam_gps(procs, observers):
+    """Hover, switch pressure -> slam -> gps with real parameter service calls; mean shifts measured on truth."""
+    obs = observers()
+    start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": "pressure"})
+    t_slam, t_gps, end = 20.0, 60.0, 72.0
+    figures = {}
+    obs.run_to(t_slam, procs)
+    assert obs.set_params("altitude_controller", {"sensor_source": "slam"}) == [(True, "")]
+    obs.run_to(t_gps, procs)
+    gps_samples = int(obs.rec.diag[-1][3]["gps.offset_samples"])
+    assert obs.set_params("altitude_controller", {"sensor_source": "gps"}) == [(True, "")]
+    obs.run_to(end, procs)
+    t, z = obs.truth()
+    ts, st = obs.states()
+    for name, ts_sw, w_after in (("slam", t_slam, 10.0), ("gps", t_gps, 10.0)):
+        before = window(t, z, ts_sw - 5.0, ts_sw)
+        after = window(t, z, ts_sw, ts_sw + w_after)
+        u_before = window(ts, st[:, 4], ts_sw - 5.0, ts_sw).mean()
+        u_after = window(ts, st[:, 4], ts_sw, ts_sw + w_after).mean()
+        figures[name] = (
+            after.mean() - before.mean(),
+            u_after - u_before,
+            np.abs(after - before.mean()).max(),
+        )
+    print(
+        "\n"
+        + "\n".join(
+            f"switch to {k}: mean altitude shift {dz * 100:+.1f} cm, mean thrust shift {du:+.4f}, "
+            f"max deviation after {dev * 100:.1f} cm"
+            for k, (dz, du, dev) in figures.items()
+        )
+        + f"\ngps offset averaged over {gps_samples} samples (1 m noise: std {100 / np.sqrt(gps_samples):.1f} cm)"
+    )
+    d = obs.rec.diag[-1][3]
+    assert d["active_source"] == "gps" and d["switches"] == "2" and d["fallbacks"] == "0", d
+    dz, du, dev = figures["slam"]
+    assert abs(dz) <= 0.05 and abs(du) <= 0.02 and dev <= 0.05
+    dz, du, _ = figures["gps"]
+    assert abs(du) <= 0.02
+    # GPS: the offset is a mean of n samples of 1 m noise; 5 cm needs n >= 400 (1 sigma). The bound is
+    # the 5 cm target or 3 sigma of that mean, whichever is larger.
+    assert abs(dz) <= max(0.05, 3.0 / np.sqrt(gps_samples)), figures["gps"]
+
+
+def test_dropout_fallback_failsafe_and_invalid_source(procs, observers):
+    obs = observers()
+    start_pair(procs, ctl_params={"sensor_source": "slam"})
+    obs.run_to(3.0, procs)
+    res = obs.set_params("altitude_controller", {"sensor_source": "sonar"})
+    assert not res[0][0] and "sonar" in res[0][1], res
+    # SLAM drops out: fallback along source_priority (slam, pressure, gps) -> pressure
+    assert obs.set_params("plant_simulator", {"slam.enabled": False})[0][0]
+    obs.run_to(5.0, procs)
+    _, level, msg, d = obs.wait_diag(lambda x: x[0] >= 4.0, procs)
+    print(f"\nafter SLAM dropout: level {level}, '{msg}', fallbacks {d['fallbacks']}, slam age {d['slam.age_s']} s")
+    assert d["requested_source"] == "slam", "an invalid sensor_source must leave the node unchanged"
+    assert d["active_source"] == "pressure" and d["fallback"] == "True" and int(d["fallbacks"]) >= 1, d
+    assert level == 1  # WARN
+    # SLAM back: after recovery_s it takes over again
+    assert obs.set_params("plant_simulator", {"slam.enabled": True})[0][0]
+    obs.run_to(8.0, procs)
+    _, level, _, d = obs.wait_diag(lambda x: x[0] >= 7.5, procs)
+    assert d["active_source"] == "slam" and level == 0, d
+    # every source gone: failsafe descent, thrust finite and in range
+    assert obs.set_params("plant_simulator", {"slam.enabled": False, "pressure.enabled": False, "gps.enabled": False})[
+        0
+    ][0]
+    obs.run_to(12.0, procs)
+    _, level, msg, d = obs.wait_diag(lambda x: x[0] >= 11.5, procs)
+    ts, st = obs.states()
+    u = window(ts, st[:, 4], 8.0, 12.0)
+    _, z = obs.truth()
+    print(f"no source: '{msg}', thrust {d['thrust_cmd']}, truth z {z[-1]:.2f} m, v {obs.rec.gt[-1][2]:.2f} m/s")
+    assert level == 2 and d["failsafe"] == "True" and d["active_source"] == "none", d
+    assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
+    assert -2.0 < obs.rec.gt[-1][2] < 0.0  # sinking, slowly
+
+
+def test_two_vehicles_side_by_side(procs, observers):
+    """-r __ns:=/uav1 and /uav2 (each with its own lockstep clock, /clock remapped into the namespace)."""
+    remap = {"/clock": "clock"}
+    start_pair(procs, ns="/uav1", remap=remap, tag="1")
+    start_pair(procs, ns="/uav2", remap=remap, tag="2")
+    o1 = observers("/uav1", "/uav1/clock")
+    o2 = observers("/uav2", "/uav2/clock")
+    o1.run_to(1.0, procs)
+    o2.run_to(1.0, procs)
+    o1.publish_setpoint(1.0)
+    o1.run_to(5.0, procs)
+    o2.run_to(5.0, procs)
+    t1, z1 = o1.truth()
+    t2, z2 = o2.truth()
+    rise1 = window(t1, z1, 4.0, 5.0).mean() - window(t1, z1, 0.5, 1.0).mean()
+    rise2 = window(t2, z2, 4.0, 5.0).mean() - window(t2, z2, 0.5, 1.0).mean()
+    print(f"\nuav1 rose {rise1:.3f} m (setpoint +1 m), uav2 moved {rise2:+.3f} m (no setpoint)")
+    assert rise1 > 0.8, logs(procs)
+    assert abs(rise2) < 0.1, logs(procs)
