@@ -51,8 +51,10 @@ from altitude_lqg.robustness import (
     ideal_step,
     inverse_uncertainty,
     response,
+    sampled_closed_loop_decay_rate,
     sampled_loop,
     step_metrics,
+    zoh_plant_ss,
 )
 from altitude_lqg.sensors import DEFAULT_SENSORS
 from altitude_lqg.simulation import simulate, step_reference
@@ -72,6 +74,9 @@ SEARCH_SPACE = {
     "mu": (-4.0, 0.0),
 }
 SEARCH_N_W = 200
+TIE_BREAK = 0.01  # weight of the second-worst bound margin in the search objective
+MIN_DECAY_RATE = 3.0 / 6.0  # [1/s]: slowest closed-loop mode down to 5 % within 6 s (paper section 5)
+DECAY_PENALTY_DB = 20.0  # objective penalty per 1/s of decay rate below MIN_DECAY_RATE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -196,6 +201,12 @@ def choose_prefilter(gains: DigitalGains, box: PlantBox) -> tuple[float, list[di
 
 @dataclass(frozen=True)
 class SearchResult:
+    """Best weights found; dc_cap_19_db: 20 log10 1/m at the lowest frequency, the most any integrating
+    design can reach on (19); at_range_edge: weights that ended on a bound of SEARCH_SPACE."""
+
+    at_range_edge: list[str]
+    slowest_decay_rate: float  # [1/s] slowest sampled closed-loop mode over nominal + 16 corners
+    dc_cap_19_db: float
     weights: DesignWeights
     worst_margin_db: float
     margins_db: dict[str, float]
@@ -218,6 +229,7 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
     dt = 1.0 / rate_hz
     w = frequency_grid("sampled", dt, n=SEARCH_N_W)
     inv_m = inverse_uncertainty(box, w, dt)  # depends only on the box and the rate
+    zoh = [(lambda s: (np.asarray(s.A), np.asarray(s.B)))(zoh_plant_ss(p, dt)) for p in [box.nominal, *box.corners()]]
     count = 0
 
     def margins_of(theta: np.ndarray) -> dict[str, float] | None:
@@ -230,11 +242,21 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
             return None  # no stabilising Riccati solution or a non-integrating design: not a candidate
         if not np.all(np.isfinite(loop)):
             return None
-        return {k: b.margin_db for k, b in evaluate_bounds(w, loop, inv_m).items()}
+        out = {k: b.margin_db for k, b in evaluate_bounds(w, loop, inv_m).items()}
+        out["decay_rate"] = sampled_closed_loop_decay_rate(gains, zoh)
+        return out
 
     def cost(theta: np.ndarray) -> float:
         m = margins_of(theta)
-        return 1e3 if m is None else -min(m.values())
+        if m is None:
+            return 1e3
+        # the worst margin decides; the second worst breaks ties, because (19) caps the worst margin of
+        # every integrating design at DC (T(0) = 1, so its margin there is 1/m(0), whatever the weights).
+        # Designs whose slowest closed-loop mode (nominal or a corner) decays slower than the paper's
+        # 6 s to steady hover are penalised: the bounds alone favour a near-dead integrator.
+        first, second = sorted(m[b] for b in BOUND_NAMES)[:2]
+        penalty = max(0.0, MIN_DECAY_RATE - m["decay_rate"]) * DECAY_PENALTY_DB
+        return -(first + TIE_BREAK * second) + penalty
 
     axes = [np.linspace(lo, hi, max(points, 2)) for lo, hi in SEARCH_SPACE.values()]
     scored = [(cost(np.array(th)), np.array(th)) for th in itertools.product(*axes)]
@@ -255,8 +277,17 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
     hi = np.array([hi for _, hi in SEARCH_SPACE.values()])
     best_theta = np.clip(best_theta, lo, hi)
     margins = margins_of(best_theta) or {}
+    decay = margins.pop("decay_rate", -math.inf)
     worst = min(margins.values()) if margins else -math.inf
+    edge = [
+        name
+        for (name, (lo_, hi_)), x in zip(SEARCH_SPACE.items(), best_theta, strict=True)
+        if min(x - lo_, hi_ - x) < 1e-3
+    ]
     return SearchResult(
+        at_range_edge=edge,
+        slowest_decay_rate=decay,
+        dc_cap_19_db=float(20 * np.log10(inv_m[0])),
         weights=_weights_from(best_theta, base),
         worst_margin_db=worst,
         margins_db=margins,
@@ -465,6 +496,10 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
             "weights": dataclasses.asdict(search_info.weights),
             "ranges": {k: list(v) for k, v in search_info.ranges.items()},
             "evaluations": search_info.evaluations,
+            "at_range_edge": search_info.at_range_edge,
+            "dc_cap_19_db": search_info.dc_cap_19_db,
+            "slowest_decay_rate_per_s": search_info.slowest_decay_rate,
+            "min_decay_rate_per_s": MIN_DECAY_RATE,
             "seconds": search_info.seconds,
             "prefilter_candidates": prefilter_rows,
             "tracking_goal": TRACKING_GOAL,

@@ -92,6 +92,23 @@ def digital_controller_ss(gains: DigitalGains, observer: ObserverGain | None = N
     return control.ss(*digital_controller_matrices(gains, observer), gains.dt)
 
 
+def sampled_closed_loop_decay_rate(gains: DigitalGains, plants: list[tuple[np.ndarray, np.ndarray]]) -> float:
+    """Slowest decay rate [1/s] of the sampled closed loop over ``plants`` (ZOH (phi, gamma) pairs).
+
+    -ln(max |eig|) / dt of [[phi - gamma Dk c, -gamma Ck], [Bk c, Ak]] for each plant: the rate of the
+    slowest closed-loop mode (negative when unstable). Plain numpy, for the design search.
+    """
+    ak, bk, ck, dk = digital_controller_matrices(gains)
+    c = np.array([[1.0, 0.0, 0.0]])
+    worst = math.inf
+    for phi_p, gam_p in plants:
+        gam_p = gam_p.reshape(3, 1)
+        a = np.block([[phi_p - gam_p @ dk @ c, -gam_p @ ck], [bk @ c, ak]])
+        radius = float(np.max(np.abs(np.linalg.eigvals(a))))
+        worst = min(worst, -math.log(max(radius, 1e-300)) / gains.dt)
+    return worst
+
+
 def continuous_loop(design: ContinuousDesign, plant: PlantParams | None = None) -> control.StateSpace:
     """L(s) = K(s) G(s) with the design's controller and ``plant`` (default: the design plant)."""
     g = design.plant_ss() if plant is None else control.ss(*linear_plant(plant), np.zeros((1, 1)))

@@ -116,28 +116,40 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv_maker):
     assert "Traceback" not in err
 
 
-def test_search_finds_a_design_meeting_every_bound_or_says_so(tmp_path, capsys):
-    """Coarse grid (2 points per weight) and the Nelder-Mead refinement; the gains file is the found design."""
-    code = design_cli.main(["--search", "--search-points", "2", "--json", "--no-figures", "--out", str(tmp_path)])
-    assert code == 0
-    rep = json.loads(capsys.readouterr().out)
+def _command() -> list[str]:
+    exe = os.path.join(os.path.dirname(sys.executable), "altitude-lqg")
+    return [exe] if os.path.exists(exe) else [sys.executable, "-m", "altitude_lqg.cli"]
+
+
+def test_search_finds_a_design_meeting_every_bound_or_says_so(tmp_path):
+    """Coarse grid (2 points per weight) and the Nelder-Mead refinement; the gains file is the found design.
+
+    A subprocess, so that single-threaded BLAS applies (set before numpy loads; in-process, pytest has
+    loaded numpy already and OpenBLAS threads make the thousands of tiny Riccati solves far slower).
+    """
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    argv = ["design", "--search", "--search-points", "2", "--json", "--no-figures", "--out", str(tmp_path)]
+    proc = subprocess.run([*_command(), *argv], capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
     _check_keys(rep)
     s = rep["search"]
     met = all(rep["bounds"][b]["sampled"]["passed"] for b in ("14a", "14b", "15", "19"))
     assert s["all_met"] == met == (s["worst_margin_db"] > 0)
     assert s["worst_margin_db"] == pytest.approx(rep["worst_margin_db"]["sampled"], abs=0.2)  # 200 vs 600 points
-    # the search beats the paper's weights on the sampled loop (worst margin about -4.3 dB)
-    assert s["worst_margin_db"] > -4.0
+    # the search beats the paper's weights on the sampled loop (worst margin about -4.3 dB) and cannot
+    # beat the cap that the plant uncertainty puts on (19) at DC for any integrating loop
+    assert -4.0 < s["worst_margin_db"] <= s["dc_cap_19_db"] + 1e-6
     g = load_gains_file(tmp_path / "gains.yaml")
     np.testing.assert_allclose(g.kd, rep["Kd"], rtol=1e-12)
     assert g.weights.mu == pytest.approx(s["weights"]["mu"])
     assert g.ref_time_constant_s == rep["ref_time_constant_s"]
+    assert rep["ref_time_constant_s"] in [row["ref_time_constant_s"] for row in s["prefilter_candidates"]]
 
 
 def test_command_line_subprocess_with_figures(tmp_path):
     env = dict(os.environ)
-    exe = os.path.join(os.path.dirname(sys.executable), "altitude-lqg")
-    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "altitude_lqg.cli"]
+    cmd = _command()
     proc = subprocess.run(
         [*cmd, "design", "--json", "--out", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300
     )
