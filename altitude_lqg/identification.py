@@ -26,8 +26,12 @@ Method
    derivatives of BOTH the measurement and the simulation are taken with the same Savitzky-Golay
    filter (window from the source's noise and rate). Smoothing the measurement only would bias the
    fit (the smoothed z'' lags and is attenuated); applying the same linear filter to both keeps the
-   cost unbiased while keeping the paper's weighting of derivatives. Minimised with
-   ``scipy.optimize.least_squares`` over (log tau, a, b), from a few starting values of tau.
+   cost unbiased while keeping the paper's weighting of derivatives. Each derivative term is divided
+   by its filter's noise gain (so all three terms carry the same measurement noise and alpha1,
+   alpha2 are relative weights): in the paper's raw units the z'' term (noise about 0.3 m/s^2)
+   outweighs the z term (1-5 cm) by 20-500 times, and on simulated flights that made tau 1.5-3 times
+   less precise and its intervals too narrow. Minimised with ``scipy.optimize.least_squares`` over
+   (log tau, a, b) from the best of a coarse scan over tau.
 5. Uncertainty: from the Jacobian at the optimum, with the residual covariance estimated per window
    (cluster-robust "sandwich": residuals within a window are strongly correlated by the smoothing
    and the closed loop, windows are nearly independent), never smaller than the i.i.d. estimate;
@@ -68,6 +72,7 @@ ACC_NOISE_TARGET = 0.3  # [m/s^2] std of the smoothed z'' the Savitzky-Golay win
 SG_POLYORDER = 3
 MIN_WINDOW_S = 6.0
 MARGIN_S = 1.0  # excluded after take-off and before landing
+IDLE_THRUST = 0.05  # a command below this on a flat record: motors at idle, on the ground
 MIN_WINDOWS = 2
 TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
 B_BOUNDS = (1e-3, 2.0)  # [1/s]
@@ -298,6 +303,7 @@ class _Problem:
         alpha1: float,
         alpha2: float,
         g: float,
+        normalise: bool = True,
     ) -> None:
         self.g = g
         self.idx = windows  # (G, N) sample indices
@@ -308,6 +314,9 @@ class _Problem:
         self.c1 = scipy.signal.savgol_coeffs(sg_len, SG_POLYORDER, deriv=1, delta=period_s, use="dot")
         self.c2 = scipy.signal.savgol_coeffs(sg_len, SG_POLYORDER, deriv=2, delta=period_s, use="dot")
         self.w1, self.w2 = math.sqrt(alpha1), math.sqrt(alpha2)
+        if normalise:
+            self.w1 /= float(np.linalg.norm(self.c1))
+            self.w2 /= float(np.linalg.norm(self.c2))
         # fine grid for the exact simulation: the thrust log period, ZOH of the command at log times
         dtu = np.diff(data.t_u)
         h = float(np.median(dtu)) if dtu.size else 0.0
@@ -317,7 +326,9 @@ class _Problem:
         t_end = float(self.t.max()) + 2 * h
         self.h = h
         self.t_grid = np.arange(data.t_u[0], t_end, h)
-        j = np.searchsorted(data.t_u, self.t_grid, side="right") - 1
+        # the command in force over [t_k, t_k + h): the last one logged by t_k, with half a step of
+        # tolerance so that rounding or jitter of the log times cannot delay the command a whole step
+        j = np.searchsorted(data.t_u, self.t_grid + 0.5 * h, side="right") - 1
         self.u_grid = data.u[np.clip(j, 0, None)]
         self.ry = self._op(self.y)
 
@@ -447,8 +458,13 @@ def fit_flight(
     prior: PlantParams | None = None,
     window_s: float | None = None,
     keep_trace: bool = False,
+    normalise: bool = True,
 ) -> FlightFit:
-    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta)."""
+    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+
+    ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
+    alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
+    """
     for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
         if not (math.isfinite(v) and v >= 0):
             raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -469,19 +485,31 @@ def fit_flight(
     else:
         z_smooth = data.y
     c0 = scipy.signal.savgol_coeffs(smooth_len, SG_POLYORDER, use="dot")[smooth_len // 2]
-    # ground level: a low percentile of the smoothed altitude, not 0, since the reference sample
-    # itself is noisy (a GPS home fix is off by about a metre); a bag that never lands loses its
-    # lowest level this way, which costs data but no accuracy
-    ground = float(np.percentile(z_smooth, 1.0))
-    threshold = ground + max(0.1, 4.0 * noise * math.sqrt(c0))
+    height = max(0.1, 4.0 * noise * math.sqrt(c0))
     # only where the thrust command is known: not before the first or after the last command
     known = (data.t_y >= data.t_u[0]) & (data.t_y <= data.t_u[-1])
-    mask = airborne_mask(data.t_y, z_smooth, threshold) & known
-    if not mask.any():
-        raise UserError(
-            f"bag {bag}: never airborne (smoothed altitude never more than {threshold - ground:.2f} m above the "
-            f"ground level for over {2 * MARGIN_S:.0f} s)"
-        )
+    u_at_y = data.u[np.clip(np.searchsorted(data.t_u, data.t_y, side="right") - 1, 0, None)]
+    if not known.any():
+        raise UserError(f"bag {bag}: the altitude samples and the thrust commands do not overlap in time")
+    if np.ptp(z_smooth[known]) < 2.0 * height:
+        # one level all through: no take-off or landing in the record. Airborne (a recording started
+        # in hover) if the motors run, on the ground if the command is at idle.
+        mask = known & (float(np.median(u_at_y)) > IDLE_THRUST)
+        if not mask.any():
+            raise UserError(
+                f"bag {bag}: never airborne (altitude flat within {np.ptp(z_smooth):.2f} m, thrust command at idle)"
+            )
+    else:
+        # ground level: a low percentile of the smoothed altitude, not 0, since the reference sample
+        # itself is noisy (a GPS home fix is off by about a metre); a bag that never lands loses its
+        # lowest level this way, which costs data but no accuracy
+        ground = float(np.percentile(z_smooth[known], 1.0))
+        mask = airborne_mask(data.t_y, z_smooth, ground + height) & known
+        if not mask.any():
+            raise UserError(
+                f"bag {bag}: never airborne (smoothed altitude never more than {height:.2f} m above the "
+                f"ground level for over {2 * MARGIN_S:.0f} s)"
+            )
     if window_s is None:
         window_s = max(MIN_WINDOW_S, 2.0 * smooth_len * period)
     n_win = round(window_s / period)
@@ -494,7 +522,7 @@ def fit_flight(
             f"bag {bag}: flight too short: {airborne_s:.1f} s airborne in gap-free stretches, need at least "
             f"{MIN_WINDOWS} windows of {n_win * period:.1f} s"
         )
-    problem = _Problem(data, windows, period, smooth_len, alpha1, alpha2, g)
+    problem = _Problem(data, windows, period, smooth_len, alpha1, alpha2, g, normalise)
     u_air = np.interp(data.t_y[mask], problem.t_grid, problem.u_grid)
     a0 = g / max(float(np.median(u_air)), 1e-3)
     a0 = min(max(a0, g * 1.05), g * 50)

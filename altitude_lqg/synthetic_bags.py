@@ -109,9 +109,11 @@ def simulate_flights(
     reference: Callable[[float], float] | None = None,
     gains: DigitalGains | None = None,
     process_noise_n: float = 0.0,
+    z0_m: float = 0.0,
 ) -> list[SyntheticFlight]:
     """Fly each plant of ``plants`` (one batch, one time grid, independent noise) with the controller
-    designed for the nominal plant, ``source`` in the loop, all sensors at their default noise."""
+    designed for the nominal plant, ``source`` in the loop, all sensors at their default noise.
+    ``z0_m`` > 0 starts in hover at that altitude (a recording started in flight)."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     plist = list(plants)
@@ -119,7 +121,7 @@ def simulate_flights(
     gains = gains or design(PlantParams())
     reference = reference or climb_descent_reference(duration_s)
     ctl = DigitalController(gains, batch=n)
-    ctl.reset(z=0.0)
+    ctl.reset(z=z0_m, thrust_n=gains.hover_thrust_n if z0_m > 0 else None)
     rec = _RecordingController(ctl)
     res = simulate(
         plist,
@@ -130,12 +132,13 @@ def simulate_flights(
         seed=seed,
         controller=rec,
         process_noise_n=process_noise_n,
+        z0_m=z0_m,
     )
     dt = gains.dt
     k = res.t.shape[0]
     t = np.arange(k) * dt
     # simulate records the state after each tick; the state at tick i is the one recorded at i - 1
-    z = np.hstack([np.zeros((n, 1)), res.z[:, :-1]])
+    z = np.hstack([np.full((n, 1), max(z0_m, 0.0)), res.z[:, :-1]])
     v = np.hstack([np.zeros((n, 1)), res.v[:, :-1]])
     samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for s in SOURCES:
