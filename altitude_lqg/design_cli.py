@@ -432,6 +432,9 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {name:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
             f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
         )
+    unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]
+    if unstable:
+        lines.append(f"  WARNING: with {', '.join(unstable)} some Table 1 corner plant is unstable with this design")
     td = rep["time_domain"]
     lines.append("")
     lines.append("1 m step from hover (5 % band):")
@@ -455,6 +458,13 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"search: {verdict}, worst sampled margin {_fmt(s['worst_margin_db'], ' dB')} "
             f"({s['evaluations']} designs, {s['seconds']:.1f} s)"
         )
+        cap, decay, asked = s["dc_cap_19_db"], s["slowest_decay_rate_per_s"], s["min_decay_rate_per_s"]
+        lines.append(f"  (19) at DC caps every integrating design at {cap:.2f} dB (T(0) = 1, 1/m(0) from Table 1)")
+        lines.append(f"  slowest closed-loop mode (nominal and corners) {_fmt(decay)}/s, >= {asked:g}/s asked")
+        if s["at_range_edge"]:
+            lines.append(f"  weights on the edge of the searched range: {', '.join(s['at_range_edge'])}")
+        tried = ", ".join(f"{r['ref_time_constant_s']:g}" for r in s["prefilter_candidates"])
+        lines.append(f"  reference prefilter {rep['ref_time_constant_s']:g} s chosen from [{tried}] s on the 1 m step")
     if "files" in rep:
         lines.append("")
         lines.append("wrote " + ", ".join(rep["files"]["written"]))
