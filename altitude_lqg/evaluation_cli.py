@@ -70,16 +70,17 @@ def run(argv: list[str] | None) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"cannot create output directory {out}: {exc.strerror or exc}") from None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     kwargs = {"gust_cases": (), "turbulence_sigmas": ()} if args.no_gusts else {}
     report = evaluate(box, gains, DEFAULT_SENSORS[args.source], draws=draws, seed=seed, **kwargs)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     from altitude_lqg.evaluation_figures import write_figures
 
     try:
         figures = [p.name for p in write_figures(report, out)]
         data = report.to_json()
         data["config"]["wall_time_s"] = round(elapsed, 2)
+        data["config"]["cpu_time_s"] = round(cpu, 2)  # the machine is shared: wall time varies with load
         (out / "evaluation.json").write_text(json.dumps(data, indent=2) + "\n")
         (out / "evaluation.md").write_text(to_markdown(report, figures))
     except OSError as exc:
@@ -95,7 +96,9 @@ def run(argv: list[str] | None) -> int:
                 f"{_fmt(s['trimmed_fraction'], 100, '%')} (max {_fmt(s['trim_time_max_trimmed_s'], 1, ' s')}), "
                 f"hover RMS {_fmt(s['hover_rms_m'], 1, ' m')}"
             )
-        print(f"wrote {out / 'evaluation.md'}, evaluation.json, {', '.join(figures)} in {elapsed:.1f} s")
+        print(
+            f"wrote {out / 'evaluation.md'}, evaluation.json, {', '.join(figures)} in {elapsed:.1f} s (cpu {cpu:.1f} s)"
+        )
     return 0
 
 
