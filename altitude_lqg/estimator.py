@@ -314,6 +314,7 @@ class AltitudeEstimator:
         self.requested = cfg.sensor_source
         self.active: str | None = None
         self.initialised = False
+        self._ever_initialised = False
         self._user_switch = True
         self._pending: list[tuple[str, float]] = []
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
@@ -555,12 +556,13 @@ class AltitudeEstimator:
         ctl = self.ctl
         # after a failsafe keep the integrator (it holds the trim correction) and start from the thrust
         # being commanded; at the very first initialisation start at hover trim (the paper's guess)
-        x_i = ctl.x_i if self.failsafe_entries > 0 else 0.0
-        thrust_n = None if self.failsafe_entries == 0 else self.u * self.gains.thrust_max_n
+        x_i = ctl.x_i if self._ever_initialised else 0.0
+        thrust_n = self.u * self.gains.thrust_max_n if self._ever_initialised else None
         ctl.reset(z=y - s.offset_m, v=0.0, thrust_n=thrust_n, x_i=x_i)
         if s.offset_n == 0:
             s.offset_n = 1  # defines the frame
         self.initialised = True
+        self._ever_initialised = True
         self.events.append(f"estimate initialised from {s.name} at {y - s.offset_m:.3f} m")
 
     def _fault(self, s: _Source, now_s: float) -> None:
@@ -573,6 +575,7 @@ class AltitudeEstimator:
             return
         s.faults += 1
         s.faulted = True
+        s.fresh_since = now_s  # if it was requested, it takes over again only after recovery_s
         s.reset_offset()
         self.events.append(f"{s.name}: {self.config.gate_max_consecutive} gated samples in a row, source faulted")
 
@@ -611,9 +614,10 @@ class AltitudeEstimator:
         old = self.active
         self.active = target
         if target is None:
-            self.failsafe_entries += 1
+            if self.initialised:
+                self.failsafe_entries += 1
+                self.events.append(f"no altitude source left (last: {old}): failsafe descent")
             self.initialised = False
-            self.events.append(f"no altitude source left (last: {old}): failsafe descent")
             return
         new = self.sources[target]
         new.gate_streak = 0
@@ -625,7 +629,7 @@ class AltitudeEstimator:
                 f"altitude source {old} -> {target}"
                 + ("" if target == self.requested else f" (fallback; {self.requested} unavailable)")
             )
-        elif not self.initialised and (old is not None or self.failsafe_entries > 0):
+        elif not self.initialised and (old is not None or self._ever_initialised):
             if target != self.requested:
                 self.fallbacks += 1
             self.events.append(f"altitude source {target} selected")

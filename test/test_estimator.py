@@ -1,0 +1,260 @@
+"""AltitudeEstimator (ROS-free): conversions, validation, gating, fallback, failsafe, bumpless switching."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from altitude_lqg.design import design
+from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import (
+    AltitudeEstimator,
+    EstimatorConfig,
+    GpsConverter,
+    PressureConverter,
+    SlamConverter,
+)
+from altitude_lqg.model import PlantParams
+from altitude_lqg.nodes.simulator_node import SimulatedVehicle
+from altitude_lqg.sensors import DEFAULT_SENSORS, altitude_to_pressure_pa
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return design(PlantParams(), rate_hz=1000.0)
+
+
+def make(gains, **cfg) -> AltitudeEstimator:
+    return AltitudeEstimator(gains, EstimatorConfig(**cfg))
+
+
+def feed(est: AltitudeEstimator, t0: float, t1: float, values: dict[str, float], u_out: list | None = None) -> float:
+    """Tick from t0 to t1 with constant altitudes per source at each source's rate; returns the time reached."""
+    periods = {name: est.sources[name].settings.spec.period_s for name in values}
+    next_t = dict.fromkeys(values, t0)
+    t = t0
+    for k in range(round((t1 - t0) / DT)):
+        t = t0 + k * DT
+        for name, y in values.items():
+            if t + 1e-12 >= next_t[name]:
+                next_t[name] += periods[name]
+                est.submit(name, y, t, t)
+        u = est.tick(t)
+        if u_out is not None:
+            u_out.append(u)
+    return t + DT
+
+
+# -- conversions ---------------------------------------------------------------------------------
+
+
+def test_pressure_converter_reference_and_rejections():
+    conv = PressureConverter()
+    p0 = 97000.0
+    assert conv(p0) == 0.0  # first valid sample defines altitude 0
+    p10 = float(altitude_to_pressure_pa(10.0, p0))
+    assert conv(p10) == pytest.approx(10.0, abs=1e-9)
+    assert conv(math.nan) == "non_finite"
+    assert conv(math.inf) == "non_finite"
+    assert conv(-5.0) == "out_of_range"
+    assert conv(5e6) == "out_of_range"
+    fixed = PressureConverter(101325.0)
+    assert fixed(float(altitude_to_pressure_pa(3.0, 101325.0))) == pytest.approx(3.0, abs=1e-9)
+    with pytest.raises(UserError):
+        PressureConverter(-1.0)
+
+
+def test_gps_converter_home_averaging_and_rejections():
+    conv = GpsConverter(home_samples=3)
+    assert conv(0, 350.0) == "initialising"
+    assert conv(0, 352.0) == "initialising"
+    assert conv(0, 351.0) == pytest.approx(0.0)  # home = mean of the first 3 fixes = 351
+    assert conv(0, 353.5) == pytest.approx(2.5)
+    assert conv(-1, 353.5) == "no_fix"
+    assert conv(0, math.nan) == "non_finite"
+    assert conv(0, 1e9) == "out_of_range"
+
+
+def test_slam_converter_origin():
+    conv = SlamConverter()
+    assert conv(4.0) == 0.0
+    assert conv(5.5) == pytest.approx(1.5)
+    assert conv(math.nan) == "non_finite"
+
+
+# -- validation and counters ------------------------------------------------------------------------
+
+
+def test_submit_rejections_counted_by_reason(gains):
+    est = make(gains)
+    s = est.sources["pressure"]
+    assert est.submit("pressure", 0.1, 1.0, 1.0) is None
+    assert est.submit("pressure", math.nan, 1.1, 1.1) == "non_finite"
+    assert est.submit("pressure", 1e7, 1.1, 1.1) == "out_of_range"
+    assert est.submit("pressure", 0.1, 5.0, 1.1) == "future_stamp"
+    assert est.submit("pressure", 0.1, 0.1, 1.1) == "stale"
+    assert est.submit("pressure", 0.1, 0.99, 1.1) == "out_of_order"
+    assert est.submit("pressure", 0.1, 1.0, 1.1) == "duplicate"
+    assert est.submit("pressure", "no_fix", 1.2, 1.2) == "no_fix"
+    assert est.submit("pressure", 0.1, 0.0, 1.2) is None  # unstamped: stamp checks skipped
+    assert {k: v for k, v in s.rejected.items() if v} == {
+        "non_finite": 1,
+        "out_of_range": 1,
+        "future_stamp": 1,
+        "stale": 1,
+        "out_of_order": 1,
+        "duplicate": 1,
+        "no_fix": 1,
+    }
+    assert s.accepted == 2
+    assert est.rejected_total() == 7
+
+
+def test_config_validation():
+    with pytest.raises(UserError, match="sonar"):
+        EstimatorConfig(sensor_source="sonar")
+    with pytest.raises(UserError, match="duplicates"):
+        EstimatorConfig(source_priority=("gps", "gps"))
+    with pytest.raises(UserError, match="below"):
+        EstimatorConfig(min_altitude_m=5.0, max_altitude_m=1.0)
+    with pytest.raises(UserError):
+        EstimatorConfig(gate_sigma=0.0)
+
+
+def test_setpoint_limits_and_rate_limit(gains):
+    est = make(gains, min_altitude_m=0.0, max_altitude_m=10.0, max_climb_rate_mps=1.0)
+    assert est.set_setpoint(math.nan) == "non_finite" and est.setpoints_rejected == 1
+    assert est.set_setpoint(50.0) == "clamped" and est.setpoint_m == 10.0
+    assert est.set_setpoint(2.0) is None
+    t = feed(est, 0.0, 0.5, {"pressure": 0.0})
+    assert est.info.r_m == pytest.approx(0.5, abs=0.02)  # 1 m/s for 0.5 s after initialisation
+    feed(est, t, 3.0, {"pressure": 0.0})
+    assert est.info.r_m == pytest.approx(2.0)
+
+
+# -- start-up, failsafe, fallback -------------------------------------------------------------------
+
+
+def test_failsafe_before_first_measurement_and_with_no_source(gains):
+    est = make(gains, failsafe_margin=0.01, failsafe_ramp_s=1.0)
+    us = [est.tick(k * DT) for k in range(1500)]
+    assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in us)
+    assert us[0] == pytest.approx(gains.u_trim, abs=1e-3)
+    assert us[-1] == pytest.approx(gains.u_trim - 0.01)
+    assert not est.initialised and est.info.failsafe
+    # a source appears: the estimate starts from its first sample
+    t = feed(est, 1.5, 1.5 + DT, {"pressure": 0.3})
+    assert est.initialised and est.active == "pressure"
+    assert est.ctl.z == pytest.approx(0.3, abs=1e-3)
+    t = feed(est, t, 2.0, {"pressure": 0.3})
+    # every source goes silent: after the timeout, failsafe ramp down from the last command
+    us = []
+    feed(est, t, t + 3.0, {}, us)
+    assert est.active is None and est.failsafe_entries == 1
+    assert us[-1] == pytest.approx(gains.u_trim - 0.01)
+    assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in us)
+
+
+def test_timeout_fallback_and_recovery(gains):
+    est = make(gains, sensor_source="slam", source_priority=("slam", "pressure", "gps"), recovery_s=1.0)
+    t = feed(est, 0.0, 2.0, {"slam": 0.0, "pressure": 0.0})
+    assert est.active == "slam" and est.fallbacks == 0
+    t = feed(est, t, 3.0, {"pressure": 0.0})  # SLAM silent for 1 s (timeout 0.3 s)
+    assert est.active == "pressure" and est.fallbacks == 1
+    st = est.status(t)
+    assert st["fallback"] is True and st["slam.healthy"] is False
+    t = feed(est, t, t + 0.5, {"slam": 0.0, "pressure": 0.0})
+    assert est.active == "pressure"  # back for less than recovery_s
+    feed(est, t, t + 1.0, {"slam": 0.0, "pressure": 0.0})
+    assert est.active == "slam" and est.switches == 2
+
+
+def test_innovation_gate_rejects_outliers_and_faults_a_jumping_source(gains):
+    est = make(gains, sensor_source="pressure", gate_sigma=6.0, gate_max_consecutive=5)
+    t = feed(est, 0.0, 3.0, {"pressure": 0.0, "slam": 0.0})
+    z_before = est.ctl.z
+    est.submit("pressure", 5.0, t, t)  # a 5 m outlier: far outside 6 sigma of about 5 cm
+    est.tick(t)
+    assert est.sources["pressure"].rejected["gated"] == 1
+    assert abs(est.ctl.z - z_before) < 0.01
+    # a lasting 3 m jump of the barometer: faulted after 5 gated samples, SLAM takes over
+    t = feed(est, t + DT, t + 0.8, {"pressure": 3.0, "slam": 0.0})
+    assert est.sources["pressure"].faults == 1
+    assert est.active == "slam" and est.fallbacks == 1
+    assert abs(est.ctl.z) < 0.1
+
+
+# -- closed loop, ROS-free: the simulator's vehicle and the estimator at 1 kHz -------------------------
+
+
+def fly(gains, schedule, duration_s, seed=1, source="pressure", sim_params=None):
+    est = make(gains, sensor_source=source)
+    veh = SimulatedVehicle(PlantParams(), DT, seed=seed, z0_m=2.0, home_altitude_m=350.0, **(sim_params or {}))
+    conv = {"pressure": PressureConverter(), "gps": GpsConverter(), "slam": SlamConverter()}
+    n = round(duration_s / DT)
+    out = np.empty((n, 3))
+    events = sorted(schedule)
+    for k in range(n):
+        t = veh.t
+        while events and events[0][0] <= t + 1e-9:
+            _, action, value = events.pop(0)
+            if action == "setpoint":
+                est.set_setpoint(value)
+            else:
+                est.request_source(value)
+        for s in veh.samples():
+            y = conv[s.source](0, s.value) if s.source == "gps" else conv[s.source](s.value)
+            est.submit(s.source, y, s.stamp_s, t)
+        u = est.tick(t)
+        veh.step(u)
+        out[k] = (veh.t, veh.z, u)
+    return out, est
+
+
+def win(rec, a, b, col=1):
+    t = rec[:, 0]
+    return rec[(t > a) & (t <= b), col]
+
+
+def test_offline_step_pressure_meets_targets(gains):
+    rec, est = fly(gains, [(3.0, "setpoint", 1.0)], 18.0)
+    target = win(rec, 1.0, 3.0).mean() + 1.0
+    overshoot = win(rec, 3.0, 18.0).max() - target
+    late = np.abs(win(rec, 8.0, 18.0) - target).max()
+    print(f"\noffline pressure step: overshoot {100 * overshoot:.1f} %, max error from 5 s on {late:.3f} m")
+    assert overshoot <= 0.10 and late <= 0.10
+    assert est.fallbacks == 0 and est.rejected_total() == 0
+
+
+def test_offline_bumpless_switch_to_slam(gains):
+    no_dropouts = {"sensors": {"slam": DEFAULT_SENSORS["slam"].with_(dropout_rate_hz=0.0)}}
+    rec, est = fly(gains, [(15.0, "source", "slam")], 25.0, sim_params=no_dropouts)
+    before, after = win(rec, 10.0, 15.0), win(rec, 15.0, 25.0)
+    dz = after.mean() - before.mean()
+    du = win(rec, 15.0, 25.0, 2).mean() - win(rec, 10.0, 15.0, 2).mean()
+    dev = np.abs(after - before.mean()).max()
+    print(
+        f"\noffline switch to slam: mean shift {100 * dz:+.1f} cm, thrust {du:+.4f}, max deviation {100 * dev:.1f} cm"
+    )
+    assert est.active == "slam" and est.switches == 1
+    assert abs(dz) <= 0.05 and abs(du) <= 0.02 and dev <= 0.05
+
+
+def test_gps_offset_is_a_running_mean(gains):
+    est = make(gains, sensor_source="pressure")
+    rng = np.random.default_rng(0)
+    t = feed(est, 0.0, 0.1, {"pressure": 0.0})
+    ys = 2.0 + rng.normal(0.0, 1.0, 50)
+    for k, y in enumerate(ys):
+        tk = t + k * 0.2
+        est.submit("gps", float(y), tk, tk)
+        est.submit("pressure", 0.0, tk, tk)
+        est.tick(tk)
+    s = est.sources["gps"]
+    assert s.offset_n == 50
+    # 50 samples are well inside the 60 s window: the offset is their plain mean (z_hat stays near 0)
+    assert s.offset_m == pytest.approx(ys.mean(), abs=0.01)
