@@ -36,6 +36,8 @@ import scipy.linalg
 
 from altitude_lqg.errors import UserError
 
+NOISE_CHUNK = 1024  # ticks of turbulence noise drawn per generator call
+
 
 def _finite(name: str, value: float, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -132,7 +134,8 @@ class WindModel:
         self.dt = float(dt)
         self.n = int(n)
         self.rng = np.random.default_rng(seed)
-        self._out = np.empty(self.n)
+        # gusts as plain floats: step() is called at 1 kHz by the simulator node, so no numpy per gust
+        self._gusts = tuple((g.start_s, g.duration_s, 0.5 * g.amplitude_mps) for g in config.gusts)
         sigma = config.turbulence_sigma_mps
         self._turbulent = sigma > 0.0
         if self._turbulent:
@@ -150,9 +153,17 @@ class WindModel:
             self._ad = ad
             self._qd_chol = np.linalg.cholesky(qd + 1e-300 * np.eye(2))
             self._c = c[0]
+            # scalar coefficients for the elementwise update (the matrix form above is the reference)
+            (self._a00, self._a01), (self._a10, self._a11) = (tuple(map(float, row)) for row in ad)
+            self._l00, self._l10, self._l11 = (float(self._qd_chol[i, j]) for i, j in ((0, 0), (1, 0), (1, 1)))
+            self._c0, self._c1 = float(c[0, 0]), float(c[0, 1])
             # start in the stationary distribution so the statistics hold from t = 0
-            self._x = self.rng.standard_normal((self.n, 2)) @ np.linalg.cholesky(p_stat).T
+            x = self.rng.standard_normal((self.n, 2)) @ np.linalg.cholesky(p_stat).T
+            self._x0, self._x1 = (float(x[0, 0]), float(x[0, 1])) if self.n == 1 else (x[:, 0].copy(), x[:, 1].copy())
             self.stationary_std_mps = float(math.sqrt(c[0] @ p_stat @ c[0]))
+            # white noise drawn in chunks (one generator call per NOISE_CHUNK ticks)
+            self._noise: np.ndarray | list[list[float]] = []
+            self._k = 0
         else:
             self.stationary_std_mps = 0.0
 
@@ -160,18 +171,31 @@ class WindModel:
         """Current turbulence value (n,) [m/s] (0 when sigma is 0)."""
         if not self._turbulent:
             return np.zeros(self.n)
-        return self._x @ self._c
+        return np.zeros(self.n) + (self._x0 * self._c0 + self._x1 * self._c1)
+
+    def gusts_at(self, t: float) -> float:
+        """Steady wind plus the sum of the gusts at time t [s] (the same for every vehicle) [m/s]."""
+        w = self.config.steady_mps
+        for t0, d, half in self._gusts:
+            phase = (t - t0) / d
+            if 0.0 <= phase <= 1.0:
+                w += half * (1.0 - math.cos(2.0 * math.pi * phase))
+        return w
 
     def step(self, t: float) -> np.ndarray:
         """Wind (n,) [m/s] for the tick starting at t [s]; advances the turbulence state by dt."""
-        cfg = self.config
-        out = self._out
-        out.fill(cfg.steady_mps)
-        for g in cfg.gusts:
-            out += g.value(float(t))
-        if self._turbulent:
-            x = self._x
-            out += x[:, 0] * self._c[0] + x[:, 1] * self._c[1]
-            noise = self.rng.standard_normal((self.n, 2)) @ self._qd_chol.T
-            self._x = x @ self._ad.T + noise
-        return out.copy()
+        w = self.gusts_at(float(t))
+        if not self._turbulent:
+            return np.full(self.n, w)
+        if self._k == len(self._noise):
+            chunk = self.rng.standard_normal((NOISE_CHUNK, 2, self.n))
+            # one vehicle: Python floats (a few microseconds a tick for the simulator node)
+            self._noise = chunk[:, :, 0].tolist() if self.n == 1 else chunk
+            self._k = 0
+        e0, e1 = self._noise[self._k]
+        self._k += 1
+        x0, x1 = self._x0, self._x1
+        out = w + x0 * self._c0 + x1 * self._c1
+        self._x0 = self._a00 * x0 + self._a01 * x1 + self._l00 * e0
+        self._x1 = self._a10 * x0 + self._a11 * x1 + self._l10 * e0 + self._l11 * e1
+        return np.array([out]) if self.n == 1 else out

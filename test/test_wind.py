@@ -58,6 +58,27 @@ def test_discretisation_reproduces_the_continuous_autocorrelation_exactly() -> N
         assert rk == pytest.approx(float(dryden_autocorrelation(k * dt, sigma, length / speed)), abs=1e-9)
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_fast_update_equals_the_matrix_form(n: int) -> None:
+    """The elementwise/scalar update reproduces x[k+1] = Ad x[k] + chol(Qd) e[k], w = C x[k] + gusts."""
+    cfg = WindConfig(steady_mps=0.2, gusts=(Gust(0.5, 1.0, 2.0),), turbulence_sigma_mps=0.8, turbulence_length_m=6.0)
+    dt, seed, steps = 0.002, 11, 2500  # more than one noise chunk
+    model = WindModel(cfg, dt, n=n, seed=seed)
+    a, b, c = dryden_vertical_ss(0.8, 6.0 / cfg.airspeed_mps)
+    p = scipy.linalg.solve_continuous_lyapunov(a, -b @ b.T)
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((n, 2)) @ np.linalg.cholesky(p).T
+    noise = np.empty((0, 2, n))
+    for k in range(steps):
+        t = k * dt
+        w = model.step(t)
+        assert w.shape == (n,)
+        np.testing.assert_allclose(w, x @ c[0] + 0.2 + Gust(0.5, 1.0, 2.0).value(t), rtol=0, atol=1e-12)
+        if k % 1024 == 0:
+            noise = rng.standard_normal((1024, 2, n))
+        x = x @ model._ad.T + noise[k % 1024].T @ model._qd_chol.T
+
+
 def test_turbulence_std_and_correlation_time_statistically() -> None:
     """Sample std and autocorrelation of 300 independent series agree with theory within 4 standard errors.
 
