@@ -38,6 +38,7 @@ import scipy.optimize
 
 from altitude_lqg.design import DEFAULT_RATE_HZ, DesignWeights, DigitalGains, design_continuous, digital_gains
 from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import DEFAULT_INTEGRATE_ESTIMATE
 from altitude_lqg.gains_io import write_gains_file
 from altitude_lqg.model import PlantBox, load_plant
 from altitude_lqg.robustness import (
@@ -337,7 +338,9 @@ def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -
             "input_noise_scale": spec.input_noise_scale,
         }
         try:
-            multirate[name] = analyse_multirate(gains, box, name, spec.rate_hz, obs, spec.latency_s).as_dict()
+            multirate[name] = analyse_multirate(
+                gains, box, name, spec.rate_hz, obs, spec.latency_s, DEFAULT_INTEGRATE_ESTIMATE.get(name, False)
+            ).as_dict()
         except ValueError as exc:
             multirate[name] = {"error": str(exc)}
     nominal, corners = tracking(gains, box, gains.ref_time_constant_s)
@@ -423,13 +426,14 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"16 corners {'stable' if getattr(robust, kind).corners_stable else 'UNSTABLE'}"
         )
     lines.append("")
-    lines.append("flown multirate loops (observer corrected at the sensor rate, with latency):")
+    lines.append("flown multirate loops (observer corrected at the sensor rate, with latency; * integrates z_hat):")
     for name, mr in rep["multirate"].items():
         if "error" in mr:
             lines.append(f"  {name}: {mr['error']}")
             continue
+        label = name + ("*" if mr["integrate_estimate"] else "")
         lines.append(
-            f"  {name:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
+            f"  {label:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
             f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
         )
     unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]

@@ -430,6 +430,7 @@ class MultirateReport:
     """
 
     source: str
+    integrate_estimate: bool
     period_ticks: int
     samples_per_period: int
     latency_ticks: int
@@ -462,13 +463,20 @@ def sample_schedule(rate_hz: float, sensor_rate_hz: float) -> tuple[int, list[in
 
 
 def _tick_matrices(
-    gains: DigitalGains, plant: PlantParams, obs: ObserverGain, correct: bool, sample: bool, latency: bool
+    gains: DigitalGains,
+    plant: PlantParams,
+    obs: ObserverGain,
+    correct: bool,
+    sample: bool,
+    latency: bool,
+    integrate_estimate: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One controller tick of the multirate loop as X' = (A0 + k A1) X, X = [x_plant 3, x_prior 3, x_I, hold, y_last].
 
     k scales the command at the plant input (for margins); ``correct``: a measurement is used this tick
     (the held sample when ``latency``, else the current altitude); ``sample``: the sensor samples now.
-    y_last is the measurement the integrator integrates, held between corrections.
+    y_last is the measurement the integrator integrates, held between corrections (the corrected
+    estimate instead with ``integrate_estimate``, as the estimator does for GPS).
     """
     a, b, c = linear_plant(plant)
     ag, bg, *_ = scipy.signal.cont2discrete((a, b, c, np.zeros((1, 1))), gains.dt, method="zoh")
@@ -496,7 +504,12 @@ def _tick_matrices(
     a0[ix_g, ix_g] = ag
     a1[ix_g, :] = bg @ u_row  # plant sees k u
     a0[ix_p, :] = phi @ x_est + gam @ u_row  # observer predicts with the command it computed
-    y_int = y_row[0] if correct else np.eye(n)[ix_y]  # this tick's measurement, else the held one
+    if not correct:
+        y_int = np.eye(n)[ix_y]  # the held value
+    elif integrate_estimate:
+        y_int = x_est[0]  # z_hat just after the correction
+    else:
+        y_int = y_row[0]  # this tick's measurement
     a0[ix_i, :] = -gains.dt * y_int
     a0[ix_i, ix_i] += 1.0
     a0[ix_y, :] = y_int
@@ -507,7 +520,13 @@ def _tick_matrices(
 
 
 def _monodromy(
-    gains: DigitalGains, plant: PlantParams, obs: ObserverGain, period: int, samples: list[int], latency_ticks: int
+    gains: DigitalGains,
+    plant: PlantParams,
+    obs: ObserverGain,
+    period: int,
+    samples: list[int],
+    latency_ticks: int,
+    integrate_estimate: bool = False,
 ) -> Callable[[complex], np.ndarray]:
     released = {(s + latency_ticks) % period for s in samples}
     sampled = set(samples)
@@ -520,7 +539,7 @@ def _monodromy(
             a0, a1, count = runs[-1]
             runs[-1] = (a0, a1, count + 1)
         else:
-            runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency), 1))
+            runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency, integrate_estimate), 1))
 
     def m(k: complex) -> np.ndarray:
         out = np.eye(9)
@@ -539,22 +558,28 @@ def analyse_multirate(
     sensor_rate_hz: float,
     observer: ObserverGain,
     latency_s: float = 0.0,
+    integrate_estimate: bool = False,
 ) -> MultirateReport:
-    """Margins and corner stability of the loop corrected by one source (see :class:`MultirateReport`)."""
+    """Margins and corner stability of the loop corrected by one source (see :class:`MultirateReport`).
+
+    ``integrate_estimate``: the integrator holds the corrected estimate instead of the measurement
+    (the estimator's per-source option, on for GPS by default).
+    """
     period, samples = sample_schedule(gains.rate_hz, sensor_rate_hz)
     latency_ticks = round(latency_s / gains.dt)
     spacing = min(np.diff([*samples, samples[0] + period]))
     if latency_ticks >= spacing:
         raise ValueError(f"{source}: latency {latency_s} s must be shorter than the sample spacing for this analysis")
-    nominal = _monodromy(gains, gains.plant, observer, period, samples, latency_ticks)
+    nominal = _monodromy(gains, gains.plant, observer, period, samples, latency_ticks, integrate_estimate)
     up, low, pm = margins_from_closed_loop(nominal, discrete=True)
     radii = [
-        _spectral_figure(_monodromy(gains, p, observer, period, samples, latency_ticks)(1.0), True)
+        _spectral_figure(_monodromy(gains, p, observer, period, samples, latency_ticks, integrate_estimate)(1.0), True)
         for p in box.corners()
     ]
     worst = max(radii)
     return MultirateReport(
         source=source,
+        integrate_estimate=integrate_estimate,
         period_ticks=period,
         samples_per_period=len(samples),
         latency_ticks=latency_ticks,

@@ -140,15 +140,16 @@ def test_lifted_loop_with_every_tick_correction_equals_the_lti_analysis(gains, b
     assert mr.corners_stable
 
 
-@pytest.mark.parametrize("source", ["pressure", "slam"])
-def test_lifted_loop_matches_a_simulation_of_the_flown_controller(gains, box, source):
+@pytest.mark.parametrize(("source", "integrate"), [("pressure", False), ("slam", False), ("gps", True)])
+def test_lifted_loop_matches_a_simulation_of_the_flown_controller(gains, box, source, integrate):
     """The monodromy matrix against DigitalController flying the linear ZOH plant for periods of the
-    sensor schedule (SLAM: 3 samples per 100 ticks, each corrected 30 ticks after it was taken)."""
+    sensor schedule (SLAM: 3 samples per 100 ticks, each corrected 30 ticks after it was taken; GPS with
+    the estimator's integrate_estimate: the integrator holds z_hat after each correction)."""
     spec = DEFAULT_SENSORS[source]
     obs = sensor_observer_gain(gains, spec.period_s, spec.noise_std_m, spec.input_noise_scale)
     period, samples = sample_schedule(gains.rate_hz, spec.rate_hz)
     lat = round(spec.latency_s / gains.dt)
-    monodromy = _monodromy(gains, gains.plant, obs, period, samples, lat)(1.0)
+    monodromy = _monodromy(gains, gains.plant, obs, period, samples, lat, integrate)(1.0)
     gd = zoh_plant_ss(gains.plant, gains.dt)
     rng = np.random.default_rng(3)
     xg = rng.normal(0, 1e-3, 3) * [1, 1, 1e2]
@@ -165,12 +166,14 @@ def test_lifted_loop_matches_a_simulation_of_the_flown_controller(gains, box, so
             hold = float(xg[0])
         if not lat and k in samples:
             ctl.correct(float(xg[0]), obs)
+        if integrate and k in released:
+            ctl.y_last = ctl.z  # as Estimator does for a source with integrate_estimate
         u = ctl.update(0.0)
         assert 0.0 < u < 1.0
         xg = gd.A @ xg + gd.B[:, 0] * (u - gains.u_trim)
     state1 = np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, hold if lat else 0.0, ctl.y_last])
     np.testing.assert_allclose(monodromy @ state0, state1, rtol=1e-9, atol=1e-13)
-    mr = analyse_multirate(gains, box, source, spec.rate_hz, obs, spec.latency_s)
+    mr = analyse_multirate(gains, box, source, spec.rate_hz, obs, spec.latency_s, integrate)
     assert mr.corners_stable and mr.nominal_radius < 1.0
     assert mr.gain_margin_upper_db > 0 and mr.phase_margin_deg > 0
 
