@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from altitude_lqg.paths import config_file
 from altitude_lqg.procs import NodeProcess, ProcessSet, ros_args
 
 CTL_MODULE = "altitude_lqg.nodes.controller_node"
@@ -25,11 +26,17 @@ SIM_MODULE = "altitude_lqg.nodes.simulator_node"
 DT = 1e-3
 
 
-def node_argv(module: str, params: dict[str, object], ns: str | None = None, remap: dict[str, str] | None = None):
+def node_argv(
+    module: str,
+    params: dict[str, object],
+    ns: str | None = None,
+    remap: dict[str, str] | None = None,
+    params_file: Path | None = None,
+) -> list[str]:
     rm = dict(remap or {})
     if ns:
         rm["__ns"] = ns
-    return [sys.executable, "-m", module, *ros_args(params=params, remap=rm)]
+    return [sys.executable, "-m", module, *ros_args(params=params, params_file=params_file, remap=rm)]
 
 
 @dataclass
@@ -56,7 +63,7 @@ class Observer:
         self.ns = ns.rstrip("/")
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("test_observer", context=self.ctx)
+        self.node = rclpy.create_node("test_observer", namespace=self.ns or "/", context=self.ctx)
         self.rec = Record()
         self._lock = threading.Lock()
         qos = reliable_qos(1000)
@@ -200,13 +207,17 @@ def start_pair(
     lockstep: bool = True,
     remap: dict[str, str] | None = None,
     tag: str = "",
+    config_files: bool = False,
 ) -> tuple[NodeProcess, NodeProcess]:
+    """Simulator and controller processes; ``config_files``: load config/*.yaml with --params-file too."""
     sp = {"lockstep": lockstep, "initial_altitude_m": 2.0, "seed": 1, "pause_at_s": 0.001 if lockstep else 0.0}
     sp.update(sim_params or {})
     cp: dict[str, object] = {"lockstep": lockstep, "use_sim_time": lockstep}
     cp.update(ctl_params or {})
-    sim = procs.start(f"sim{tag}", node_argv(SIM_MODULE, sp, ns, remap))
-    ctl = procs.start(f"ctl{tag}", node_argv(CTL_MODULE, cp, ns, remap))
+    sim_yaml = config_file("simulator.yaml") if config_files else None
+    ctl_yaml = config_file("controller.yaml") if config_files else None
+    sim = procs.start(f"sim{tag}", node_argv(SIM_MODULE, sp, ns, remap, sim_yaml))
+    ctl = procs.start(f"ctl{tag}", node_argv(CTL_MODULE, cp, ns, remap, ctl_yaml))
     return sim, ctl
 
 

@@ -14,8 +14,11 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 from nodes_harness import CTL_MODULE, SIM_MODULE, Observer, log_dir, logs, node_argv, start_pair, window
 
+from altitude_lqg.nodes import controller_node, simulator_node
+from altitude_lqg.paths import config_file
 from altitude_lqg.procs import ProcessSet, ros_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -61,6 +64,28 @@ def test_help_and_bad_override_exit_cleanly():
     )
     assert res.returncode == 2, (res.returncode, res.stderr)
     assert "median" in res.stderr and "Traceback" not in res.stderr
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+@pytest.mark.parametrize("module, name", [(controller_node, "controller.yaml"), (simulator_node, "simulator.yaml")])
+def test_config_yaml_lists_every_parameter_with_its_default(module, name):
+    data = yaml.safe_load(config_file(name).read_text())
+    listed = _flatten(data["/**"]["ros__parameters"])
+    table = {n: default for n, default, _ in module.parameter_table()}
+    assert set(listed) == set(table)
+    for key, default in table.items():
+        # ROS rejects a value of another type (an int for a double parameter), so the types must match too
+        assert type(listed[key]) is type(default), (key, listed[key], default)
+        assert listed[key] == (pytest.approx(default) if isinstance(default, float) else default), key
 
 
 # GPS: a fallback flies while GPS averages its home, then the slow GPS loop settles (about 10 s)
@@ -182,8 +207,8 @@ def test_dropout_fallback_failsafe_and_invalid_source(procs, observers):
 def test_two_vehicles_side_by_side(procs, observers):
     """-r __ns:=/uav1 and /uav2 (each with its own lockstep clock, /clock remapped into the namespace)."""
     remap = {"/clock": "clock"}
-    start_pair(procs, ns="/uav1", remap=remap, tag="1")
-    start_pair(procs, ns="/uav2", remap=remap, tag="2")
+    start_pair(procs, ns="/uav1", remap=remap, tag="1", config_files=True)
+    start_pair(procs, ns="/uav2", remap=remap, tag="2", config_files=True)
     o1 = observers("/uav1", "/uav1/clock")
     o2 = observers("/uav2", "/uav2/clock")
     o1.run_to(1.0, procs)

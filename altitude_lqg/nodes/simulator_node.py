@@ -229,20 +229,13 @@ Topics: sub thrust_cmd (std_msgs/Float64); pub sensors/pressure (sensor_msgs/Flu
 )
 
 
-def _make_node_class() -> type:
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from geometry_msgs.msg import PoseStamped
-    from nav_msgs.msg import Odometry
-    from rcl_interfaces.msg import SetParametersResult
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
-    from std_msgs.msg import Float64
+def parameter_table(d: Any = None) -> list[tuple[str, Any, Any]]:
+    """(name, default, descriptor) of every simulator parameter; ``d`` builds the descriptor."""
+    if d is None:
 
-    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp
+        def d(*args: Any, **kwargs: Any) -> None:
+            return None
 
-    d = descriptor
     params: list[tuple[str, Any, Any]] = [
         ("lockstep", False, d("publish /clock and advance one control period per thrust_cmd", read_only=True)),
         ("control_rate_hz", 1000.0, d("control period = 1/control_rate_hz [Hz]", read_only=True, lo=1.0, hi=10000.0)),
@@ -353,6 +346,23 @@ def _make_node_class() -> type:
             (f"{name}.bias_m", 0.0, d(f"fault injection: {name} altitude offset [m]", lo=-1e4, hi=1e4)),
             (f"{name}.frozen", False, d(f"fault injection: {name} repeats its last value")),
         ]
+    return params
+
+
+def _make_node_class() -> type:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
+    from std_msgs.msg import Float64
+
+    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp
+
+    params = parameter_table(descriptor)
 
     class PlantSimulatorNode(Node):
         def __init__(self) -> None:

@@ -1,0 +1,54 @@
+# Defaults of the altitude controller node (`controller`, node altitude_controller); docs/nodes.md
+# documents each. Use: --ros-args --params-file config/controller.yaml (or the launch file).
+/**:
+  ros__parameters:
+    gains_file: ""  # gains file written by `design` ('' = design at start-up) [read-only]
+    plant_file: ""  # plant file for the start-up design ('' = packaged) [read-only]
+    rate_hz: 1000.0  # control rate [Hz] [read-only]
+    lockstep: false  # tick once per /clock message (simulator lockstep) [read-only]
+    sensor_source: "pressure"  # altitude source (pressure, gps, slam)
+    source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out
+    pressure_topic: "sensors/pressure"  # FluidPressure topic [read-only]
+    gps_topic: "sensors/gps"  # NavSatFix topic [read-only]
+    slam_topic: "slam/pose"  # SLAM pose topic [read-only]
+    slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
+    reference_pressure_pa: 0.0  # pressure at altitude 0 [Pa] (0 = first sample) [read-only]
+    gps_home_samples: 10  # GPS fixes averaged for the home altitude [read-only]
+    gate_sigma: 6.0  # innovation gate, multiples of the innovation std
+    gate_max_consecutive: 10  # gated samples in a row that mark a source faulted
+    max_measurement_age_s: 0.5  # older stamps are rejected [s]
+    future_tolerance_s: 0.05  # stamps this far ahead are accepted [s]
+    recovery_s: 1.0  # requested source must deliver this long before it takes over again after a fallback [s]
+    min_switch_samples: 10  # a planned switch waits until the new source's offset has this many samples
+    min_altitude_m: 0.0  # lowest setpoint [m above start]
+    max_altitude_m: 100.0  # highest setpoint [m above start]
+    max_climb_rate_mps: 0.0  # setpoint rate limit [m/s] (0 = none)
+    failsafe_margin: 0.01  # no source: thrust u_trim - margin (slow descent)
+    failsafe_ramp_s: 2.0  # ramp time into the failsafe thrust [s]
+    reference_time_constant_s: 0.0  # setpoint prefilter time constant [s] (0 = the paper's plain feed-forward) [read-only]
+    u_min: 0.0  # lowest thrust command [read-only]
+    u_max: 1.0  # highest thrust command [read-only]
+    estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]
+    diagnostics_rate_hz: 2.0  # /diagnostics rate [Hz] [read-only]
+    frame_id: "odom"  # frame_id of altitude_estimate [read-only]
+    pressure:
+      rate_hz: 50.0  # pressure sample rate the observer assumes [Hz]
+      noise_std_m: 0.05  # pressure altitude noise std [m]
+      input_noise_scale: 1.0e-05  # pressure observer LTR input-noise weight (1 = full recovery)
+      timeout_s: 0.2  # pressure timeout -> fallback [s]
+      offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # pressure: integrator on r - z_hat instead of r - y (for a noisy source)
+    gps:
+      rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
+      noise_std_m: 1.0  # gps altitude noise std [m]
+      input_noise_scale: 1.0e-07  # gps observer LTR input-noise weight (1 = full recovery)
+      timeout_s: 1.0  # gps timeout -> fallback [s]
+      offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
+      integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)
+    slam:
+      rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
+      noise_std_m: 0.01  # slam altitude noise std [m]
+      input_noise_scale: 1.0e-05  # slam observer LTR input-noise weight (1 = full recovery)
+      timeout_s: 0.3  # slam timeout -> fallback [s]
+      offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # slam: integrator on r - z_hat instead of r - y (for a noisy source)
