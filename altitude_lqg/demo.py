@@ -39,6 +39,8 @@ from altitude_lqg.sensors import SOURCES
 MARKER = ".altitude_lqg_demo"  # marks DIR as a demo output that a new run may overwrite
 PRODUCTS = ("flight.png", "step.png", "switches.png", "summary.md", "summary.json")
 CONTROLLER_NODE = "altitude_controller"
+SIMULATOR_NODE = "plant_simulator"
+FIRST_TICK_S = 0.001  # lockstep: the simulator holds here until the recorder is ready (pause_at_s)
 BAG_TOPICS = (
     "thrust_cmd",
     "altitude_setpoint",
@@ -146,6 +148,7 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
     # the simulator owns the time in lockstep (it publishes /clock): it runs on the wall clock itself
     sim_params: dict[str, object] = {
         "lockstep": lockstep,
+        "pause_at_s": FIRST_TICK_S if lockstep else 0.0,
         "plant_draw": args.plant_draw,
         "seed": args.seed,
     }
@@ -172,7 +175,7 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
         procs.start(CONTROLLER_NODE, command("controller", *ros_args(ctl_params)), nice=nice)
         rclpy.init(args=["demo"], signal_handler_options=SignalHandlerOptions.NO)
         try:
-            _fly_node(scenario, procs, log)
+            _fly_node(scenario, procs, lockstep, log)
         finally:
             rclpy.shutdown()
         codes = procs.stop_all()
@@ -181,10 +184,23 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
     return log
 
 
-def _fly_node(scenario: Scenario, procs: ProcessSet, log: FlightLog) -> None:
+def _param_request(name: str, value: object):
+    """A SetParameters request for one parameter, as `ros2 param set` sends it."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    if isinstance(value, str):
+        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    else:
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))  # type: ignore[arg-type]
+    request = SetParameters.Request()
+    request.parameters = [Parameter(name=name, value=pv)]
+    return request
+
+
+def _fly_node(scenario: Scenario, procs: ProcessSet, lockstep: bool, log: FlightLog) -> None:
     import rclpy
     from nav_msgs.msg import Odometry
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -204,7 +220,8 @@ def _fly_node(scenario: Scenario, procs: ProcessSet, log: FlightLog) -> None:
         stamp_ns[0] = max(stamp_ns[0], msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     node.create_subscription(Odometry, "ground_truth", on_truth, 10)
-    client = node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
+    controller = node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
+    simulator = node.create_client(SetParameters, f"/{SIMULATOR_NODE}/set_parameters")
 
     def spin(timeout_s: float = 0.02) -> None:
         executor.spin_once(timeout_sec=timeout_s)
@@ -213,13 +230,39 @@ def _fly_node(scenario: Scenario, procs: ProcessSet, log: FlightLog) -> None:
             p = dead[0]
             raise DemoFailed(f"{p.name} exited (status {p.returncode}): {p.last_line()}")
 
-    # wait for the loop to run: ground truth arrives, the controller's parameter service is up
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while not (stamp_ns[0] >= 0 and client.service_is_ready()):
-        if time.monotonic() > deadline:
-            what = "no ground_truth from the simulator" if stamp_ns[0] < 0 else "no parameter service on the controller"
-            raise DemoFailed(f"{what} after {START_TIMEOUT_S:.0f} s (logs in {procs.log_dir})")
+    def wait_for(what: str, ready) -> None:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not ready():
+            if time.monotonic() > deadline:
+                raise DemoFailed(f"{what} after {START_TIMEOUT_S:.0f} s (logs in {procs.log_dir})")
+            spin(0.05)
+
+    # 1. the loop runs (lockstep: the simulator holds at its first tick, pause_at_s), services are up
+    wait_for("no ground_truth from the simulator", lambda: stamp_ns[0] >= 0)
+    wait_for("no parameter service on the controller", controller.service_is_ready)
+    wait_for("no parameter service on the simulator", simulator.service_is_ready)
+    # 2. the recorder has subscribed to every topic of the flight that has a publisher by now
+    wanted = {node.resolve_topic_name(t) for t in BAG_TOPICS}
+
+    def recorder_ready() -> bool:
+        published = {t for t, _ in node.get_topic_names_and_types() if t in wanted and node.count_publishers(t)}
+        try:
+            subscribed = {t for t, _ in node.get_subscriber_names_and_types_by_node("recorder", "/")}
+        except Exception:
+            return False
+        return published >= wanted - {"/altitude_setpoint"} and published <= subscribed
+
+    wait_for("the recorder did not subscribe to the flight's topics", recorder_ready)
+    settle = time.monotonic() + 0.5  # DDS matches the new subscriptions' endpoints
+    while time.monotonic() < settle:
         spin(0.05)
+    # 3. lockstep: release the simulator (a pause_at_s of 0 never pauses)
+    if lockstep:
+        future = simulator.call_async(_param_request("pause_at_s", 0.0))
+        wait_for("the simulator did not answer the resume request", future.done)
+        result = future.result()
+        if not (result and result.results and result.results[0].successful):
+            raise DemoFailed(f"the simulator refused to resume: {result.results[0].reason if result else '?'}")
     t0_ns = stamp_ns[0]
     log.t0_ns = t0_ns
     wall0 = time.monotonic()
@@ -245,14 +288,7 @@ def _fly_node(scenario: Scenario, procs: ProcessSet, log: FlightLog) -> None:
             last_sp, last_pub_wall = sp, time.monotonic()
         if future is None and pending and t >= pending[0][0]:
             t_req, source = pending.pop(0)
-            request = SetParameters.Request()
-            request.parameters = [
-                Parameter(
-                    name="sensor_source",
-                    value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=source),
-                )
-            ]
-            future = client.call_async(request)
+            future = controller.call_async(_param_request("sensor_source", source))
             future_rec = {"scheduled_s": t_req, "requested_s": t, "source": source}
         if future is not None and future.done():
             result = future.result()
@@ -295,6 +331,7 @@ class FlightData:
     reference: Series  # the controller's (possibly shaped) reference, from controller_state
     diagnostics: list[tuple[float, dict[str, str]]] = field(default_factory=list)  # the controller's
     sim_diagnostics: list[tuple[float, dict[str, str]]] = field(default_factory=list)  # the simulator's
+    lost: dict[str, int] = field(default_factory=dict)  # messages the recorder saw missing, per topic
 
 
 def _stamp_ns(stamp: object) -> int:
@@ -378,7 +415,21 @@ def read_flight(bag: Path, t0_ns: int) -> FlightData:
         reference=Series(ref[:, 0], ref[:, 1]),
         diagnostics=diag,
         sim_diagnostics=sim_diag,
+        lost=_lost_messages(bag),
     )
+
+
+def _lost_messages(bag: Path) -> dict[str, int]:
+    """The recorder's count of messages lost in transport (custom data of metadata.yaml)."""
+    import yaml
+
+    from altitude_lqg.nodes.recorder_node import LOST_KEY
+
+    try:
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return {str(k): int(v) for k, v in json.loads((meta.get("custom_data") or {})[LOST_KEY]).items()}
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return {}
 
 
 def _window(s: Series, t0: float, t1: float) -> np.ndarray:
@@ -497,6 +548,7 @@ def rate_figures(data: FlightData, scenario: Scenario) -> dict[str, object]:
     sim_commands = _diag_float(sim, "commands")
     return {
         "thrust_messages": int(t.size),
+        "recorder_lost": dict(data.lost),
         "commands_per_s": n_inside / (b - a) if b > a else None,
         "simulator_commands": None if sim_commands is None else int(sim_commands),
         "simulator_sim_to_wall": _diag_float(sim, "sim_to_wall_ratio"),
@@ -611,6 +663,10 @@ def _fmt(v: object, unit: str = "", digits: int = 3) -> str:
     return f"{v}{unit}"
 
 
+def _lost_text(lost: dict[str, int]) -> str:
+    return ", ".join(f"{n} on {topic}" for topic, n in sorted(lost.items())) if lost else "none"
+
+
 def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
     """summary.json (everything) and summary.md (the same figures as tables)."""
     js = out / "summary.json"
@@ -660,7 +716,8 @@ def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
         "",
         "## Controller rate",
         "",
-        f"Recorded: {r['thrust_messages']} thrust commands (the simulator counted {_fmt(r['simulator_commands'])}), "
+        f"Recorded: {r['thrust_messages']} thrust commands (the simulator counted {_fmt(r['simulator_commands'])}; "
+        f"lost in transport, by publisher sequence gaps: {_lost_text(r['recorder_lost'])}), "
         f"{_fmt(r['commands_per_s'], ' per second', 4)} of {run['clock']} time. "
         f"The controller's own tick statistics (wall clock): {_fmt(r['tick_rate_hz_wall'], ' Hz', 4)}, "
         f"period p50 {_fmt(r['tick_period_p50_ms'], ' ms')}, p99 {_fmt(r['tick_period_p99_ms'], ' ms')}, "

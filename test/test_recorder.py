@@ -6,6 +6,7 @@ recorder started must be recorded too, and nothing published may be missing from
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -17,7 +18,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.nodes.recorder_node import BagWriter, import_message_type, main
+from altitude_lqg.nodes.recorder_node import LOST_KEY, BagWriter, clock_ns_from_cdr, import_message_type, main
 from altitude_lqg.procs import NodeProcess, command, ros_env
 
 N_MESSAGES = 300
@@ -52,6 +53,27 @@ def test_bag_writer_rejects_bad_paths(tmp_path: Path) -> None:
         import_message_type("Float64")
     with pytest.raises(UserError, match="not installed"):
         import_message_type("no_such_pkg/msg/Thing")
+
+
+def test_sequence_gaps_count_lost_messages(tmp_path: Path) -> None:
+    writer = BagWriter(tmp_path / "bag", "mcap")
+    writer.add_topic("/a", "std_msgs/msg/Float64")
+    data = bytes([0, 1, 0, 0]) + bytes(8)
+    for seq in (5, 6, 9, 10, 2, 3, None, 7, 12):  # 2 lost, a restarted publisher, untracked, 4 lost
+        writer.write("/a", 1, data, seq)
+    writer.reset_sequence("/a")
+    writer.write("/a", 1, data, 40)  # new publisher set: not a gap
+    writer.close()
+    assert writer.counts["/a"] == 10 and writer.lost == {"/a": 6}
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"][LOST_KEY] == '{"/a": 6}'
+
+
+def test_clock_from_cdr() -> None:
+    le = bytes([0, 1, 0, 0]) + (12).to_bytes(4, "little") + (345).to_bytes(4, "little")
+    be = bytes([0, 0, 0, 0]) + (12).to_bytes(4, "big") + (345).to_bytes(4, "big")
+    assert clock_ns_from_cdr(le) == clock_ns_from_cdr(be) == 12_000_000_345
+    assert clock_ns_from_cdr(b"\x00\x01") is None
 
 
 def _wait(predicate, timeout_s: float, spin) -> bool:
@@ -127,6 +149,7 @@ def test_live_session_recorded_completely(tmp_path: Path, storage: str, sim_time
         assert key in meta, key
     assert meta["storage_identifier"] == storage
     assert meta["message_count"] == 2 * N_MESSAGES
+    assert json.loads(meta["custom_data"][LOST_KEY]) == {}  # no sequence gaps either
     with AnyReader([bag]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types == {"/thrust_cmd": "std_msgs/msg/Float64", "/ground_truth": "nav_msgs/msg/Odometry"}

@@ -14,6 +14,7 @@ have simulated timing) and written by :class:`rosbags.rosbag2.Writer`. SIGINT, S
 from __future__ import annotations
 
 import importlib
+import json
 import signal
 import struct
 import sys
@@ -30,6 +31,7 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.procs import OneLineArgumentParser
 
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+LOST_KEY = "altitude_lqg.lost_messages"  # custom_data in metadata.yaml: JSON {topic: messages lost}
 
 # What a flight of the controller and simulator nodes publishes (relative names, resolved in the
 # recorder's namespace, so `-r __ns:=/uav1` records vehicle uav1). /clock is left out: replay
@@ -88,6 +90,8 @@ class BagWriter:
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
         self.types: dict[str, str] = {}
+        self.lost: dict[str, int] = {}  # messages missing between received ones (publisher sequence gaps)
+        self._last_seq: dict[str, int] = {}
         self.closed = False
 
     def knows_type(self, msgtype: str) -> bool:
@@ -102,15 +106,32 @@ class BagWriter:
         self.counts[topic] = 0
         self.types[topic] = msgtype
 
-    def write(self, topic: str, timestamp_ns: int, data: bytes) -> None:
-        """Append one serialized (CDR) message received at ``timestamp_ns``."""
+    def write(self, topic: str, timestamp_ns: int, data: bytes, sequence: int | None = None) -> None:
+        """Append one serialized (CDR) message received at ``timestamp_ns``.
+
+        ``sequence``: the publisher's sequence number, given while the topic has a single publisher;
+        a jump counts the messages in between as lost (the middleware dropped them, for instance
+        because a reliable publisher's history overflowed while the recorder was starved of CPU).
+        """
         self._writer.write(self._connections[topic], max(0, int(timestamp_ns)), data)
         self.counts[topic] += 1
+        if sequence is None:
+            self._last_seq.pop(topic, None)
+            return
+        last = self._last_seq.get(topic)
+        if last is not None and sequence > last + 1:
+            self.lost[topic] = self.lost.get(topic, 0) + sequence - last - 1
+        self._last_seq[topic] = sequence  # a smaller number: a new publisher, tracking restarts
+
+    def reset_sequence(self, topic: str) -> None:
+        """The topic's publishers changed: the next sequence number starts a new count."""
+        self._last_seq.pop(topic, None)
 
     def close(self) -> None:
-        """Flush and write metadata.yaml; idempotent."""
+        """Flush and write metadata.yaml (with the lost-message counts as custom data); idempotent."""
         if not self.closed:
             self.closed = True
+            self._writer.set_custom_data(LOST_KEY, json.dumps(self.lost, sort_keys=True))
             self._writer.close()
 
 
@@ -165,6 +186,8 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             self.wanted = None if topics is None else [self.resolve_topic_name(t) for t in topics]
             self.subscribed: dict[str, object] = {}
             self.skipped: dict[str, str] = {}  # topic -> why it cannot be recorded
+            # sequence numbers identify lost messages only while a topic has exactly one publisher
+            self._single: dict[str, bool] = {}
             self.use_sim_time = use_sim_time
             self.sim_now_ns = 0  # latest /clock [ns]; 0 until the first one
             if use_sim_time:
@@ -178,7 +201,7 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
 
         def _on_clock(self, data: bytes) -> None:
             self._set_clock(data)
-            _drain(self._clock_sub, Clock, self._set_clock)
+            _drain(self._clock_sub, Clock, lambda d, _info: self._set_clock(d))
 
         def _set_clock(self, data: bytes) -> None:
             t = clock_ns_from_cdr(data)
@@ -187,6 +210,11 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
 
         def poll_graph(self) -> None:
             """Subscribe to wanted topics that now have a publisher and a type."""
+            for topic, sub in self.subscribed.items():
+                single = sub.get_publisher_count() == 1
+                if single != self._single[topic]:
+                    self._single[topic] = single
+                    self.writer.reset_sequence(topic)
             for topic, types in self.get_topic_names_and_types():
                 if topic in self.subscribed or topic in self.skipped:
                     continue
@@ -228,13 +256,15 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             )
             self.writer.add_topic(topic, msgtype, [qos_to_rosbags(q) for q in offered])
 
-            def write(data: bytes, topic: str = topic) -> None:
-                self.writer.write(topic, self.now_ns(), data)
+            def write(data: bytes, info: dict, topic: str = topic) -> None:
+                seq = info.get("publication_sequence_number") if self._single[topic] else None
+                self.writer.write(topic, self.now_ns(), data, seq)
 
-            def on_message(data: bytes, topic: str = topic) -> None:
-                write(data)
+            def on_message(data: bytes, info: dict, topic: str = topic) -> None:
+                write(data, info)
                 _drain(self.subscribed[topic], cls, write)
 
+            self._single[topic] = len(publishers) == 1
             self.subscribed[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
@@ -258,7 +288,7 @@ def _drain(sub, cls: type, handle) -> None:
                 taken = sub.handle.take_message(cls, True)
                 if taken is None:
                     return
-                handle(taken[0])
+                handle(taken[0], taken[1])
     except AttributeError:
         return  # another rclpy version: the executor delivers the rest one by one
     except Exception as err:  # InvalidHandle while shutting down
@@ -351,6 +381,8 @@ def _run(argv: list[str]) -> int:
             executor.spin_once(timeout_sec=0.02)
         for topic in node.missing():
             log.warning(f"topic {topic} never appeared; not in the bag")
+        for topic, n in sorted(writer.lost.items()):
+            log.warning(f"{topic}: {n} messages lost before they reached the recorder (publisher sequence gaps)")
         total = sum(writer.counts.values())
         log.info(f"stopped ({stop.reason}): {total} messages on {len(writer.counts)} topics")
     finally:
@@ -360,7 +392,8 @@ def _run(argv: list[str]) -> int:
         if rclpy.ok():
             rclpy.shutdown()
     for topic, count in sorted(writer.counts.items()):
-        print(f"  {topic:<32} {writer.types[topic]:<36} {count:>8}")
+        lost = f"  ({writer.lost[topic]} lost)" if writer.lost.get(topic) else ""
+        print(f"  {topic:<32} {writer.types[topic]:<36} {count:>8}{lost}")
     print(f"recorded {sum(writer.counts.values())} messages on {len(writer.counts)} topics to {writer.path}")
     return 0
 
