@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 import scipy.signal
-import scipy.stats
+import scipy.special
 from numpy.lib.stride_tricks import sliding_window_view
 
 from altitude_lqg.bags import TopicSeries, read_topics
@@ -557,7 +557,7 @@ def fit_flight(
     dof = max(resid.shape[0] - 3 - 2 * groups, 1)
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
-    tq = float(scipy.stats.t.ppf(0.975, max(groups - 1, 1)))
+    tq = float(scipy.special.stdtrit(max(groups - 1, 1), 0.975))  # Student-t quantile
     log_tau, a, b = theta
     tau = math.exp(log_tau)
     # intervals clipped to what the model admits: the search range of tau, a > g, b >= 0

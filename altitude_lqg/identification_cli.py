@@ -145,10 +145,17 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"cannot create plot directory {plot_dir}: {exc.strerror or exc}") from None
     fits: list[FlightFit] = []
     n = len(args.bags)
+    # progress for jobs of several bags (a single bag takes well under a second)
+    progress = n > 1
+
+    def say(text: str) -> None:
+        if progress:
+            print(f"{PROG}: {text}", file=sys.stderr, flush=True)
+
     for i, bag in enumerate(args.bags, 1):
-        print(f"{PROG}: [{i}/{n}] {bag}: reading", file=sys.stderr, flush=True)
+        say(f"[{i}/{n}] {bag}: reading")
         data = load_flight(bag, args.source, args.thrust_topic, args.altitude_topic)
-        print(f"{PROG}: [{i}/{n}] {bag}: fitting {data.source} altitude", file=sys.stderr, flush=True)
+        say(f"[{i}/{n}] {bag}: fitting {data.source} altitude")
         fit = fit_flight(
             data,
             mass,
@@ -167,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
                 png = plot_dir / f"{i:02d}_{Path(bag).name}_fit.png"
             plot_fit(fit, png)
             fit.trace = None
-            print(f"{PROG}: [{i}/{n}] wrote {png}", file=sys.stderr)
+            say(f"[{i}/{n}] wrote {png}")
         fits.append(fit)
     summary = summarize(fits)
     if args.out:

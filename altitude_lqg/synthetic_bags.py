@@ -165,8 +165,8 @@ def simulate_flights(
     return flights
 
 
-def _header(t: float, frame: str) -> object:
-    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+def _header(t_ns: int, frame: str) -> object:
+    sec, nanosec = divmod(t_ns, 1_000_000_000)
     stamp = TYPESTORE.types["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nanosec))
     return TYPESTORE.types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
 
@@ -177,9 +177,11 @@ def write_flight_bag(
     storage: str = "sqlite3",
     start_time_s: float = WALL_CLOCK_START_S,
     truth_rate_hz: float = 100.0,
+    stamp_offset_s: float = 0.0,
 ) -> Path:
     """Write ``flight`` as a rosbag2 bag at ``path`` (must not exist); times offset by ``start_time_s``
-    (0 for a sim-time recording, a wall-clock epoch otherwise). Returns the path."""
+    (0 for a sim-time recording, a wall-clock epoch otherwise). ``stamp_offset_s`` moves the header
+    stamps of the sensors against the log times (a sensor on another clock). Returns the path."""
     path = Path(path)
     ts = TYPESTORE
     t = ts.types
@@ -206,8 +208,11 @@ def write_flight_bag(
     cov36 = np.zeros(36)
     cov9 = np.zeros(9)
 
+    start_ns = round(start_time_s * 1e9)
+
     def ns(x: float) -> int:
-        return round((start_time_s + x) * 1e9)
+        # integer nanoseconds: a float of 1.7e9 s cannot hold the microseconds
+        return start_ns + round(float(x) * 1e9)
 
     messages: list[tuple[int, str, object]] = []
     for ti, ui in zip(flight.t_s, flight.u, strict=True):
@@ -215,13 +220,13 @@ def write_flight_bag(
     tm, tr, ys = flight.samples["pressure"]
     pa = altitude_to_pressure_pa(ys, GROUND_PRESSURE_PA)
     for a, b, p in zip(tm, tr, pa, strict=True):
-        msg = fluid(header=_header(start_time_s + a, "baro"), fluid_pressure=float(p), variance=0.0)
+        msg = fluid(header=_header(ns(stamp_offset_s + a), "baro"), fluid_pressure=float(p), variance=0.0)
         messages.append((ns(b), "sensors/pressure", msg))
     tm, tr, ys = flight.samples["gps"]
     status = navstat(status=0, service=1)
     for a, b, y in zip(tm, tr, ys, strict=True):
         msg = navsat(
-            header=_header(start_time_s + a, "gps"),
+            header=_header(ns(stamp_offset_s + a), "gps"),
             status=status,
             latitude=47.07,
             longitude=15.44,
@@ -233,14 +238,14 @@ def write_flight_bag(
     tm, tr, ys = flight.samples["slam"]
     for a, b, y in zip(tm, tr, ys, strict=True):
         p = pose(position=point(x=0.0, y=0.0, z=float(y)), orientation=identity)
-        messages.append((ns(b), "slam/pose", pose_st(header=_header(start_time_s + a, "map"), pose=p)))
+        messages.append((ns(b), "slam/pose", pose_st(header=_header(ns(stamp_offset_s + a), "map"), pose=p)))
     every = max(1, round(1.0 / (truth_rate_hz * flight.dt)))
     for i in range(0, flight.t_s.shape[0], every):
         ti = float(flight.t_s[i])
         p = pose(position=point(x=0.0, y=0.0, z=float(flight.z[i])), orientation=identity)
         tw = twist(linear=vec(x=0.0, y=0.0, z=float(flight.v[i])), angular=vec(x=0.0, y=0.0, z=0.0))
         msg = odom(
-            header=_header(start_time_s + ti, "odom"),
+            header=_header(ns(ti), "odom"),
             child_frame_id="base_link",
             pose=pwc(pose=p, covariance=cov36),
             twist=twc(twist=tw, covariance=cov36),
