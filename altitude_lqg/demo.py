@@ -597,6 +597,8 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     for t, _src in scenario.switches:
         for a in axes:
             a.axvline(t, color="tab:green", lw=0.6, ls=":")
+    # the flight only: in real time the nodes also run before the start and after the end
+    axes[2].set_xlim(-0.5, scenario.end_s + 0.5)
     fig.suptitle(f"altitude_lqg demo: take-off, hover, {scenario.step_m:g} m step, source switches")
     fig.tight_layout()
     paths.append(out / "flight.png")
@@ -800,6 +802,7 @@ def main(argv: list[str] | None = None) -> int:
             "seed": args.seed,
             "first_source": args.source,
             "short": args.short,
+            "t0_ns": log.t0_ns,  # bag time of the flight's t = 0
             "sim_s": log.sim_s,
             "wall_s": log.wall_s,
             "real_time_factor": log.sim_s / log.wall_s if log.wall_s > 0 else None,
