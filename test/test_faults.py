@@ -246,3 +246,25 @@ def test_barometer_drift_is_detected():
     clean, faulty = clean_flight("pressure", 12.0), fly("pressure", faults, 12.0)
     fig = report("barometer drift 0.1 m/s", clean, faulty, 5.0)
     assert fig["deviation_m"] <= 0.5
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: all sources lost in a climb (5 m step, thrust saturated): the failsafe ramps from the last "
+    "command and then holds u_trim - margin, which does not brake the climb (drag only); the vehicle coasts "
+    "to 8.9 m (setpoint 7 m, clean peak 7.0 m); on return the estimate is re-initialised with v = 0 and the "
+    "healthy barometer and SLAM are then gated as faulted",
+)
+def test_losing_every_source_in_a_climb_does_not_climb_further():
+    """Every sensor drops out for 2 s at 5.3 s, in the middle of a 5 m climb: the failsafe must
+    not take the vehicle above the setpoint by more than 0.5 m beyond the clean flight's peak."""
+    faults = [Fault(s, "dropout", 5.3, 2.0) for s in SOURCES]
+    sp = ((5.0, 7.0),)
+    clean = clean_flight("pressure", 12.0, None, sp)
+    faulty = fly("pressure", faults, 12.0, setpoints=sp)
+    fig = report("all sources lost for 2 s in a 5 m climb", clean, faulty, 5.3)
+    peak_clean, peak = float(clean.z.max()), float(faulty.z.max())
+    print(f"peak altitude: clean {peak_clean:.2f} m, with the loss {peak:.2f} m; events {faulty.estimator.events}")
+    assert faulty.estimator.failsafe_entries >= 1  # the loss was noticed
+    assert peak <= peak_clean + 0.5
+    assert fig["faults"] == dict.fromkeys(SOURCES, 0)  # no healthy sensor blamed afterwards
