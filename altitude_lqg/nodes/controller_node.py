@@ -376,7 +376,8 @@ def _make_node_class() -> type:
             self.periods = PeriodStats()
             self.compute = PeriodStats()
             self.latency = PeriodStats()
-            self._pending_stamps: list[float] = []
+            self.stamp_age = PeriodStats()
+            self._pending_arrivals: list[float] = []
             self._last_wall: float | None = None
             self.late = 0
             self.missed = 0
@@ -449,8 +450,10 @@ def _make_node_class() -> type:
             est = self.estimator
             st = stamp_to_s(stamp)
             reason = est.submit(source, value, st, self._now())
-            if reason is None and not self.lockstep and st > 0:
-                self._pending_stamps.append(st)
+            if reason is None and not self.lockstep:
+                self._pending_arrivals.append(time.monotonic())
+                if st > 0:
+                    self.stamp_age.add(time.time() - st)
             elif reason is not None and reason != "initialising":
                 self.get_logger().warning(f"{source} sample rejected: {reason}", throttle_duration_sec=2.0)
 
@@ -508,11 +511,12 @@ def _make_node_class() -> type:
             self._thrust_msg.data = float(u)
             self.thrust_pub.publish(self._thrust_msg)
             self.ticks += 1
-            if self._pending_stamps:
-                wall = time.time()
-                for st in self._pending_stamps:
-                    self.latency.add(wall - st)
-                self._pending_stamps.clear()
+            if self._pending_arrivals:
+                # message arrival (callback) -> the thrust command that used it, published above
+                w1 = time.monotonic()
+                for arrival in self._pending_arrivals:
+                    self.latency.add(w1 - arrival)
+                self._pending_arrivals.clear()
             if est.events:
                 for line in est.events:
                     self.get_logger().info(line)
@@ -561,6 +565,7 @@ def _make_node_class() -> type:
             p50, p99 = self.periods.percentiles(50, 99)
             c50, c99 = self.compute.percentiles(50, 99)
             l50, l99 = self.latency.percentiles(50, 99)
+            a50, a99 = self.stamp_age.percentiles(50, 99)
             out.update(
                 {
                     "tick.count": str(self.ticks),
@@ -575,6 +580,8 @@ def _make_node_class() -> type:
                     "latency.sensor_to_thrust_p50_ms": f"{l50 * 1e3:.3f}",
                     "latency.sensor_to_thrust_p99_ms": f"{l99 * 1e3:.3f}",
                     "latency.samples": str(self.latency.count),
+                    "latency.stamp_age_at_arrival_p50_ms": f"{a50 * 1e3:.3f}",
+                    "latency.stamp_age_at_arrival_p99_ms": f"{a99 * 1e3:.3f}",
                     "clock.repeats": str(self.clock_repeats),
                     "clock.backwards": str(self.clock_backwards),
                 }

@@ -509,6 +509,7 @@ def _make_node_class() -> type:
         def _publish_samples(self, stamp_base: float) -> None:
             v = self.vehicle
             for s in v.samples():
+                # lockstep: simulated time; real time: the wall clock at publication minus the sensor latency
                 stamp = stamp_base + s.stamp_s - v.t if not self.lockstep else s.stamp_s
                 if s.source == "pressure":
                     m = FluidPressure()
@@ -652,7 +653,7 @@ def _make_node_class() -> type:
             n = min(max(target - self.vehicle.k, 0), 100)  # catch up after a late timer call, boundedly
             for _ in range(n):
                 self.vehicle.step(self.u)
-                self._publish_samples(self._rt_t0_wall + self.vehicle.t)
+                self._publish_samples(self.get_clock().now().nanoseconds * 1e-9)
             self._finish_if_done()
 
         def done(self) -> bool:
