@@ -73,6 +73,8 @@ SG_POLYORDER = 3
 MIN_WINDOW_S = 6.0
 MARGIN_S = 1.0  # excluded after take-off and before landing
 IDLE_THRUST = 0.05  # a command below this on a flat record: motors at idle, on the ground
+THRUST_GAP_S = 0.05  # a longer gap between thrust commands: the ZOH between them is not what was flown
+GAP_MEMORY_S = 0.5  # a gap this long before a window still matters (thrust lag, velocity)
 MIN_WINDOWS = 2
 TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
 B_BOUNDS = (1e-3, 2.0)  # [1/s]
@@ -444,6 +446,19 @@ def _windows(mask: np.ndarray, t: np.ndarray, period_s: float, n: int) -> np.nda
     return np.array(out, dtype=int).reshape(len(out), n)
 
 
+def _drop_thrust_gaps(windows: np.ndarray, data: FlightData) -> tuple[np.ndarray, int]:
+    """Windows without a thrust-command gap over THRUST_GAP_S in them or in the lag memory before."""
+    dt = np.diff(data.t_u)
+    big = np.flatnonzero(dt > max(THRUST_GAP_S, 5.0 * float(np.median(dt))))
+    if not big.size or not windows.size:
+        return windows, 0
+    gap_start, gap_end = data.t_u[big], data.t_u[big + 1]
+    w_start = data.t_y[windows[:, 0]] - GAP_MEMORY_S
+    w_end = data.t_y[windows[:, -1]]
+    hit = ((gap_start[None, :] < w_end[:, None]) & (gap_end[None, :] > w_start[:, None])).any(axis=1)
+    return windows[~hit], int(hit.sum())
+
+
 def _estimate(value: float, std: float, lo: float, hi: float) -> Estimate:
     return Estimate(float(value), float(std), (float(lo), float(hi)))
 
@@ -516,6 +531,12 @@ def fit_flight(
     if n_win < 2 * smooth_len:
         n_win = 2 * smooth_len
     windows = _windows(mask, data.t_y, period, n_win)
+    windows, lost = _drop_thrust_gaps(windows, data)
+    if lost:
+        warnings.append(
+            f"{lost} fit windows dropped: the thrust command has gaps over {THRUST_GAP_S * 1000:.0f} ms there "
+            "(messages lost by the recorder?)"
+        )
     airborne_s = float(mask.sum() * period)
     if windows.shape[0] < MIN_WINDOWS:
         raise UserError(

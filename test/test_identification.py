@@ -209,3 +209,16 @@ def test_noise_estimate_follows_the_measurement() -> None:
     for sigma in (0.01, 0.05, 1.0):
         est = estimate_noise_std(z + rng.normal(0, sigma, t.shape))
         assert abs(est / sigma - 1) < 0.15
+
+
+def test_thrust_gaps_drop_windows(bags: dict[str, str]) -> None:
+    """Thrust messages lost by a recorder: windows over the gap are dropped, the rest still fit."""
+    p = PLANTS["outside"]
+    data = load_flight(bags["outside"], "slam")
+    keep = (data.t_u < 20.0) | (data.t_u > 20.4)
+    data.t_u, data.u = data.t_u[keep], data.u[keep]
+    fit = fit_flight(data, p.m)
+    assert any("fit windows dropped" in w for w in fit.warnings)
+    assert fit.windows >= 2
+    assert _rel(fit.tmax_over_m.value, p.tmax / p.m) < 0.01
+    assert _rel(fit.zeta_over_m.value, p.zeta / p.m) < 0.05
