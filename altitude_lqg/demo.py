@@ -98,16 +98,16 @@ class Scenario:
 
 
 def make_scenario(first_source: str, short: bool) -> Scenario:
-    """The full Fig. 12 flight (65 s), or a short one (14 s, a 1 m step) for tests."""
+    """The full Fig. 12 flight (65 s), or a short one (12 s, a 1 m step) for tests."""
     others = [s for s in ("pressure", "slam", "gps") if s != first_source]
     if short:
         return Scenario(
             takeoff_s=0.5,
             hover_m=1.0,
-            step_s=4.0,
+            step_s=3.5,
             step_to_m=2.0,
-            switches=((8.0, others[0]), (11.0, others[1])),
-            end_s=14.0,
+            switches=((7.0, others[0]), (9.5, others[1])),
+            end_s=12.0,
             first_source=first_source,
             settle_window_s=2.0,
             switch_settle_s=1.0,
@@ -178,6 +178,10 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
             _fly_node(scenario, procs, lockstep, log)
         finally:
             rclpy.shutdown()
+        # the loop's two nodes stop together, the recorder after them (it takes their last messages)
+        for proc in procs.procs:
+            if proc is not recorder:
+                proc.interrupt()
         codes = procs.stop_all()
     if codes.get("recorder", 0) != 0:
         raise DemoFailed(f"the recorder exited with status {codes['recorder']}: see {out / 'logs' / 'recorder.log'}")
@@ -749,7 +753,7 @@ def parse_args(argv: list[str]):
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="simulated time, deterministic (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time")
-    parser.add_argument("--short", action="store_true", help="a shortened scenario (about 14 s) for tests")
+    parser.add_argument("--short", action="store_true", help="a shortened scenario (12 s, a 1 m step) for tests")
     parser.add_argument("--plant-draw", choices=("nominal", "random"), default="nominal", help="simulated plant")
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant draw and the sensor noise")
     parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage")

@@ -165,6 +165,11 @@ class NodeProcess:
         except (ProcessLookupError, PermissionError):
             pass
 
+    def interrupt(self) -> None:
+        """Send SIGINT (a node's clean shutdown) without waiting; ``stop()`` waits and escalates."""
+        if self.proc.poll() is None:
+            self._signal_group(signal.SIGINT)
+
     def stop(self, grace_s: float = 10.0) -> int:
         """Stop the process group (SIGINT, SIGTERM, SIGKILL); the exit code (negative: killed by signal)."""
         for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
@@ -222,3 +227,17 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def strip_ros_args(argv: Sequence[str]) -> list[str]:
+    """A command's own arguments: ``argv`` without its ``--ros-args ... [--]`` sections (as rclpy removes them)."""
+    out: list[str] = []
+    in_ros = False
+    for arg in argv:
+        if arg == "--ros-args":
+            in_ros = True
+        elif in_ros and arg == "--":
+            in_ros = False
+        elif not in_ros:
+            out.append(arg)
+    return out

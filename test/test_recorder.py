@@ -31,16 +31,21 @@ def test_existing_output_is_a_one_line_error(tmp_path: Path, capsys: pytest.Capt
     assert err.count("\n") == 1 and "exists already" in err
 
 
-def test_bad_command_lines_exit_2_with_one_line(tmp_path: Path) -> None:
+def test_bad_command_lines_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for argv in (
         ["--storage", "zip", "-o", str(tmp_path / "b")],
         ["-o", str(tmp_path / "b"), "--all", "--topics", "x"],
         ["-o", str(tmp_path / "b"), "--duration", "-1"],
-        [],
+        ["--ros-args", "-r", "__ns:=/uav1"],  # no -o
     ):
-        proc = subprocess.run(command("record", *argv), env=ros_env(), capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2, argv
-        assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+    # and as a command: status 2, one line, no bag created
+    proc = subprocess.run(command("record"), env=ros_env(), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
     assert not (tmp_path / "b").exists()
 
 

@@ -28,7 +28,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.procs import OneLineArgumentParser
+from altitude_lqg.procs import OneLineArgumentParser, strip_ros_args
 
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 LOST_KEY = "altitude_lqg.lost_messages"  # custom_data in metadata.yaml: JSON {topic: messages lost}
@@ -337,12 +337,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(argv: list[str]) -> int:
+    args = parse_args(strip_ros_args(argv))  # before importing rclpy: a bad command line fails fast
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
 
-    args = parse_args(remove_ros_args(["record", *argv])[1:])
     writer = BagWriter(args.output, args.storage)
     stop = _StopFlag()
     # rclpy's own handler would shut the context down under us; ours lets the loop finish cleanly

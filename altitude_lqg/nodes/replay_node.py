@@ -22,7 +22,7 @@ from types import FrameType
 
 from altitude_lqg.errors import UserError
 from altitude_lqg.nodes.recorder_node import import_message_type
-from altitude_lqg.procs import OneLineArgumentParser
+from altitude_lqg.procs import OneLineArgumentParser, strip_ros_args
 
 CLOCK_TOPIC = "/clock"
 DEFAULT_CLOCK_HZ = 100.0  # ros2 bag play publishes /clock at 40 Hz by default; 100 Hz resolves 10 ms
@@ -183,14 +183,13 @@ def _qos_for(conn):
 
 
 def _run(argv: list[str]) -> int:
+    args = parse_args(strip_ros_args(argv))  # before importing rclpy: a bad command line fails fast
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile
     from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
     from rosgraph_msgs.msg import Clock
 
-    args = parse_args(remove_ros_args(["replay", *argv])[1:])
     skip = [CLOCK_TOPIC] if args.clock is not None else []
     bag = BagSource(args.bag, args.topics, skip=skip)
     stop = _StopFlag()
