@@ -60,6 +60,7 @@ from altitude_lqg.robustness import (
 from altitude_lqg.sensors import DEFAULT_SENSORS
 from altitude_lqg.simulation import simulate, step_reference
 
+MIN_RATE_HZ, MAX_RATE_HZ = 10.0, 10000.0  # the time-domain figures simulate at the rate
 STEP = {"z_before": 1.0, "z_after": 2.0, "t_step": 1.0}  # hover at 1 m, 1 m step at 1 s
 STEP_DURATION_S = 9.0
 NOISY_PROCESS_NOISE_N = 1.0
@@ -484,6 +485,8 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
+    if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
+        raise UserError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {args.rate:g}")
     box = load_plant(args.plant)
     weights = DesignWeights(q_z=args.q_z, q_v=args.q_v, q_t=args.q_t, q_i=args.q_i, r=args.r, mu=args.mu, rn0=args.rn0)
     search_info = None
@@ -533,7 +536,12 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-        rep, robust = run(args)
+        try:
+            rep, robust = run(args)
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+            # a Riccati equation without a stabilising solution, or a singular loop: the weights' fault
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise UserError(f"no design for these weights/rate ({first})") from None
     except UserError as exc:
         print(f"altitude-lqg design: {exc}", file=sys.stderr)
         return 2

@@ -125,9 +125,10 @@ def sampled_loop(
 def frequency_grid(kind: str, dt: float | None = None, n: int = 600) -> np.ndarray:
     """Log grid [rad/s] from 1e-3 to 1e4 (continuous) or to the Nyquist frequency pi/dt (sampled)."""
     w_max = W_MAX_CONTINUOUS_RAD_S if kind == "continuous" else math.pi / float(dt)
-    w = np.logspace(math.log10(W_MIN_RAD_S), math.log10(w_max), n)
+    w = np.minimum(np.logspace(math.log10(W_MIN_RAD_S), math.log10(w_max), n), w_max)  # no rounding past Nyquist
     # the band edges of (14a)/(14b) belong to the grid so the bounds are checked where they start
-    return np.unique(np.concatenate([w, [LOW_BAND_RAD_S, HIGH_BAND_RAD_S]]))
+    edges = [e for e in (LOW_BAND_RAD_S, HIGH_BAND_RAD_S) if e <= w_max]
+    return np.unique(np.concatenate([w, edges]))
 
 
 def response(sys: control.StateSpace, w: np.ndarray) -> np.ndarray:

@@ -100,6 +100,9 @@ def _write(tmp_path, text: str):
         lambda t: ["--q-i", "nan"],
         lambda t: ["--rate", "0"],
         lambda t: ["--rate", "fast"],
+        lambda t: ["--rate", "1e6"],
+        lambda t: ["--r", "1e-300"],  # no stabilising Riccati solution
+        lambda t: ["--q-v", "1e30"],
         lambda t: ["--no-such-flag"],
         lambda t: ["--search", "--search-points", "1"],
         lambda t: ["--out", _write(t, "a file, not a directory")],
