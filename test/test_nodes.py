@@ -99,7 +99,7 @@ def test_step_from_hover(procs, observers, source):
     # SLAM dropouts off: this is the step on SLAM (dropouts and fallback have their own test)
     start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": source})
     t_step = STEP_AT[source]
-    end = t_step + 15.0
+    end = t_step + (15.0 if source == "gps" else 12.0)
     obs.run_to(t_step, procs)
     obs.publish_setpoint(1.0)
     obs.run_to(end, procs)
@@ -130,7 +130,7 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
     """Hover, switch pressure -> slam -> gps with real parameter service calls; mean shifts measured on truth."""
     obs = observers()
     start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": "pressure"})
-    t_slam, t_gps, end = 20.0, 60.0, 72.0
+    t_slam, t_gps, end = 15.0, 50.0, 62.0
     figures = {}
     obs.run_to(t_slam, procs)
     assert obs.set_params("altitude_controller", {"sensor_source": "slam"}) == [(True, "")]

@@ -444,6 +444,9 @@ def _make_node_class() -> type:
         # -- inputs --------------------------------------------------------------------------------
 
         def _now(self) -> float:
+            """Node clock [s]; in lockstep the time of the last /clock tick (so use_sim_time is optional)."""
+            if self.lockstep:
+                return 0.0 if self._last_tick_t is None else self._last_tick_t
             return self.get_clock().now().nanoseconds * 1e-9
 
         def _submit(self, source: str, value: float | str, stamp: Any) -> None:
