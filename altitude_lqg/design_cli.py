@@ -400,11 +400,13 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
         f"mu = {w['mu']:.4g}, rate {rep['rate_hz']:g} Hz",
         "  K  = [" + ", ".join(f"{v:.4g}" for v in rep["K"]) + "]   (u = -K [z, z', T - m g, x_I], T in N)",
         "  Kf = [" + ", ".join(f"{v:.4g}" for v in rep["Kf"]) + "]",
-        "  Kd = [" + ", ".join(f"{v:.4g}" for v in rep["Kd"]) + "]   (1 kHz, flown)",
+        "  Kd = [" + ", ".join(f"{v:.4g}" for v in rep["Kd"]) + f"]   ({rep['rate_hz']:g} Hz, flown)",
         f"  u_trim = {rep['u_trim']:.4f}, prefilter {rep['ref_time_constant_s']:g} s",
         "",
         "bound                      continuous          sampled (1 kHz)",
     ]
+    if rep["rate_hz"] != 1000.0:
+        lines[-1] = lines[-1].replace("(1 kHz)", f"({rep['rate_hz']:g} Hz)")
     labels = {
         "14a": "(14a) |L| > 10/w, w<=1",
         "14b": "(14b) |L| < 20/w, w>=200",
@@ -417,6 +419,9 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {labels[name]:<25}{'met' if c.passed else 'FAILS':<6}{_fmt(c.margin_db, ' dB'):>10}   "
             f"{'met' if s.passed else 'FAILS':<6}{_fmt(s.margin_db, ' dB'):>10}"
         )
+    lines.append(
+        "  (the paper claims q_I = 0.5, mu = 0.01, R = 1e-2 meet all four; margins are worst cases, > 0 = met)"
+    )
     for kind in ("continuous", "sampled"):
         m = getattr(robust, kind).margins
         lines.append(
