@@ -258,3 +258,27 @@ def test_gps_offset_is_a_running_mean(gains):
     assert s.offset_n == 50
     # 50 samples are well inside the 60 s window: the offset is their plain mean (z_hat stays near 0)
     assert s.offset_m == pytest.approx(ys.mean(), abs=0.01)
+
+
+def test_gains_file_given_as_params_file_overrides(gains):
+    """The controller node flies a gains file passed with --params-file (its flattened parameter overrides)."""
+    from altitude_lqg.gains_io import gains_to_dict
+    from altitude_lqg.nodes.controller_node import gains_from_overrides, load_gains
+
+    def flatten(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
+
+    overrides = flatten(gains_to_dict(gains)["/**"]["ros__parameters"])
+    back = gains_from_overrides(overrides)
+    assert back is not None
+    np.testing.assert_allclose(back.kd, gains.kd, rtol=1e-12)
+    np.testing.assert_allclose(back.phi, gains.phi, rtol=1e-12)
+    assert gains_from_overrides({"sensor_source": "gps"}) is None
+    with pytest.raises(UserError, match="for 1000 Hz but rate_hz is 500"):
+        load_gains("", "", 500.0, overrides)
+    del overrides["gains.kd"]
+    with pytest.raises(UserError, match="kd"):
+        gains_from_overrides(overrides)

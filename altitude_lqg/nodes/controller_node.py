@@ -22,7 +22,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from altitude_lqg.design import DesignWeights, DigitalGains, design
+from altitude_lqg.design import DesignWeights, DigitalGains, design, sensor_observer_gain
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import (
     DEFAULT_INTEGRATE_ESTIMATE,
@@ -37,7 +37,7 @@ from altitude_lqg.estimator import (
     SourceSettings,
     check_source,
 )
-from altitude_lqg.gains_io import load_gains_file
+from altitude_lqg.gains_io import gains_from_dict, load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
 
@@ -306,13 +306,33 @@ def config_from(values: dict[str, Any]) -> EstimatorConfig:
     )
 
 
-def load_gains(gains_file: str, plant_file: str, rate_hz: float) -> DigitalGains:
-    if gains_file:
-        gains = load_gains_file(gains_file)
-        if abs(gains.rate_hz - rate_hz) > 1e-6 * rate_hz:
-            raise UserError(f"gains file {gains_file} is for {gains.rate_hz:g} Hz but rate_hz is {rate_hz:g}")
-        return gains
-    return design(load_plant(plant_file or None).nominal, DesignWeights(), rate_hz)
+GAINS_SECTIONS = ("gains", "plant", "weights")
+
+
+def gains_from_overrides(overrides: dict[str, Any]) -> DigitalGains | None:
+    """Gains from parameter overrides ``gains.*``, ``plant.*``, ``weights.*`` (the gains file given with
+    ``--params-file``), or None if there are none. Raises UserError naming a missing or bad entry."""
+    if not any(k.split(".", 1)[0] == "gains" for k in overrides):
+        return None
+    sections: dict[str, dict[str, Any]] = {k: {} for k in GAINS_SECTIONS}
+    for key, value in overrides.items():
+        head, _, tail = key.partition(".")
+        if head in sections and tail:
+            sections[head][tail] = list(value) if isinstance(value, (list, tuple)) else value
+    return gains_from_dict({"/**": {"ros__parameters": sections}})
+
+
+def load_gains(
+    gains_file: str, plant_file: str, rate_hz: float, overrides: dict[str, Any] | None = None
+) -> DigitalGains:
+    """The flown gains: ``gains_file``, else a gains file passed with --params-file, else a start-up design."""
+    gains = load_gains_file(gains_file) if gains_file else gains_from_overrides(overrides or {})
+    if gains is None:
+        return design(load_plant(plant_file or None).nominal, DesignWeights(), rate_hz)
+    if abs(gains.rate_hz - rate_hz) > 1e-6 * rate_hz:
+        where = gains_file or "the --params-file gains"
+        raise UserError(f"{where} are for {gains.rate_hz:g} Hz but rate_hz is {rate_hz:g}")
+    return gains
 
 
 def _make_node_class() -> type:
@@ -344,9 +364,22 @@ def _make_node_class() -> type:
             v = self._values
             self.rate_hz = float(v["rate_hz"])
             self.lockstep = bool(v["lockstep"])
-            gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz)
+            overrides = {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
+            gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz, overrides)
             self.gains = gains
-            self.estimator = AltitudeEstimator(gains, config_from(v))
+            self._gains_origin = (
+                f"from {v['gains_file']}"
+                if v["gains_file"]
+                else "from --params-file"
+                if "gains.kd" in overrides
+                else "designed at start-up"
+            )
+            try:
+                self.estimator = AltitudeEstimator(gains, config_from(v))
+            except UserError:
+                raise
+            except Exception as err:  # e.g. a Riccati solver failing for extreme noise settings
+                raise UserError(f"observer design failed for these source settings: {err}") from None
             self.conv_pressure = PressureConverter(float(v["reference_pressure_pa"]))
             self.conv_gps = GpsConverter(home_samples=int(v["gps_home_samples"]))
             self.conv_slam = SlamConverter()
@@ -394,7 +427,7 @@ def _make_node_class() -> type:
             self.get_logger().info(
                 f"altitude controller at {self.rate_hz:g} Hz ({'lockstep on /clock' if self.lockstep else 'timer'}),"
                 f" source {c.sensor_source}, fallback order {list(c.source_priority)}, "
-                f"gains {'from ' + v['gains_file'] if v['gains_file'] else 'designed at start-up'} "
+                f"gains {self._gains_origin} "
                 f"(kd={[round(float(k), 3) for k in gains.kd]})"
             )
 
@@ -413,9 +446,21 @@ def _make_node_class() -> type:
                         raise UserError(f"slam_msg_type must be 'pose' or 'odometry', got {p.value!r}")
                     if p.name == "source_priority" and not isinstance(p.value, (list, tuple)):
                         raise UserError("source_priority must be a list of source names")
-                config_from(merged)
+                cfg = config_from(merged)
                 if float(merged["reference_pressure_pa"]) != 0.0:
                     PressureConverter(float(merged["reference_pressure_pa"]))
+                if self.estimator is not None:
+                    for name in SOURCES:
+                        if any(p.name.startswith(name + ".") for p in params):
+                            spec = cfg.sources[name].spec
+                            try:
+                                sensor_observer_gain(
+                                    self.gains, spec.period_s, spec.noise_std_m, spec.input_noise_scale
+                                )
+                            except UserError:
+                                raise
+                            except Exception as err:
+                                raise UserError(f"no observer for these {name} settings: {err}") from None
             except UserError as err:
                 return SetParametersResult(successful=False, reason=str(err))
             except (TypeError, ValueError) as err:
@@ -423,6 +468,12 @@ def _make_node_class() -> type:
             return SetParametersResult(successful=True)
 
         def _apply(self, params: list[Parameter]) -> None:
+            try:
+                self._apply_checked(params)
+            except Exception as err:  # validated before; never let a parameter change kill the node
+                self.get_logger().error(f"applying {[p.name for p in params]} failed: {err}")
+
+        def _apply_checked(self, params: list[Parameter]) -> None:
             for p in params:
                 if p.name in defaults:
                     self._values[p.name] = p.value
