@@ -136,3 +136,45 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
         assert topics.get(topic, 0) > 0, topics
     assert "Source switches" in (out / "summary.md").read_text()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(
+    "broken,expect",
+    [
+        ("controller", "altitude_controller exited (status 3)"),
+        ("plant_simulator", "no ground_truth from the simulator"),
+    ],
+)
+def test_failures_are_one_line_and_nonzero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, broken: str, expect: str
+) -> None:
+    """A node that dies, or a simulator that never publishes: exit 1, one line, no process left behind."""
+    import sys
+
+    import altitude_lqg.demo as demo
+
+    real_command = demo.command
+    fakes = {
+        "controller": [sys.executable, "-c", "import sys; print('bad gains'); sys.exit(3)"],
+        "plant_simulator": [sys.executable, "-c", "import time; time.sleep(120)"],
+    }
+
+    def command(name: str, *args: str) -> list[str]:
+        return fakes[name] if name == broken else real_command(name, *args)
+
+    monkeypatch.setattr(demo, "command", command)
+    monkeypatch.setattr(demo, "START_TIMEOUT_S", 2.0)
+    started: list = []
+    real_start = demo.ProcessSet.start
+
+    def start(self, name, argv, nice=0):
+        proc = real_start(self, name, argv, nice)
+        started.append(proc)
+        return proc
+
+    monkeypatch.setattr(demo.ProcessSet, "start", start)
+    code = main(["--out", str(tmp_path / "out"), "--short"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and expect in err, err
+    assert started and all(not p.alive() for p in started)
