@@ -490,7 +490,7 @@ def turbulence_rejection(
     sensor: SensorSpec,
     seed: int,
     sigmas: Sequence[float] = DEFAULT_TURBULENCE_SIGMAS,
-    realisations: int = 8,
+    realisations: int = 20,
     duration_s: float = 34.0,
     length_m: float = 10.0,
     airspeed_mps: float = 5.0,
@@ -532,6 +532,7 @@ def turbulence_rejection(
             sl = slice(c * realisations, (c + 1) * realisations)
             row[kind] = {
                 "peak_max_m": _f(np.max(peak[sl])),
+                "peak_mean_m": _f(np.mean(peak[sl])),
                 "rms_mean_m": _f(np.mean(rms[sl])),
                 "saturation_mean_s": _f(np.mean(sat[sl])),
             }
@@ -573,7 +574,7 @@ def evaluate(
     scenario: StepScenario | None = None,
     gust_cases: Sequence[tuple[float, float]] = DEFAULT_GUSTS,
     turbulence_sigmas: Sequence[float] = DEFAULT_TURBULENCE_SIGMAS,
-    turbulence_realisations: int = 8,
+    turbulence_realisations: int = 20,
 ) -> EvaluationReport:
     """Run every scenario for both controllers (see the module docstring)."""
     sc = scenario or StepScenario()
@@ -693,16 +694,19 @@ def to_markdown(report: EvaluationReport, figures: Sequence[str] = ()) -> str:
             "",
             "## Dryden vertical turbulence (nominal plant, hover at 10 m, 30 s per realisation)",
             "",
-            "| sigma [m/s] | L [m] | V [m/s] | LQG RMS mean / peak max [m] | baseline RMS mean / peak max [m] "
-            "| saturation mean LQG / baseline [s] |",
+            "Peak: the largest |z - r| of one 30 s realisation; mean and max over the realisations.",
+            "",
+            "| sigma [m/s] | L [m] | V [m/s] | LQG RMS mean / peak mean / peak max [m] "
+            "| baseline RMS mean / peak mean / peak max [m] | saturation mean LQG / baseline [s] |",
             "|---|---|---|---|---|---|",
         ]
         for row in report.turbulence:
             a, b = row["lqg_ltr"], row["baseline"]
             lines.append(
                 f"| {row['sigma_mps']:g} | {row['length_m']:g} | {row['airspeed_mps']:g} "
-                f"| {_num(a['rms_mean_m'])} / {_num(a['peak_max_m'])} | {_num(b['rms_mean_m'])} / "
-                f"{_num(b['peak_max_m'])} | {_num(a['saturation_mean_s'])} / {_num(b['saturation_mean_s'])} |"
+                f"| {_num(a['rms_mean_m'])} / {_num(a['peak_mean_m'])} / {_num(a['peak_max_m'])} "
+                f"| {_num(b['rms_mean_m'])} / {_num(b['peak_mean_m'])} / {_num(b['peak_max_m'])} "
+                f"| {_num(a['saturation_mean_s'])} / {_num(b['saturation_mean_s'])} |"
             )
     if figures:
         lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
