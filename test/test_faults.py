@@ -52,6 +52,20 @@ class Flight:
         return {n: int(st[f"{n}.{what}"]) for n in SOURCES}
 
 
+def converters(v: SimulatedVehicle) -> dict[str, object]:
+    """The controller node's converters, referenced to the truth (so the estimate starts right)."""
+    return {
+        "pressure": PressureConverter(v.reference_pressure_pa),
+        "gps": GpsConverter(HOME_M),
+        "slam": SlamConverter(0.0),
+    }
+
+
+def convert(conv: dict[str, object], s) -> float | str:
+    """A simulator sample as the node's handler converts it (GPS with a valid fix)."""
+    return conv["gps"](0, s.value) if s.source == "gps" else conv[s.source](s.value)
+
+
 def fly(
     source: str,
     faults: list[Fault],
@@ -64,11 +78,7 @@ def fly(
     sensors = {"slam": DEFAULT_SENSORS["slam"].with_(dropout_rate_hz=0.0)}  # only injected dropouts
     v = SimulatedVehicle(PlantParams(), DT, sensors=sensors, seed=seed, z0_m=2.0, home_altitude_m=HOME_M)
     e = AltitudeEstimator(gains(), EstimatorConfig(sensor_source=source))
-    conv = {
-        "pressure": PressureConverter(v.reference_pressure_pa),
-        "gps": GpsConverter(HOME_M),
-        "slam": SlamConverter(0.0),
-    }
+    conv = converters(v)
     e.set_setpoint(2.0)
     injector = FaultInjector(faults)
     n = round(duration_s / DT)
@@ -82,8 +92,7 @@ def fly(
             e.set_setpoint(pending.pop(0)[1])
         injector.apply(v)
         for s in v.samples():
-            value = conv["gps"](0, s.value) if s.source == "gps" else conv[s.source](s.value)
-            e.submit(s.source, value, s.stamp_s, now)
+            e.submit(s.source, convert(conv, s), s.stamp_s, now)
         u = e.tick(now)
         assert math.isfinite(u) and 0.0 <= u <= 1.0
         v.step(u)
@@ -268,3 +277,56 @@ def test_losing_every_source_in_a_climb_does_not_climb_further():
     assert faulty.estimator.failsafe_entries >= 1  # the loss was noticed
     assert peak <= peak_clean + 0.5
     assert fig["faults"] == dict.fromkeys(SOURCES, 0)  # no healthy sensor blamed afterwards
+
+
+def fly_starved(every: int, duration_s: float = 10.0) -> tuple[np.ndarray, np.ndarray, AltitudeEstimator]:
+    """A controller starved of CPU: ``tick(now)`` runs only every ``every``-th millisecond (the plant
+    holds the last command in between, as the simulator does); 1 m step at 4 s."""
+    sensors = {"slam": DEFAULT_SENSORS["slam"].with_(dropout_rate_hz=0.0)}
+    v = SimulatedVehicle(PlantParams(), DT, sensors=sensors, seed=7, z0_m=2.0, home_altitude_m=HOME_M)
+    e = AltitudeEstimator(gains(), EstimatorConfig(sensor_source="pressure"))
+    conv = {
+        "pressure": PressureConverter(v.reference_pressure_pa),
+        "gps": GpsConverter(HOME_M),
+        "slam": SlamConverter(0.0),
+    }
+    e.set_setpoint(2.0)
+    u = e.tick(0.0)
+    n = round(duration_s / DT)
+    z = np.empty(n)
+    for k in range(n):
+        now = v.t
+        if abs(now - 4.0) < DT / 2:
+            e.set_setpoint(3.0)
+        for s in v.samples():
+            e.submit(
+                s.source, conv["gps"](0, s.value) if s.source == "gps" else conv[s.source](s.value), s.stamp_s, now
+            )
+        if k % every == 0:
+            u = e.tick(now)
+        v.step(u)
+        z[k] = v.z
+    return np.arange(1, n + 1) * DT, z, e
+
+
+def test_full_rate_reference_for_the_starved_controller():
+    t, z, e = fly_starved(1)
+    overshoot = 100.0 * (z[t > 4.0].max() - 3.0)
+    print(f"\nfull rate: 1 m step overshoot {overshoot:.1f} %, switches {e.switches}")
+    assert overshoot < 10.0 and e.switches == 0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: AltitudeEstimator.tick(now) advances the observer and integrator by one design period "
+    "whatever the elapsed time; a controller ticking at 500 Hz with 1 kHz gains (CPU starvation, seen at "
+    "440-600 Hz in the soak on a loaded machine) overshoots a 1 m step by ~87 % and faults the barometer "
+    "and SLAM; the tick should predict over the measured dt",
+)
+def test_controller_starved_to_half_rate_still_tracks():
+    t, z, e = fly_starved(2)
+    overshoot = 100.0 * (z[t > 4.0].max() - 3.0)
+    faults = {n: e.sources[n].faults for n in SOURCES}
+    print(f"\nhalf rate: 1 m step overshoot {overshoot:.1f} %, switches {e.switches}, faults {faults}")
+    assert overshoot < 20.0
+    assert sum(faults.values()) == 0

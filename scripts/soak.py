@@ -1,0 +1,289 @@
+#!/usr/bin/env python3
+"""Soak: the controller node at 1 kHz and the plant simulator in real time, closed loop, for a long time.
+
+    python scripts/soak.py                 # 30 minutes (the default)
+    python scripts/soak.py --minutes 5     # shorter
+    python scripts/soak.py --minutes 5 --json soak.json
+
+Both nodes run as separate processes (DDS on loopback, ROS domain --domain). The script keeps the
+vehicle busy: a setpoint step every ``--step-s`` seconds (2 m <-> 3 m above the start) and a source
+switch (pressure -> slam -> gps -> pressure) every ``--switch-s`` seconds, as ``ros2 param set``
+does. Every ``--sample-s`` seconds it samples each node's resident memory (VmRSS from /proc) and the
+controller's diagnostics. At the end it prints: memory growth per node (first sample after the
+warm-up to last, and the fitted slope in MB/h), the controller's missed deadlines, tick rate and
+period percentiles, rejections, failsafe entries, the hover error, and any error found in the logs
+or any node exit. Exit status 1 if a node died or an error was logged, else 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env  # noqa: E402
+
+ERROR_PATTERN = re.compile(r"\[(ERROR|FATAL)\]|Traceback|Exception")
+SOURCE_CYCLE = ("slam", "gps", "pressure")
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set size of process ``pid`` [MB] from /proc/<pid>/status (nan if gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+class Watcher:
+    """rclpy node in the soak process: diagnostics and ground truth in, setpoints and parameters out."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter_client import AsyncParameterClient
+        from std_msgs.msg import Float64
+
+        from altitude_lqg.nodes.common import reliable_qos
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("soak_watcher", context=self.ctx)
+        self.lock = threading.Lock()
+        self.ctl_diag: dict[str, str] = {}
+        self.ctl_level = 0
+        self.ctl_message = ""
+        self.sim_diag: dict[str, str] = {}
+        self.gt: list[tuple[float, float]] = []
+        self.setpoint_m = 0.0
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.node.create_subscription(Odometry, "ground_truth", self._on_gt, reliable_qos(1000))
+        self.pub = self.node.create_publisher(Float64, "altitude_setpoint", reliable_qos())
+        self._Float64 = Float64
+        self.params = AsyncParameterClient(self.node, "altitude_controller")
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:
+                break
+
+    def _on_diag(self, m) -> None:
+        for s in m.status:
+            kv = {k.key: k.value for k in s.values}
+            with self.lock:
+                if "altitude_controller" in s.name:
+                    self.ctl_diag = kv
+                    self.ctl_level = s.level if isinstance(s.level, int) else ord(s.level)
+                    self.ctl_message = s.message
+                elif "plant_simulator" in s.name:
+                    self.sim_diag = kv
+
+    def _on_gt(self, m) -> None:
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        with self.lock:
+            self.gt.append((t, m.pose.pose.position.z))
+            if len(self.gt) > 200_000:  # keep the watcher's own memory bounded
+                del self.gt[:100_000]
+
+    def set_setpoint(self, value: float) -> None:
+        self.setpoint_m = value
+        self.pub.publish(self._Float64(data=float(value)))
+
+    def set_source(self, name: str) -> tuple[bool, str]:
+        from rclpy.parameter import Parameter
+
+        fut = self.params.set_parameters([Parameter("sensor_source", value=name)])
+        deadline = time.monotonic() + 10.0
+        while not fut.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if not fut.done():
+            return False, "no answer in 10 s"
+        r = fut.result().results[0]
+        return r.successful, r.reason
+
+    def close(self) -> None:
+        self.ctx.try_shutdown()
+        self.thread.join(timeout=5)
+
+
+def _slope_mb_per_h(samples: list[tuple[float, float]]) -> float:
+    if len(samples) < 3:
+        return float("nan")
+    t, m = np.array(samples).T
+    return float(np.polyfit(t / 3600.0, m, 1)[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=30.0, help="soak duration (default 30)")
+    ap.add_argument("--domain", type=int, default=65, help="ROS_DOMAIN_ID (default 65)")
+    ap.add_argument("--sample-s", type=float, default=10.0, help="memory/diagnostics sampling period [s]")
+    ap.add_argument("--warmup-s", type=float, default=30.0, help="memory baseline taken after this [s]")
+    ap.add_argument("--step-s", type=float, default=20.0, help="setpoint step period [s] (0 = none)")
+    ap.add_argument("--switch-s", type=float, default=60.0, help="source switch period [s] (0 = none)")
+    ap.add_argument("--json", help="also write the summary as JSON to this file")
+    ap.add_argument("--log-dir", help="node logs here (default: a temporary directory)")
+    args = ap.parse_args(argv)
+    if not (args.minutes > 0 and args.sample_s > 0):
+        print("soak: --minutes and --sample-s must be positive", file=sys.stderr)
+        return 2
+    duration = 60.0 * args.minutes
+    env = ros_env(args.domain)
+    import os
+
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    os.environ.pop("ROS_STATIC_PEERS", None)
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="soak_"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    sim = NodeProcess(
+        "plant_simulator",
+        command("plant_simulator", *ros_args({"initial_altitude_m": 2.0, "seed": 1})),
+        log_dir / "simulator.log",
+        env=env,
+    )
+    ctl = NodeProcess("controller", command("controller"), log_dir / "controller.log", env=env)
+    procs = {"controller": ctl, "plant_simulator": sim}
+    watcher = Watcher()
+    print(f"soak: {args.minutes:g} min, domain {args.domain}, logs in {log_dir}", flush=True)
+    events: list[str] = []
+    memory: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
+    exits: dict[str, int | None] = {}
+    hover_err: list[float] = []
+    t_start = time.monotonic()
+    try:
+        deadline = time.monotonic() + 120.0
+        while not watcher.ctl_diag or not watcher.gt:
+            if time.monotonic() > deadline or not all(p.alive() for p in procs.values()):
+                print("soak: the nodes did not come up:", {n: p.last_line() for n, p in procs.items()})
+                return 1
+            time.sleep(0.2)
+        watcher.set_setpoint(0.0)
+        t0 = time.monotonic()
+        next_sample, next_step, next_switch, k_switch, high = t0, t0 + args.step_s, t0 + args.switch_s, 0, False
+        while (now := time.monotonic()) - t0 < duration:
+            for n, p in procs.items():
+                if not p.alive():
+                    exits[n] = p.returncode
+            if exits:
+                events.append(f"node exited: {exits}")
+                break
+            if args.step_s > 0 and now >= next_step:
+                high = not high
+                watcher.set_setpoint(1.0 if high else 0.0)
+                next_step += args.step_s
+            if args.switch_s > 0 and now >= next_switch:
+                src = SOURCE_CYCLE[k_switch % len(SOURCE_CYCLE)]
+                ok, reason = watcher.set_source(src)
+                if not ok:
+                    events.append(f"switch to {src} rejected: {reason}")
+                k_switch += 1
+                next_switch += args.switch_s
+            if now >= next_sample:
+                el = now - t0
+                for n, p in procs.items():
+                    memory[n].append((el, rss_mb(p.pid)))
+                with watcher.lock:
+                    d = dict(watcher.ctl_diag)
+                    gt = watcher.gt[-500:]
+                if gt:
+                    z = np.array([g[1] for g in gt])
+                    # error against the commanded altitude, in the hover part of each step (> 8 s after it)
+                    since_step = (now - (next_step - args.step_s)) if args.step_s > 0 else 1e9
+                    if since_step > 8.0:
+                        hover_err.append(float(np.sqrt(np.mean((z - 2.0 - watcher.setpoint_m) ** 2))))
+                print(
+                    f"  t={el:7.0f} s  rss ctl {memory['controller'][-1][1]:6.1f} MB  sim "
+                    f"{memory['plant_simulator'][-1][1]:6.1f} MB  rate {d.get('tick.rate_hz', '?')} Hz  "
+                    f"missed {d.get('tick.missed_deadlines', '?')}  p99 {d.get('tick.period_p99_ms', '?')} ms  "
+                    f"active {d.get('active_source', '?')}  {watcher.ctl_message}",
+                    flush=True,
+                )
+                next_sample += args.sample_s
+            time.sleep(0.05)
+    finally:
+        with watcher.lock:
+            final = dict(watcher.ctl_diag)
+            sim_final = dict(watcher.sim_diag)
+        watcher.close()
+        codes = {n: p.stop(grace_s=10.0) for n, p in procs.items()}
+    errors = []
+    for n, p in procs.items():
+        for line in p.log_text().splitlines():
+            if ERROR_PATTERN.search(line):
+                errors.append(f"{n}: {line.strip()[:200]}")
+    summary = {
+        "minutes": round((time.monotonic() - t_start) / 60.0, 2),
+        "memory": {},
+        "controller": {
+            k: final.get(k)
+            for k in (
+                "tick.count",
+                "tick.rate_hz",
+                "tick.missed_deadlines",
+                "tick.late_1.5T",
+                "tick.period_p50_ms",
+                "tick.period_p99_ms",
+                "tick.period_max_ms",
+                "tick.compute_p99_us",
+                "latency.sensor_to_thrust_p50_ms",
+                "latency.sensor_to_thrust_p99_ms",
+                "switches",
+                "fallbacks",
+                "failsafe_entries",
+                "saturated_fraction",
+            )
+        },
+        "rejections": {k: v for k, v in final.items() if ".rejected." in k and v not in ("0", 0)},
+        "simulator": {k: sim_final.get(k) for k in ("sim_to_wall_ratio", "commands", "nonfinite_commands")},
+        "hover_rms_err_m": {
+            "median": round(float(np.median(hover_err)), 4) if hover_err else None,
+            "max": round(float(np.max(hover_err)), 4) if hover_err else None,
+        },
+        "events": events,
+        "errors_in_logs": errors[:20],
+        "error_lines": len(errors),
+        "exit_codes": codes,
+        "log_dir": str(log_dir),
+    }
+    for n, samples in memory.items():
+        base = [s for s in samples if s[0] >= args.warmup_s] or samples
+        if base:
+            summary["memory"][n] = {
+                "rss_start_mb": round(base[0][1], 1),
+                "rss_end_mb": round(base[-1][1], 1),
+                "growth_mb": round(base[-1][1] - base[0][1], 2),
+                "slope_mb_per_h": round(_slope_mb_per_h(base), 2),
+            }
+    print("soak summary:")
+    for key, value in summary.items():
+        print(f"  {key}: {value}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2))
+    failed = bool(events or errors or exits)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
