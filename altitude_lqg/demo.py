@@ -9,14 +9,20 @@ loopback, the caller's ROS domain), then flies a scenario from a small rclpy nod
     SetParameters service call on /altitude_controller, as `ros2 param set` makes it.
 
 Default is lockstep (the simulator publishes /clock and advances one control period per thrust
-command, all nodes on sim time): deterministic and independent of machine load. ``--realtime``
-runs everything on the wall clock instead. Afterwards the bag is read back (rosbags) and DIR gets
-``bag/`` (rosbag2, sqlite3), ``flight.png`` (reference, estimate and true altitude; thrust; active
-source), ``step.png`` (the 5 m step), ``switches.png``, ``summary.md`` / ``summary.json`` (overshoot,
-settling, hover RMS per source, switch shifts, achieved controller rate) and ``logs/``.
+command, the controller and the recorder on sim time): the flight does not depend on machine load,
+only its wall duration does (the scenario's events take effect within a few ms of simulated time).
+``--realtime`` runs everything on the wall clock instead, as a vehicle would fly.
+
+Afterwards the bag is read back (rosbags) and DIR gets ``bag/`` (rosbag2, sqlite3 unless
+``--storage mcap``), ``flight.png`` (reference, estimate and true altitude; thrust; active source),
+``step.png`` (the 5 m step), ``switches.png``, ``summary.md`` / ``summary.json`` (overshoot, settling,
+hover RMS per source, switch shifts, achieved controller rate, messages lost) and ``logs/``.
 
     altitude-lqg demo [--out DIR] [--source pressure|gps|slam] [--lockstep|--realtime] [--short]
-                      [--plant-draw nominal|random] [--seed N] [--storage sqlite3|mcap]
+                      [--plant-draw nominal|random] [--seed N] [--storage sqlite3|mcap] [--domain-id N]
+
+All processes keep DDS on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in the ROS domain of
+``--domain-id``, else of ROS_DOMAIN_ID, else 42; two demos at once need two domains.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -142,7 +149,7 @@ class FlightLog:
 def fly(scenario: Scenario, out: Path, args) -> FlightLog:
     """Start the nodes, fly ``scenario``, stop everything; the bag is in ``out / 'bag'``."""
     lockstep = not args.realtime
-    env = ros_env()
+    env = ros_env(domain_id=args.domain_id)
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
     procs = ProcessSet(out / "logs", env=env)
     # the simulator owns the time in lockstep (it publishes /clock): it runs on the wall clock itself
@@ -757,7 +764,16 @@ def parse_args(argv: list[str]):
     parser.add_argument("--plant-draw", choices=("nominal", "random"), default="nominal", help="simulated plant")
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant draw and the sensor noise")
     parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage")
-    return parser.parse_args(argv)
+    parser.add_argument("--domain-id", type=int, help="ROS domain of all processes (default: ROS_DOMAIN_ID or 42)")
+    args = parser.parse_args(argv)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 101:
+        parser.error(f"--domain-id must be in 0..101 (Fast DDS ports), got {args.domain_id}")
+    return args
+
+
+def _terminate(signum: int, frame: object) -> None:
+    # SIGTERM (e.g. a CI timeout) takes the same path as Ctrl-C: the nodes are stopped, the bag closed
+    raise KeyboardInterrupt
 
 
 def prepare_out(out: Path) -> None:
@@ -779,6 +795,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     out = Path(args.out)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         prepare_out(out)
         scenario = make_scenario(args.source, args.short)
