@@ -454,11 +454,12 @@ class AltitudeEstimator:
         """
         if self._start is None:
             self._start = now_s
-            # a source that has not delivered yet gets its timeout, counted from the first tick, before
-            # the estimator falls back from it (a start-up grace period)
-            for s in self.sources.values():
-                if s.last_arrival == -math.inf:
-                    s.last_arrival = now_s
+            # the requested source, if it has not delivered yet, gets its timeout counted from the first
+            # tick before the estimator falls back from it (a start-up grace period); the others count
+            # as available only once they have delivered
+            req = self.sources[self.requested]
+            if req.last_arrival == -math.inf:
+                req.last_arrival = now_s
         dt = 0.0 if self._last_now is None else min(max(now_s - self._last_now, 0.0), 0.1)
         self._last_now = now_s
         self.ticks += 1
