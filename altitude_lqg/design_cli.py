@@ -389,7 +389,10 @@ def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -
     }
 
 
-def _fmt(v: float, unit: str = "") -> str:
+def _fmt(v: float | None, unit: str = "") -> str:
+    """Two decimals; infinities by name; None (a non-finite number after JSON cleaning) as 'n/a'."""
+    if v is None:
+        return "n/a"
     return "inf" if v == math.inf else "-inf" if v == -math.inf else f"{v:.2f}{unit}"
 
 

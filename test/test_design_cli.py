@@ -1,15 +1,19 @@
 """The `design` command: JSON keys, gains file, figures, exit status 2 with one line on bad input."""
 
+import io
 import json
 import os
 import subprocess
 import sys
+from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
 
 from altitude_lqg import design_cli
 from altitude_lqg.gains_io import load_gains_file
+from altitude_lqg.model import load_plant
+from altitude_lqg.robustness import analyse
 
 GOOD_PLANT = """plant:
   g: 9.81
@@ -21,11 +25,8 @@ GOOD_PLANT = """plant:
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
-    """One in-process run with the paper's weights, JSON output, no figures."""
+    """One in-process run with the paper's weights, JSON output, no figures (and its text report)."""
     out = tmp_path_factory.mktemp("design")
-    import io
-    from contextlib import redirect_stdout
-
     buf = io.StringIO()
     with redirect_stdout(buf):
         code = design_cli.main(["--json", "--no-figures", "--out", str(out)])
@@ -72,12 +73,26 @@ def test_gains_file_loads_back_with_the_reported_gains(paper_run):
     assert g.ref_time_constant_s == rep["ref_time_constant_s"] == 0.0
 
 
-def test_text_report_names_every_bound(paper_run, capsys, tmp_path):
-    args = design_cli.build_parser().parse_args(["--no-figures", "--out", str(tmp_path)])
-    rep, robust = design_cli.run(args)
+def test_text_report_names_every_bound(paper_run):
+    _, stdout, out = paper_run
+    args = design_cli.build_parser().parse_args(["--no-figures", "--out", str(out)])
+    rep = json.loads(stdout)
+    robust = analyse(load_gains_file(out / "gains.yaml"), load_plant())
     text = design_cli.text_report(rep, robust)
     for label in ("(14a)", "(14b)", "(15)", "(19)", "overshoot", "pressure", "gps", "slam"):
         assert label in text
+    assert args.out == str(out)
+
+
+def test_figures_are_written(paper_run, tmp_path):
+    from altitude_lqg.design_figures import write_figures
+
+    g = load_gains_file(paper_run[2] / "gains.yaml")
+    paths = write_figures(g, load_plant(), tmp_path)
+    names = {"fig5_lqr_loop.png", "fig6_sensitivity.png", "fig7_complementary.png", "fig9_step.png"}
+    assert {p.name for p in paths} == names
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10000, p
 
 
 def _write(tmp_path, text: str):
@@ -150,18 +165,19 @@ def test_search_finds_a_design_meeting_every_bound_or_says_so(tmp_path):
     assert rep["ref_time_constant_s"] in [row["ref_time_constant_s"] for row in s["prefilter_candidates"]]
 
 
-def test_command_line_subprocess_with_figures(tmp_path):
-    env = dict(os.environ)
+def test_command_line_subprocess(tmp_path):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     cmd = _command()
     proc = subprocess.run(
-        [*cmd, "design", "--json", "--out", str(tmp_path)], capture_output=True, text=True, env=env, timeout=300
+        [*cmd, "design", "--json", "--no-figures", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout)
     _check_keys(rep)
-    for name in ("gains.yaml", "fig5_lqr_loop.png", "fig6_sensitivity.png", "fig7_complementary.png", "fig9_step.png"):
-        f = tmp_path / name
-        assert f.is_file() and f.stat().st_size > 1000, name
-    assert (tmp_path / "fig5_lqr_loop.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "gains.yaml").is_file()
     bad = subprocess.run([*cmd, "design", "--r", "-1"], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and bad.stdout == ""
