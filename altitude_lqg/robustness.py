@@ -173,10 +173,12 @@ class BoundResult:
 class Margins:
     """Classical and disk margins of L.
 
-    gain_margin_db: how much the loop gain may grow (upper) or shrink (lower, a negative number)
-    before instability (inf when no phase crossover); phase_margin_deg at gain crossover w_gc;
-    stability_margin: min |1 + L|; disk_margin alpha with its gain [dB] and phase [deg] margins
-    (balanced disk, python-control ``disk_margins``).
+    gain_margin_upper_db / gain_margin_lower_db: how far the loop gain may grow (positive dB) or
+    shrink (negative dB) before the closed loop goes unstable (+-inf: not within 60 dB);
+    phase_margin_deg: the phase lag that destabilises (inf: none up to 180 deg);
+    gain_crossover_rad_s: where |L| last falls through 1 on the grid; stability_margin: min |1 + L|;
+    disk_margin alpha with its gain [dB] and phase [deg] margins (balanced disk, python-control
+    ``disk_margins``).
     """
 
     gain_margin_upper_db: float
@@ -224,6 +226,8 @@ class LoopReport:
 
 @dataclass(frozen=True)
 class RobustnessReport:
+    """Both loops of one design: the continuous LQG/LTR loop and the 1 kHz sampled-data loop flown."""
+
     continuous: LoopReport
     sampled: LoopReport
 
@@ -236,7 +240,7 @@ class RobustnessReport:
 
 
 def _worst(values_db: np.ndarray, w: np.ndarray, name: str) -> BoundResult:
-    if values_db.size == 0:
+    if values_db.size == 0:  # band outside the grid (14b at a rate with Nyquist below 200 rad/s): vacuous
         return BoundResult(name, True, math.inf, math.nan)
     i = int(np.argmin(values_db))
     m = float(values_db[i])
