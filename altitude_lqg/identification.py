@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.ndimage
 import scipy.optimize
 import scipy.signal
 import scipy.special
@@ -101,6 +102,28 @@ class FlightData:
     warnings: list[str] = field(default_factory=list)
 
 
+def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]:
+    """Command times [s] from receive times that come in bursts; returns (times, fraction repeated).
+
+    thrust_cmd carries no stamp, so its log (receive) time is all there is. A recorder that drains
+    queued messages in batches gives a batch one receive time (and, on sim time, a stale one), so
+    log times repeat and then jump. The controller publishes once per tick, so the message order is
+    reliable: such times are replaced by a uniform grid at the mean rate plus a slow offset (running
+    median over about 2000 messages, which follows lost messages and rate changes, not the bursts).
+    Regular log times (under 10 % repeats) are returned unchanged, with fraction 0.
+    """
+    n = log_time_s.shape[0]
+    if n < 100:
+        return log_time_s, 0.0
+    repeated = float(np.mean(np.diff(log_time_s) <= 0))
+    if repeated < 0.10:
+        return log_time_s, 0.0
+    dt = (log_time_s[-1] - log_time_s[0]) / (n - 1)
+    grid = log_time_s[0] + dt * np.arange(n)
+    offset = scipy.ndimage.median_filter(log_time_s - grid, size=min(2001, n - (1 - n % 2)), mode="nearest")
+    return np.maximum.accumulate(grid + offset), repeated
+
+
 def _altitude(series: TopicSeries, source: str) -> tuple[np.ndarray, int]:
     """Altitude [m] of each sample as the controller converts it; NaN for rejected samples."""
     v = series.values.astype(float).copy()
@@ -145,6 +168,12 @@ def load_flight(
     u = np.clip(u, 0.0, 1.0)
     z, rejected = _altitude(alt, source)
     warnings: list[str] = []
+    t_u, bursty = regularise_command_times(thrust.log_time_s)
+    if bursty:
+        warnings.append(
+            f"log times of {thrust.topic} are bursty ({100 * bursty:.0f} % repeat the previous one, as a recorder "
+            "that takes queued messages in batches writes them); command times rebuilt from the message order"
+        )
     time_base = "log"
     t_alt = alt.log_time_s
     # a publisher that leaves the header empty stamps every message 0; sim-time stamps may start at 0
@@ -160,7 +189,7 @@ def load_flight(
     if rejected:
         warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix / not finite)")
     keep = np.isfinite(z)
-    t0 = thrust.log_time_s[0]
+    t0 = t_u[0]
     t_y, z = t_alt[keep] - t0, z[keep]
     order = np.argsort(t_y, kind="stable")
     t_y, z = t_y[order], z[order]
@@ -168,7 +197,7 @@ def load_flight(
     return FlightData(
         bag=str(bag),
         source=source,
-        t_u=thrust.log_time_s - t0,
+        t_u=t_u - t0,
         u=u,
         t_y=t_y[uniq],
         y=z[uniq],

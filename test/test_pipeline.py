@@ -1,0 +1,100 @@
+"""The whole chain of issue 4: record a lockstep flight with the real nodes -> identify -> design ->
+fly the new gains -> the 1 m step targets of the nodes issue (overshoot <= 10 %, inside +-10 cm from
+5 s after the step) still hold on the plant that was flown.
+
+The flight uses the demo's own orchestration (plant simulator in lockstep with a seeded random plant
+from the Table 1 box, the controller, the recorder; DDS on loopback in this test run's domain), a
+take-off to 2 m and a 3 m climb. The last flight is offline (simulation.simulate: the same plant
+model, sensor model and controller as the nodes) to stay inside the test budget.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from altitude_lqg import design_cli, identification_cli
+from altitude_lqg.gains_io import load_gains_file
+from altitude_lqg.model import load_plant
+from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.simulation import simulate, step_reference
+
+SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, and it takes off
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from altitude_lqg import demo
+    from altitude_lqg.nodes.simulator_node import plant_from
+
+    truth = plant_from("", "random", SEED, {})
+    scenario = demo.Scenario(
+        takeoff_s=0.5,
+        hover_m=2.0,
+        step_s=6.0,
+        step_to_m=5.0,
+        switches=(),
+        end_s=17.0,
+        first_source="pressure",
+        settle_window_s=2.0,
+        switch_settle_s=1.0,
+    )
+    out = tmp_path / "flight"
+    out.mkdir()
+    # the demo's own option parser, so the namespace has every option fly() reads
+    args = demo.parse_args(["--lockstep", "--plant-draw", "random", "--seed", str(SEED), "--storage", "mcap"])
+    demo.fly(scenario, out, args)
+    bag = out / "bag"
+
+    plant_file = tmp_path / "identified.yaml"
+    rc = identification_cli.main(
+        [str(bag), "--source", "pressure", "--mass", str(truth.m), "--out", str(plant_file), "--json"]
+    )
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    (fit,) = json.loads(captured.out)["flights"]
+    report = (
+        f"pipeline: true tau {truth.tau:.4f} Tmax/m {truth.tmax / truth.m:.3f} zeta/m {truth.zeta / truth.m:.4f}; "
+        f"identified tau {fit['tau']:.4f} {fit['tau_ci95']} Tmax/m {fit['tmax_over_m']:.3f} "
+        f"zeta/m {fit['zeta_over_m']:.4f} {fit['zeta_over_m_ci95']} ({fit['windows']} windows); "
+        f"warnings: {fit['warnings']}"
+    )
+    # Tmax/m is fixed by the trim and holds to 1 %; a flight this short (two or three fit windows, one
+    # climb, command log times rebuilt from a bursty recording) pins zeta/m and tau only roughly
+    assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
+    assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.25, report
+    assert 0.5 < fit["tau"] / truth.tau < 2.0, report
+
+    design_out = tmp_path / "design"
+    assert design_cli.main(["--plant", str(plant_file), "--out", str(design_out), "--no-figures", "--json"]) == 0
+    capsys.readouterr()
+    gains = load_gains_file(design_out / "gains.yaml")
+    assert gains.plant.m == pytest.approx(truth.m)
+    assert gains.plant.tmax == pytest.approx(load_plant(plant_file).nominal.tmax)
+
+    hover, step_t = 2.0, 2.0
+    res = simulate(
+        truth,
+        gains,
+        step_t + 10.0,
+        step_reference(step_t, hover, hover + 1.0),
+        sensor=DEFAULT_SENSORS["pressure"],
+        seed=SEED,
+        z0_m=hover,
+    )
+    z = res.z[0]
+    after = res.t >= step_t
+    overshoot = (z[after].max() - (hover + 1.0)) / 1.0
+    settled = np.abs(z[res.t >= step_t + 5.0] - (hover + 1.0)).max()
+    with capsys.disabled():
+        print(f"\n{report}")
+        print(
+            f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
+            f"max |error| from 5 s after the step {settled:.3f} m"
+        )
+    assert overshoot <= 0.10
+    assert settled <= 0.10
