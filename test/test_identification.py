@@ -22,6 +22,7 @@ from altitude_lqg.identification import (
     estimate_noise_std,
     fit_flight,
     load_flight,
+    regularise_command_times,
 )
 from altitude_lqg.model import PlantParams, load_plant
 from altitude_lqg.sensors import SOURCES
@@ -222,3 +223,20 @@ def test_thrust_gaps_drop_windows(bags: dict[str, str]) -> None:
     assert fit.windows >= 2
     assert _rel(fit.tmax_over_m.value, p.tmax / p.m) < 0.01
     assert _rel(fit.zeta_over_m.value, p.zeta / p.m) < 0.05
+
+
+def test_bursty_command_log_times_are_rebuilt() -> None:
+    """A recorder that drains its queue in batches stamps a batch with one (stale) time."""
+    rng = np.random.default_rng(4)
+    true = np.arange(20_000) * 1e-3
+    groups = np.arange(true.shape[0]) // 7  # batches of 7 messages share the time of their first
+    logged = true[groups * 7]
+    logged[9_000:9_300] = logged[9_000]  # a stall of 0.3 s
+    rebuilt, repeated = regularise_command_times(logged)
+    assert repeated > 0.5
+    assert np.all(np.diff(rebuilt) >= 0)
+    assert np.max(np.abs(rebuilt - true)) < 0.004
+    assert np.max(np.abs(logged - true)) > 0.2  # what the fit would have seen
+    regular = true + rng.normal(0, 1e-5, true.shape)
+    same, repeated = regularise_command_times(regular)
+    assert repeated == 0.0 and same is regular
