@@ -60,7 +60,7 @@ BAG_TOPICS = (
     "slam/pose",
 )
 START_TIMEOUT_S = 60.0  # wall time for the nodes to come up and the first data to arrive
-LOCKSTEP_NICE = 5  # CPU priority of the lockstep loop below the recorder's (see fly())
+LOCKSTEP_NICE = 10  # CPU priority of the lockstep loop below the recorder's (see fly())
 STALL_TIMEOUT_S = 30.0  # wall time without the (sim) clock advancing -> the run failed
 
 
@@ -98,6 +98,15 @@ class Scenario:
         for (t0, src), t1 in zip(self.switches, ends, strict=True):
             out.append((src, t0 + self.switch_settle_s, t1, self.step_to_m))
         return [w for w in out if w[2] - w[1] > 0.5]
+
+    def events(self) -> list[tuple[float, str, object]]:
+        """(time, "setpoint" | "source", value), in time order."""
+        out: list[tuple[float, str, object]] = [
+            (self.takeoff_s, "setpoint", self.hover_m),
+            (self.step_s, "setpoint", self.step_to_m),
+        ]
+        out += [(t, "source", src) for t, src in self.switches]
+        return sorted(out, key=lambda e: e[0])
 
     @property
     def step_m(self) -> float:
@@ -182,7 +191,11 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
         procs.start(CONTROLLER_NODE, command("controller", *ros_args(ctl_params)), nice=nice)
         rclpy.init(args=["demo"], signal_handler_options=SignalHandlerOptions.NO)
         try:
-            _fly_node(scenario, procs, lockstep, log)
+            pilot = _Pilot(scenario, procs, lockstep, log)
+            try:
+                pilot.fly()
+            finally:
+                pilot.close()
         finally:
             rclpy.shutdown()
         # the loop's two nodes stop together, the recorder after them (it takes their last messages)
@@ -209,115 +222,193 @@ def _param_request(name: str, value: object):
     return request
 
 
-def _fly_node(scenario: Scenario, procs: ProcessSet, lockstep: bool, log: FlightLog) -> None:
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile
-    from std_msgs.msg import Float64
+class _Pilot:
+    """The demo's rclpy node: waits for the loop and the recorder, then flies the scenario's events.
 
-    # The flight's time is the ground truth's stamp (simulated time in lockstep): the pilot needs no
-    # /clock subscription of its own, which at 1 kHz would take CPU from the loop and the recorder.
-    node = rclpy.create_node("demo_pilot")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    setpoint_pub = node.create_publisher(
-        Float64, "altitude_setpoint", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    )
-    stamp_ns = [-1]  # latest ground_truth stamp [ns]
+    Lockstep: the simulator is paused (``pause_at_s``) at every event time t_e; while it waits, the
+    setpoint is published and acknowledged by the controller and the source switch is made, then the
+    simulator is released to the next event. So every event takes effect exactly at tick t_e and
+    the flight is the same on every run, whatever the machine's load. Real time: each event is
+    given when the ground truth's stamp passes its time.
 
-    def on_truth(msg: Odometry) -> None:
-        stamp_ns[0] = max(stamp_ns[0], msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+    The flight's time is the ground truth's stamp (simulated time in lockstep): the pilot needs no
+    /clock subscription, which at 1 kHz would take CPU from the loop and the recorder.
+    """
 
-    node.create_subscription(Odometry, "ground_truth", on_truth, 10)
-    controller = node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
-    simulator = node.create_client(SetParameters, f"/{SIMULATOR_NODE}/set_parameters")
+    def __init__(self, scenario: Scenario, procs: ProcessSet, lockstep: bool, log: FlightLog) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from rcl_interfaces.srv import GetParameters, SetParameters
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+        from std_msgs.msg import Float64
 
-    def spin(timeout_s: float = 0.02) -> None:
-        executor.spin_once(timeout_sec=timeout_s)
-        dead = procs.dead()
+        self.scenario, self.procs, self.lockstep, self.log = scenario, procs, lockstep, log
+        self.node = rclpy.create_node("demo_pilot")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.setpoint_pub = self.node.create_publisher(
+            Float64, "altitude_setpoint", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        )
+        self.stamp_ns = -1  # latest ground_truth stamp [ns]
+        self.sim_paused = False  # the simulator's diagnostics: paused, at sim_t [s]
+        self.sim_t = -1.0
+        self.node.create_subscription(Odometry, "ground_truth", self._on_truth, 10)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self.controller = self.node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
+        self.controller_get = self.node.create_client(GetParameters, f"/{CONTROLLER_NODE}/get_parameters")
+        self.simulator = self.node.create_client(SetParameters, f"/{SIMULATOR_NODE}/set_parameters")
+
+    def _on_truth(self, msg) -> None:
+        self.stamp_ns = max(self.stamp_ns, _stamp_ns(msg.header.stamp))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            kv = {v.key: v.value for v in status.values}
+            if "paused" in kv and "sim_time_s" in kv:
+                self.sim_paused = kv["paused"] == "True"
+                self.sim_t = float(kv["sim_time_s"])
+
+    # -- plumbing ------------------------------------------------------------------------------
+
+    def spin(self, timeout_s: float = 0.02) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+        dead = self.procs.dead()
         if dead:
             p = dead[0]
             raise DemoFailed(f"{p.name} exited (status {p.returncode}): {p.last_line()}")
 
-    def wait_for(what: str, ready) -> None:
-        deadline = time.monotonic() + START_TIMEOUT_S
+    def wait_for(self, what: str, ready, timeout_s: float = START_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout_s
         while not ready():
             if time.monotonic() > deadline:
-                raise DemoFailed(f"{what} after {START_TIMEOUT_S:.0f} s (logs in {procs.log_dir})")
-            spin(0.05)
+                raise DemoFailed(f"{what} after {timeout_s:.0f} s (logs in {self.procs.log_dir})")
+            self.spin(0.05)
 
-    # 1. the loop runs (lockstep: the simulator holds at its first tick, pause_at_s), services are up
-    wait_for("no ground_truth from the simulator", lambda: stamp_ns[0] >= 0)
-    wait_for("no parameter service on the controller", controller.service_is_ready)
-    wait_for("no parameter service on the simulator", simulator.service_is_ready)
-    # 2. the recorder has subscribed to every topic of the flight that has a publisher by now
-    wanted = {node.resolve_topic_name(t) for t in BAG_TOPICS}
+    def call(self, client, request, what: str):
+        future = client.call_async(request)
+        self.wait_for(f"no answer from {what}", future.done, STALL_TIMEOUT_S)
+        return future.result()
 
-    def recorder_ready() -> bool:
-        published = {t for t, _ in node.get_topic_names_and_types() if t in wanted and node.count_publishers(t)}
-        try:
-            subscribed = {t for t, _ in node.get_subscriber_names_and_types_by_node("recorder", "/")}
-        except Exception:
-            return False
-        return published >= wanted - {"/altitude_setpoint"} and published <= subscribed
+    def set_param(self, client, name: str, value: object, what: str) -> tuple[bool, str]:
+        result = self.call(client, _param_request(name, value), what)
+        ok = bool(result and result.results and result.results[0].successful)
+        return ok, "" if ok or not result or not result.results else result.results[0].reason
 
-    wait_for("the recorder did not subscribe to the flight's topics", recorder_ready)
-    settle = time.monotonic() + 0.5  # DDS matches the new subscriptions' endpoints
-    while time.monotonic() < settle:
-        spin(0.05)
-    # 3. lockstep: release the simulator (a pause_at_s of 0 never pauses)
-    if lockstep:
-        future = simulator.call_async(_param_request("pause_at_s", 0.0))
-        wait_for("the simulator did not answer the resume request", future.done)
-        result = future.result()
-        if not (result and result.results and result.results[0].successful):
-            raise DemoFailed(f"the simulator refused to resume: {result.results[0].reason if result else '?'}")
-    t0_ns = stamp_ns[0]
-    log.t0_ns = t0_ns
-    wall0 = time.monotonic()
-    pending = list(scenario.switches)
-    last_sp: float | None = None
-    last_pub_wall = 0.0
-    last_t = -1.0
-    last_progress_wall = time.monotonic()
-    future = None
-    future_rec: dict[str, object] | None = None
-    while True:
-        t = (stamp_ns[0] - t0_ns) / 1e9
-        if t > last_t:
-            last_t, last_progress_wall = t, time.monotonic()
-        elif time.monotonic() - last_progress_wall > STALL_TIMEOUT_S:
-            raise DemoFailed(f"the simulation stopped advancing at t = {t:.2f} s (logs in {procs.log_dir})")
-        if t >= scenario.end_s:
-            break
-        sp = scenario.setpoint(t)
-        # publish on change, and again every second so that a late subscriber has it too
-        if sp != last_sp or time.monotonic() - last_pub_wall > 1.0:
-            setpoint_pub.publish(Float64(data=sp))
-            last_sp, last_pub_wall = sp, time.monotonic()
-        if future is None and pending and t >= pending[0][0]:
-            t_req, source = pending.pop(0)
-            future = controller.call_async(_param_request("sensor_source", source))
-            future_rec = {"scheduled_s": t_req, "requested_s": t, "source": source}
-        if future is not None and future.done():
-            result = future.result()
-            assert future_rec is not None
-            ok = bool(result and result.results and result.results[0].successful)
-            future_rec.update(
-                done_s=(stamp_ns[0] - t0_ns) / 1e9,
-                successful=ok,
-                reason="" if ok or not result or not result.results else result.results[0].reason,
-            )
-            log.switches.append(future_rec)
+    def publish_setpoint(self, value: float) -> None:
+        from rclpy.duration import Duration
+        from std_msgs.msg import Float64
+
+        self.setpoint_pub.publish(Float64(data=value))
+        if self.lockstep:  # the controller has it before the simulator goes on
+            self.setpoint_pub.wait_for_all_acked(Duration(seconds=STALL_TIMEOUT_S))
+
+    # -- the flight ----------------------------------------------------------------------------
+
+    def wait_ready(self) -> None:
+        """The loop runs (lockstep: held at its first tick), the services are up, the recorder listens."""
+        self.wait_for("no ground_truth from the simulator", lambda: self.stamp_ns >= 0)
+        self.wait_for("no parameter service on the controller", self.controller.service_is_ready)
+        self.wait_for("no parameter service on the controller", self.controller_get.service_is_ready)
+        self.wait_for("no parameter service on the simulator", self.simulator.service_is_ready)
+        node = self.node
+        wanted = {node.resolve_topic_name(t) for t in BAG_TOPICS}
+
+        def recorder_ready() -> bool:
+            published = {t for t, _ in node.get_topic_names_and_types() if t in wanted and node.count_publishers(t)}
+            try:
+                subscribed = {t for t, _ in node.get_subscriber_names_and_types_by_node("recorder", "/")}
+            except Exception:
+                return False
+            return published >= wanted - {"/altitude_setpoint"} and published <= subscribed
+
+        self.wait_for("the recorder did not subscribe to the flight's topics", recorder_ready)
+        settle = time.monotonic() + 0.5  # DDS matches the new subscriptions' endpoints
+        while time.monotonic() < settle:
+            self.spin(0.05)
+
+    def fly(self) -> None:
+        self.wait_ready()
+        self.publish_setpoint(self.scenario.setpoint(0.0))
+        t0_ns = 0 if self.lockstep else self.stamp_ns  # lockstep: simulated time from 0; real time: from now
+        self.log.t0_ns = t0_ns
+        wall0 = time.monotonic()
+        if self.lockstep:
+            self._fly_lockstep()
+            self.log.sim_s = self.scenario.end_s
+        else:
+            self._fly_realtime(t0_ns)
+            self.log.sim_s = (self.stamp_ns - t0_ns) / 1e9
+        self.log.wall_s = time.monotonic() - wall0
+
+    def _fly_lockstep(self) -> None:
+        from rcl_interfaces.srv import GetParameters
+
+        events = self.scenario.events()
+        times = sorted({t for t, _, _ in events} | {self.scenario.end_s})
+        previous = 0.0
+        for t_e in times:
+            # release the simulator from the previous pause (the first: FIRST_TICK_S) up to this event
+            ok, reason = self.set_param(self.simulator, "pause_at_s", t_e, "the simulator")
             if not ok:
-                node.get_logger().error(f"switch to {future_rec['source']} refused: {future_rec['reason']}")
-            future, future_rec = None, None
-        spin()
-    log.wall_s = time.monotonic() - wall0
-    log.sim_s = last_t
-    node.destroy_node()
+                raise DemoFailed(f"the simulator refused pause_at_s = {t_e:g}: {reason}")
+            self.sim_paused = False
+            self.wait_for(
+                f"the simulation did not reach t = {t_e:g} s",
+                lambda t_e=t_e: self.sim_paused and abs(self.sim_t - t_e) < 5e-4,
+                STALL_TIMEOUT_S + 10.0 * (t_e - previous),  # even at a tenth of real time
+            )
+            previous = t_e
+            for t, kind, value in events:
+                if t != t_e:
+                    continue
+                if kind == "setpoint":
+                    self.publish_setpoint(float(value))  # type: ignore[arg-type]
+                else:
+                    ok, reason = self.set_param(self.controller, "sensor_source", value, "the controller")
+                    rec = {"scheduled_s": t, "requested_s": t, "done_s": t, "source": value}
+                    self.log.switches.append({**rec, "successful": ok, "reason": reason})
+            # a round trip to the controller: what it was sent is taken before the clock goes on
+            request = GetParameters.Request()
+            request.names = ["sensor_source"]
+            self.call(self.controller_get, request, "the controller")
+        # the simulator stays paused at end_s: the flight is over
+
+    def _fly_realtime(self, t0_ns: int) -> None:
+        pending = self.scenario.events()
+        last_t = -1.0
+        last_progress_wall = time.monotonic()
+        future = None
+        rec: dict[str, object] = {}
+        while True:
+            t = (self.stamp_ns - t0_ns) / 1e9
+            if t > last_t:
+                last_t, last_progress_wall = t, time.monotonic()
+            elif time.monotonic() - last_progress_wall > STALL_TIMEOUT_S:
+                raise DemoFailed(f"the simulation stopped advancing at t = {t:.2f} s (logs in {self.procs.log_dir})")
+            if t >= self.scenario.end_s:
+                return
+            while pending and future is None and t >= pending[0][0]:
+                t_e, kind, value = pending.pop(0)
+                if kind == "setpoint":
+                    self.publish_setpoint(float(value))  # type: ignore[arg-type]
+                else:
+                    future = self.controller.call_async(_param_request("sensor_source", value))
+                    rec = {"scheduled_s": t_e, "requested_s": t, "source": value}
+            if future is not None and future.done():
+                result = future.result()
+                ok = bool(result and result.results and result.results[0].successful)
+                reason = "" if ok or not result or not result.results else result.results[0].reason
+                self.log.switches.append(
+                    {**rec, "done_s": (self.stamp_ns - t0_ns) / 1e9, "successful": ok, "reason": reason}
+                )
+                future = None
+            self.spin()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -517,7 +608,7 @@ def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, o
         dev = _window(data.truth, *after) - r
         # the source the controller reports until the next event (diagnostics come at a few Hz)
         next_event = min([t for t, _ in scenario.switches if t > ts + 1e-6] + [scenario.end_s])
-        reported = [(t, src) for t, src in zip(data.source_t, data.source, strict=True) if ts < t <= next_event]
+        reported = [(t, src) for t, src in zip(data.source_t, data.source, strict=True) if ts < t < next_event]
         new_seen = [t for t, src in reported if src == rec["source"]]
         switches.append(
             {
