@@ -207,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                 with watcher.lock:
                     d = dict(watcher.ctl_diag)
                     gt = watcher.gt[-500:]
+                z_now = gt[-1][1] if gt else float("nan")
                 if gt:
                     z = np.array([g[1] for g in gt])
                     # error against the commanded altitude, in the hover part of each step (> 8 s after it)
@@ -217,7 +218,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"  t={el:7.0f} s  rss ctl {memory['controller'][-1][1]:6.1f} MB  sim "
                     f"{memory['plant_simulator'][-1][1]:6.1f} MB  rate {d.get('tick.rate_hz', '?')} Hz  "
                     f"missed {d.get('tick.missed_deadlines', '?')}  p99 {d.get('tick.period_p99_ms', '?')} ms  "
-                    f"active {d.get('active_source', '?')}  {watcher.ctl_message}",
+                    f"z {z_now:6.2f} m (cmd {2.0 + watcher.setpoint_m:.1f}, z_hat+2 "
+                    f"{float(d.get('z_hat_m', 'nan')) + 2.0:6.2f})  active {d.get('active_source', '?')}  "
+                    f"{watcher.ctl_message}",
                     flush=True,
                 )
                 next_sample += args.sample_s
@@ -233,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         for line in p.log_text().splitlines():
             if ERROR_PATTERN.search(line):
                 errors.append(f"{n}: {line.strip()[:200]}")
+    if hover_err and max(hover_err) > 1.0:
+        events.append(f"hover error {max(hover_err):.2f} m RMS (over 0.5 s windows) exceeded 1 m")
     summary = {
         "minutes": round((time.monotonic() - t_start) / 60.0, 2),
         "memory": {},
