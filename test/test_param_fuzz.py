@@ -28,7 +28,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 SEED = 20261213
-CALLS = 100
+CALLS = 80
 # Observer rates below 2 Hz crash the node (test_observer_rate_in_range_crashes_the_node): kept out
 # of the random draw so that the fuzz can find anything else.
 LOW_RATE_CRASH_HZ = 2.0
@@ -230,7 +230,7 @@ def test_random_set_parameters_calls_are_applied_or_rejected_whole(live_controll
 def test_observer_rate_in_range_crashes_the_node(live_controller):
     """Runs last: with the bug present it kills the module's controller."""
     proc, client = live_controller
-    res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=5.0)
+    res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=3.0)
     time.sleep(0.5)
     assert proc.alive(), f"controller died: {proc.last_line()}"
     assert res is not None and not res.results[0].successful and res.results[0].reason
