@@ -279,7 +279,8 @@ class _Pilot:
             p = dead[0]
             raise DemoFailed(f"{p.name} exited (status {p.returncode}): {p.last_line()}")
 
-    def wait_for(self, what: str, ready, timeout_s: float = START_TIMEOUT_S) -> None:
+    def wait_for(self, what: str, ready, timeout_s: float | None = None) -> None:
+        timeout_s = START_TIMEOUT_S if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout_s
         while not ready():
             if time.monotonic() > deadline:
