@@ -32,6 +32,14 @@ Method
    outweighs the z term (1-5 cm) by 20-500 times, and on simulated flights that made tau 1.5-3 times
    less precise and its intervals too narrow. Minimised with ``scipy.optimize.least_squares`` over
    (log tau, a, b) from the best of a coarse scan over tau.
+   Closed-loop caveat: when the altitude source is the one the controller flew on, its noise drives
+   the thrust command, and every derivative term (a filter over neighbouring samples, so over noise
+   the command has already reacted to) correlates residual and model; the z term alone does not.
+   On 10 simulated 60 s flights (pressure in the loop, pressure identified) the defaults
+   alpha1 = 1, alpha2 = 0.5 gave tau errors up to +9 % (+43 % for a 14 ms lag) with 8 of 10 intervals
+   covering the truth; alpha1 = alpha2 = 0 gave at most +5 % (+12 %) and 10 of 10. A source that is
+   not in the loop shows no such bias. The defaults stay those of the paper; pass
+   ``--alpha1 0 --alpha2 0`` for closed-loop flights on the identified source.
 5. Uncertainty: from the Jacobian at the optimum, with the residual covariance estimated per window
    (cluster-robust "sandwich": residuals within a window are strongly correlated by the smoothing
    and the closed loop, windows are nearly independent), never smaller than the i.i.d. estimate;
@@ -257,6 +265,8 @@ class FlightFit:
     tau_poorly_determined: bool
     zeta_poorly_determined: bool
     warnings: list[str]
+    alpha1: float = 1.0
+    alpha2: float = 0.5
     trace: FitTrace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -267,6 +277,8 @@ class FlightFit:
             out[f"{name}_std"] = e.std
             out[f"{name}_ci95"] = list(e.ci95)
         out.update(
+            alpha1=self.alpha1,
+            alpha2=self.alpha2,
             mass_from=self.mass_from,
             cost=self.cost,
             windows=self.windows,
@@ -661,6 +673,8 @@ def fit_flight(
         tau_poorly_determined=bool(tau_poor),
         zeta_poorly_determined=bool(zeta_poor),
         warnings=warnings,
+        alpha1=float(alpha1),
+        alpha2=float(alpha2),
         trace=problem.trace(theta) if keep_trace else None,
     )
 

@@ -74,7 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
         + ", ".join(f"{k}: {v}" for k, v in SOURCE_TOPICS.items()),
     )
     p.add_argument("--alpha1", type=_finite_float, default=1.0, help="weight of z' in J, eq. (10) (default 1)")
-    p.add_argument("--alpha2", type=_finite_float, default=0.5, help="weight of z'' in J, eq. (10) (default 0.5)")
+    p.add_argument(
+        "--alpha2",
+        type=_finite_float,
+        default=0.5,
+        help="weight of z'' in J, eq. (10) (default 0.5); with the source the controller flew on, "
+        "--alpha1 0 --alpha2 0 avoids a closed-loop bias of tau (see altitude_lqg.identification)",
+    )
     p.add_argument("--out", help="write the Table 1 style summary as a plant file (config/plant.yaml layout)")
     p.add_argument("--plot", metavar="DIR", help="write a Fig. 4 style PNG per flight into DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -38,6 +38,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per flight")
     ap.add_argument("--bags", help="directory to keep the bags in (default: a temporary one)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--alpha1", default="1", help="passed to identify (default 1, the paper's)")
+    ap.add_argument("--alpha2", default="0.5", help="passed to identify (default 0.5, the paper's)")
     args = ap.parse_args()
 
     box = load_plant()
@@ -66,7 +68,9 @@ def main() -> int:
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            rc = identification_cli.main([*bags, "--source", args.source, "--json"])
+            rc = identification_cli.main(
+                [*bags, "--source", args.source, "--alpha1", args.alpha1, "--alpha2", args.alpha2, "--json"]
+            )
         wall = time.perf_counter() - t0
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         if rc != 0:
