@@ -29,9 +29,6 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 SEED = 20261213
 CALLS = 80
-# Observer rates below 2 Hz crash the node (test_observer_rate_in_range_crashes_the_node): kept out
-# of the random draw so that the fuzz can find anything else.
-LOW_RATE_CRASH_HZ = 2.0
 _client_ids = itertools.count()
 
 
@@ -111,8 +108,6 @@ def _random_value(rng: random.Random, desc) -> tuple[int, object]:
         lo, hi = -1e6, 1e6
         if desc.floating_point_range:
             lo, hi = desc.floating_point_range[0].from_value, desc.floating_point_range[0].to_value
-        if desc.name.endswith(".rate_hz"):
-            lo = max(lo, LOW_RATE_CRASH_HZ)
         choice = rng.random()
         if choice < 0.65:
             if lo > 0 and hi / lo > 100:
@@ -221,16 +216,13 @@ def test_random_set_parameters_calls_are_applied_or_rejected_whole(live_controll
     assert proc.alive()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: a sensor rate inside the declared range (gps.rate_hz 0.1 Hz, 0.01..10000) passes the on-set "
-    "validation, then design.observer_gain raises LinAlgError/ValueError in the post-set callback and the node "
-    "dies; validation must compute the observer gain (and observer_gain raise UserError)",
-)
-def test_observer_rate_in_range_crashes_the_node(live_controller):
-    """Runs last: with the bug present it kills the module's controller."""
+def test_observer_rate_without_a_steady_state_gain_is_rejected(live_controller):
+    """gps.rate_hz 0.1 is inside the declared range but has no steady-state observer gain: the call
+    must be rejected with a reason and the node stay up (found by this fuzz: it used to pass the
+    on-set validation and kill the node in the post-set callback; fixed in 04e79a2)."""
     proc, client = live_controller
-    res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=3.0)
-    time.sleep(0.5)
+    before = client.values(["gps.rate_hz"])
+    res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=20.0)
     assert proc.alive(), f"controller died: {proc.last_line()}"
     assert res is not None and not res.results[0].successful and res.results[0].reason
+    assert client.values(["gps.rate_hz"]) == before
