@@ -32,17 +32,23 @@ Selection: the requested source (``sensor_source``) is used while it is healthy 
 over again. A planned switch (request or recovery) waits until the new source's offset has been
 averaged over ``min_switch_samples`` samples. GPS serves only after ``gps_home_samples`` fixes
 (its home altitude); a GPS requested at start-up is therefore preceded by a fallback.
-With no source left the output ramps over ``failsafe_ramp_s`` to
-``u_trim - failsafe_margin``, so the vehicle sinks slowly (about 1 m/s at the nominal plant with
-margin 0.01); when a source returns, the estimate is re-initialised from it and control resumes.
-Before the first measurement the same failsafe output is given (on the ground the vehicle stays
-there).
+With no source left (in flight) the observer dead-reckons with the applied command and the output
+brakes to a slow descent (``failsafe_descent_mps``) on the dead-reckoned velocity for
+``failsafe_dead_reckoning_s``, then ramps over ``failsafe_ramp_s`` to the hover command minus
+``failsafe_margin``; when a source returns, the estimate is re-synchronised to it (if outside the
+gate), gating pauses for ``gate_settle_s`` and control resumes. Before the first measurement the
+output ramps from trim to ``u_trim - failsafe_margin`` (on the ground the vehicle stays there).
+
+Each tick advances the observer and integrator over the measured time since the last tick (whole
+design periods, the command held), so a late or starved timer does not slow the model down.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+
+import numpy as np
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
@@ -65,6 +71,9 @@ REASONS = (
 MIN_PRESSURE_PA = 1.0e3  # far above any multicopter's ceiling
 MAX_PRESSURE_PA = 2.0e5
 MAX_ABS_ALTITUDE_M = 1.0e4  # altitude relative to the source's origin
+
+FAILSAFE_BRAKE_TIME_S = 0.5  # failsafe: time constant of the velocity loop on the dead-reckoned velocity
+HOVER_CORRECTION_MAX = 0.25  # failsafe: largest deviation of the learnt hover command from trim believed
 
 DEFAULT_TIMEOUT_S = {"pressure": 0.2, "gps": 1.0, "slam": 0.3}
 DEFAULT_OFFSET_TIME_CONSTANT_S = {"pressure": 2.0, "gps": 60.0, "slam": 2.0}
@@ -130,6 +139,9 @@ class EstimatorConfig:
     max_climb_rate_mps: float = 0.0
     failsafe_margin: float = 0.01
     failsafe_ramp_s: float = 2.0
+    failsafe_descent_mps: float = 0.5
+    failsafe_dead_reckoning_s: float = 3.0
+    gate_settle_s: float = 1.0
     reference_time_constant_s: float = 0.0
     u_min: float = 0.0
     u_max: float = 1.0
@@ -145,7 +157,15 @@ class EstimatorConfig:
         if set(self.sources) != set(SOURCES):
             raise UserError(f"sources must configure exactly {', '.join(SOURCES)}")
         positive = ("gate_sigma", "max_measurement_age_s", "failsafe_ramp_s")
-        nonneg = ("future_tolerance_s", "recovery_s", "max_climb_rate_mps", "failsafe_margin")
+        nonneg = (
+            "future_tolerance_s",
+            "recovery_s",
+            "max_climb_rate_mps",
+            "failsafe_margin",
+            "failsafe_descent_mps",
+            "failsafe_dead_reckoning_s",
+            "gate_settle_s",
+        )
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -315,6 +335,17 @@ class AltitudeEstimator:
         self.active: str | None = None
         self.initialised = False
         self._ever_initialised = False
+        self._resync = False
+        self._gate_open_at = -math.inf
+        self._model_t: float | None = None
+        p = gains.phi
+        self._phi = tuple(float(v) for v in np.asarray(p).ravel())
+        self._gam = tuple(float(v) for v in gains.gamma)
+        self._ki = float(gains.kd[3])
+        # failsafe braking: u = u_hover - k (v_hat + v_descent), k for a velocity time constant
+        self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
+        # the hover command the real vehicle needs, learnt as a 2 s mean of the command in steady hover
+        self.u_hover = float(gains.u_trim)
         self._user_switch = True
         self._pending: list[tuple[str, float]] = []
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
@@ -338,6 +369,9 @@ class AltitudeEstimator:
         self.setpoints_clamped = 0
         self.forced_accepts = 0
         self.nonfinite_guard = 0
+        self.multi_period_ticks = 0  # ticks that covered more than one design period (late timer)
+        self.clock_jumps = 0
+        self.resyncs = 0
         self.events: list[str] = []  # human-readable log lines for the node to emit, drained by it
 
     # -- configuration changes (the node's post-set callback) ---------------------------------
@@ -462,6 +496,7 @@ class AltitudeEstimator:
                 req.last_arrival = now_s
         dt = 0.0 if self._last_now is None else min(max(now_s - self._last_now, 0.0), 0.1)
         self._last_now = now_s
+        periods = self._periods(now_s)
         self.ticks += 1
         if self.active is None:
             self._select(now_s)  # so that the first sample can initialise the estimate at this tick
@@ -471,19 +506,27 @@ class AltitudeEstimator:
         self._select(now_s)
         self._advance_reference(dt)
         if self.active is None or not self.initialised:
-            u = self._failsafe(now_s)
+            u = self._failsafe(now_s, periods)
             sat = False
         else:
             self._fs_since = None
             u = self.ctl.update(self._r_m)
             sat = self.ctl.u_cmd != u
+            ctl = self.ctl
+            if not sat and abs(ctl.v) < 0.3 and abs(ctl.z - self._r_m) < 0.3:
+                self.u_hover += min(1.0, periods * self.gains.dt / 2.0) * (u - self.u_hover)
+            if periods > 1:
+                # a late tick: the plant held the previous command meanwhile; the observer and the
+                # integrator advance over the measured time, not one design period
+                self._hold(u, periods - 1, integrate=True)
             if not (math.isfinite(u) and math.isfinite(self.ctl.z) and math.isfinite(self.ctl.v)):
                 # cannot happen with finite gains and validated inputs; never fly it if it does
                 self.nonfinite_guard += 1
                 self.events.append("non-finite controller state: estimate re-initialised, failsafe output")
                 self.initialised = False
+                self._ever_initialised = False
                 self.active = None
-                u = self._failsafe(now_s)
+                u = self._failsafe(now_s, 1)
                 sat = False
         if sat:
             self.saturated_ticks += 1
@@ -494,13 +537,79 @@ class AltitudeEstimator:
     def _clip(self, u: float) -> float:
         return min(max(u, self.config.u_min), self.config.u_max)
 
-    def _failsafe(self, now_s: float) -> float:
+    def _periods(self, now_s: float) -> int:
+        """Design periods covered by this tick, from the tick times (1 in lockstep and on time)."""
+        dt = self.gains.dt
+        if self._model_t is None:
+            self._model_t = now_s
+            return 1
+        n = round((now_s - self._model_t) / dt)
+        if n > 1000 or n < -5:
+            # a clock jump (or a stall over 1 s): do not extrapolate the model that far
+            self.clock_jumps += 1
+            self.events.append(f"tick clock jumped by {now_s - self._model_t:+.3f} s; model time re-synchronised")
+            self._model_t = now_s
+            return 1
+        n = max(n, 1)
+        self._model_t += n * dt
+        if n > 1:
+            self.multi_period_ticks += 1
+        return n
+
+    def _hold(self, u: float, periods: int, integrate: bool, u_ref: float | None = None) -> None:
+        """Observer prediction over ``periods`` design periods with the applied command u held;
+        with ``integrate`` also the integrator of eq. (9) (as DigitalController.update does).
+        ``u_ref``: the command the model takes as hover (default the design trim)."""
+        ctl = self.ctl
+        p = self._phi
+        g0, g1, g2 = self._gam
+        du = u - (self.gains.u_trim if u_ref is None else u_ref)
+        z, v, d = ctl.z, ctl.v, ctl.dt_n
+        for _ in range(periods):
+            z, v, d = (
+                p[0] * z + p[1] * v + p[2] * d + g0 * du,
+                p[3] * z + p[4] * v + p[5] * d + g1 * du,
+                p[6] * z + p[7] * v + p[8] * d + g2 * du,
+            )
+        ctl.z, ctl.v, ctl.dt_n = z, v, d
+        if integrate:
+            rf = ctl.r_filtered if ctl.r_filtered is not None else self._r_m
+            ctl.x_i = ctl.x_i + self.gains.dt * periods * (
+                (rf - ctl.y_last) + self.gains.anti_windup_gain * (u - ctl.u_cmd)
+            )
+
+    def _failsafe(self, now_s: float, periods: int) -> float:
+        """No usable source. In flight: brake to a slow descent on the dead-reckoned velocity for
+        ``failsafe_dead_reckoning_s``, then ramp to the hover command minus ``failsafe_margin``; the
+        observer keeps predicting with the applied command, so the estimate stays continuous.
+        Before the first measurement: ramp from trim to ``u_trim - failsafe_margin``."""
+        cfg = self.config
         if self._fs_since is None:
             self._fs_since = now_s
+            self._fs_ramp_start = now_s
             self._fs_from_u = self._clip(self.u if math.isfinite(self.u) else self.gains.u_trim)
         self.failsafe_ticks += 1
-        frac = min(1.0, (now_s - self._fs_since) / self.config.failsafe_ramp_s)
-        return self._clip(self._fs_from_u + frac * (self._u_failsafe - self._fs_from_u))
+        if not self.initialised:
+            frac = min(1.0, (now_s - self._fs_since) / cfg.failsafe_ramp_s)
+            return self._clip(self._fs_from_u + frac * (self._u_failsafe - self._fs_from_u))
+        ctl = self.ctl
+        # the learnt hover command, bounded (Table 1's heaviest corner needs about +0.19 over trim); the
+        # model dead-reckons around it, so its velocity is consistent with the real vehicle's trim
+        u_trim = self.gains.u_trim
+        u_hover = min(max(self.u_hover, u_trim - HOVER_CORRECTION_MAX), u_trim + HOVER_CORRECTION_MAX)
+        elapsed = now_s - self._fs_since
+        if elapsed < cfg.failsafe_dead_reckoning_s:
+            u = self._clip(u_hover - self._k_brake * (ctl.v + cfg.failsafe_descent_mps))
+            self._fs_from_u = u
+            self._fs_ramp_start = now_s
+        else:
+            frac = min(1.0, (now_s - self._fs_ramp_start) / cfg.failsafe_ramp_s)
+            target = u_hover - cfg.failsafe_margin
+            u = self._clip(self._fs_from_u + frac * (target - self._fs_from_u))
+        if not (math.isfinite(u)):
+            u = self._u_failsafe
+        self._hold(u, periods, integrate=False, u_ref=u_hover)
+        return u
 
     def _advance_reference(self, dt: float) -> None:
         target = self._setpoint_m
@@ -520,7 +629,17 @@ class AltitudeEstimator:
         cfg = self.config
         if s.name == self.active:
             e = (y - s.offset_m) - ctl.z
-            if abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
+            if self._resync:
+                self._resync = False
+                if s.offset_n == 0:
+                    s.offset_n = 1
+                if abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
+                    ctl.shift(e)  # the dead-reckoned altitude drifted: take the measurement's
+                    self.resyncs += 1
+                    self.events.append(f"estimate re-synchronised to {s.name} by {e:+.3f} m")
+                self._gate_open_at = now_s + cfg.gate_settle_s
+                e = (y - s.offset_m) - ctl.z
+            if now_s >= self._gate_open_at and abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
                 s.rejected["gated"] += 1
                 s.gate_streak += 1
                 if s.gate_streak >= cfg.gate_max_consecutive:
@@ -532,7 +651,9 @@ class AltitudeEstimator:
                 ctl.y_last = ctl.z
             s.applied += 1
             return
-        # inactive source: learn its offset against the current estimate
+        # inactive source: learn its offset against the current estimate (not against a dead-reckoned one)
+        if self.active is None:
+            return
         d = y - ctl.z
         if s.offset_n >= 10 and self.active is not None:
             active_std = self.sources[self.active].gain.innovation_std_m
@@ -564,6 +685,7 @@ class AltitudeEstimator:
             s.offset_n = 1  # defines the frame
         self.initialised = True
         self._ever_initialised = True
+        self._gate_open_at = -math.inf
         self.events.append(f"estimate initialised from {s.name} at {y - s.offset_m:.3f} m")
 
     def _fault(self, s: _Source, now_s: float) -> None:
@@ -584,7 +706,7 @@ class AltitudeEstimator:
         if s.faulted or not s.fresh(now_s):
             return False
         # a source without a learnt offset can only serve to initialise the estimate
-        return s.offset_n > 0 or not self.initialised or s.name == self.active
+        return s.offset_n > 0 or not self.initialised or s.name == self.active or self.active is None
 
     def _select(self, now_s: float) -> None:
         req = self.sources[self.requested]
@@ -617,12 +739,18 @@ class AltitudeEstimator:
         if target is None:
             if self.initialised:
                 self.failsafe_entries += 1
-                self.events.append(f"no altitude source left (last: {old}): failsafe descent")
-            self.initialised = False
+                self._fs_since = None
+                self.events.append(f"no altitude source left (last: {old}): failsafe, braking to a slow descent")
             return
         new = self.sources[target]
         new.gate_streak = 0
-        if old is not None and self.initialised:
+        if old is None and self.initialised:
+            # back from failsafe: the estimate was dead-reckoned; re-synchronise it to this source
+            self._resync = True
+            if target != self.requested:
+                self.fallbacks += 1
+            self.events.append(f"altitude source {target} available again: control resumes")
+        elif old is not None and self.initialised:
             self.switches += 1
             if target != self.requested:
                 self.fallbacks += 1
@@ -660,6 +788,10 @@ class AltitudeEstimator:
             "setpoints_rejected": self.setpoints_rejected,
             "setpoints_clamped": self.setpoints_clamped,
             "forced_accepts": self.forced_accepts,
+            "resyncs": self.resyncs,
+            "u_hover": self.u_hover,
+            "multi_period_ticks": self.multi_period_ticks,
+            "clock_jumps": self.clock_jumps,
         }
         for name, s in self.sources.items():
             age = now_s - s.last_arrival

@@ -25,6 +25,9 @@
     max_climb_rate_mps: 0.0  # setpoint rate limit [m/s] (0 = none)
     failsafe_margin: 0.01  # no source: thrust u_trim - margin (slow descent)
     failsafe_ramp_s: 2.0  # ramp time into the failsafe thrust [s]
+    failsafe_descent_mps: 0.5  # no source: descent rate held on the dead-reckoned velocity [m/s]
+    failsafe_dead_reckoning_s: 3.0  # no source: how long the dead-reckoned velocity is trusted [s]
+    gate_settle_s: 1.0  # no innovation gating this long after a re-synchronisation [s]
     reference_time_constant_s: 0.0  # setpoint prefilter time constant [s] (0 = the paper's plain feed-forward) [read-only]
     u_min: 0.0  # lowest thrust command [read-only]
     u_max: 1.0  # highest thrust command [read-only]

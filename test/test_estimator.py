@@ -150,13 +150,24 @@ def test_failsafe_before_first_measurement_and_with_no_source(gains):
     t = feed(est, 1.5, 1.5 + DT, {"pressure": 0.3})
     assert est.initialised and est.active == "pressure"
     assert est.ctl.z == pytest.approx(0.3, abs=1e-3)
+    est.set_setpoint(0.3)
     t = feed(est, t, 2.0, {"pressure": 0.3})
-    # every source goes silent: after the timeout, failsafe ramp down from the last command
+    # every source goes silent: after the timeout, braking to a slow descent on the dead-reckoned
+    # velocity for failsafe_dead_reckoning_s, then a ramp to the hover command minus the margin
     us = []
-    feed(est, t, t + 3.0, {}, us)
-    assert est.active is None and est.failsafe_entries == 1
-    assert us[-1] == pytest.approx(gains.u_trim - 0.01)
+    feed(est, t, t + 6.0, {}, us)
+    assert est.active is None and est.failsafe_entries == 1 and est.info.failsafe
+    assert abs(est.u_hover - gains.u_trim) < 0.02  # the learnt hover command (nominal plant: trim)
+    assert us[-1] == pytest.approx(est.u_hover - 0.01)
     assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in us)
+    assert math.isfinite(est.ctl.z) and math.isfinite(est.ctl.v)
+    # a source returns 0.5 m away from the dead-reckoned estimate: re-synchronised, nothing blamed
+    z_dr = est.ctl.z
+    t = feed(est, t + 6.0, t + 6.0 + DT, {"pressure": z_dr + 0.5})
+    assert est.active == "pressure" and est.resyncs == 1
+    assert est.ctl.z == pytest.approx(z_dr + 0.5, abs=0.01)
+    feed(est, t, t + 1.0, {"pressure": z_dr + 0.5})
+    assert est.sources["pressure"].faults == 0 and est.sources["pressure"].rejected["gated"] == 0
 
 
 def test_timeout_fallback_and_recovery(gains):

@@ -73,6 +73,9 @@ CONFIG_FIELDS = (
     "max_climb_rate_mps",
     "failsafe_margin",
     "failsafe_ramp_s",
+    "failsafe_descent_mps",
+    "failsafe_dead_reckoning_s",
+    "gate_settle_s",
     "reference_time_constant_s",
     "u_min",
     "u_max",
@@ -210,6 +213,21 @@ def parameter_table() -> list[tuple[str, Any, dict[str, Any]]]:
             "failsafe_ramp_s",
             cfg.failsafe_ramp_s,
             {"description": "ramp time into the failsafe thrust [s]", "lo": 0.001, "hi": 60.0},
+        ),
+        (
+            "failsafe_descent_mps",
+            cfg.failsafe_descent_mps,
+            {"description": "no source: descent rate held on the dead-reckoned velocity [m/s]", "lo": 0.0, "hi": 5.0},
+        ),
+        (
+            "failsafe_dead_reckoning_s",
+            cfg.failsafe_dead_reckoning_s,
+            {"description": "no source: how long the dead-reckoned velocity is trusted [s]", "lo": 0.0, "hi": 60.0},
+        ),
+        (
+            "gate_settle_s",
+            cfg.gate_settle_s,
+            {"description": "no innovation gating this long after a re-synchronisation [s]", "lo": 0.0, "hi": 60.0},
         ),
         (
             "reference_time_constant_s",
