@@ -665,6 +665,21 @@ def rate_figures(data: FlightData, scenario: Scenario) -> dict[str, object]:
     }
 
 
+def _held(s: Series, t0: float, t1: float) -> Series:
+    """``s`` as a zero-order hold on [t0, t1]: the value before t0, the samples inside, the last at t1."""
+    before = s.t < t0
+    inside = (s.t >= t0) & (s.t <= t1)
+    t = list(s.t[inside])
+    y = list(s.y[inside])
+    if np.any(before):
+        t.insert(0, t0)
+        y.insert(0, float(s.y[before][-1]))
+    if y:
+        t.append(t1)
+        y.append(y[-1])
+    return Series(np.array(t, dtype=float), np.array(y, dtype=float))
+
+
 def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     """flight.png, step.png, switches.png in ``out``."""
     import matplotlib
@@ -676,8 +691,9 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     order = list(SOURCES)
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]})
     ax = axes[0]
-    if data.setpoint.t.size:
-        ax.step(data.setpoint.t, data.setpoint.y, where="post", color="k", lw=1, label="setpoint")
+    held = _held(data.setpoint, -0.5, scenario.end_s)
+    if held.t.size:
+        ax.step(held.t, held.y, where="post", color="k", lw=1, label="setpoint")
     if data.reference.t.size:
         ax.plot(data.reference.t, data.reference.y, color="0.5", lw=1, ls="--", label="reference (controller)")
     if data.estimate.t.size:
@@ -711,8 +727,9 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
     t0, t1 = scenario.step_s - 1.0, min(first_switch, scenario.step_s + 15.0)
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    held = _held(data.setpoint, t0, t1)
+    ax[0].step(held.t - scenario.step_s, held.y, where="post", color="k", lw=1, label="setpoint")
     for s, label, kw in (
-        (data.setpoint, "setpoint", {"color": "k", "lw": 1}),
         (data.estimate, "estimate", {"color": "tab:orange", "lw": 0.8}),
         (data.truth, "true altitude", {"color": "tab:blue", "lw": 1.2}),
     ):

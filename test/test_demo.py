@@ -48,6 +48,14 @@ def test_step_figures_of_a_known_response() -> None:
     assert never["settling_time_s"] is None and never["overshoot_pct"] == 0.0
 
 
+def test_setpoint_held_between_messages() -> None:
+    from altitude_lqg.demo import _held
+
+    held = _held(Series(np.array([1.0, 5.0]), np.array([0.0, 2.0])), 2.0, 8.0)
+    assert list(held.t) == [2.0, 5.0, 8.0] and list(held.y) == [0.0, 2.0, 2.0]
+    assert _held(Series(np.zeros(0), np.zeros(0)), 0.0, 1.0).t.size == 0
+
+
 def test_scenario_switches_through_the_other_sources() -> None:
     for first in ("pressure", "slam", "gps"):
         sc = make_scenario(first, short=False)
