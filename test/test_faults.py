@@ -257,16 +257,11 @@ def test_barometer_drift_is_detected():
     assert fig["deviation_m"] <= 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: all sources lost in a climb (5 m step, thrust saturated): the failsafe ramps from the last "
-    "command and then holds u_trim - margin, which does not brake the climb (drag only); the vehicle coasts "
-    "to 8.9 m (setpoint 7 m, clean peak 7.0 m); on return the estimate is re-initialised with v = 0 and the "
-    "healthy barometer and SLAM are then gated as faulted",
-)
 def test_losing_every_source_in_a_climb_does_not_climb_further():
     """Every sensor drops out for 2 s at 5.3 s, in the middle of a 5 m climb: the failsafe must
-    not take the vehicle above the setpoint by more than 0.5 m beyond the clean flight's peak."""
+    not take the vehicle more than 0.5 m beyond the clean flight's peak, and must not blame the
+    healthy sensors afterwards. (Found failing: the failsafe ramped from the saturated command and
+    coasted to 8.9 m for a 7 m setpoint, then faulted barometer and SLAM; fixed in 254f92d.)"""
     faults = [Fault(s, "dropout", 5.3, 2.0) for s in SOURCES]
     sp = ((5.0, 7.0),)
     clean = clean_flight("pressure", 12.0, None, sp)
@@ -316,14 +311,10 @@ def test_full_rate_reference_for_the_starved_controller():
     assert overshoot < 10.0 and e.switches == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: AltitudeEstimator.tick(now) advances the observer and integrator by one design period "
-    "whatever the elapsed time; a controller ticking at 500 Hz with 1 kHz gains (CPU starvation, seen at "
-    "440-600 Hz in the soak on a loaded machine) overshoots a 1 m step by ~87 % and faults the barometer "
-    "and SLAM; the tick should predict over the measured dt",
-)
 def test_controller_starved_to_half_rate_still_tracks():
+    """The timer fires at half the design rate (CPU starvation): the tick must predict over the
+    measured time. (Found failing: one design period per tick gave 82 % overshoot and faulted
+    barometer and SLAM; fixed in 254f92d.)"""
     t, z, e = fly_starved(2)
     overshoot = 100.0 * (z[t > 4.0].max() - 3.0)
     faults = {n: e.sources[n].faults for n in SOURCES}
