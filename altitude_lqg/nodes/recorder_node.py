@@ -2,10 +2,12 @@
 
 Raw (serialized) subscriptions, so no message is deserialized; message types come from the ROS graph
 and the graph is polled so that topics appearing later are recorded too. Each message is stamped with
-its receive time on the node clock (simulated time with ``--use-sim-time``, so bags of a lockstep run
-have simulated timing) and written by :class:`rosbags.rosbag2.Writer`. SIGINT, SIGTERM or
-``--duration`` end the recording cleanly: pending messages are taken, the writer flushes and closes
-(metadata.yaml with per-topic counts, as ``ros2 bag info`` reads it).
+its receive time: the latest /clock with ``--use-sim-time`` (so bags of a lockstep run have simulated
+timing), else the system clock, as ROS time is; :class:`rosbags.rosbag2.Writer` writes it. SIGINT,
+SIGTERM or ``--duration`` end the recording cleanly: pending messages are taken, the writer flushes
+and closes (metadata.yaml with per-topic counts, as ``ros2 bag info`` reads it). Messages the
+middleware lost before they arrived (gaps in a publisher's sequence numbers) are counted, logged and
+written to the metadata's custom_data.
 
     altitude-lqg record -o BAG [--storage sqlite3|mcap] [--topics T ...] [--all] [--duration S]
                         [--use-sim-time] [--ros-args ...]
@@ -44,6 +46,7 @@ DEFAULT_TOPICS = (
     "slam/pose",
     "ground_truth",
     "altitude_estimate",
+    "controller_state",
     "/diagnostics",
 )
 
