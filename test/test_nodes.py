@@ -223,3 +223,29 @@ def test_two_vehicles_side_by_side(procs, observers):
     print(f"\nuav1 rose {rise1:.3f} m (setpoint +1 m), uav2 moved {rise2:+.3f} m (no setpoint)")
     assert rise1 > 0.8, logs(procs)
     assert abs(rise2) < 0.1, logs(procs)
+
+
+def test_lockstep_runs_are_reproducible(tmp_path):
+    """Two lockstep runs with the same seed give the same ground truth, sample for sample: lockstep
+    makes the closed loop independent of timing (and shows that the sensor samples of tick k always
+    reach the command of tick k)."""
+    runs = []
+    for i in range(2):
+        procs = ProcessSet(log_dir(tmp_path / f"run{i}"), env=ros_env())
+        obs = Observer()
+        try:
+            start_pair(procs, ctl_params={"sensor_source": "slam"})
+            obs.run_to(1.0, procs)
+            obs.publish_setpoint(0.5)
+            obs.run_to(4.0, procs)
+            runs.append(np.array(obs.rec.gt))
+        finally:
+            obs.close()
+            procs.stop_all(grace_s=5.0)
+    # align by stamp: the observer may join after the first sample of a run
+    a, b = ({round(row[0], 6): tuple(row[1:]) for row in r} for r in runs)
+    common = sorted(set(a) & set(b))
+    assert len(common) >= 390  # 100 Hz ground truth over 4 s
+    dz = max(abs(a[t][0] - b[t][0]) for t in common)
+    print(f"\ntwo lockstep runs: {len(common)} common ground-truth samples, max |dz| {dz:.3g} m")
+    assert all(a[t] == b[t] for t in common)
