@@ -12,7 +12,8 @@ does. Every ``--sample-s`` seconds it samples each node's resident memory (VmRSS
 controller's diagnostics. At the end it prints: memory growth per node (first sample after the
 warm-up to last, and the fitted slope in MB/h), the controller's missed deadlines, tick rate and
 period percentiles, rejections, failsafe entries, the hover error, and any error found in the logs
-or any node exit. Exit status 1 if a node died or an error was logged, else 0.
+or any node exit; ``trace.csv`` in the log directory has truth, estimate and thrust at 50 Hz.
+Exit status 1 if a node died, an error was logged or the hover error exceeded 1 m, else 0.
 """
 
 from __future__ import annotations
@@ -71,9 +72,13 @@ class Watcher:
         self.ctl_message = ""
         self.sim_diag: dict[str, str] = {}
         self.gt: list[tuple[float, float]] = []
+        self.trace: list[tuple[float, float, float, float]] = []  # wall s, truth z, z_hat, thrust cmd
         self.setpoint_m = 0.0
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.node.create_subscription(Odometry, "ground_truth", self._on_gt, reliable_qos(1000))
+        from std_msgs.msg import Float64MultiArray
+
+        self.node.create_subscription(Float64MultiArray, "controller_state", self._on_state, reliable_qos(1000))
         self.pub = self.node.create_publisher(Float64, "altitude_setpoint", reliable_qos())
         self._Float64 = Float64
         self.params = AsyncParameterClient(self.node, "altitude_controller")
@@ -106,6 +111,13 @@ class Watcher:
             self.gt.append((t, m.pose.pose.position.z))
             if len(self.gt) > 200_000:  # keep the watcher's own memory bounded
                 del self.gt[:100_000]
+
+    def _on_state(self, m) -> None:
+        # controller_state: z_hat, v_hat, thrust_hat, integrator, thrust_cmd, ... (50 Hz); kept for the post-mortem
+        with self.lock:
+            z = self.gt[-1][1] if self.gt else float("nan")
+            if len(self.trace) < 2_000_000:
+                self.trace.append((time.time(), z, float(m.data[0]), float(m.data[4])))
 
     def set_setpoint(self, value: float) -> None:
         self.setpoint_m = value
@@ -229,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
         with watcher.lock:
             final = dict(watcher.ctl_diag)
             sim_final = dict(watcher.sim_diag)
+            trace = np.array(watcher.trace) if watcher.trace else np.zeros((0, 4))
+        # post-mortem: truth, estimate (+ start altitude 2 m) and thrust at 50 Hz, with the controller log
+        np.savetxt(log_dir / "trace.csv", trace, delimiter=",", header="wall_s,z_true_m,z_hat_m,thrust_cmd", fmt="%.4f")
         watcher.close()
         codes = {n: p.stop(grace_s=10.0) for n, p in procs.items()}
     errors = []
