@@ -59,6 +59,7 @@ BAG_TOPICS = (
     "sensors/gps",
     "slam/pose",
 )
+SIMULATOR_TOPICS = ("ground_truth", "sensors/pressure", "sensors/gps", "slam/pose")
 START_TIMEOUT_S = 60.0  # wall time for the nodes to come up and the first data to arrive
 LOCKSTEP_NICE = 10  # CPU priority of the lockstep loop below the recorder's (see fly())
 STALL_TIMEOUT_S = 30.0  # wall time without the (sim) clock advancing -> the run failed
@@ -188,11 +189,14 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
         # priority: otherwise it takes both cores and the recorder falls behind and loses messages.
         nice = LOCKSTEP_NICE if lockstep else 0
         procs.start("plant_simulator", command("plant_simulator", *ros_args(sim_params)), nice=nice)
-        procs.start(CONTROLLER_NODE, command("controller", *ros_args(ctl_params)), nice=nice)
         rclpy.init(args=["demo"], signal_handler_options=SignalHandlerOptions.NO)
         try:
             pilot = _Pilot(scenario, procs, lockstep, log)
             try:
+                # the controller last: in lockstep the simulator's clock starts once it is there, and by
+                # then the recorder and the pilot must listen to the simulator (t = 0 is in the bag)
+                pilot.wait_for_simulator()
+                procs.start(CONTROLLER_NODE, command("controller", *ros_args(ctl_params)), nice=nice)
                 pilot.fly()
             finally:
                 pilot.close()
@@ -254,7 +258,7 @@ class _Pilot:
         self.stamp_ns = -1  # latest ground_truth stamp [ns]
         self.sim_paused = False  # the simulator's diagnostics: paused, at sim_t [s]
         self.sim_t = -1.0
-        self.node.create_subscription(Odometry, "ground_truth", self._on_truth, 10)
+        self.truth_sub = self.node.create_subscription(Odometry, "ground_truth", self._on_truth, 10)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.controller = self.node.create_client(SetParameters, f"/{CONTROLLER_NODE}/set_parameters")
         self.controller_get = self.node.create_client(GetParameters, f"/{CONTROLLER_NODE}/get_parameters")
@@ -307,27 +311,46 @@ class _Pilot:
 
     # -- the flight ----------------------------------------------------------------------------
 
+    def _recorder_listens(self, topics: set[str]) -> bool:
+        """The recorder subscribes to every one of ``topics`` (resolved names) that has a publisher."""
+        node = self.node
+        published = {t for t, _ in node.get_topic_names_and_types() if t in topics and node.count_publishers(t)}
+        try:
+            subscribed = {t for t, _ in node.get_subscriber_names_and_types_by_node("recorder", "/")}
+        except Exception:
+            return False
+        return published >= topics and published <= subscribed
+
+    def _settle(self, seconds: float = 0.5) -> None:
+        """Spin a moment: DDS matches the endpoints of subscriptions just created."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.spin(0.05)
+
+    def wait_for_simulator(self) -> None:
+        """The simulator's topics are up, and the recorder and the pilot subscribe to them."""
+        node = self.node
+        sim_topics = {node.resolve_topic_name(t) for t in SIMULATOR_TOPICS}
+        self.wait_for("no topics from the simulator", lambda: all(node.count_publishers(t) for t in sim_topics))
+        self.wait_for("the recorder did not subscribe to the simulator", lambda: self._recorder_listens(sim_topics))
+        self.wait_for("no ground_truth subscription", lambda: self.truth_sub.get_publisher_count() > 0)
+        self._settle()
+
     def wait_ready(self) -> None:
         """The loop runs (lockstep: held at its first tick), the services are up, the recorder listens."""
-        self.wait_for("no ground_truth from the simulator", lambda: self.stamp_ns >= 0)
+        if self.lockstep:  # the simulator holds at FIRST_TICK_S until released
+            self.wait_for(
+                "the simulation did not start",
+                lambda: self.sim_paused and abs(self.sim_t - FIRST_TICK_S) < 5e-4,
+            )
+        else:
+            self.wait_for("no ground_truth from the simulator", lambda: self.stamp_ns >= 0)
         self.wait_for("no parameter service on the controller", self.controller.service_is_ready)
         self.wait_for("no parameter service on the controller", self.controller_get.service_is_ready)
         self.wait_for("no parameter service on the simulator", self.simulator.service_is_ready)
-        node = self.node
-        wanted = {node.resolve_topic_name(t) for t in BAG_TOPICS}
-
-        def recorder_ready() -> bool:
-            published = {t for t, _ in node.get_topic_names_and_types() if t in wanted and node.count_publishers(t)}
-            try:
-                subscribed = {t for t, _ in node.get_subscriber_names_and_types_by_node("recorder", "/")}
-            except Exception:
-                return False
-            return published >= wanted - {"/altitude_setpoint"} and published <= subscribed
-
-        self.wait_for("the recorder did not subscribe to the flight's topics", recorder_ready)
-        settle = time.monotonic() + 0.5  # DDS matches the new subscriptions' endpoints
-        while time.monotonic() < settle:
-            self.spin(0.05)
+        wanted = {self.node.resolve_topic_name(t) for t in BAG_TOPICS} - {"/altitude_setpoint"}
+        self.wait_for("the recorder did not subscribe to the flight's topics", lambda: self._recorder_listens(wanted))
+        self._settle()
 
     def fly(self) -> None:
         self.wait_ready()

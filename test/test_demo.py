@@ -141,6 +141,10 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
     with AnyReader([out / "bag"]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
+        truth = [c for c in reader.connections if c.topic == "/ground_truth"]
+        first = reader.deserialize(next(reader.messages(connections=truth))[2], "nav_msgs/msg/Odometry")
+    # the recorder listened before the simulator's clock started: the flight from t = 0 is in the bag
+    assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)
     for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
         assert topics.get(topic, 0) > 0, topics
     assert "Source switches" in (out / "summary.md").read_text()
@@ -148,14 +152,19 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 @pytest.mark.ros
 @pytest.mark.parametrize(
-    "broken,expect",
+    "broken,expect,timeout_s",
     [
-        ("controller", "altitude_controller exited (status 3)"),
-        ("plant_simulator", "no ground_truth from the simulator"),
+        ("controller", "altitude_controller exited (status 3)", 60.0),
+        ("plant_simulator", "no topics from the simulator after 2 s", 2.0),
     ],
 )
 def test_failures_are_one_line_and_nonzero(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, broken: str, expect: str
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    broken: str,
+    expect: str,
+    timeout_s: float,
 ) -> None:
     """A node that dies, or a simulator that never publishes: exit 1, one line, no process left behind."""
     import sys
@@ -172,7 +181,7 @@ def test_failures_are_one_line_and_nonzero(
         return fakes[name] if name == broken else real_command(name, *args)
 
     monkeypatch.setattr(demo, "command", command)
-    monkeypatch.setattr(demo, "START_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(demo, "START_TIMEOUT_S", timeout_s)
     started: list = []
     real_start = demo.ProcessSet.start
 
