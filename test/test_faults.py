@@ -321,3 +321,62 @@ def test_controller_starved_to_half_rate_still_tracks():
     print(f"\nhalf rate: 1 m step overshoot {overshoot:.1f} %, switches {e.switches}, faults {faults}")
     assert overshoot < 20.0
     assert sum(faults.values()) == 0
+
+
+def fly_with_stalls(source: str, duration_s: float, stall_rate_hz: float, stall_s: float, seed: int = 3) -> dict:
+    """Hover at 2 m, ``source`` requested at 5 s; the controller stalls for ``stall_s`` at random
+    (``stall_rate_hz``): messages queue up meanwhile and arrive in a burst, the plant holds the last
+    command, as with a real-time node on a loaded machine (the soak saw 50-125 ms stalls)."""
+    rng = np.random.default_rng(seed)
+    sensors = {"slam": DEFAULT_SENSORS["slam"].with_(dropout_rate_hz=0.0)}
+    v = SimulatedVehicle(PlantParams(), DT, sensors=sensors, seed=7, z0_m=2.0, home_altitude_m=HOME_M)
+    e = AltitudeEstimator(gains(), EstimatorConfig(sensor_source="pressure"))
+    conv = converters(v)
+    e.set_setpoint(2.0)
+    u = e.tick(0.0)
+    queued: list[tuple[str, float | str, float]] = []
+    stalled_until = -1.0
+    n = round(duration_s / DT)
+    z, z_hat = np.empty(n), np.empty(n)
+    for k in range(n):
+        now = v.t
+        if abs(now - 5.0) < DT / 2:
+            e.request_source(source)
+        queued += [(s.source, convert(conv, s), s.stamp_s) for s in v.samples()]
+        if rng.random() < stall_rate_hz * DT:
+            stalled_until = now + stall_s
+        if now >= stalled_until:
+            for src, value, stamp in queued:
+                e.submit(src, value, stamp, now)
+            queued.clear()
+            u = e.tick(now)
+        v.step(u)
+        z[k], z_hat[k] = v.z, e.ctl.z
+    late = np.arange(1, n + 1) * DT > 5.0
+    return {
+        "max_err_m": round(float(np.max(np.abs(z[late] - 2.0))), 3),
+        "max_estimate_err_m": round(float(np.max(np.abs(z[late] - z_hat[late]))), 3),
+        "faults": {s: e.sources[s].faults for s in SOURCES},
+    }
+
+
+def test_short_controller_stalls_are_flown_out():
+    """50 ms stalls about once a second on the barometer: within 0.3 m, no sensor blamed."""
+    fig = fly_with_stalls("pressure", 20.0, stall_rate_hz=1.0, stall_s=0.05)
+    print(f"\npressure with 50 ms stalls about once a second: {fig}")
+    assert fig["max_err_m"] < 0.3 and fig["max_estimate_err_m"] < 0.3
+    assert sum(fig["faults"].values()) == 0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: 100 ms controller stalls about once a second (the soak on the loaded machine saw 40-170 ms): "
+    "after each stall the queued samples arrive in a burst and the estimate walks away from the truth; on the "
+    "barometer the vehicle sinks to the ground while z_hat is 2.5 m higher, barometer and SLAM are faulted in "
+    "turn (4 faults each in 30 s); on GPS (2 stalls/s of 50 ms) it flies 9 m off; in the soak it flew to 20 m "
+    "and the re-learnt offsets kept it there",
+)
+def test_long_controller_stalls_are_flown_out():
+    fig = fly_with_stalls("pressure", 30.0, stall_rate_hz=1.0, stall_s=0.1)
+    print(f"\npressure with 100 ms stalls about once a second: {fig}")
+    assert fig["max_err_m"] < 1.0 and fig["max_estimate_err_m"] < 1.0
