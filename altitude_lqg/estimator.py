@@ -64,6 +64,7 @@ REASONS = (
     "stale",
     "out_of_order",
     "duplicate",
+    "frozen",
     "gated",
 )
 
@@ -91,22 +92,31 @@ class SourceSettings:
     corrections) instead of r - y. The controller integrates the raw measurement y, which keeps the
     integrator a true one (no leak through the observer, so off-nominal plants hover at the
     setpoint); with 1 m of GPS noise that injects the raw noise into the thrust (hover wander
-    0.2-0.45 m RMS after a 1 m step in the offline loop, 4 seeds), while z_hat gives 0.04-0.2 m.
+    0.2-0.45 m RMS after a 1 m step in the offline loop, 4 seeds), while z_hat gives 0.04-0.2 m;
+    ``freeze_samples``: this many bit-identical values in a row mean a stuck sensor (a noisy sensor
+    never repeats itself); the repeats are rejected as 'frozen' until the value changes (0 = off; off
+    for the barometer by default, whose quantisation can repeat values in a steady hover).
     """
 
     spec: SensorSpec
     timeout_s: float
     offset_time_constant_s: float
     integrate_estimate: bool = False
+    freeze_samples: int = 0
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "offset_time_constant_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UserError(f"source {self.spec.name}: {name} must be positive, got {v!r}")
+        if self.freeze_samples < 0 or self.freeze_samples == 1:
+            raise UserError(
+                f"source {self.spec.name}: freeze_samples must be 0 (off) or >= 2, got {self.freeze_samples}"
+            )
 
 
 DEFAULT_INTEGRATE_ESTIMATE = {"pressure": False, "gps": True, "slam": False}
+DEFAULT_FREEZE_SAMPLES = {"pressure": 0, "gps": 5, "slam": 10}
 
 
 def default_sources() -> dict[str, SourceSettings]:
@@ -116,6 +126,7 @@ def default_sources() -> dict[str, SourceSettings]:
             DEFAULT_TIMEOUT_S[name],
             DEFAULT_OFFSET_TIME_CONSTANT_S[name],
             DEFAULT_INTEGRATE_ESTIMATE[name],
+            DEFAULT_FREEZE_SAMPLES[name],
         )
         for name in SOURCES
     }
@@ -290,6 +301,7 @@ class _Source:
         self.accepted = 0
         self.applied = 0
         self.last_value_m = math.nan
+        self.repeats = 0
         self.rejected = dict.fromkeys(REASONS, 0)
         self.offset_resets = 0
         self.faults = 0
@@ -467,6 +479,12 @@ class AltitudeEstimator:
             if stamp_s == s.last_stamp:
                 return self._reject(s, "duplicate")
             s.last_stamp = stamp_s
+        n_freeze = s.settings.freeze_samples
+        if n_freeze:
+            # a stuck sensor: the same value (bit for bit) n_freeze times in a row, with fresh stamps
+            s.repeats = s.repeats + 1 if value == s.last_value_m else 0
+            if s.repeats >= n_freeze - 1:
+                return self._reject(s, "frozen")
         if not s.fresh(now_s):
             s.fresh_since = now_s
         s.last_arrival = now_s

@@ -41,6 +41,7 @@
       timeout_s: 0.2  # pressure timeout -> fallback [s]
       offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
       integrate_estimate: false  # pressure: integrator on r - z_hat instead of r - y (for a noisy source)
+      freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off)
     gps:
       rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
       noise_std_m: 1.0  # gps altitude noise std [m]
@@ -48,6 +49,7 @@
       timeout_s: 1.0  # gps timeout -> fallback [s]
       offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
       integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)
+      freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off)
     slam:
       rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
       noise_std_m: 0.01  # slam altitude noise std [m]
@@ -55,3 +57,4 @@
       timeout_s: 0.3  # slam timeout -> fallback [s]
       offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
       integrate_estimate: false  # slam: integrator on r - z_hat instead of r - y (for a noisy source)
+      freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off)

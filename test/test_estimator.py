@@ -33,7 +33,8 @@ def make(gains, **cfg) -> AltitudeEstimator:
 
 
 def feed(est: AltitudeEstimator, t0: float, t1: float, values: dict[str, float], u_out: list | None = None) -> float:
-    """Tick from t0 to t1 with constant altitudes per source at each source's rate; returns the time reached."""
+    """Tick from t0 to t1 with (nearly) constant altitudes per source at each source's rate; returns the
+    time reached."""
     periods = {name: est.sources[name].settings.spec.period_s for name in values}
     next_t = dict.fromkeys(values, t0)
     t = t0
@@ -42,7 +43,9 @@ def feed(est: AltitudeEstimator, t0: float, t1: float, values: dict[str, float],
         for name, y in values.items():
             if t + 1e-12 >= next_t[name]:
                 next_t[name] += periods[name]
-                est.submit(name, y, t, t)
+                # a micrometre of deterministic dither: a real sensor never repeats itself bit for bit
+                # (identical values in a row are rejected as a stuck sensor)
+                est.submit(name, y + 1e-6 * ((k * 7919) % 13 - 6), t, t)
         u = est.tick(t)
         if u_out is not None:
             u_out.append(u)
@@ -258,15 +261,16 @@ def test_offline_bumpless_switch_to_slam(gains):
 def test_gps_offset_is_a_running_mean(gains):
     est = make(gains, sensor_source="pressure")
     rng = np.random.default_rng(0)
-    t = feed(est, 0.0, 0.1, {"pressure": 0.0})
     ys = 2.0 + rng.normal(0.0, 1.0, 50)
-    for k, y in enumerate(ys):
-        tk = t + k * 0.2
-        est.submit("gps", float(y), tk, tk)
-        est.submit("pressure", 0.0, tk, tk)
-        est.tick(tk)
+    for k in range(10000):  # 10 s at 1 kHz: barometer at 50 Hz, GPS at 5 Hz
+        t = k * DT
+        if k % 20 == 0:
+            est.submit("pressure", 1e-6 * ((k * 7919) % 13 - 6), t, t)
+        if k % 200 == 100:
+            est.submit("gps", float(ys[k // 200]), t, t)
+        est.tick(t)
     s = est.sources["gps"]
-    assert s.offset_n == 50
+    assert est.active == "pressure" and s.offset_n == 50
     # 50 samples are well inside the 60 s window: the offset is their plain mean (z_hat stays near 0)
     assert s.offset_m == pytest.approx(ys.mean(), abs=0.01)
 
@@ -293,3 +297,13 @@ def test_gains_file_given_as_params_file_overrides(gains):
     del overrides["gains.kd"]
     with pytest.raises(UserError, match="kd"):
         gains_from_overrides(overrides)
+
+
+def test_stuck_sensor_rejected_as_frozen(gains):
+    est = make(gains, sensor_source="slam")
+    n = est.sources["gps"].settings.freeze_samples
+    assert n == 5 and est.sources["pressure"].settings.freeze_samples == 0
+    reasons = [est.submit("gps", 1.25, 0.1 * (k + 1), 0.1 * (k + 1)) for k in range(8)]
+    assert reasons == [None] * (n - 1) + ["frozen"] * (8 - n + 1)
+    assert est.submit("gps", 1.26, 0.9, 0.9) is None  # moving again
+    assert est.sources["gps"].rejected["frozen"] == 4

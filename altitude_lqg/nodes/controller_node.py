@@ -25,6 +25,7 @@ from typing import Any
 from altitude_lqg.design import DesignWeights, DigitalGains, design, sensor_observer_gain
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import (
+    DEFAULT_FREEZE_SAMPLES,
     DEFAULT_INTEGRATE_ESTIMATE,
     DEFAULT_OFFSET_TIME_CONSTANT_S,
     DEFAULT_PRIORITY,
@@ -59,6 +60,7 @@ SOURCE_FIELDS = (
     "timeout_s",
     "offset_time_constant_s",
     "integrate_estimate",
+    "freeze_samples",
 )
 # parameters of EstimatorConfig with the same name
 CONFIG_FIELDS = (
@@ -94,7 +96,7 @@ Parameters (docs/nodes.md documents each; config/controller.yaml lists the defau
   min_altitude_m, max_altitude_m, max_climb_rate_mps (0 = no limit), gate_sigma,
   gate_max_consecutive, max_measurement_age_s, recovery_s, failsafe_margin, failsafe_ramp_s,
   pressure|gps|slam.{rate_hz,noise_std_m,input_noise_scale,timeout_s,offset_time_constant_s,
-  integrate_estimate},
+  integrate_estimate,freeze_samples},
   estimate_rate_hz, diagnostics_rate_hz.
 Topics: sub altitude_setpoint (std_msgs/Float64, m above the start point), sensors/pressure
   (sensor_msgs/FluidPressure), sensors/gps (sensor_msgs/NavSatFix), slam/pose (geometry_msgs/
@@ -291,6 +293,16 @@ def parameter_table() -> list[tuple[str, Any, dict[str, Any]]]:
                 DEFAULT_INTEGRATE_ESTIMATE[name],
                 {"description": f"{name}: integrator on r - z_hat instead of r - y (for a noisy source)"},
             ),
+            (
+                f"{name}.freeze_samples",
+                DEFAULT_FREEZE_SAMPLES[name],
+                {
+                    "description": f"{name}: identical values in a row that mean a stuck sensor (0 = off)",
+                    "lo": 0,
+                    "hi": 100000,
+                    "integer": True,
+                },
+            ),
         ]
     return t
 
@@ -312,6 +324,7 @@ def config_from(values: dict[str, Any]) -> EstimatorConfig:
             float(values[f"{name}.timeout_s"]),
             float(values[f"{name}.offset_time_constant_s"]),
             bool(values[f"{name}.integrate_estimate"]),
+            int(values[f"{name}.freeze_samples"]),
         )
     prio = tuple(str(s) for s in values["source_priority"])
     kwargs = {k: values[k] for k in CONFIG_FIELDS}
