@@ -228,19 +228,15 @@ def test_gps_jump_inside_the_gate_is_flown_measured():
     assert fig["deviation_m"] < 5.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="limitation: a frozen GPS (fresh stamps, same value) is only caught once the innovation exceeds 6 sigma "
-    "(about 6 m): with a 1 m setpoint step it is flown with no rejection at all (about 0.6 m off in 6 s)",
-)
 def test_gps_freeze_is_detected():
-    """GPS freezes at 10 s, setpoint +1 m at 11 s: the estimator should notice the stuck value."""
+    """GPS freezes at 10 s, setpoint +1 m at 11 s: the estimator notices the stuck value (found
+    undetected: flown with no rejection, 0.39 m off; stuck-sensor detection added in 79ffce9)."""
     faults = [Fault("gps", "freeze", 10.0)]
     sp = ((11.0, 3.0),)
     clean = clean_flight("pressure", 16.0, GPS_SWITCH, sp)
     faulty = fly("pressure", faults, 16.0, GPS_SWITCH, sp)
     fig = report("GPS freeze + 1 m setpoint step", clean, faulty, 10.0)
-    assert fig["gated"]["gps"] > 0 or fig["fallbacks"] > 0
+    assert fig["fallbacks"] > 0 and fig["sources"][0] == "gps" and "gps" not in fig["sources"][1:]
     assert fig["deviation_m"] <= 1.0
 
 

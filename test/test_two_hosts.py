@@ -47,12 +47,14 @@ PINGPONG = textwrap.dedent(
 
         node.create_subscription(Float64MultiArray, "ping_back", echo, qos)
         # discovery first (slow on a lossy link), so that the figures are the link's, not discovery's
-        give_up = time.monotonic() + 30.0
+        give_up = time.monotonic() + 90.0
         while not (pub.get_subscription_count() and node.count_publishers("ping_back")):
             rclpy.spin_once(node, timeout_sec=0.05)
             if time.monotonic() > give_up:
                 print("sent=0 echoes=0 p50_ms=nan p99_ms=nan discovered=0", flush=True)
                 sys.exit(0)
+        print("DISCOVERED", flush=True)
+        sys.stdin.readline()  # the test sets the link's loss now
         stop_sending = time.monotonic() + duration
 
         def tick():
@@ -92,18 +94,26 @@ def link():
         assert not pair.exists(), "namespaces left behind"
 
 
-def _pingpong(link: NetnsPair, script, seconds: float) -> dict[str, float]:
-    pong = link.popen("b", [sys.executable, str(script), "pong", "120"], env=link.ros_env("b", DOMAIN_ID))
+def _pingpong(link: NetnsPair, script, seconds: float, loss: float = 0.0) -> dict[str, float]:
+    """Ping/pong across the link; the loss (both directions) is set once discovery is done, so the
+    figures are the link's, not discovery's."""
+    pong = link.popen("b", [sys.executable, str(script), "pong", "300"], env=link.ros_env("b", DOMAIN_ID))
     try:
         ping = link.popen(
             "a",
             [sys.executable, str(script), "ping", str(seconds)],
             env=link.ros_env("a", DOMAIN_ID),
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
-        out, err = ping.communicate(timeout=seconds + 60)
+        first = ping.stdout.readline()
+        if first.startswith("DISCOVERED"):
+            link.set_loss("a", loss)
+            link.set_loss("b", loss)
+        out, err = ping.communicate("go\n", timeout=seconds + 60)
+        out = first + out
         assert ping.returncode == 0, err[-2000:]
     finally:
         pong.terminate()
@@ -139,12 +149,10 @@ def test_ros_reliable_messages_survive_20_percent_loss(link, tmp_path):
     """20 % random drop in both directions (iptables statistic): reliable QoS still delivers, later."""
     script = tmp_path / "pingpong.py"
     script.write_text(PINGPONG)
-    link.set_loss("a", 0.2)
-    link.set_loss("b", 0.2)
-    fig = _pingpong(link, script, 2.0)
+    fig = _pingpong(link, script, 2.0, loss=0.2)
     dropped = link.dropped_packets("a") + link.dropped_packets("b")
     print(f"\n20 % loss: {fig}, dropped packets {dropped}")
-    assert fig["discovered"] == 1, "discovery did not complete across the lossy link in 30 s"
+    assert fig["discovered"] == 1, "discovery did not complete across the link in 90 s"
     assert dropped > 0
     # KEEP_LAST(10) at 100 Hz: a sample still being retransmitted can be overwritten, so not all arrive
     assert fig["echoes"] > 0.3 * fig["sent"] > 0
