@@ -81,6 +81,10 @@ def test_clock_from_cdr() -> None:
     assert clock_ns_from_cdr(b"\x00\x01") is None
 
 
+def _clock_ns(t_s: float) -> int:
+    return round(t_s * 1e9)
+
+
 def _wait(predicate, timeout_s: float, spin) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -118,7 +122,7 @@ def test_live_session_recorded_completely(tmp_path: Path, storage: str, sim_time
 
         def publish_clock(t_s: float) -> None:
             msg = Clock()
-            msg.clock.sec, msg.clock.nanosec = int(t_s), round((t_s % 1) * 1e9)
+            msg.clock.sec, msg.clock.nanosec = divmod(_clock_ns(t_s), 1_000_000_000)
             clock.publish(msg)
 
         assert _wait(lambda: thrust.get_subscription_count() > 0, 20, spin), recorder.log_text()
@@ -169,8 +173,16 @@ def test_live_session_recorded_completely(tmp_path: Path, storage: str, sim_time
     assert values["/ground_truth"] == expected
     assert all(a <= b for a, b in pairwise(stamps))
     if sim_time:
-        # receive times on the simulated clock: inside the published /clock range, not wall time
-        assert SIM_T0_S * 1e9 <= stamps[0] and stamps[-1] <= (SIM_T0_S + 0.001 * N_MESSAGES) * 1e9
+        # each message stamped with the /clock published just before it, not with wall time
+        with AnyReader([bag]) as reader:
+            conns = [c for c in reader.connections if c.topic == "/thrust_cmd"]
+            thrust_stamps = [t for _, t, _ in reader.messages(connections=conns)]
+        clocks = [_clock_ns(SIM_T0_S + 0.001 * i) for i in range(N_MESSAGES)]
+        # never a clock published after the message; if its own clock was still in transit when the
+        # message was taken, an earlier one (so: exact for most, and close for all)
+        assert all(c - 50_000_000 <= t <= c for t, c in zip(thrust_stamps, clocks, strict=True))
+        assert sum(t == c for t, c in zip(thrust_stamps, clocks, strict=True)) > N_MESSAGES // 2
+        assert stamps[-1] == clocks[-1]  # the odometry, sent after the last clock
     else:
         assert abs(stamps[-1] / 1e9 - time.time()) < 3600
 

@@ -2,8 +2,9 @@
 
 Raw (serialized) subscriptions, so no message is deserialized; message types come from the ROS graph
 and the graph is polled so that topics appearing later are recorded too. Each message is stamped with
-its receive time: the latest /clock with ``--use-sim-time`` (so bags of a lockstep run have simulated
-timing), else the system clock, as ROS time is; :class:`rosbags.rosbag2.Writer` writes it. SIGINT,
+its receive time: the middleware's receive timestamp, or with ``--use-sim-time`` the /clock current
+when it was sent (so bags of a lockstep run have exact simulated timing); :class:`rosbags.rosbag2.Writer`
+writes it. SIGINT,
 SIGTERM or ``--duration`` end the recording cleanly: pending messages are taken, the writer flushes
 and closes (metadata.yaml with per-topic counts, as ``ros2 bag info`` reads it). Messages the
 middleware lost before they arrived (gaps in a publisher's sequence numbers) are counted, logged and
@@ -15,6 +16,7 @@ written to the metadata's custom_data.
 
 from __future__ import annotations
 
+import bisect
 import importlib
 import json
 import signal
@@ -174,7 +176,8 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
     Python subscriber at a few thousand messages per second on these machines. So each callback
     also takes whatever else is already queued on its subscription (the executor's own take call)
     before returning. For the same reason the simulated clock is tracked from a raw /clock
-    subscription drained the same way, instead of rclpy's TimeSource (a full callback per tick).
+    subscription drained the same way, instead of rclpy's TimeSource (a full callback per tick);
+    stamps come from each message's middleware info, so a drained burst keeps its real timing.
     """
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -193,23 +196,62 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             self._single: dict[str, bool] = {}
             self.use_sim_time = use_sim_time
             self.sim_now_ns = 0  # latest /clock [ns]; 0 until the first one
+            # every /clock seen: its publisher's (wall) source timestamp and its simulated time
+            self._clock_src: list[int] = []
+            self._clock_sim: list[int] = []
+            self._clock_trimmed = False
             if use_sim_time:
-                # best effort matches a reliable /clock publisher too; only the latest tick matters
-                qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+                # best effort matches a reliable /clock publisher too
+                qos = QoSProfile(depth=CLOCK_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
                 self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, qos, raw=True)
 
         def now_ns(self) -> int:
-            """Receive time: the latest /clock with --use-sim-time, else the system clock (as ROS time)."""
+            """The node's time: the latest /clock with --use-sim-time, else the system clock (as ROS time)."""
             return self.sim_now_ns if self.use_sim_time else time.time_ns()
 
-        def _on_clock(self, data: bytes) -> None:
-            self._set_clock(data)
-            _drain(self._clock_sub, Clock, lambda d, _info: self._set_clock(d))
+        def stamp_ns(self, info: dict) -> int:
+            """A message's receive time, from its middleware info, exact even for a drained burst.
 
-        def _set_clock(self, data: bytes) -> None:
+            Wall clock: the middleware's receive timestamp. Sim time: the /clock that was current
+            when the message was sent (the last clock published before it, by the publishers'
+            source timestamps on this machine's clock); in lockstep, transport takes no
+            simulated time, so this is the simulated receive time. The clocks queued when a batch
+            starts are taken first; a clock still in transit makes a message take the one before.
+            (Taking the /clock queue again for every message was tried: the recorder then lost
+            hundreds of messages in lockstep runs.)
+            """
+            if not self.use_sim_time:
+                return int(info.get("received_timestamp") or time.time_ns())
+            src = info.get("source_timestamp")
+            if not src or not self._clock_src:
+                return self.sim_now_ns
+            i = bisect.bisect_right(self._clock_src, src) - 1
+            if i < 0:
+                return self._clock_sim[0] if self._clock_trimmed else 0  # sent before the first /clock
+            return self._clock_sim[i]
+
+        def _on_clock(self, data: bytes, info: dict) -> None:
+            self._add_clock(data, info)
+            self.drain_clock()
+
+        def drain_clock(self) -> None:
+            """Take the /clock messages already queued, so that messages sent after them stamp right."""
+            if self.use_sim_time:
+                _drain(self._clock_sub, Clock, self._add_clock)
+
+        def _add_clock(self, data: bytes, info: dict) -> None:
             t = clock_ns_from_cdr(data)
-            if t is not None and t > self.sim_now_ns:
-                self.sim_now_ns = t
+            if t is None:
+                return
+            src = int(info.get("source_timestamp") or 0)
+            if self._clock_src and src < self._clock_src[-1]:
+                src = self._clock_src[-1]  # keep the list sorted (several /clock publishers)
+            self._clock_src.append(src)
+            self._clock_sim.append(t)
+            self.sim_now_ns = max(self.sim_now_ns, t)
+            if len(self._clock_src) > CLOCK_HISTORY:
+                del self._clock_src[: CLOCK_HISTORY // 2], self._clock_sim[: CLOCK_HISTORY // 2]
+                self._clock_trimmed = True
 
         def poll_graph(self) -> None:
             """Subscribe to wanted topics that now have a publisher and a type."""
@@ -261,9 +303,10 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
 
             def write(data: bytes, info: dict, topic: str = topic) -> None:
                 seq = info.get("publication_sequence_number") if self._single[topic] else None
-                self.writer.write(topic, self.now_ns(), data, seq)
+                self.writer.write(topic, self.stamp_ns(info), data, seq)
 
             def on_message(data: bytes, info: dict, topic: str = topic) -> None:
+                self.drain_clock()
                 write(data, info)
                 _drain(self.subscribed[topic], cls, write)
 
@@ -280,6 +323,8 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
     return RecorderNode()
 
 
+CLOCK_DEPTH = 1000  # /clock messages queued for the recorder (it maps each message to its tick)
+CLOCK_HISTORY = 200_000  # /clock entries kept for stamping (200 s at 1 kHz), then halved
 DRAIN_MAX = 500  # messages taken per callback at most, so that one busy topic cannot starve the others
 
 
