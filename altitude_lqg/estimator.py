@@ -358,8 +358,9 @@ class AltitudeEstimator:
         self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
         # the hover command the real vehicle needs, learnt as a 2 s mean of the command in steady hover
         self.u_hover = float(gains.u_trim)
+        self._fs_u_ref = self.u_hover
         self._user_switch = True
-        self._pending: list[tuple[str, float]] = []
+        self._pending: list[tuple[str, float, float]] = []  # source, altitude, stamp (0: unstamped)
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
         self._r_m = self._setpoint_m
         self._last_now: float | None = None
@@ -490,7 +491,7 @@ class AltitudeEstimator:
         s.last_arrival = now_s
         s.accepted += 1
         s.last_value_m = float(value)
-        self._pending.append((source, float(value)))
+        self._pending.append((source, float(value), float(stamp_s)))
         return None
 
     def _reject(self, s: _Source, reason: str) -> str:
@@ -519,12 +520,27 @@ class AltitudeEstimator:
         if self.active is None:
             self._select(now_s)  # so that the first sample can initialise the estimate at this tick
         pending, self._pending = self._pending, []
-        for name, y in pending:
-            self._apply(self.sources[name], y, now_s)
+        if periods > 1 and self.initialised:
+            # a late tick (timer starved, or a stall): the plant held the previous command since the
+            # last tick. Predict with it up to each queued sample's stamp, correct there, and on to
+            # the start of this period, so a burst of samples meets the estimate of its own time.
+            prev_t = now_s - periods * self.gains.dt
+            done = 0
+            for name, y, stamp in sorted(pending, key=lambda p: p[2] if p[2] > 0 else now_s):
+                k = periods - 1 if stamp <= 0 else min(max(round((stamp - prev_t) / self.gains.dt), 0), periods - 1)
+                if k > done:
+                    self._hold_previous(k - done)
+                    done = k
+                self._apply(self.sources[name], y, now_s)
+            if done < periods - 1:
+                self._hold_previous(periods - 1 - done)
+        else:
+            for name, y, _ in pending:
+                self._apply(self.sources[name], y, now_s)
         self._select(now_s)
         self._advance_reference(dt)
         if self.active is None or not self.initialised:
-            u = self._failsafe(now_s, periods)
+            u = self._failsafe(now_s, 1)
             sat = False
         else:
             self._fs_since = None
@@ -533,10 +549,6 @@ class AltitudeEstimator:
             ctl = self.ctl
             if not sat and abs(ctl.v) < 0.3 and abs(ctl.z - self._r_m) < 0.3:
                 self.u_hover += min(1.0, periods * self.gains.dt / 2.0) * (u - self.u_hover)
-            if periods > 1:
-                # a late tick: the plant held the previous command meanwhile; the observer and the
-                # integrator advance over the measured time, not one design period
-                self._hold(u, periods - 1, integrate=True)
             if not (math.isfinite(u) and math.isfinite(self.ctl.z) and math.isfinite(self.ctl.v)):
                 # cannot happen with finite gains and validated inputs; never fly it if it does
                 self.nonfinite_guard += 1
@@ -573,6 +585,13 @@ class AltitudeEstimator:
         if n > 1:
             self.multi_period_ticks += 1
         return n
+
+    def _hold_previous(self, periods: int) -> None:
+        """Advance over ``periods`` design periods in which the plant held the last command."""
+        if self.info.failsafe:
+            self._hold(self.u, periods, integrate=False, u_ref=self._fs_u_ref)
+        else:
+            self._hold(self.u, periods, integrate=True)
 
     def _hold(self, u: float, periods: int, integrate: bool, u_ref: float | None = None) -> None:
         """Observer prediction over ``periods`` design periods with the applied command u held;
@@ -626,6 +645,7 @@ class AltitudeEstimator:
             u = self._clip(self._fs_from_u + frac * (target - self._fs_from_u))
         if not (math.isfinite(u)):
             u = self._u_failsafe
+        self._fs_u_ref = u_hover
         self._hold(u, periods, integrate=False, u_ref=u_hover)
         return u
 
@@ -772,6 +792,9 @@ class AltitudeEstimator:
             self.switches += 1
             if target != self.requested:
                 self.fallbacks += 1
+                # the old source failed: the estimate may have followed it for a while, so align to
+                # the new one if it is outside the gate instead of blaming it
+                self._resync = True
             self.events.append(
                 f"altitude source {old} -> {target}"
                 + ("" if target == self.requested else f" (fallback; {self.requested} unavailable)")
