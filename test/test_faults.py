@@ -213,6 +213,9 @@ def test_gps_jump_beyond_the_gate_falls_back():
     fig = report("GPS jump +20 m", clean, faulty, 10.0)
     assert fig["gated"]["gps"] >= EstimatorConfig().gate_max_consecutive
     assert fig["faults"]["gps"] >= 1 and fig["fallbacks"] >= 1
+    # the fallback source is not blamed for the GPS-quality estimate it takes over (found faulted
+    # right after the switch: its 6 cm gate against an estimate that wandered with GPS; fixed in c5399e8)
+    assert fig["faults"]["slam"] == 0 and fig["sources"] == ["gps", "slam", "gps"]
     assert fig["deviation_m"] <= 0.5  # GPS noise (1 m) moves the clean flight itself by tens of cm
 
 
@@ -348,8 +351,11 @@ def fly_with_stalls(source: str, duration_s: float, stall_rate_hz: float, stall_
             u = e.tick(now)
         v.step(u)
         z[k], z_hat[k] = v.z, e.ctl.z
-    late = np.arange(1, n + 1) * DT > 5.0
+    t = np.arange(1, n + 1) * DT
+    late = t > 5.0
+    end = t > duration_s - 2.0
     return {
+        "end_mean_err_m": round(float(np.mean(z[end]) - 2.0), 3),
         "max_err_m": round(float(np.max(np.abs(z[late] - 2.0))), 3),
         "max_estimate_err_m": round(float(np.max(np.abs(z[late] - z_hat[late]))), 3),
         "faults": {s: e.sources[s].faults for s in SOURCES},
@@ -364,15 +370,20 @@ def test_short_controller_stalls_are_flown_out():
     assert sum(fig["faults"].values()) == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: 100 ms controller stalls about once a second (the soak on the loaded machine saw 40-170 ms): "
-    "after each stall the queued samples arrive in a burst and the estimate walks away from the truth; on the "
-    "barometer the vehicle sinks to the ground while z_hat is 2.5 m higher, barometer and SLAM are faulted in "
-    "turn (4 faults each in 30 s); on GPS (2 stalls/s of 50 ms) it flies 9 m off; in the soak it flew to 20 m "
-    "and the re-learnt offsets kept it there",
-)
 def test_long_controller_stalls_are_flown_out():
+    """100 ms stalls about once a second (the soak saw 40-170 ms on the loaded machine). Found
+    failing: the queued samples, applied in a burst after the stall, walked the estimate away (the
+    vehicle sank to the ground with z_hat 2.5 m higher, barometer and SLAM faulted 4 times each);
+    fixed in c5399e8 (a late tick predicts up to each queued sample's stamp before correcting)."""
     fig = fly_with_stalls("pressure", 30.0, stall_rate_hz=1.0, stall_s=0.1)
     print(f"\npressure with 100 ms stalls about once a second: {fig}")
+    assert fig["max_err_m"] < 0.3 and fig["max_estimate_err_m"] < 0.3
+    assert sum(fig["faults"].values()) == 0
+
+
+def test_controller_stalls_on_gps():
+    """50 ms stalls twice a second on GPS (found 9 m off before c5399e8): GPS noise bounds it."""
+    fig = fly_with_stalls("gps", 30.0, stall_rate_hz=2.0, stall_s=0.05)
+    print(f"\ngps with 50 ms stalls twice a second: {fig}")
     assert fig["max_err_m"] < 1.0 and fig["max_estimate_err_m"] < 1.0
+    assert sum(fig["faults"].values()) == 0
