@@ -40,7 +40,9 @@ gate), gating pauses for ``gate_settle_s`` and control resumes. Before the first
 output ramps from trim to ``u_trim - failsafe_margin`` (on the ground the vehicle stays there).
 
 Each tick advances the observer and integrator over the measured time since the last tick (whole
-design periods, the command held), so a late or starved timer does not slow the model down.
+design periods, the previous command held) and corrects each queued sample at its stamp on the way,
+so a late or starved timer neither slows the model down nor meets a burst of samples with a stale
+estimate.
 """
 
 from __future__ import annotations
