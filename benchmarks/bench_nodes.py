@@ -41,6 +41,7 @@ class Listener:
     def __init__(self) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
 
@@ -49,6 +50,8 @@ class Listener:
         self.node = rclpy.create_node("bench_listener", context=self.ctx)
         self.diag: dict[str, dict[str, str]] = {}
         self.clock = 0.0
+        self.truth: list[float] = []
+        self.recording = False
 
         def on_diag(m: DiagnosticArray) -> None:
             for s in m.status:
@@ -59,6 +62,12 @@ class Listener:
 
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         self.node.create_subscription(Clock, "/clock", on_clock, 10)
+
+        def on_truth(m: Odometry) -> None:
+            if self.recording:
+                self.truth.append(m.pose.pose.position.z)
+
+        self.node.create_subscription(Odometry, "ground_truth", on_truth, 100)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -107,7 +116,9 @@ def real_time(seconds: float, log_dir: Path) -> None:
             return
         c0 = {p.name: cpu_seconds(node_pid(p)) for p in (sim, ctl)}
         w0 = time.monotonic()
+        listener.recording = True
         time.sleep(seconds)
+        listener.recording = False
         wall = time.monotonic() - w0
         c1 = {p.name: cpu_seconds(node_pid(p)) for p in (sim, ctl)}
         time.sleep(1.2)  # one more diagnostics message covering the window
@@ -135,6 +146,11 @@ def real_time(seconds: float, log_dir: Path) -> None:
     )
     for name in ("ctl", "sim"):
         print(f"  CPU {name:<4}                       {100 * (c1[name] - c0[name]) / wall:.0f} % of one core")
+    z = listener.truth
+    if z:
+        mean = sum(z) / len(z)
+        rms = (sum((x - mean) ** 2 for x in z) / len(z)) ** 0.5
+        print(f"  hover (barometer) over the window: truth mean {mean:.3f} m, RMS about it {100 * rms:.1f} cm")
 
 
 def lockstep(seconds: float, log_dir: Path) -> None:
