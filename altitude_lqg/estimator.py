@@ -155,7 +155,7 @@ class EstimatorConfig:
     failsafe_descent_mps: float = 0.5
     failsafe_dead_reckoning_s: float = 3.0
     gate_settle_s: float = 1.0
-    reference_time_constant_s: float = 0.0
+    reference_time_constant_s: float = -1.0  # < 0: the gains file's prefilter (0 unless --search set one)
     u_min: float = 0.0
     u_max: float = 1.0
 
@@ -183,7 +183,9 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"{name} must be positive, got {v!r}")
-        for name in (*nonneg, "reference_time_constant_s"):
+        if not (math.isfinite(self.reference_time_constant_s) and self.reference_time_constant_s >= -1.0):
+            raise UserError(f"reference_time_constant_s must be >= 0 or -1, got {self.reference_time_constant_s!r}")
+        for name in nonneg:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise UserError(f"{name} must be >= 0, got {v!r}")
@@ -338,7 +340,10 @@ class AltitudeEstimator:
         self.config = config or EstimatorConfig()
         cfg = self.config
         self.ctl = DigitalController(
-            gains, u_min=cfg.u_min, u_max=cfg.u_max, ref_time_constant_s=cfg.reference_time_constant_s
+            gains,
+            u_min=cfg.u_min,
+            u_max=cfg.u_max,
+            ref_time_constant_s=None if cfg.reference_time_constant_s < 0 else cfg.reference_time_constant_s,
         )
         self.sources: dict[str, _Source] = {}
         for name in SOURCES:

@@ -28,7 +28,7 @@
     failsafe_descent_mps: 0.5  # no source: descent rate held on the dead-reckoned velocity [m/s]
     failsafe_dead_reckoning_s: 3.0  # no source: how long the dead-reckoned velocity is trusted [s]
     gate_settle_s: 1.0  # no innovation gating this long after a re-synchronisation [s]
-    reference_time_constant_s: 0.0  # setpoint prefilter time constant [s] (0 = the paper's plain feed-forward) [read-only]
+    reference_time_constant_s: -1.0  # setpoint prefilter time constant [s] (0 = the paper's plain feed-forward, -1 = the gains file's) [read-only]
     u_min: 0.0  # lowest thrust command [read-only]
     u_max: 1.0  # highest thrust command [read-only]
     estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]

@@ -307,3 +307,18 @@ def test_stuck_sensor_rejected_as_frozen(gains):
     assert reasons == [None] * (n - 1) + ["frozen"] * (8 - n + 1)
     assert est.submit("gps", 1.26, 0.9, 0.9) is None  # moving again
     assert est.sources["gps"].rejected["frozen"] == 4
+
+
+def test_gains_file_prefilter_is_flown_unless_overridden():
+    """reference_time_constant_s = -1 (default) flies the prefilter `design --search` stored in the gains."""
+    import dataclasses
+
+    from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
+
+    gains = dataclasses.replace(design(PlantParams()), ref_time_constant_s=1.0)
+    dt = gains.dt
+    assert AltitudeEstimator(gains).ctl._ref_alpha == pytest.approx(1.0 - math.exp(-dt / 1.0))
+    plain = AltitudeEstimator(gains, EstimatorConfig(reference_time_constant_s=0.0))
+    assert plain.ctl._ref_alpha == 1.0
+    with pytest.raises(UserError):
+        EstimatorConfig(reference_time_constant_s=-2.0)

@@ -235,9 +235,10 @@ def parameter_table() -> list[tuple[str, Any, dict[str, Any]]]:
             "reference_time_constant_s",
             cfg.reference_time_constant_s,
             {
-                "description": "setpoint prefilter time constant [s] (0 = the paper's plain feed-forward)",
+                "description": "setpoint prefilter time constant [s] (0 = the paper's plain feed-forward, "
+                "-1 = the one in the gains file)",
                 "read_only": True,
-                "lo": 0.0,
+                "lo": -1.0,
                 "hi": 60.0,
             },
         ),
@@ -421,7 +422,8 @@ def _make_node_class() -> type:
             slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
             self.create_subscription(slam_type, v["slam_topic"], self._on_slam, qos)
             self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
-            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", qos)
+            # deep history: a recorder that falls behind under load must not lose commands (1 kHz)
+            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", reliable_qos(1000))
             self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
             self.state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
