@@ -309,6 +309,13 @@ class _Source:
         self.rejected = dict.fromkeys(REASONS, 0)
         self.offset_resets = 0
         self.faults = 0
+        # latest (y - b) - z_hat of this source at arrival, for cross-checking the sources
+        self.residual_m = math.nan
+        self.residual_t = -math.inf
+        # averaging time of this source's innovations when it is active (its mean innovation is the
+        # estimate's bias that the other sources' offsets must not absorb): 0.5 s at 5 cm of noise,
+        # scaled with the noise variance, so a 1 m GPS needs 60 s and a 1 cm SLAM 0.1 s
+        self.residual_tau_s = min(60.0, max(0.1, 0.5 * (settings.spec.noise_std_m / 0.05) ** 2))
 
     def fresh(self, now: float) -> bool:
         return now - self.last_arrival <= self.settings.timeout_s
@@ -317,6 +324,7 @@ class _Source:
         self.offset_m = 0.0
         self.offset_n = 0
         self.gate_streak = 0
+        self.residual_t = -math.inf
 
 
 @dataclass
@@ -388,6 +396,8 @@ class AltitudeEstimator:
         self.setpoints_rejected = 0
         self.setpoints_clamped = 0
         self.forced_accepts = 0
+        self.model_accepts = 0
+        self.active_residual_m = 0.0  # mean accepted innovation of the active source
         self.nonfinite_guard = 0
         self.multi_period_ticks = 0  # ticks that covered more than one design period (late timer)
         self.clock_jumps = 0
@@ -684,13 +694,21 @@ class AltitudeEstimator:
                     self.events.append(f"estimate re-synchronised to {s.name} by {e:+.3f} m")
                 self._gate_open_at = now_s + cfg.gate_settle_s
                 e = (y - s.offset_m) - ctl.z
-            if now_s >= self._gate_open_at and abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
+            s.residual_m, s.residual_t = e, now_s
+            if (
+                now_s >= self._gate_open_at
+                and abs(e) > cfg.gate_sigma * s.gain.innovation_std_m
+                and not self._corroborated(s, e, now_s)
+            ):
                 s.rejected["gated"] += 1
                 s.gate_streak += 1
                 if s.gate_streak >= cfg.gate_max_consecutive:
                     self._fault(s, now_s)
                 return
             s.gate_streak = 0
+            self.active_residual_m += min(1.0, s.settings.spec.period_s / s.residual_tau_s) * (
+                e - self.active_residual_m
+            )
             ctl.correct(y - s.offset_m, s.gain)
             if s.settings.integrate_estimate:
                 ctl.y_last = ctl.z
@@ -699,7 +717,12 @@ class AltitudeEstimator:
         # inactive source: learn its offset against the current estimate (not against a dead-reckoned one)
         if self.active is None:
             return
-        d = y - ctl.z
+        if s.offset_n > 0:
+            s.residual_m, s.residual_t = y - s.offset_m - ctl.z, now_s
+        # offsets are learnt against the active sensor (the estimate plus its last accepted
+        # innovation), so a model error that moves the estimate off every sensor alike does not
+        # leak into the offsets, and the sources stay comparable with each other
+        d = y - ctl.z - self.active_residual_m
         if s.offset_n >= 10 and self.active is not None:
             active_std = self.sources[self.active].gain.innovation_std_m
             gate = cfg.gate_sigma * math.hypot(s.settings.spec.noise_std_m, active_std)
@@ -717,6 +740,31 @@ class AltitudeEstimator:
         alpha = max(1.0 / s.offset_n, s.alpha_min)
         s.offset_m += alpha * (d - s.offset_m)
         s.applied += 1
+
+    def _corroborated(self, s: _Source, e: float, now_s: float) -> bool:
+        """Whether the other sources see the active one's large innovation too.
+
+        A sensor fault is one sensor's; a model error (a Table 1 corner far from the design plant, at
+        full thrust 8 m/s^2 off) moves the estimate away from every sensor alike. So a gated sample is
+        accepted when every other recent, aligned, healthy source has a residual within its gate of e.
+        """
+        cfg = self.config
+        others = [
+            o
+            for o in self.sources.values()
+            if o is not s
+            and not o.faulted
+            and o.offset_n >= cfg.min_switch_samples
+            and now_s - o.residual_t <= max(3.0 * o.settings.spec.period_s, 0.5)
+        ]
+        if not others:
+            return False
+        for o in others:
+            tol = cfg.gate_sigma * math.hypot(s.gain.innovation_std_m, o.settings.spec.noise_std_m)
+            if abs(e - o.residual_m) > tol:
+                return False
+        self.model_accepts += 1
+        return True
 
     def _initialise(self, s: _Source, y: float) -> None:
         """First estimate (or re-initialisation after failsafe) from source s: z = y - b_s."""
@@ -781,6 +829,7 @@ class AltitudeEstimator:
             return
         old = self.active
         self.active = target
+        self.active_residual_m = 0.0  # the new source's offset was learnt against the old one's residual
         if target is None:
             if self.initialised:
                 self.failsafe_entries += 1
@@ -836,6 +885,7 @@ class AltitudeEstimator:
             "setpoints_rejected": self.setpoints_rejected,
             "setpoints_clamped": self.setpoints_clamped,
             "forced_accepts": self.forced_accepts,
+            "model_accepts": self.model_accepts,
             "resyncs": self.resyncs,
             "u_hover": self.u_hover,
             "multi_period_ticks": self.multi_period_ticks,

@@ -322,3 +322,32 @@ def test_gains_file_prefilter_is_flown_unless_overridden():
     assert plain.ctl._ref_alpha == 1.0
     with pytest.raises(UserError):
         EstimatorConfig(reference_time_constant_s=-2.0)
+
+
+@pytest.mark.parametrize("z0, setpoint", [(0.0, 2.0), (2.0, 5.0)])
+def test_heavy_corner_climbs_without_blaming_its_sensors(gains, z0, setpoint):
+    """The heaviest Table 1 corner flown with the nominal design: at full thrust it accelerates 8 m/s^2
+    less than the observer's model and starts below its trim, so innovations reach 0.6-0.8 m (15 sigma).
+    Every sensor sees that alike, so the cross-check must keep healthy sensors from being faulted (before
+    it: 4-11 fallbacks, the vehicle landed or flew 1.4 m off its frame)."""
+    from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
+
+    heavy = PlantParams(m=2.45, tau=0.1192, zeta=0.6176, tmax=41.9049)
+    est = AltitudeEstimator(gains, EstimatorConfig(sensor_source="pressure"))
+    veh = SimulatedVehicle(heavy, DT, seed=4, z0_m=z0, home_altitude_m=350.0)
+    conv = {"pressure": PressureConverter(), "gps": GpsConverter(), "slam": SlamConverter()}
+    est.set_setpoint(0.0)
+    z = np.empty(15000)
+    for k in range(z.size):
+        t = veh.t
+        if k == 1000:
+            est.set_setpoint(setpoint)
+        for s in veh.samples():
+            y = conv[s.source](0, s.value) if s.source == "gps" else conv[s.source](s.value)
+            est.submit(s.source, y, s.stamp_s, t)
+        veh.step(est.tick(t))
+        z[k] = veh.z
+    print(f"\nheavy corner {z0} -> +{setpoint} m: final {z[-1]:.3f} m, model accepts {est.model_accepts}")
+    assert est.model_accepts > 0  # the situation really arose
+    assert est.fallbacks == 0 and all(s.faults == 0 for s in est.sources.values())
+    assert abs(z[-2000:].mean() - (z0 + setpoint)) < 0.15
