@@ -144,15 +144,25 @@ class ObserverGain:
 
 
 def _van_loan(a: np.ndarray, qc: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Phi = e^{A h} and Qd = int_0^h e^{A s} Qc e^{A' s} ds (Van Loan's method)."""
+    """Phi = e^{A h} and Qd = int_0^h e^{A s} Qc e^{A' s} ds (Van Loan's method).
+
+    Van Loan's block exponential holds e^{-A h}, which overflows the precision of the small block for
+    long periods of a stiff A (a 0.5 Hz sensor with tau = 0.05 s): apply it over h / 2^k <= 10 ms
+    and double up, Qd(2d) = Qd(d) + Phi(d) Qd(d) Phi(d)'.
+    """
     n = a.shape[0]
+    doublings = max(0, math.ceil(math.log2(h / 0.01))) if h > 0.01 else 0
+    step = h / 2**doublings
     big = np.zeros((2 * n, 2 * n))
-    big[:n, :n] = -a * h
-    big[:n, n:] = qc * h
-    big[n:, n:] = a.T * h
+    big[:n, :n] = -a * step
+    big[:n, n:] = qc * step
+    big[n:, n:] = a.T * step
     e = scipy.linalg.expm(big)
     phi = e[n:, n:].T
     qd = phi @ e[:n, n:]
+    for _ in range(doublings):
+        qd = qd + phi @ qd @ phi.T
+        phi = phi @ phi
     return phi, 0.5 * (qd + qd.T)
 
 
@@ -176,9 +186,25 @@ def observer_gain(
     phi, qd = _van_loan(design.a, qn, period_s)
     r = np.array([[noise_std_m**2]])
     # Prior covariance from the filtering DARE (dual of LQR): P = Phi P Phi' - ... + Qd
-    p_prior = scipy.linalg.solve_discrete_are(phi.T, design.c.T, qd, r)
-    s = (design.c @ p_prior @ design.c.T + r).item()
+    try:
+        p_prior = scipy.linalg.solve_discrete_are(phi.T, design.c.T, qd, r)
+        s = (design.c @ p_prior @ design.c.T + r).item()
+        if not (math.isfinite(s) and s >= noise_std_m**2 * (1 - 1e-9)):
+            raise ValueError(f"innovation variance {s!r}")
+    except (ValueError, np.linalg.LinAlgError) as err:
+        # slow sensors with a large input-noise weight make the filter Riccati equation ill-posed
+        raise UserError(
+            f"no observer for a sensor at {1 / period_s:g} Hz, noise {noise_std_m:g} m, input noise scale "
+            f"{input_noise_scale:g}: {str(err).splitlines()[0]}"
+        ) from None
     gain = (p_prior @ design.c.T / s).ravel()
+    error_dynamics = (np.eye(3) - gain[:, None] @ design.c) @ phi
+    if not np.all(np.isfinite(gain)) or np.max(np.abs(np.linalg.eigvals(error_dynamics))) >= 1.0:
+        # the Riccati solver can return a non-stabilising solution when the problem is this ill-posed
+        raise UserError(
+            f"no stable observer for a sensor at {1 / period_s:g} Hz, noise {noise_std_m:g} m, "
+            f"input noise scale {input_noise_scale:g}"
+        )
     return ObserverGain(
         l=(float(gain[0]), float(gain[1]), float(gain[2])),
         innovation_std_m=math.sqrt(s),

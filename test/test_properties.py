@@ -193,8 +193,7 @@ def test_design_of_any_plant_in_box_is_stable(plant, rate_hz):
 
 @profile(0.5)
 @given(
-    # up to 0.5 s: at 1 s the design fails with the wrong exception (test_observer_gain_of_a_1hz_sensor)
-    period_s=st.floats(min_value=1e-3, max_value=0.5),
+    period_s=st.floats(min_value=1e-3, max_value=2.0),
     noise_std_m=st.floats(min_value=1e-3, max_value=10.0),
     scale=st.floats(min_value=1e-9, max_value=1.0),
 )
@@ -216,15 +215,9 @@ def test_observer_gain_of_any_sensor_is_stable_or_a_user_error(period_s, noise_s
     COUNTS["observer examples"] += 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=(ValueError, np.linalg.LinAlgError),
-    reason="design.observer_gain: a 1 Hz sensor with input_noise_scale >= 0.1 makes the filter DARE fail "
-    "(LinAlgError 'symplectic pencil') or sqrt of a negative innovation variance (ValueError) instead of "
-    "a UserError; found by scripts/fuzz.py",
-)
 @pytest.mark.parametrize("scale", [0.1, 1.0])
 def test_observer_gain_of_a_1hz_sensor(scale):
+    """Found by scripts/fuzz.py: the filter DARE failed with LinAlgError / ValueError; now a UserError."""
     g = nominal_gains()
     try:
         og = observer_gain(design_continuous(g.plant, g.weights), 1.0, 1.0, scale)
