@@ -6,6 +6,7 @@ ROS-free parts of the node modules stay importable anywhere.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -17,6 +18,23 @@ from altitude_lqg.errors import UserError
 # Reliable, keep-last: the lockstep handshake must not lose a command or a clock tick, and a
 # sensor sample lost on loopback would make a lockstep run non-deterministic.
 QOS_DEPTH = 50
+
+
+def shutdown_safe(callback: Callable[..., Any]) -> Callable[..., Any]:
+    """The callback, ending quietly when SIGINT shuts the context down mid-call (publish then raises)."""
+
+    @functools.wraps(callback)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return callback(*args, **kwargs)
+        except Exception:
+            import rclpy
+
+            if not rclpy.ok():
+                return None
+            raise
+
+    return wrapper
 
 
 def reliable_qos(depth: int = QOS_DEPTH) -> Any:

@@ -378,7 +378,15 @@ def _make_node_class() -> type:
     from sensor_msgs.msg import FluidPressure, NavSatFix
     from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-    from altitude_lqg.nodes.common import PeriodStats, clock_qos, descriptor, reliable_qos, s_to_stamp, stamp_to_s
+    from altitude_lqg.nodes.common import (
+        PeriodStats,
+        clock_qos,
+        descriptor,
+        reliable_qos,
+        s_to_stamp,
+        shutdown_safe,
+        stamp_to_s,
+    )
 
     table = parameter_table()
     defaults = {name: default for name, default, _ in table}
@@ -454,9 +462,9 @@ def _make_node_class() -> type:
             self.achieved_rate_hz = math.nan
             self.ticks = 0
             if self.lockstep:
-                self.create_subscription(Clock, "/clock", self._on_clock, clock_qos())
+                self.create_subscription(Clock, "/clock", shutdown_safe(self._on_clock), clock_qos())
             else:
-                self.create_timer(1.0 / self.rate_hz, self._on_timer)
+                self.create_timer(1.0 / self.rate_hz, shutdown_safe(self._on_timer))
             c = self.estimator.config
             self.get_logger().info(
                 f"altitude controller at {self.rate_hz:g} Hz ({'lockstep on /clock' if self.lockstep else 'timer'}),"

@@ -360,7 +360,7 @@ def _make_node_class() -> type:
     from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
     from std_msgs.msg import Float64
 
-    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp
+    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp, shutdown_safe
 
     params = parameter_table(descriptor)
 
@@ -425,7 +425,9 @@ def _make_node_class() -> type:
             }
             self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, qos)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-            self.thrust_sub = self.create_subscription(Float64, g("thrust_topic").value, self._on_thrust, qos)
+            self.thrust_sub = self.create_subscription(
+                Float64, g("thrust_topic").value, shutdown_safe(self._on_thrust), qos
+            )
             self.commands = 0
             self.resends = 0
             self._finished = False
@@ -436,11 +438,11 @@ def _make_node_class() -> type:
             self._last_wait_log = 0.0
             if self.lockstep:
                 self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(10))
-                self._watchdog = self.create_timer(0.05, self._lockstep_watchdog)
+                self._watchdog = self.create_timer(0.05, shutdown_safe(self._lockstep_watchdog))
             else:
-                self._rt_timer = self.create_timer(1.0 / rate, self._realtime_step)
+                self._rt_timer = self.create_timer(1.0 / rate, shutdown_safe(self._realtime_step))
                 self._rt_t0 = time.monotonic()
-            self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+            self._diag_timer = self.create_timer(1.0, shutdown_safe(self._publish_diagnostics))
             self.get_logger().info(
                 f"plant m={plant.m:.4g} kg tau={plant.tau:.4g} s zeta={plant.zeta:.4g} kg/s tmax={plant.tmax:.4g} N "
                 f"({g('plant_draw').value}), z0={self.vehicle.z:.2f} m, {'lockstep' if self.lockstep else 'real time'}"
