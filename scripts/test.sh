@@ -3,6 +3,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh requirements-test.txt
+# the two-host loss tests drop packets with iptables inside their own network namespaces
+if [ "$(id -u)" = 0 ] && ! command -v iptables >/dev/null && command -v apt-get >/dev/null; then
+  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iptables) >/dev/null 2>&1 \
+    || echo "note: could not install iptables; the packet-loss tests will say so and skip"
+fi
 . scripts/env.sh
 .venv/bin/ruff check altitude_lqg test scripts benchmarks launch
 .venv/bin/python -m pytest -q -p no:cacheprovider "$@"
