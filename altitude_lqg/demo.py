@@ -174,6 +174,8 @@ def fly(scenario: Scenario, out: Path, args) -> FlightLog:
         "lockstep": lockstep,
         "use_sim_time": lockstep,
     }
+    if getattr(args, "gains", None):
+        ctl_params["gains_file"] = str(Path(args.gains).resolve())
     rec_argv = ["-o", str(out / "bag"), "--storage", args.storage, "--topics", *BAG_TOPICS]
     if lockstep:
         rec_argv.append("--use-sim-time")
@@ -897,6 +899,7 @@ def parse_args(argv: list[str]):
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant draw and the sensor noise")
     parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage")
     parser.add_argument("--domain-id", type=int, help="ROS domain of all processes (default: ROS_DOMAIN_ID or 42)")
+    parser.add_argument("--gains", help="gains file for the controller (from `design`; default: design at start-up)")
     args = parser.parse_args(argv)
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         parser.error(f"--domain-id must be in 0..101 (Fast DDS ports), got {args.domain_id}")

@@ -4,12 +4,13 @@ fly the new gains -> the 1 m step targets of the nodes issue (overshoot <= 10 %,
 
 The flight uses the demo's own orchestration (plant simulator in lockstep with a seeded random plant
 from the Table 1 box, the controller, the recorder; DDS on loopback in this test run's domain), a
-take-off to 2 m and a 3 m climb. The last flight is offline (simulation.simulate: the same plant
-model, sensor model and controller as the nodes) to stay inside the test budget.
+take-off to 2 m and a 3 m climb. The last flight flies the identified design's gains file over ROS
+(the demo with ``--gains``) on the same plant: take-off to 2 m, then a 1 m step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -19,8 +20,6 @@ import pytest
 from altitude_lqg import design_cli, identification_cli
 from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.simulation import simulate, step_reference
 
 SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, and it takes off
 
@@ -76,20 +75,20 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert gains.plant.m == pytest.approx(truth.m)
     assert gains.plant.tmax == pytest.approx(load_plant(plant_file).nominal.tmax)
 
-    hover, step_t = 2.0, 2.0
-    res = simulate(
-        truth,
-        gains,
-        step_t + 10.0,
-        step_reference(step_t, hover, hover + 1.0),
-        sensor=DEFAULT_SENSORS["pressure"],
-        seed=SEED,
-        z0_m=hover,
+    # fly the new gains over ROS on the same plant: hover at 2 m, then the 1 m step of the nodes issue
+    hover, step_t = 2.0, 8.0
+    second = dataclasses.replace(scenario, step_s=step_t, step_to_m=hover + 1.0, end_s=step_t + 7.0)
+    out2 = tmp_path / "flight2"
+    out2.mkdir()
+    args2 = demo.parse_args(
+        ["--lockstep", "--plant-draw", "random", "--seed", str(SEED), "--gains", str(design_out / "gains.yaml")]
     )
-    z = res.z[0]
-    after = res.t >= step_t
-    overshoot = (z[after].max() - (hover + 1.0)) / 1.0
-    settled = np.abs(z[res.t >= step_t + 5.0] - (hover + 1.0)).max()
+    log2 = demo.fly(second, out2, args2)
+    truth_z = demo.read_flight(out2 / "bag", log2.t0_ns).truth
+    base = float(np.mean(truth_z.y[(truth_z.t > step_t - 2.0) & (truth_z.t < step_t)]))  # hover as flown
+    z = truth_z.y[truth_z.t >= step_t]
+    overshoot = (z.max() - (base + 1.0)) / 1.0
+    settled = np.abs(truth_z.y[truth_z.t >= step_t + 5.0] - (base + 1.0)).max()
     with capsys.disabled():
         print(f"\n{report}")
         print(

@@ -430,9 +430,11 @@ def _make_node_class() -> type:
             slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
             self.create_subscription(slam_type, v["slam_topic"], self._on_slam, qos)
             self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
-            # not deeper: over a lossy link a deep reliable history delays every command (451 ms median at
-            # 10 % loss with depth 1000 against 23 ms with 50; docs/reliability.md)
-            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", qos)
+            # In real time not deeper than the default: over a lossy link a deep reliable history delays
+            # every command (451 ms median at 10 % loss with depth 1000 against 23 ms with 50,
+            # docs/reliability.md). In lockstep nothing waits on the wire, and a deep history keeps a
+            # recorder that falls behind on a loaded machine from losing commands.
+            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", reliable_qos(1000) if self.lockstep else qos)
             self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
             self.state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)

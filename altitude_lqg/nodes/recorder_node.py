@@ -200,6 +200,9 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             self._clock_src: list[int] = []
             self._clock_sim: list[int] = []
             self._clock_trimmed = False
+            # sim time: messages sent after the newest /clock seen wait here until a later /clock
+            # arrives, since the clock current when they were sent may still be in transit
+            self._pending: list[tuple[int, str, bytes, int | None]] = []
             if use_sim_time:
                 # best effort matches a reliable /clock publisher too
                 qos = QoSProfile(depth=CLOCK_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -215,14 +218,16 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             Wall clock: the middleware's receive timestamp. Sim time: the /clock that was current
             when the message was sent (the last clock published before it, by the publishers'
             source timestamps on this machine's clock); in lockstep, transport takes no
-            simulated time, so this is the simulated receive time. The clocks queued when a batch
-            starts are taken first; a clock still in transit makes a message take the one before.
-            (Taking the /clock queue again for every message was tried: the recorder then lost
-            hundreds of messages in lockstep runs.)
+            simulated time, so this is the simulated receive time. A message sent after the newest
+            /clock seen is held (``write_or_hold``) until a later one arrives, so a clock still in
+            transit cannot make it take the one before (on a loaded machine that gave duplicate
+            and missing thrust stamps).
             """
             if not self.use_sim_time:
                 return int(info.get("received_timestamp") or time.time_ns())
-            src = info.get("source_timestamp")
+            return self._sim_stamp(info.get("source_timestamp"))
+
+        def _sim_stamp(self, src: int | None) -> int:
             if not src or not self._clock_src:
                 return self.sim_now_ns
             i = bisect.bisect_right(self._clock_src, src) - 1
@@ -233,6 +238,28 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
         def _on_clock(self, data: bytes, info: dict) -> None:
             self._add_clock(data, info)
             self.drain_clock()
+            self.flush_pending()
+
+        def write_or_hold(self, topic: str, data: bytes, info: dict, seq: int | None) -> None:
+            src = int(info.get("source_timestamp") or 0)
+            if self.use_sim_time and src and (self._pending or not self._clock_src or src >= self._clock_src[-1]):
+                self._pending.append((src, topic, data, seq))
+                return
+            self.writer.write(topic, self.stamp_ns(info), data, seq)
+
+        def flush_pending(self, final: bool = False) -> None:
+            """Write the held messages whose clock is now known (all of them when ``final``)."""
+            if not self._pending:
+                return
+            newest = self._clock_src[-1] if self._clock_src else None
+            n = 0
+            for src, _, _, _ in self._pending:
+                if not (final or (newest is not None and src < newest)):
+                    break
+                n += 1
+            for src, topic, data, seq in self._pending[:n]:
+                self.writer.write(topic, self._sim_stamp(src), data, seq)
+            del self._pending[:n]
 
         def drain_clock(self) -> None:
             """Take the /clock messages already queued, so that messages sent after them stamp right."""
@@ -303,7 +330,7 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
 
             def write(data: bytes, info: dict, topic: str = topic) -> None:
                 seq = info.get("publication_sequence_number") if self._single[topic] else None
-                self.writer.write(topic, self.stamp_ns(info), data, seq)
+                self.write_or_hold(topic, data, info, seq)
 
             def on_message(data: bytes, info: dict, topic: str = topic) -> None:
                 self.drain_clock()
@@ -433,6 +460,8 @@ def _run(argv: list[str]) -> int:
         total = sum(writer.counts.values())
         log.info(f"stopped ({stop.reason}): {total} messages on {len(writer.counts)} topics")
     finally:
+        if node is not None:
+            node.flush_pending(final=True)
         writer.close()
         if node is not None:
             node.destroy_node()

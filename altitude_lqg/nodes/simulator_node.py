@@ -423,7 +423,9 @@ def _make_node_class() -> type:
                     Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos
                 ),
             }
-            self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, qos)
+            self.gt_pub = self.create_publisher(
+                Odometry, g("ground_truth_topic").value, reliable_qos(1000) if self.lockstep else qos
+            )
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.thrust_sub = self.create_subscription(
                 Float64, g("thrust_topic").value, shutdown_safe(self._on_thrust), qos
