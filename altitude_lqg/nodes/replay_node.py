@@ -235,12 +235,17 @@ def _run(argv: list[str]) -> int:
                     time.sleep(remaining)
 
         if args.wait_for_subscribers > 0:
+            waited = dict(publishers)
+            if clock_pub is not None:
+                waited[CLOCK_TOPIC] = clock_pub
             deadline = time.monotonic() + args.wait_for_subscribers
             while stop.reason is None and time.monotonic() < deadline:
-                if all(p.get_subscription_count() > 0 for p in publishers.values()):
+                if all(p.get_subscription_count() > 0 for p in waited.values()):
+                    # our side sees the match first; give the subscribers' side a moment to see ours
+                    sleep_until(time.monotonic() + 0.2)
                     break
                 executor.spin_once(timeout_sec=0.05)
-            lonely = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
+            lonely = [t for t, p in waited.items() if p.get_subscription_count() == 0]
             if lonely:
                 log.warning(f"no subscriber on {', '.join(lonely)} after {args.wait_for_subscribers:g} s; playing")
         sleep_until(time.monotonic() + args.delay)
