@@ -57,6 +57,14 @@ from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
 from altitude_lqg.errors import UserError
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_m
 
+# A source's offset is learnt only against an active source at most this many times noisier: an
+# estimate flown on GPS (1 m) wanders by tens of centimetres, and barometer or SLAM offsets learnt
+# against it would carry that error into the frame for good after switching back (0.4-1 m in soaks).
+OFFSET_LEARN_NOISE_RATIO = 10.0
+# Switching from such a noisy source to a precise one takes the frame error over (bumpless) and
+# returns it to the precise source's own offset with this time constant [s].
+OFFSET_SLEW_S = 10.0
+
 # Rejection reasons (diagnostics keys). 'gated' is counted at the tick, the others at arrival.
 REASONS = (
     "non_finite",
@@ -312,6 +320,7 @@ class _Source:
         # latest (y - b) - z_hat of this source at arrival, for cross-checking the sources
         self.residual_m = math.nan
         self.residual_t = -math.inf
+        self.slew_m = 0.0  # part of offset_m taken over from a noisier source at a switch, decaying
         # averaging time of this source's innovations when it is active (its mean innovation is the
         # estimate's bias that the other sources' offsets must not absorb): 0.5 s at 5 cm of noise,
         # scaled with the noise variance, so a 1 m GPS needs 60 s and a 1 cm SLAM 0.1 s
@@ -325,6 +334,7 @@ class _Source:
         self.offset_n = 0
         self.gate_streak = 0
         self.residual_t = -math.inf
+        self.slew_m = 0.0
 
 
 @dataclass
@@ -710,6 +720,12 @@ class AltitudeEstimator:
                 e - self.active_residual_m
             )
             ctl.correct(y - s.offset_m, s.gain)
+            if s.slew_m:
+                step = s.slew_m * min(1.0, s.settings.spec.period_s / OFFSET_SLEW_S)
+                if abs(s.slew_m - step) < 1e-4:
+                    step = s.slew_m
+                s.offset_m -= step
+                s.slew_m -= step
             if s.settings.integrate_estimate:
                 ctl.y_last = ctl.z
             s.applied += 1
@@ -723,6 +739,9 @@ class AltitudeEstimator:
         # innovation), so a model error that moves the estimate off every sensor alike does not
         # leak into the offsets, and the sources stay comparable with each other
         d = y - ctl.z - self.active_residual_m
+        noisier = self.sources[self.active].settings.spec.noise_std_m
+        if s.offset_n >= cfg.min_switch_samples and noisier > OFFSET_LEARN_NOISE_RATIO * s.settings.spec.noise_std_m:
+            return  # keep the offset learnt against a precise reference (see OFFSET_LEARN_NOISE_RATIO)
         if s.offset_n >= 10 and self.active is not None:
             active_std = self.sources[self.active].gain.innovation_std_m
             gate = cfg.gate_sigma * math.hypot(s.settings.spec.noise_std_m, active_std)
@@ -838,6 +857,19 @@ class AltitudeEstimator:
             return
         new = self.sources[target]
         new.gate_streak = 0
+        if (
+            old is not None
+            and self.initialised
+            and new.offset_n > 0
+            and self.sources[old].settings.spec.noise_std_m > OFFSET_LEARN_NOISE_RATIO * new.settings.spec.noise_std_m
+            and now_s - new.residual_t <= max(3.0 * new.settings.spec.period_s, 0.5)
+        ):
+            # the estimate carries the noisy source's frame error: take it over, then return it
+            new.offset_m += new.residual_m
+            new.slew_m += new.residual_m
+            self.events.append(
+                f"{target}: {new.residual_m:+.3f} m of {old}'s frame error taken over, returned in {OFFSET_SLEW_S:g} s"
+            )
         if old is None and self.initialised:
             # back from failsafe: the estimate was dead-reckoned; re-synchronise it to this source
             self._resync = True

@@ -351,3 +351,20 @@ def test_heavy_corner_climbs_without_blaming_its_sensors(gains, z0, setpoint):
     assert est.model_accepts > 0  # the situation really arose
     assert est.fallbacks == 0 and all(s.faults == 0 for s in est.sources.values())
     assert abs(z[-2000:].mean() - (z0 + setpoint)) < 0.15
+
+
+def test_frame_returns_after_flying_on_gps(gains):
+    """Barometer -> GPS (30 s) -> barometer. On GPS the estimate wanders with 1 m of noise; the
+    barometer's offset is kept from before (not re-learnt against that estimate), and the frame error
+    taken over at the switch back returns within OFFSET_SLEW_S. Before: the barometer inherited the
+    GPS-phase error for good (0.4-1 m in soaks)."""
+    schedule = [(10.0, "source", "gps"), (40.0, "source", "pressure")]
+    rec, est = fly(gains, schedule, 80.0, seed=3)
+    on_gps = win(rec, 20.0, 40.0) - 2.0
+    back = win(rec, 70.0, 80.0) - 2.0
+    print(
+        f"\nframe after GPS: on GPS mean {on_gps.mean():+.3f} m (peak {np.abs(on_gps).max():.2f}); "
+        f"back on the barometer 30-40 s later mean {back.mean():+.3f} m; events {est.events[-3:]}"
+    )
+    assert est.active == "pressure" and est.switches == 2
+    assert abs(back.mean()) < 0.1
