@@ -321,10 +321,6 @@ class _Source:
         self.residual_m = math.nan
         self.residual_t = -math.inf
         self.slew_m = 0.0  # part of offset_m taken over from a noisier source at a switch, decaying
-        # averaging time of this source's innovations when it is active (its mean innovation is the
-        # estimate's bias that the other sources' offsets must not absorb): 0.5 s at 5 cm of noise,
-        # scaled with the noise variance, so a 1 m GPS needs 60 s and a 1 cm SLAM 0.1 s
-        self.residual_tau_s = min(60.0, max(0.1, 0.5 * (settings.spec.noise_std_m / 0.05) ** 2))
 
     def fresh(self, now: float) -> bool:
         return now - self.last_arrival <= self.settings.timeout_s
@@ -407,7 +403,7 @@ class AltitudeEstimator:
         self.setpoints_clamped = 0
         self.forced_accepts = 0
         self.model_accepts = 0
-        self.active_residual_m = 0.0  # mean accepted innovation of the active source
+        self.active_residual_m = 0.0  # latest accepted innovation of the active source
         self.nonfinite_guard = 0
         self.multi_period_ticks = 0  # ticks that covered more than one design period (late timer)
         self.clock_jumps = 0
@@ -716,9 +712,7 @@ class AltitudeEstimator:
                     self._fault(s, now_s)
                 return
             s.gate_streak = 0
-            self.active_residual_m += min(1.0, s.settings.spec.period_s / s.residual_tau_s) * (
-                e - self.active_residual_m
-            )
+            self.active_residual_m = e
             ctl.correct(y - s.offset_m, s.gain)
             if s.slew_m:
                 step = s.slew_m * min(1.0, s.settings.spec.period_s / OFFSET_SLEW_S)
@@ -735,9 +729,10 @@ class AltitudeEstimator:
             return
         if s.offset_n > 0:
             s.residual_m, s.residual_t = y - s.offset_m - ctl.z, now_s
-        # offsets are learnt against the active sensor (the estimate plus its last accepted
-        # innovation), so a model error that moves the estimate off every sensor alike does not
-        # leak into the offsets, and the sources stay comparable with each other
+        # offsets are learnt against the active sensor (the estimate plus its latest accepted
+        # innovation), so an estimate error (model error, a stalled controller) that moves the
+        # estimate off every sensor alike does not leak into the offsets, and the sources stay
+        # comparable with each other; against a much noisier active source they are not learnt
         d = y - ctl.z - self.active_residual_m
         noisier = self.sources[self.active].settings.spec.noise_std_m
         if s.offset_n >= cfg.min_switch_samples and noisier > OFFSET_LEARN_NOISE_RATIO * s.settings.spec.noise_std_m:
@@ -794,7 +789,7 @@ class AltitudeEstimator:
         thrust_n = self.u * self.gains.thrust_max_n if self._ever_initialised else None
         ctl.reset(z=y - s.offset_m, v=0.0, thrust_n=thrust_n, x_i=x_i)
         if s.offset_n == 0:
-            s.offset_n = 1  # defines the frame
+            s.offset_n = self.config.min_switch_samples  # defines the frame: as good as a learnt offset
         self.initialised = True
         self._ever_initialised = True
         self._gate_open_at = -math.inf
