@@ -216,13 +216,17 @@ def test_random_set_parameters_calls_are_applied_or_rejected_whole(live_controll
     assert proc.alive()
 
 
-def test_observer_rate_without_a_steady_state_gain_is_rejected(live_controller):
-    """gps.rate_hz 0.1 is inside the declared range but has no steady-state observer gain: the call
-    must be rejected with a reason and the node stay up (found by this fuzz: it used to pass the
-    on-set validation and kill the node in the post-set callback; fixed in 04e79a2)."""
+def test_slow_observer_rate_is_designed_or_rejected_and_the_node_stays_up(live_controller):
+    """gps.rate_hz 0.1 (inside the declared range) used to pass the on-set validation and kill the node
+    in the post-set callback, because the observer design raised (found by this fuzz; fixed in 04e79a2).
+    Since observer_gain computes long sample periods accurately, 0.1 Hz has a stable steady-state gain:
+    the call is applied; a rate outside the range is rejected with a reason; the node stays up."""
     proc, client = live_controller
-    before = client.values(["gps.rate_hz"])
     res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=20.0)
     assert proc.alive(), f"controller died: {proc.last_line()}"
+    assert res is not None and res.results[0].successful, res
+    assert client.values(["gps.rate_hz"]) == {"gps.rate_hz": 0.1}
+    res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=-1.0)]), timeout_s=20.0)
+    assert proc.alive(), f"controller died: {proc.last_line()}"
     assert res is not None and not res.results[0].successful and res.results[0].reason
-    assert client.values(["gps.rate_hz"]) == before
+    assert client.values(["gps.rate_hz"]) == {"gps.rate_hz": 0.1}
