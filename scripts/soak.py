@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import signal
 import sys
 import tempfile
 import threading
@@ -238,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
                 next_sample += args.sample_s
             time.sleep(0.05)
     finally:
+        # stop the nodes first and let a second Ctrl-C not interrupt that: orphaned nodes would keep
+        # flying in this domain and corrupt the next soak
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        codes = {n: p.stop(grace_s=10.0) for n, p in procs.items()}
         with watcher.lock:
             final = dict(watcher.ctl_diag)
             sim_final = dict(watcher.sim_diag)
@@ -245,7 +250,6 @@ def main(argv: list[str] | None = None) -> int:
         # post-mortem: truth, estimate (+ start altitude 2 m) and thrust at 50 Hz, with the controller log
         np.savetxt(log_dir / "trace.csv", trace, delimiter=",", header="wall_s,z_true_m,z_hat_m,thrust_cmd", fmt="%.4f")
         watcher.close()
-        codes = {n: p.stop(grace_s=10.0) for n, p in procs.items()}
     errors = []
     for n, p in procs.items():
         for line in p.log_text().splitlines():
