@@ -126,15 +126,9 @@ def gains_from_dict(data: object) -> DigitalGains:
 
 
 def load_gains_file(path: str | Path) -> DigitalGains:
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"gains file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read gains file {path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        raise UserError(f"gains file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    from altitude_lqg.yamlio import read_yaml
+
+    data = read_yaml(path, "gains file")
     return gains_from_dict(data)
 
 

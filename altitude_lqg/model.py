@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.linalg
-import yaml
 
 from altitude_lqg.errors import UserError
 
@@ -121,15 +120,10 @@ def load_plant(path: str | Path | None = None) -> PlantBox:
         from altitude_lqg.paths import config_file
 
         path = config_file("plant.yaml")
+    from altitude_lqg.yamlio import read_yaml
+
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"plant file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read plant file {path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        raise UserError(f"plant file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    data = read_yaml(path, "plant file")
     if not isinstance(data, dict) or not isinstance(data.get("plant"), dict):
         raise UserError(f"plant file {path} must have a top-level 'plant' mapping")
     plant = data["plant"]

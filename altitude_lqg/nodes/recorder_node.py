@@ -371,7 +371,7 @@ def _drain(sub, cls: type, handle) -> None:
             raise
 
 
-class _StopFlag:
+class StopFlag:
     """Set by SIGINT/SIGTERM; the spin loop checks it between short waits."""
 
     def __init__(self) -> None:
@@ -418,7 +418,7 @@ def _run(argv: list[str]) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     writer = BagWriter(args.output, args.storage)
-    stop = _StopFlag()
+    stop = StopFlag()
     # rclpy's own handler would shut the context down under us; ours lets the loop finish cleanly
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)

@@ -18,10 +18,9 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.nodes.recorder_node import import_message_type
+from altitude_lqg.nodes.recorder_node import StopFlag, import_message_type
 from altitude_lqg.procs import OneLineArgumentParser, strip_ros_args
 
 CLOCK_TOPIC = "/clock"
@@ -115,14 +114,6 @@ def _one_line(err: BaseException) -> str:
     return text or type(err).__name__
 
 
-class _StopFlag:
-    def __init__(self) -> None:
-        self.reason: str | None = None
-
-    def __call__(self, signum: int, frame: FrameType | None) -> None:
-        self.reason = signal.Signals(signum).name
-
-
 def parse_args(argv: list[str]):
     parser = OneLineArgumentParser(prog="replay", description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", help="rosbag2 bag directory (sqlite3 or mcap)")
@@ -192,7 +183,7 @@ def _run(argv: list[str]) -> int:
 
     skip = [CLOCK_TOPIC] if args.clock is not None else []
     bag = BagSource(args.bag, args.topics, skip=skip)
-    stop = _StopFlag()
+    stop = StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     node = None
