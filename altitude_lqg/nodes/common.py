@@ -37,6 +37,17 @@ def shutdown_safe(callback: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def stream_qos(lockstep: bool) -> Any:
+    """QoS of the 1 kHz streams (thrust_cmd, ground_truth).
+
+    In real time not deeper than the default: over a lossy link a deep reliable history delays every
+    message (451 ms median at 10 % loss with depth 1000 against 23 ms with 50, docs/reliability.md).
+    In lockstep nothing waits on the wire, and a deep history keeps a recorder that falls behind on a
+    loaded machine from losing messages.
+    """
+    return reliable_qos(1000 if lockstep else QOS_DEPTH)
+
+
 def reliable_qos(depth: int = QOS_DEPTH) -> Any:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 

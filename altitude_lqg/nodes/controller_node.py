@@ -386,6 +386,7 @@ def _make_node_class() -> type:
         s_to_stamp,
         shutdown_safe,
         stamp_to_s,
+        stream_qos,
     )
 
     table = parameter_table()
@@ -430,11 +431,7 @@ def _make_node_class() -> type:
             slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
             self.create_subscription(slam_type, v["slam_topic"], self._on_slam, qos)
             self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
-            # In real time not deeper than the default: over a lossy link a deep reliable history delays
-            # every command (451 ms median at 10 % loss with depth 1000 against 23 ms with 50,
-            # docs/reliability.md). In lockstep nothing waits on the wire, and a deep history keeps a
-            # recorder that falls behind on a loaded machine from losing commands.
-            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", reliable_qos(1000) if self.lockstep else qos)
+            self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", stream_qos(self.lockstep))
             self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
             self.state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)

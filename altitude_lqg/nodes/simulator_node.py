@@ -360,7 +360,7 @@ def _make_node_class() -> type:
     from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
     from std_msgs.msg import Float64
 
-    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp, shutdown_safe
+    from altitude_lqg.nodes.common import descriptor, reliable_qos, s_to_stamp, shutdown_safe, stream_qos
 
     params = parameter_table(descriptor)
 
@@ -423,9 +423,7 @@ def _make_node_class() -> type:
                     Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos
                 ),
             }
-            self.gt_pub = self.create_publisher(
-                Odometry, g("ground_truth_topic").value, reliable_qos(1000) if self.lockstep else qos
-            )
+            self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.thrust_sub = self.create_subscription(
                 Float64, g("thrust_topic").value, shutdown_safe(self._on_thrust), qos
