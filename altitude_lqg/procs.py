@@ -15,9 +15,11 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import NoReturn
+
+from altitude_lqg.errors import UserError
 
 DEFAULT_DOMAIN_ID = 42  # the same default as scripts/env.sh
 
@@ -241,3 +243,13 @@ def strip_ros_args(argv: Sequence[str]) -> list[str]:
         elif not in_ros:
             out.append(arg)
     return out
+
+
+def run_command(prog: str, run: Callable[[list[str]], int], argv: Sequence[str] | None) -> int:
+    """A command's main(): ``run(argv)``, a UserError becoming one line on stderr and exit status 2."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        return run(args)
+    except UserError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2

@@ -32,7 +32,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.procs import OneLineArgumentParser, strip_ros_args
+from altitude_lqg.procs import OneLineArgumentParser, run_command, strip_ros_args
 
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 LOST_KEY = "altitude_lqg.lost_messages"  # custom_data in metadata.yaml: JSON {topic: messages lost}
@@ -403,12 +403,7 @@ def parse_args(argv: list[str]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        return _run(argv)
-    except UserError as err:
-        print(f"record: error: {err}", file=sys.stderr)
-        return 2
+    return run_command("record", _run, argv)
 
 
 def _run(argv: list[str]) -> int:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from altitude_lqg.errors import UserError
 from altitude_lqg.nodes.recorder_node import StopFlag, import_message_type
-from altitude_lqg.procs import OneLineArgumentParser, strip_ros_args
+from altitude_lqg.procs import OneLineArgumentParser, run_command, strip_ros_args
 
 CLOCK_TOPIC = "/clock"
 DEFAULT_CLOCK_HZ = 100.0  # ros2 bag play publishes /clock at 40 Hz by default; 100 Hz resolves 10 ms
@@ -147,12 +147,7 @@ def parse_args(argv: list[str]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        return _run(argv)
-    except UserError as err:
-        print(f"replay: error: {err}", file=sys.stderr)
-        return 2
+    return run_command("replay", _run, argv)
 
 
 def _qos_for(conn):
