@@ -15,8 +15,11 @@ import numpy as np
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
+from altitude_lqg.flight import FlightController, FlightLimits
+from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusedFilter, FusionModel, FusionNoise, SourceNoise
 from altitude_lqg.model import NonlinearPlant, PlantParams
 from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel, SensorSpec
+from altitude_lqg.trajectory import TrajectoryLimits
 
 
 class BatchController(Protocol):
@@ -40,6 +43,7 @@ class SimResult:
     z_hat: np.ndarray
     wind_mps: np.ndarray
     saturated_s: np.ndarray | None = None  # (n,) time [s] the command was clipped (u_cmd != u), every tick
+    extra: dict[str, np.ndarray] | None = None  # fused runs: r_traj, phase, d_hat, (n, k) each
 
 
 class PerDrawNoise:
@@ -165,3 +169,102 @@ def simulate(
             out["z_hat"][:, j] = getattr(controller, "z", np.nan)
             out["wind_mps"][:, j] = w
     return SimResult(t=t_rec, r=r_rec, **out, saturated_s=saturated_ticks * dt)
+
+
+def simulate_fused(
+    plants: PlantParams | list[PlantParams],
+    gains: DigitalGains,
+    duration_s: float,
+    setpoint: Callable[[float], float],
+    *,
+    sources: Sequence[str] = ("pressure", "gps", "slam"),
+    reference: str = "pressure",
+    sensors: dict[str, SensorSpec] | None = None,
+    noise: FusionNoise | None = None,
+    seed: int = 0,
+    noise_seeds: Sequence[Sequence[int]] | None = None,
+    wind: Callable[[float], np.ndarray | float] | None = None,
+    record_every: int = 1,
+    process_noise_n: float = 0.0,
+    trajectory: TrajectoryLimits | None = None,
+    flight: FlightLimits | None = None,
+    z0_m: float = 0.0,
+) -> SimResult:
+    """Fly ``plants`` with the fused estimator and the flight controller, every listed source present.
+
+    The vehicles start on the ground (landed, idle) unless ``z0_m`` > 0 (in hover there, airborne).
+    Each source's samples come from its own noise stream per vehicle (``noise_seeds[i] + [source
+    index]``), released after the source's latency and fused with it. The batch shares the sample times,
+    so it shares the filter's covariance (see ``fusion.py``).
+    """
+    plist = [plants] if isinstance(plants, PlantParams) else list(plants)
+    n = len(plist)
+    dt = gains.dt
+    specs = {**DEFAULT_SENSORS, **(sensors or {})}
+    unknown = [s for s in sources if s not in specs]
+    if unknown or reference not in sources:
+        raise ValueError(f"sources {list(sources)} must be known and include the reference {reference!r}")
+    seeds = noise_seeds or [[seed, i] for i in range(n)]
+    if len(seeds) != n:
+        raise ValueError(f"noise_seeds has {len(seeds)} entries for {n} plants")
+    model = FusionModel(gains.plant, dt, noise or default_fusion_noise(specs))
+    filt = FusedFilter(model, reference, n)
+    ctl = FlightController(gains, filt, trajectory, flight)
+    sens = {
+        s: AltitudeSensorModel(specs[s], n, PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k), dt)
+        for k, s in enumerate(sources)
+    }
+    age = {s: round(specs[s].latency_s / dt) for s in sources}
+    force_rng = PerDrawNoise([[*map(int, sd), 99] for sd in seeds], seed)
+    plant = NonlinearPlant(plist, dt)
+    hover = np.array([p.m * p.g for p in plist])
+    if z0_m > 0:
+        plant.reset(z=z0_m, thrust_n=hover)
+        ctl.start_airborne(z0_m)
+    else:
+        plant.reset(z=0.0, thrust_n=np.zeros(n))
+    steps = round(duration_s / dt)
+    k_rec = (steps + record_every - 1) // record_every
+    keys = ("z", "v", "thrust_n", "u", "z_hat", "wind_mps", "r", "phase", "d_hat")
+    out = {key: np.empty((n, k_rec)) for key in keys}
+    t_rec = np.empty(k_rec)
+    sp_rec = np.empty(k_rec)
+    force_to_v = dt / np.array([p.m for p in plist])
+    for k in range(steps):
+        t = k * dt
+        for s in sources:
+            y = sens[s].step(t, plant.state[:, 0])
+            if y is not None:
+                filt.correct(s, y, age[s])
+        sp = setpoint(t)
+        u = ctl.tick(sp)
+        w = 0.0 if wind is None else wind(t)
+        state = plant.step(u, w)
+        if process_noise_n > 0:
+            state[:, 1] += force_rng.normal(0.0, process_noise_n, n) * force_to_v
+        if k % record_every == 0:
+            j = k // record_every
+            t_rec[j] = t + dt
+            sp_rec[j] = sp
+            out["z"][:, j] = state[:, 0]
+            out["v"][:, j] = state[:, 1]
+            out["thrust_n"][:, j] = state[:, 2]
+            out["u"][:, j] = u
+            out["z_hat"][:, j] = filt.z
+            out["wind_mps"][:, j] = w
+            out["r"][:, j] = ctl.traj.r
+            out["phase"][:, j] = ctl.phase
+            out["d_hat"][:, j] = filt.disturbance_n
+    res = SimResult(t=t_rec, r=sp_rec, **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")})
+    res.extra = {"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"]}
+    return res
+
+
+def default_fusion_noise(sensors: dict[str, SensorSpec] | None = None) -> FusionNoise:
+    """The fused filter's noise model matched to the sensor specs (noise, rate) with the default bias walks."""
+    specs = {**DEFAULT_SENSORS, **(sensors or {})}
+    return FusionNoise(
+        sources={
+            s: SourceNoise(specs[s].noise_std_m, specs[s].rate_hz, DEFAULT_BIAS_RW[s]) for s in DEFAULT_BIAS_RW
+        }
+    )

@@ -1,0 +1,297 @@
+"""The control law over the fused estimate, with the reference trajectory and the flight phases.
+
+Per tick, after the samples of this tick were fused into the filter:
+
+    trajectory -> r, v_r, a_r (jerk-limited, ``trajectory.py``)
+    t_ref = m a_r + zeta v_r - d_hat                 thrust deviation the reference needs (feed-forward),
+                                                     minus the estimated disturbance (the trim)
+    u_cmd = u_trim + t_ref / Tmax - K [z_hat - r, v_hat - v_r, T_hat - t_ref, x_I]
+    u     = clip(u_cmd, in-flight limits)
+    x_I  += dt ((r - z_hat) + delta (u - u_cmd))     eq. (9) with the paper's anti-reset-windup
+
+K is the paper's discrete LQR with integrator (``DigitalGains.kd``): with the reference states
+subtracted it regulates the tracking error, so the bounds that ``design`` checks are those of the loop
+flown. The integrator integrates r - z_hat: the filter's disturbance state makes the estimate
+offset-free (a standing innovation would move d), so unlike the paper's observer it does not leak.
+
+Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
+
+    0 landed   idle command; the filter knows z = z' = 0, d, x_I and the biases' drift are frozen, the
+               frame zero averages; a setpoint above ``takeoff_altitude_m`` starts a take-off
+    1 takeoff  spool-up: the command ramps from idle to the learnt hover command over ``spool_time_s``
+    2 flight   the control law; the command stays in [min_flight_thrust, max_flight_thrust]
+    3 landing  a setpoint at or below ``takeoff_altitude_m``: the reference descends at
+               ``landing_rate_mps``; touchdown when the reference is ``TOUCHDOWN_GAP_M`` below the estimate
+               (the ground holds the vehicle) and the estimated climb rate is within
+               ``TOUCHDOWN_SPEED_MPS`` for ``touchdown_s`` -> landed, with the disturbance learnt in flight
+
+Vectorised like the filter: each vehicle of a batch has its own phase (arrays of shape (n,)); the
+batch's filter is landed only while every vehicle is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from altitude_lqg.design import DigitalGains
+from altitude_lqg.errors import UserError
+from altitude_lqg.fusion import FusedFilter
+from altitude_lqg.trajectory import ReferenceTrajectory, TrajectoryLimits
+
+PHASES = ("landed", "takeoff", "flight", "landing")
+LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
+TOUCHDOWN_GAP_M = 0.1
+TOUCHDOWN_SPEED_MPS = 0.15
+LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
+
+Value = float | np.ndarray
+
+
+@dataclass(frozen=True)
+class FlightLimits:
+    """Command limits and phase thresholds (the node's parameters of the same names)."""
+
+    idle_thrust: float = 0.10
+    min_flight_thrust: float = 0.12
+    max_flight_thrust: float = 0.90
+    takeoff_altitude_m: float = 0.1
+    spool_time_s: float = 0.5
+    landing_rate_mps: float = 0.7
+    touchdown_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("idle_thrust", "min_flight_thrust", "max_flight_thrust"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise UserError(f"{name} must be in [0, 1], got {v!r}")
+        if not self.min_flight_thrust < self.max_flight_thrust:
+            raise UserError(
+                f"min_flight_thrust {self.min_flight_thrust} must be below max_flight_thrust {self.max_flight_thrust}"
+            )
+        if self.idle_thrust > self.min_flight_thrust:
+            raise UserError(
+                f"idle_thrust {self.idle_thrust} must not exceed min_flight_thrust {self.min_flight_thrust}"
+            )
+        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise UserError(f"{name} must be positive, got {v!r}")
+        if not (math.isfinite(self.takeoff_altitude_m) and self.takeoff_altitude_m >= 0):
+            raise UserError(f"takeoff_altitude_m must be >= 0, got {self.takeoff_altitude_m!r}")
+
+
+class FlightController:
+    """Trajectory, control law, integrator with anti-windup and flight phases over a :class:`FusedFilter`."""
+
+    def __init__(
+        self,
+        gains: DigitalGains,
+        filt: FusedFilter,
+        trajectory: TrajectoryLimits | None = None,
+        limits: FlightLimits | None = None,
+        u_min: float = 0.0,
+        u_max: float = 1.0,
+    ) -> None:
+        if not 0.0 <= u_min < u_max <= 1.0:
+            raise UserError(f"need 0 <= u_min < u_max <= 1, got {u_min}, {u_max}")
+        self.gains = gains
+        self.filter = filt
+        self.limits = limits or FlightLimits()
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self.n = filt.n
+        zero = 0.0 if self.n is None else np.zeros(self.n)
+        self.traj = ReferenceTrajectory(trajectory or TrajectoryLimits(), gains.dt, zero)
+        self._traj_limits = self.traj.limits
+        p = gains.plant
+        self._m, self._zeta, self._tmax = p.m, p.zeta, p.tmax
+        self._k = tuple(float(v) for v in gains.kd)
+        self._aw = float(gains.anti_windup_gain)
+        self._dt = float(gains.dt)
+        self._u_trim = float(gains.u_trim)
+        self.x_i = zero + 0.0
+        self.phase = zero + LANDED if self.n is not None else LANDED
+        if self.n is not None:
+            self.phase = np.full(self.n, LANDED)
+        self.u = zero + self.limits.idle_thrust
+        self.u_cmd = self.u + 0.0
+        self._phase_t = zero + 0.0  # time in the phase [s]
+        self._touch_t = zero + 0.0
+        self._d_flight = zero + 0.0  # disturbance learnt in flight, kept through landing
+        self._spool_from = zero + self.limits.idle_thrust
+
+    # -- configuration ---------------------------------------------------------------------------
+
+    def set_trajectory_limits(self, limits: TrajectoryLimits) -> None:
+        self._traj_limits = limits
+        self.traj.set_limits(limits)
+
+    def set_flight_limits(self, limits: FlightLimits) -> None:
+        self.limits = limits
+
+    def start_airborne(self, z_m: Value) -> None:
+        """Start in flight at z (a start in the air: no ground phase)."""
+        self.phase = FLIGHT if self.n is None else np.full(self.n, FLIGHT)
+        self.traj.reset(z_m)
+        self.filter.x[..., 0] = z_m
+        self.filter.set_landed(False)
+        self.u = self.u_cmd = self.hover_command()
+
+    # -- read-out --------------------------------------------------------------------------------
+
+    def hover_command(self) -> Value:
+        """The command that holds hover with the estimated disturbance (the learnt trim)."""
+        return self._u_trim - self.filter.disturbance_n / self._tmax
+
+    # -- the tick --------------------------------------------------------------------------------
+
+    def tick(self, setpoint_m: Value) -> Value:
+        """Command for this tick (the filter already fused this tick's samples); predicts the filter."""
+        if self.n is None:
+            u = self._tick_one(float(setpoint_m))
+        else:
+            u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
+        self.filter.predict(u - self._u_trim)
+        return u
+
+    def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
+        kz, kv, kt, ki = self._k
+        t_ref = self._m * a_r + self._zeta * v_r - d
+        feedback = kz * (z - r) + kv * (v - v_r) + kt * (t_dev - t_ref) + ki * self.x_i
+        u_cmd = self._u_trim + t_ref / self._tmax - feedback
+        if isinstance(u_cmd, np.ndarray):
+            u = np.clip(np.nan_to_num(u_cmd, nan=lo), lo, hi)
+        else:
+            u = lo if u_cmd != u_cmd else min(max(u_cmd, lo), hi)
+        return u_cmd, u
+
+    def _flight_bounds(self) -> tuple[float, float]:
+        lim = self.limits
+        return max(self.u_min, lim.min_flight_thrust), min(self.u_max, lim.max_flight_thrust)
+
+    def _tick_one(self, setpoint: float) -> float:
+        lim, f, dt = self.limits, self.filter, self._dt
+        self._phase_t += dt
+        if self.phase == LANDED:
+            if setpoint > lim.takeoff_altitude_m:
+                self.phase, self._phase_t = TAKEOFF, 0.0
+                self._spool_from = self.u
+            else:
+                self.u = self.u_cmd = min(max(lim.idle_thrust, self.u_min), self.u_max)
+                return self.u
+        if self.phase == TAKEOFF:
+            if setpoint <= lim.takeoff_altitude_m:
+                self.phase = LANDED
+                return self._tick_one(setpoint)
+            frac = min(1.0, self._phase_t / lim.spool_time_s)
+            lo, hi = self._flight_bounds()
+            target = min(max(float(self.hover_command()), lo), hi)
+            self.u = self.u_cmd = self._spool_from + frac * (target - self._spool_from)
+            if frac >= 1.0:
+                self.phase, self._phase_t = FLIGHT, 0.0
+                f.set_landed(False)
+                self.traj.reset(float(f.z))
+            return self.u
+        if self.phase == FLIGHT and setpoint <= lim.takeoff_altitude_m:
+            self.phase, self._phase_t, self._touch_t = LANDING, 0.0, 0.0
+            self._d_flight = float(f.disturbance_n)
+            self.traj.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
+            self.traj.target = float(f.z) - LANDING_TARGET_BELOW_M
+        elif self.phase == LANDING and setpoint > lim.takeoff_altitude_m:
+            self.phase = FLIGHT
+            self.traj.set_limits(self._traj_limits)
+        self.traj.step(None if self.phase == LANDING else setpoint)
+        lo, hi = self._flight_bounds()
+        tr = self.traj
+        z, v = float(f.z), float(f.v)
+        u_cmd, u = self._law(z, v, float(f.thrust_dev_n), float(f.disturbance_n), tr.r, tr.v, tr.a, lo, hi)
+        if self.phase == FLIGHT:
+            self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
+        else:  # landing: the trim is d's; an integrator would wind up against the ground
+            touching = tr.r < float(f.z) - TOUCHDOWN_GAP_M and abs(float(f.v)) < TOUCHDOWN_SPEED_MPS
+            self._touch_t = self._touch_t + dt if touching else 0.0
+            if self._touch_t >= lim.touchdown_s:
+                self._touchdown_one()
+                return self._tick_one(setpoint)
+        self.u, self.u_cmd = u, u_cmd
+        return u
+
+    def _touchdown_one(self) -> None:
+        f = self.filter
+        self.phase, self._phase_t = LANDED, 0.0
+        f.x[..., 3] = self._d_flight
+        f.set_landed(True)
+        self.traj.set_limits(self._traj_limits)
+        self.traj.reset(0.0)
+
+    def _tick_batch(self, setpoint: np.ndarray) -> np.ndarray:
+        lim, f, dt = self.limits, self.filter, self._dt
+        ph = self.phase
+        self._phase_t = self._phase_t + dt
+        high = setpoint > lim.takeoff_altitude_m
+        start = (ph == LANDED) & high
+        self._spool_from = np.where(start, self.u, self._spool_from)
+        self._phase_t = np.where(start, 0.0, self._phase_t)
+        ph = np.where(start, TAKEOFF, ph)
+        ph = np.where((ph == TAKEOFF) & ~high, LANDED, ph)
+        lo, hi = self._flight_bounds()
+        hover = np.clip(self.hover_command(), lo, hi)
+        frac = np.minimum(1.0, self._phase_t / lim.spool_time_s)
+        spooled = (ph == TAKEOFF) & (frac >= 1.0)
+        if spooled.any():
+            if f.landed and np.all(spooled | (ph != LANDED)):
+                f.set_landed(False)
+            self.traj.r = np.where(spooled, f.z, self.traj.r)
+            self.traj.v = np.where(spooled, 0.0, self.traj.v)
+            self.traj.a = np.where(spooled, 0.0, self.traj.a)
+        land = ((ph == FLIGHT) & ~high) | (ph == LANDING)
+        new_land = (ph == FLIGHT) & ~high
+        self._d_flight = np.where(new_land, f.disturbance_n, self._d_flight)
+        self._touch_t = np.where(new_land, 0.0, self._touch_t)
+        ph = np.where(new_land, LANDING, ph)
+        ph = np.where((ph == LANDING) & high, FLIGHT, ph)
+        target = np.where(land, f.z - LANDING_TARGET_BELOW_M, setpoint)
+        target = np.where(ph == LANDING, np.where(new_land, target, self.traj.target), target)
+        # landing descends at the landing rate; the batch shares one set of limits, so the rate is
+        # applied per vehicle by the descent target's gain (the landing reference aims far below)
+        if np.any(ph == LANDING):
+            self.traj.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
+        else:
+            self.traj.set_limits(self._traj_limits)
+        self.traj.step(target)
+        tr = self.traj
+        ground = (ph == LANDED) | (ph == TAKEOFF)
+        if ground.any():  # the reference waits on the ground until the spool-up ends
+            tr.r = np.where(ground, f.z, tr.r)
+            tr.v = np.where(ground, 0.0, tr.v)
+            tr.a = np.where(ground, 0.0, tr.a)
+        u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
+        flying = ph == FLIGHT
+        self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)
+        touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (np.abs(f.v) < TOUCHDOWN_SPEED_MPS)
+        self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
+        down = touching & (self._touch_t >= lim.touchdown_s)
+        ph = np.where(down, LANDED, ph)
+        spool = self._spool_from + frac * (hover - self._spool_from)
+        idle = min(max(lim.idle_thrust, self.u_min), self.u_max)
+        u = np.where(ph == LANDED, idle, np.where(ph == TAKEOFF, spool, u))
+        u_cmd = np.where((ph == LANDED) | (ph == TAKEOFF), u, u_cmd)
+        ph = np.where(spooled, FLIGHT, ph)
+        if np.all(ph == LANDED) and not f.landed:
+            f.x[:, 3] = self._d_flight
+            f.set_landed(True)
+        self.phase = ph
+        self.u, self.u_cmd = u, u_cmd
+        return u
+
+
+def _with_descent(limits: TrajectoryLimits, rate_mps: float) -> TrajectoryLimits:
+    return TrajectoryLimits(
+        climb_rate_mps=limits.climb_rate_mps,
+        descent_rate_mps=rate_mps,
+        accel_mps2=limits.accel_mps2,
+        jerk_mps3=limits.jerk_mps3,
+        pole_rad_s=limits.pole,
+    )

@@ -1,0 +1,392 @@
+"""Fused height estimation: one discrete Kalman filter at the control rate over every altitude source.
+
+State (deviation from the design plant's hover, units in brackets):
+
+    x = [z, z', T - m g, d, b_pressure, b_gps, b_slam]
+         m  m/s   N      N   m           m      m
+
+    z'' = (T - m g + d - zeta z') / m      d: force the design model does not know (mass / trim error,
+    T'  = (Tmax u - T) / tau                  steady wind): a random walk, fed forward by the control law
+    d'  = w_d,  b_s' = w_s                 b_s: each source's offset from the altitude frame
+    y_s = z + b_s + v_s                    every source measures the same z, at its own rate and noise
+
+The **height reference** (``sensor_source``) is the source whose bias is pinned (no process noise, no
+uncertainty): it defines the frame. The other sources are fused with their biases estimated. Pinning
+another source is conditioning the filter on that bias being what it is estimated to be: the means do
+not move, so a reference switch cannot make the estimate jump.
+
+Ground contact: while ``landed`` the filter knows z = 0 and z' = 0 exactly and the ground's reaction
+force is not a disturbance, so d is frozen; every source's bias (the reference's too) then averages its
+samples against the ground: the frame zero is that average, not one sample, and its uncertainty is
+what ``frame_std_m`` reports after take-off, when the reference's bias is pinned.
+
+Latency: a sample taken ``age`` ticks ago is fused now with the measurement model extrapolated back
+over the known commands, z_then = [Phi^-age x_now]_z - sum_j [Phi^-(age-j+1) Gamma]_z du_(now-j) (the
+process noise over the delay is added to its variance): one update instead of re-running the filter
+over the delay. (An innovation against a state stored at the stamp would miss the corrections made
+since, and correct the same error again with every late sample.)
+
+One implementation serves one vehicle (x of shape (7,)) and a batch (x of shape (n, 7)) that shares the
+time grid and sample times: the covariance and the gains do not depend on the measured values, so a
+batch of Monte Carlo draws shares one covariance and each tick costs one 7 x 7 update.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from altitude_lqg.design import _van_loan
+from altitude_lqg.errors import UserError
+from altitude_lqg.model import PlantParams, linear_plant
+from altitude_lqg.sensors import SOURCES
+
+Z, V, T, D = 0, 1, 2, 3
+BIAS = {name: 4 + i for i, name in enumerate(SOURCES)}
+N_STATES = 4 + len(SOURCES)
+STATE_NAMES = ("z", "v", "thrust_dev", "disturbance", *(f"bias.{s}" for s in SOURCES))
+MAX_AGE_TICKS = 250  # oldest sample fused with its latency (0.25 s at 1 kHz); older ones are stale anyway
+
+Value = float | np.ndarray
+
+
+@dataclass(frozen=True)
+class SourceNoise:
+    """What the filter assumes of one source: white noise [m], expected rate [Hz], bias random walk [m/sqrt(s)]."""
+
+    noise_std_m: float
+    rate_hz: float
+    bias_rw_m_per_sqrt_s: float
+
+    def __post_init__(self) -> None:
+        for name in ("noise_std_m", "rate_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise UserError(f"fused source {name} must be positive, got {v!r}")
+        if not (math.isfinite(self.bias_rw_m_per_sqrt_s) and self.bias_rw_m_per_sqrt_s >= 0):
+            raise UserError(f"bias random walk must be >= 0, got {self.bias_rw_m_per_sqrt_s!r}")
+
+
+# Barometer: the simulator's drift (2 mm/sqrt(s)); GPS: a slow wander of its vertical solution; SLAM: an
+# offset (re-anchored when it jumps), a trace of random walk keeps its variance from collapsing to zero.
+DEFAULT_BIAS_RW = {"pressure": 0.002, "gps": 0.005, "slam": 1e-4}
+
+
+@dataclass(frozen=True)
+class FusionNoise:
+    """Process noise of the fused filter (continuous intensities).
+
+    ``force_noise_n``: white force on the vertical motion [N sqrt(s)] (gusts, turbulence);
+    ``disturbance_rw_n``: random walk of d [N/sqrt(s)]: how fast a trim error is learnt;
+    ``thrust_noise_n``: white noise on the thrust lag [N sqrt(s)] (motor / ESC spread).
+    """
+
+    force_noise_n: float = 0.1
+    disturbance_rw_n: float = 0.03
+    thrust_noise_n: float = 0.3
+    sources: dict[str, SourceNoise] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("force_noise_n", "disturbance_rw_n", "thrust_noise_n"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise UserError(f"fusion {name} must be >= 0, got {v!r}")
+        unknown = set(self.sources) - set(SOURCES)
+        if unknown:
+            raise UserError(f"fusion noise for unknown sources {sorted(unknown)}")
+
+
+class FusionModel:
+    """Discrete model of the fused filter at period ``dt`` for the design plant ``plant``."""
+
+    def __init__(self, plant: PlantParams, dt: float, noise: FusionNoise) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise UserError(f"fusion period must be positive, got {dt!r}")
+        missing = [s for s in SOURCES if s not in noise.sources]
+        if missing:
+            raise UserError(f"fusion noise lacks sources {missing}")
+        self.plant = plant
+        self.dt = float(dt)
+        self.noise = noise
+        a3, b3, _ = linear_plant(plant)
+        a = np.zeros((N_STATES, N_STATES))
+        a[:3, :3] = a3
+        a[V, D] = 1.0 / plant.m
+        b = np.zeros((N_STATES, 1))
+        b[:3] = b3
+        qc = np.zeros((N_STATES, N_STATES))
+        qc[V, V] = (noise.force_noise_n / plant.m) ** 2
+        qc[T, T] = noise.thrust_noise_n**2
+        qc[D, D] = noise.disturbance_rw_n**2
+        for s in SOURCES:
+            qc[BIAS[s], BIAS[s]] = noise.sources[s].bias_rw_m_per_sqrt_s ** 2
+        phi, gam, *_ = scipy.signal.cont2discrete((a, b, np.eye(N_STATES), np.zeros((N_STATES, 1))), dt, "zoh")
+        _, qd = _van_loan(a, qc, dt)
+        self.a, self.b, self.qc = a, b, qc
+        self.phi = phi
+        self.phi_t = phi.T.copy()
+        self.gamma = gam.ravel()
+        self.qd = qd
+        self.r = {s: noise.sources[s].noise_std_m ** 2 for s in SOURCES}
+        # z-row of Phi^-k and the variance process noise adds to z_(now-k) given x_now, for latency
+        inv = np.linalg.inv(phi)
+        rows = np.empty((MAX_AGE_TICKS + 1, N_STATES))
+        q_back = np.empty(MAX_AGE_TICKS + 1)
+        w_back = np.empty(MAX_AGE_TICKS + 1)
+        m = np.eye(N_STATES)
+        acc = np.zeros((N_STATES, N_STATES))
+        for k in range(MAX_AGE_TICKS + 1):
+            rows[k] = m[Z]
+            q_back[k] = acc[Z, Z]
+            w_back[k] = (m @ self.gamma)[Z]
+            m = inv @ m
+            acc = inv @ (acc + qd) @ inv.T
+        self.z_row_back = rows  # [Phi^-k]_z
+        self.z_var_back = q_back  # variance of z_(now-k) given x_now from the process noise
+        self.w_back = w_back  # [Phi^-k Gamma]_z
+
+
+@dataclass
+class Correction:
+    """Outcome of one sample: innovation [m], its predicted std [m], whether it was applied."""
+
+    innovation_m: Value
+    innovation_std_m: float
+    applied: bool
+
+
+class FusedFilter:
+    """The fused Kalman filter; ``n`` None for one vehicle, else a batch of n sharing one covariance."""
+
+    def __init__(self, model: FusionModel, reference: str, n: int | None = None) -> None:
+        self.model = model
+        self.n = n
+        shape = (N_STATES,) if n is None else (n, N_STATES)
+        self.x = np.zeros(shape)
+        self.p = np.zeros((N_STATES, N_STATES))
+        self.p[T, T] = (0.05 * model.plant.hover_thrust_n) ** 2
+        self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2  # Table 1 spans about +-25 % of the weight
+        self.qd = model.qd.copy()
+        self.bias_known = dict.fromkeys(SOURCES, False)
+        self.landed = True
+        self.reference = reference
+        self._set_reference_noise(reference)
+        self._du = np.zeros((MAX_AGE_TICKS + 1, *shape[:-1]))  # commands of the last ticks, a ring
+        self._k = 0  # ticks predicted so far
+
+    # -- frame and phase -----------------------------------------------------------------------
+
+    def _set_reference_noise(self, reference: str) -> None:
+        for s in SOURCES:
+            j = BIAS[s]
+            self.qd[j, j] = 0.0 if s == reference else self.model.qd[j, j]
+
+    def set_reference(self, source: str) -> None:
+        """Make ``source`` the height reference: pin its bias (conditioning; no estimate moves)."""
+        if source not in BIAS:
+            raise UserError(f"unknown altitude source {source!r} (one of: {', '.join(SOURCES)})")
+        self.reference = source
+        self._set_reference_noise(source)
+        if not self.landed:
+            self._pin(BIAS[source])
+
+    def _pin(self, j: int) -> None:
+        p = self.p
+        if p[j, j] > 0:
+            col = p[:, j].copy()
+            p -= np.outer(col, col) / p[j, j]
+        p[j, :] = 0.0
+        p[:, j] = 0.0
+
+    def set_landed(self, landed: bool) -> None:
+        """On the ground (z = z' = 0 known, d frozen) or airborne (the reference's bias pinned)."""
+        if landed == self.landed:
+            return
+        self.landed = landed
+        if landed:
+            self._ground()
+        else:
+            self._pin(BIAS[self.reference])
+
+    def _ground(self) -> None:
+        self.x[..., Z] = 0.0
+        self.x[..., V] = 0.0
+        for i in (Z, V):
+            self.p[i, :] = 0.0
+            self.p[:, i] = 0.0
+        # d is frozen on the ground: uncorrelated with what the samples see now
+        self.p[D, :] = np.where(np.arange(N_STATES) == D, self.p[D, :], 0.0)
+        self.p[:, D] = self.p[D, :]
+
+    def _clamp_ground(self) -> None:
+        # the vehicle cannot be below the ground (z = 0): project the estimate onto z >= 0, z' >= 0 there,
+        # as the ground holds the real vehicle; otherwise a slow filter follows the model into the ground
+        # for seconds after touchdown
+        x = self.x
+        if self.n is None:
+            if x[Z] < 0.0:
+                x[Z] = 0.0
+                x[V] = max(x[V], 0.0)
+        else:
+            below = x[:, Z] < 0.0
+            if below.any():
+                x[below, Z] = 0.0
+                x[below, V] = np.maximum(x[below, V], 0.0)
+
+    def frame_std_m(self) -> float:
+        """Uncertainty of the frame zero: the reference bias's std while landed (pinned in flight: that
+        std at take-off, kept by :class:`FusedFilter` users)."""
+        j = BIAS[self.reference]
+        return math.sqrt(max(self.p[j, j], 0.0))
+
+    def bias_std_m(self, source: str) -> float:
+        j = BIAS[source]
+        return math.sqrt(max(self.p[j, j], 0.0))
+
+    # -- time update -----------------------------------------------------------------------------
+
+    def predict(self, du: Value) -> None:
+        """One tick with the applied command deviation du = u - u_trim (held over the tick)."""
+        m = self.model
+        x = self.x @ m.phi_t
+        if self.n is None:
+            x += m.gamma * du
+        else:
+            x += m.gamma[None, :] * np.asarray(du, dtype=float).reshape(-1, 1)
+        self.x = x
+        p = m.phi @ self.p @ m.phi_t
+        if self.landed:
+            d = self.p[D, D]
+            p += self.qd
+            p[D, D] = d
+            self.p = p
+            self._ground()
+        else:
+            p += self.qd
+            self.p = 0.5 * (p + p.T)
+            self._clamp_ground()
+        self._k += 1
+        self._du[self._k % (MAX_AGE_TICKS + 1)] = du
+
+    # -- measurement update -------------------------------------------------------------------------
+
+    def initialise_bias(self, source: str, y: Value, age_ticks: int = 0) -> None:
+        """First sample of a source: its bias is what it reads minus the estimate (std of both)."""
+        j = BIAS[source]
+        z_then = self._z_then(self._age(age_ticks))
+        self.x[..., j] = y - z_then
+        r = self.model.r[source]
+        row = -self.p[Z, :].copy()
+        row[j] = self.p[Z, Z] + r
+        self.p[j, :] = row
+        self.p[:, j] = row
+        self.bias_known[source] = True
+        if source == self.reference and not self.landed:
+            self._pin(j)
+
+    def forget_bias(self, source: str) -> None:
+        """Re-anchor a source (a jump was detected): its next sample initialises its bias afresh."""
+        self.bias_known[source] = False
+
+    def _age(self, age_ticks: int) -> int:
+        return min(max(int(age_ticks), 0), MAX_AGE_TICKS, self._k)
+
+    def _z_then(self, age: int) -> Value:
+        """The altitude estimate ``age`` ticks ago, extrapolated back from now over the applied commands."""
+        if self.landed:
+            return self.x[..., Z]
+        m = self.model
+        z = self.x @ m.z_row_back[age]
+        if age:
+            idx = np.arange(self._k - age + 1, self._k + 1) % (MAX_AGE_TICKS + 1)
+            z = z - m.w_back[1 : age + 1] @ self._du[idx]
+        return z
+
+    def innovation(self, source: str, y: Value, age_ticks: int = 0) -> tuple[Value, float, np.ndarray]:
+        """Innovation of a sample [m], its predicted std [m] and the extrapolated measurement row."""
+        m = self.model
+        j = BIAS[source]
+        age = self._age(age_ticks)
+        h = m.z_row_back[age].copy()
+        h[j] += 1.0
+        e = y - self._z_then(age) - self.x[..., j]
+        s = float(h @ self.p @ h) + m.r[source] + float(m.z_var_back[age])
+        return e, math.sqrt(max(s, m.r[source])), h
+
+    def update(self, e: Value, std_m: float, h: np.ndarray) -> None:
+        """Apply a measurement with innovation e (from :meth:`innovation`)."""
+        s = std_m * std_m
+        ph = self.p @ h
+        k = ph / s
+        if self.landed:
+            k[[Z, V, D]] = 0.0
+        if self.n is None:
+            self.x = self.x + k * e
+        else:
+            self.x = self.x + k[None, :] * np.asarray(e).reshape(-1, 1)
+        p = self.p - np.outer(k, ph)
+        self.p = 0.5 * (p + p.T)
+
+    def correct(self, source: str, y: Value, age_ticks: int = 0) -> Value:
+        """Fuse one sample (initialising the source's bias on its first); returns the innovation."""
+        if not self.bias_known[source]:
+            self.initialise_bias(source, y, age_ticks)
+            return 0.0 * y
+        e, std, h = self.innovation(source, y, age_ticks)
+        self.update(e, std, h)
+        return e
+
+    # -- read-out ------------------------------------------------------------------------------------
+
+    @property
+    def z(self) -> Value:
+        return self.x[..., Z]
+
+    @property
+    def v(self) -> Value:
+        return self.x[..., V]
+
+    @property
+    def thrust_dev_n(self) -> Value:
+        return self.x[..., T]
+
+    @property
+    def disturbance_n(self) -> Value:
+        return self.x[..., D]
+
+    def bias_m(self, source: str) -> Value:
+        return self.x[..., BIAS[source]]
+
+    def z_std_m(self) -> float:
+        return math.sqrt(max(self.p[Z, Z], 0.0))
+
+
+def steady_state_check(model: FusionModel) -> bool:
+    """Whether the discrete model is finite (a guard for absurd parameters)."""
+    return bool(np.all(np.isfinite(model.phi)) and np.all(np.isfinite(model.qd)))
+
+
+def continuous_equivalent_gain(model: FusionModel, sources: tuple[str, ...], reference: str) -> np.ndarray:
+    """Steady-state Kalman gain (n_states, len(sources)) of the filter with every listed source spread over
+    every tick (variance r_s * rate_ctrl / rate_s: the same information per second), the reference's bias
+    pinned (removed). For the loop analysis (``design``): the multirate filter's average behaviour."""
+    keep = [i for i in range(N_STATES) if i not in {BIAS[s] for s in SOURCES if s not in sources or s == reference}]
+    phi = model.phi[np.ix_(keep, keep)]
+    qd = model.qd[np.ix_(keep, keep)]
+    h = np.zeros((len(sources), len(keep)))
+    r = np.zeros((len(sources), len(sources)))
+    rate = 1.0 / model.dt
+    for i, s in enumerate(sources):
+        h[i, keep.index(Z)] = 1.0
+        if s != reference:
+            h[i, keep.index(BIAS[s])] = 1.0
+        r[i, i] = model.r[s] * rate / model.noise.sources[s].rate_hz
+    p = scipy.linalg.solve_discrete_are(phi.T, h.T, qd + 1e-12 * np.eye(len(keep)), r)
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+    full = np.zeros((N_STATES, len(sources)))
+    full[keep, :] = k
+    return full

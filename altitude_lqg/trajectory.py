@@ -1,0 +1,126 @@
+"""Reference trajectory from setpoint steps: jerk-limited position, velocity and acceleration.
+
+A setpoint step fed raw into the state feedback asks for an infinite acceleration: the command
+saturates at full thrust, then at zero (issue 10 measured 370 ms at 1.0 and 173 ms at 0.0 for a 5 m
+step). This generator turns each setpoint into a trajectory r(t), v_r(t), a_r(t), j_r(t) whose
+velocity, acceleration and jerk stay inside their limits; the controller tracks [r, v_r] and feeds
+the thrust that the reference acceleration needs forward (two degrees of freedom), so the feedback
+only corrects what the model does not know.
+
+It is a cascade of saturated proportional loops, one per derivative:
+
+    v_des = sat(k_p (target - r), -v_down, v_up)
+    a_des = sat(k_v (v_des - v_r), -a_max, a_max), and at most what the jerk limit can still bring
+            to zero before v_r reaches its limit (sqrt(2 j_max (v_up - v_r)), likewise down)
+    j     = sat(k_a (a_des - a_r), -j_max, j_max)
+
+integrated exactly over each tick (constant jerk). Inside the limits it is linear with a triple pole at
+-p (k_a = 3 p, k_v = p, k_p = p / 3): no overshoot. A new setpoint mid-trajectory needs no planning; the
+state is continuous, so the trajectory re-plans smoothly from wherever it is. The position loop's gain
+is kept below a_max / (2 v_max), so that braking from full climb rate stays inside the acceleration
+limit (the reference then does not overshoot either).
+
+Vectorised: every state may be a numpy array of shape (n,) (one trajectory per vehicle).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from altitude_lqg.errors import UserError
+
+Value = float | np.ndarray
+
+
+@dataclass(frozen=True)
+class TrajectoryLimits:
+    """Climb / descent rate [m/s], acceleration [m/s^2], jerk [m/s^3]; pole [rad/s] of the linear zone.
+
+    ``pole_rad_s`` 0 takes the fastest pole that keeps braking from the larger rate inside the
+    acceleration limit (p = 3 a_max / (2 v_max), at most 3 rad/s).
+    """
+
+    climb_rate_mps: float = 1.5
+    descent_rate_mps: float = 1.0
+    accel_mps2: float = 3.0
+    jerk_mps3: float = 15.0
+    pole_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("climb_rate_mps", "descent_rate_mps", "accel_mps2", "jerk_mps3"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise UserError(f"trajectory limit {name} must be positive, got {v!r}")
+        if not (math.isfinite(self.pole_rad_s) and self.pole_rad_s >= 0):
+            raise UserError(f"trajectory pole_rad_s must be >= 0, got {self.pole_rad_s!r}")
+
+    @property
+    def pole(self) -> float:
+        if self.pole_rad_s > 0:
+            return self.pole_rad_s
+        v_max = max(self.climb_rate_mps, self.descent_rate_mps)
+        return min(3.0, 1.5 * self.accel_mps2 / v_max)
+
+
+class ReferenceTrajectory:
+    """State r [m], v [m/s], a [m/s^2], j [m/s^3] following ``target`` within ``limits``."""
+
+    def __init__(self, limits: TrajectoryLimits, dt: float, r0: Value = 0.0) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise UserError(f"trajectory step must be positive, got {dt!r}")
+        self.limits = limits
+        self.dt = float(dt)
+        self.reset(r0)
+
+    def reset(self, r0: Value, v0: Value = 0.0) -> None:
+        """Start at rest (or at v0) at r0; the target becomes r0."""
+        self.r = r0 + 0.0 * v0
+        self.v = v0 + 0.0 * self.r
+        self.a = 0.0 * self.r
+        self.j = 0.0 * self.r
+        self.target = self.r + 0.0
+
+    def set_limits(self, limits: TrajectoryLimits) -> None:
+        self.limits = limits
+
+    def step(self, target: Value | None = None) -> None:
+        """Advance one tick towards ``target`` (None: the last one)."""
+        if target is not None:
+            self.target = target
+        lim = self.limits
+        p = lim.pole
+        kp, kv, ka = p / 3.0, p, 3.0 * p
+        clip = np.clip if isinstance(self.r, np.ndarray) else _clip
+        v_des = clip(kp * (self.target - self.r), -lim.descent_rate_mps, lim.climb_rate_mps)
+        a_des = clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
+        # the acceleration from which the jerk limit can still stop at the rate limit: no rate overshoot
+        sqrt = np.sqrt if isinstance(self.r, np.ndarray) else math.sqrt
+        up = sqrt(2.0 * lim.jerk_mps3 * _pos(lim.climb_rate_mps - self.v))
+        down = sqrt(2.0 * lim.jerk_mps3 * _pos(lim.descent_rate_mps + self.v))
+        a_des = clip(a_des, -down, up)
+        j = clip(ka * (a_des - self.a), -lim.jerk_mps3, lim.jerk_mps3)
+        dt = self.dt
+        a_new = clip(self.a + j * dt, -lim.accel_mps2, lim.accel_mps2)
+        # a hard bound too: a lags a_des, and only this keeps v_r inside its limits (it may take a larger
+        # jerk for a tick as a_r reaches 0; the controller feeds a_r forward, not j_r)
+        a_new = clip(a_new, -down, up)
+        j = (a_new - self.a) / dt
+        self.r = self.r + self.v * dt + self.a * dt * dt / 2.0 + j * dt**3 / 6.0
+        self.v = self.v + self.a * dt + j * dt * dt / 2.0
+        self.a = a_new
+        self.j = j
+
+    def settled(self, tol_m: float = 0.005, tol_mps: float = 0.01) -> Value:
+        """Whether the trajectory has arrived (within tol of the target, nearly at rest)."""
+        return (abs(self.target - self.r) <= tol_m) & (abs(self.v) <= tol_mps)
+
+
+def _pos(x: Value) -> Value:
+    return np.maximum(x, 0.0) if isinstance(x, np.ndarray) else max(x, 0.0)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x

@@ -1,0 +1,112 @@
+"""The fused height filter: frame zero on the ground, bumpless reference switch, latency, batch = scalar,
+and a closed loop with the flight controller on the nominal plant."""
+
+import math
+
+import numpy as np
+import pytest
+
+from altitude_lqg.design import DesignWeights, design
+from altitude_lqg.flight import FLIGHT, LANDED
+from altitude_lqg.fusion import FusedFilter, FusionModel
+from altitude_lqg.model import PlantParams
+from altitude_lqg.simulation import default_fusion_noise, simulate_fused
+
+DT = 1e-3
+SEARCH_WEIGHTS = DesignWeights(q_z=1, q_v=1e-3, q_t=2.4e-5, q_i=0.255, r=1, mu=1e-4)
+
+
+@pytest.fixture(scope="module")
+def model() -> FusionModel:
+    return FusionModel(PlantParams(), DT, default_fusion_noise())
+
+
+def test_frame_zero_is_the_ground_average_with_its_uncertainty(model: FusionModel) -> None:
+    rng = np.random.default_rng(3)
+    f = FusedFilter(model, "gps")
+    samples = 7.0 + rng.normal(0.0, 1.0, 40)  # GPS altitude on the ground, 1 m noise
+    for k in range(40 * 200):  # 5 Hz for 40 samples, on the ground
+        if k % 200 == 0:
+            f.correct("gps", samples[k // 200])
+        f.predict(0.0)
+    assert f.bias_m("gps") == pytest.approx(samples.mean(), abs=0.02)
+    assert f.frame_std_m() == pytest.approx(1.0 / math.sqrt(40), rel=0.1)
+    assert f.z == 0.0 and f.v == 0.0
+
+
+def test_switching_the_reference_moves_no_estimate(model: FusionModel) -> None:
+    rng = np.random.default_rng(4)
+    f = FusedFilter(model, "pressure")
+    f.set_landed(False)
+    for k in range(3000):
+        if k % 20 == 0:
+            f.correct("pressure", rng.normal(0.0, 0.05))
+        if k % 200 == 0:
+            f.correct("gps", 3.0 + rng.normal(0.0, 1.0))
+        if k % 33 == 0:
+            f.correct("slam", -1.0 + rng.normal(0.0, 0.01))
+        f.predict(0.0)
+    before = f.x.copy()
+    for ref in ("gps", "slam", "pressure", "slam", "gps"):
+        f.set_reference(ref)
+        assert np.array_equal(f.x, before)
+        assert f.bias_std_m(ref) == 0.0
+        assert np.all(np.linalg.eigvalsh(f.p) > -1e-12)
+
+
+def test_a_late_sample_fused_at_its_stamp_beats_one_fused_as_new(model: FusionModel) -> None:
+    """Climbing at 1 m/s, a 100 ms old SLAM sample is 10 cm behind: fused at its stamp, the estimate
+    keeps up (the drag the model knows is taken up by d); fused as new, it lags (here the lag even goes
+    into SLAM's frame offset at its first sample, so the error stays small but is there)."""
+    errors = {}
+    for age in (0, 100):
+        f = FusedFilter(model, "slam")
+        f.set_landed(False)
+        f.x[1] = 1.0
+        for k in range(4000):
+            if k % 33 == 0 and k >= 100:
+                f.correct("slam", (k - 100) * DT, age_ticks=age)
+            f.predict(0.0)
+        errors[age] = abs(float(f.z) - 4000 * DT)
+    assert errors[100] < 1e-3
+    assert errors[100] < 0.5 * errors[0]
+
+
+def test_batch_filter_equals_the_single_one(model: FusionModel) -> None:
+    rng = np.random.default_rng(5)
+    ys = rng.normal(0.0, 0.05, (300, 3))
+    batch = FusedFilter(model, "pressure", n=3)
+    single = [FusedFilter(model, "pressure") for _ in range(3)]
+    for fl in [batch, *single]:
+        fl.set_landed(False)
+    for k in range(6000):
+        du = 0.001 * math.sin(k * DT)
+        if k % 20 == 0:
+            batch.correct("pressure", ys[k // 20], age_ticks=5)
+            for i, fl in enumerate(single):
+                fl.correct("pressure", float(ys[k // 20, i]), age_ticks=5)
+        batch.predict(np.full(3, du))
+        for fl in single:
+            fl.predict(du)
+    assert np.allclose(batch.x, np.array([fl.x for fl in single]), atol=1e-12)
+
+
+def test_nominal_take_off_hover_and_step_on_the_barometer() -> None:
+    """Take-off at 1 s to 2 m, a 1 m step at 20 s, on the barometer alone (nominal plant)."""
+    gains = design(PlantParams(), SEARCH_WEIGHTS)
+    res = simulate_fused(
+        [PlantParams()], gains, 32.0, lambda t: 0.0 if t < 1.0 else (2.0 if t < 20.0 else 3.0),
+        sources=("pressure",), reference="pressure", seed=1,
+    )
+    t, z, u, phase = res.t, res.z[0], res.u[0], res.extra["phase"][0]
+    before = t < 1.0
+    assert np.all(phase[before] == LANDED) and np.all(u[before] == pytest.approx(0.10))
+    assert np.all(z[before] == 0.0)  # idling on the ground: no hop
+    hover = (t >= 10.0) & (t < 20.0)
+    assert np.all(phase[hover] == FLIGHT)
+    assert u[hover].std() < 0.016  # measured 0.0128
+    assert np.sqrt(np.mean((z[hover] - 2.0) ** 2)) < 0.02  # measured 0.012 m
+    overshoot = z[t >= 20.0].max() - 3.0
+    assert overshoot < 0.06  # measured 3.9 %
+    airborne = phase == FLIGHT
+    assert u[airborne].min() > 0.12 and u[airborne].max() < 0.9
