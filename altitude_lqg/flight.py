@@ -18,7 +18,8 @@ Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
 
     0 landed   idle command; the filter knows z = z' = 0, d, x_I and the biases' drift are frozen, the
                frame zero averages; a setpoint above ``takeoff_altitude_m`` starts a take-off
-    1 takeoff  spool-up: the command ramps from idle to the learnt hover command over ``spool_time_s``
+    1 takeoff  spool-up: the command ramps from idle to ``SPOOL_FRACTION`` of the learnt hover command
+               over ``spool_time_s``
     2 flight   the control law; the command stays in [min_flight_thrust, max_flight_thrust]
     3 landing  a setpoint at or below ``takeoff_altitude_m``: the reference descends at
                ``landing_rate_mps``; touchdown when the reference is ``TOUCHDOWN_GAP_M`` below the estimate
@@ -45,7 +46,10 @@ PHASES = ("landed", "takeoff", "flight", "landing")
 LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
 TOUCHDOWN_SPEED_MPS = 0.15
-LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
+LANDING_TARGET_BELOW_M = 10.0
+# the spool-up ends below the learnt hover command, so a vehicle lighter than the estimate (Table 1's
+# lightest needs 7 % less than the design trim) does not lift off while the filter still holds it landed
+SPOOL_FRACTION = 0.85  # the landing reference aims this far below the ground: it descends until touchdown
 
 Value = float | np.ndarray
 
@@ -61,6 +65,7 @@ class FlightLimits:
     spool_time_s: float = 0.5
     landing_rate_mps: float = 0.7
     touchdown_s: float = 0.3
+    rolloff_hz: float = 10.0  # corner of the command's first-order roll-off (0 = none); part of the analysed loop
 
     def __post_init__(self) -> None:
         for name in ("idle_thrust", "min_flight_thrust", "max_flight_thrust"):
@@ -79,6 +84,8 @@ class FlightLimits:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"{name} must be positive, got {v!r}")
+        if not (math.isfinite(self.rolloff_hz) and self.rolloff_hz >= 0):
+            raise UserError(f"rolloff_hz must be >= 0, got {self.rolloff_hz!r}")
         if not (math.isfinite(self.takeoff_altitude_m) and self.takeoff_altitude_m >= 0):
             raise UserError(f"takeoff_altitude_m must be >= 0, got {self.takeoff_altitude_m!r}")
 
@@ -106,7 +113,7 @@ class FlightController:
         self.traj = ReferenceTrajectory(trajectory or TrajectoryLimits(), gains.dt, zero)
         self._traj_limits = self.traj.limits
         p = gains.plant
-        self._m, self._zeta, self._tmax = p.m, p.zeta, p.tmax
+        self._m, self._zeta, self._tmax, self._g = p.m, p.zeta, p.tmax, p.g
         self._k = tuple(float(v) for v in gains.kd)
         self._aw = float(gains.anti_windup_gain)
         self._dt = float(gains.dt)
@@ -117,6 +124,8 @@ class FlightController:
             self.phase = np.full(self.n, LANDED)
         self.u = zero + self.limits.idle_thrust
         self.u_cmd = self.u + 0.0
+        self.u_roll = self.u + 0.0
+        self._roll_alpha = rolloff_alpha(self.limits.rolloff_hz, self._dt)
         self._phase_t = zero + 0.0  # time in the phase [s]
         self._touch_t = zero + 0.0
         self._d_flight = zero + 0.0  # disturbance learnt in flight, kept through landing
@@ -130,6 +139,7 @@ class FlightController:
 
     def set_flight_limits(self, limits: FlightLimits) -> None:
         self.limits = limits
+        self._roll_alpha = rolloff_alpha(limits.rolloff_hz, self._dt)
 
     def start_airborne(self, z_m: Value) -> None:
         """Start in flight at z (a start in the air: no ground phase)."""
@@ -137,7 +147,7 @@ class FlightController:
         self.traj.reset(z_m)
         self.filter.x[..., 0] = z_m
         self.filter.set_landed(False)
-        self.u = self.u_cmd = self.hover_command()
+        self.u = self.u_cmd = self.u_roll = self.hover_command()
 
     # -- read-out --------------------------------------------------------------------------------
 
@@ -158,9 +168,18 @@ class FlightController:
 
     def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
         kz, kv, kt, ki = self._k
-        t_ref = self._m * a_r + self._zeta * v_r - d
+        # d is mostly a weight error (Table 1: mass 1.65-2.45 kg): the mass it implies scales the reference
+        # acceleration's feed-forward, so a heavy vehicle is not under-driven in a step
+        if isinstance(d, np.ndarray):
+            m_eff = np.clip(self._m - d / self._g, 0.5 * self._m, 2.0 * self._m)
+        else:
+            m_eff = min(max(self._m - d / self._g, 0.5 * self._m), 2.0 * self._m)
+        t_ref = m_eff * a_r + self._zeta * v_r - d
         feedback = kz * (z - r) + kv * (v - v_r) + kt * (t_dev - t_ref) + ki * self.x_i
-        u_cmd = self._u_trim + t_ref / self._tmax - feedback
+        # first-order roll-off of the command inside the analysed loop: each sample's correction would
+        # otherwise step the thrust (50 Hz barometer -> power above 10 Hz)
+        self.u_roll = self.u_roll + self._roll_alpha * (self._u_trim + t_ref / self._tmax - feedback - self.u_roll)
+        u_cmd = self.u_roll
         if isinstance(u_cmd, np.ndarray):
             u = np.clip(np.nan_to_num(u_cmd, nan=lo), lo, hi)
         else:
@@ -179,7 +198,7 @@ class FlightController:
                 self.phase, self._phase_t = TAKEOFF, 0.0
                 self._spool_from = self.u
             else:
-                self.u = self.u_cmd = min(max(lim.idle_thrust, self.u_min), self.u_max)
+                self.u = self.u_cmd = self.u_roll = min(max(lim.idle_thrust, self.u_min), self.u_max)
                 return self.u
         if self.phase == TAKEOFF:
             if setpoint <= lim.takeoff_altitude_m:
@@ -187,8 +206,8 @@ class FlightController:
                 return self._tick_one(setpoint)
             frac = min(1.0, self._phase_t / lim.spool_time_s)
             lo, hi = self._flight_bounds()
-            target = min(max(float(self.hover_command()), lo), hi)
-            self.u = self.u_cmd = self._spool_from + frac * (target - self._spool_from)
+            target = min(max(SPOOL_FRACTION * float(self.hover_command()), lo), hi)
+            self.u = self.u_cmd = self.u_roll = self._spool_from + frac * (target - self._spool_from)
             if frac >= 1.0:
                 self.phase, self._phase_t = FLIGHT, 0.0
                 f.set_landed(False)
@@ -237,7 +256,7 @@ class FlightController:
         ph = np.where(start, TAKEOFF, ph)
         ph = np.where((ph == TAKEOFF) & ~high, LANDED, ph)
         lo, hi = self._flight_bounds()
-        hover = np.clip(self.hover_command(), lo, hi)
+        hover = np.clip(SPOOL_FRACTION * self.hover_command(), lo, hi)
         frac = np.minimum(1.0, self._phase_t / lim.spool_time_s)
         spooled = (ph == TAKEOFF) & (frac >= 1.0)
         if spooled.any():
@@ -278,6 +297,7 @@ class FlightController:
         idle = min(max(lim.idle_thrust, self.u_min), self.u_max)
         u = np.where(ph == LANDED, idle, np.where(ph == TAKEOFF, spool, u))
         u_cmd = np.where((ph == LANDED) | (ph == TAKEOFF), u, u_cmd)
+        self.u_roll = np.where((ph == LANDED) | (ph == TAKEOFF), u, self.u_roll)
         ph = np.where(spooled, FLIGHT, ph)
         if np.all(ph == LANDED) and not f.landed:
             f.x[:, 3] = self._d_flight
@@ -285,6 +305,11 @@ class FlightController:
         self.phase = ph
         self.u, self.u_cmd = u, u_cmd
         return u
+
+
+def rolloff_alpha(rolloff_hz: float, dt: float) -> float:
+    """Per-tick gain of the command roll-off u_roll += alpha (u_law - u_roll); 1 = no roll-off."""
+    return 1.0 if rolloff_hz <= 0 else 1.0 - math.exp(-2.0 * math.pi * rolloff_hz * dt)
 
 
 def _with_descent(limits: TrajectoryLimits, rate_mps: float) -> TrajectoryLimits:

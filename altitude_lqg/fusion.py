@@ -86,7 +86,7 @@ class FusionNoise:
     """
 
     force_noise_n: float = 0.1
-    disturbance_rw_n: float = 0.03
+    disturbance_rw_n: float = 0.06
     thrust_noise_n: float = 0.3
     sources: dict[str, SourceNoise] = field(default_factory=dict)
 
@@ -169,7 +169,10 @@ class FusedFilter:
         self.x = np.zeros(shape)
         self.p = np.zeros((N_STATES, N_STATES))
         self.p[T, T] = (0.05 * model.plant.hover_thrust_n) ** 2
-        self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2  # Table 1 spans about +-25 % of the weight
+        # the trim is learnt quickly at first and slowly in steady flight: an initial d uncertainty with a
+        # slow random walk (0.3 of the weight learnt faster, but swung with the thrust lag of Table 1's slow
+        # corners in the take-off climb: 33 % take-off overshoot against 12 %, scratch analysis)
+        self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2
         self.qd = model.qd.copy()
         self.bias_known = dict.fromkeys(SOURCES, False)
         self.landed = True

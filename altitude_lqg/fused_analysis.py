@@ -1,0 +1,125 @@
+"""The loop flown with the fused estimator, linearised at hover: margins on the Table 1 corners, command noise.
+
+The fused filter is time varying (each source corrects at its own rate); for analysis it is replaced by
+its steady-state gain with every source's information spread over every tick
+(:func:`~altitude_lqg.fusion.continuous_equivalent_gain`). The controller of one tick, in its linear
+range (no saturation), with the reference at rest (r = v_r = a_r = 0) and every source reading the same
+altitude y:
+
+    x_post = x_prior + K (y 1 - H x_prior)
+    u      = -kz z - kv v - kt (t + d) - d / Tmax - ki x_I       (from x_post; the trim feed-forward)
+    x_I'   = x_I - dt z_post
+    x_prior' = Phi x_post + Gamma u
+
+so u = -K(z) y in the convention of :mod:`altitude_lqg.robustness` (L = K G_d at the plant input). Bias
+states that the source set does not estimate are left out (they are neither observable nor used).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import control
+import numpy as np
+import scipy.linalg
+
+from altitude_lqg.design import DigitalGains
+from altitude_lqg.fusion import BIAS, N_STATES, D, FusionModel, T, V, Z, continuous_equivalent_gain
+from altitude_lqg.model import PlantParams
+from altitude_lqg.robustness import loop_closed_matrix, margins_from_closed_loop, zoh_plant_ss
+from altitude_lqg.sensors import SensorSpec
+
+
+def _kept(sources: Sequence[str], reference: str) -> list[int]:
+    estimated = {BIAS[s] for s in sources if s != reference}
+    return [i for i in range(N_STATES) if i < 4 or i in estimated]
+
+
+def fused_controller_matrices(
+    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Ak, Bk (n, len(sources)), Ck, Dk) of the fused controller from the sources' altitudes to -u."""
+    keep = _kept(sources, reference)
+    n = len(keep)
+    gain = continuous_equivalent_gain(model, tuple(sources), reference)[keep]
+    h = np.zeros((len(sources), N_STATES))
+    for i, s in enumerate(sources):
+        h[i, Z] = 1.0
+        if s != reference:
+            h[i, BIAS[s]] = 1.0
+    h = h[:, keep]
+    kz, kv, kt, ki = (float(k) for k in gains.kd)
+    fx = np.zeros(N_STATES)
+    fx[Z], fx[V], fx[T], fx[D] = -kz, -kv, -kt, -kt - 1.0 / gains.thrust_max_n
+    fx = fx[keep]
+    phi = model.phi[np.ix_(keep, keep)]
+    gam = model.gamma[keep]
+    i_kh = np.eye(n) - gain @ h
+    cu = np.hstack([fx @ i_kh, [-ki]])  # u = cu [x_prior, x_I] + du y
+    du = fx @ gain
+    a = np.zeros((n + 1, n + 1))
+    b = np.zeros((n + 1, len(sources)))
+    a[:n, :n] = phi @ i_kh + np.outer(gam, cu[:n])
+    a[:n, n] = gam * cu[n]
+    a[n, :n] = -gains.dt * i_kh[keep.index(Z)]
+    a[n, n] = 1.0
+    b[:n] = phi @ gain + np.outer(gam, du)
+    b[n] = -gains.dt * gain[keep.index(Z)]
+    return a, b, -cu[None, :], -du[None, :]
+
+
+def fused_loop(
+    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plant: PlantParams
+) -> control.StateSpace:
+    """L(z) at the plant input: every source reads the plant's altitude."""
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
+    ones = np.ones((len(sources), 1))
+    k = control.ss(a, b @ ones, c, d @ ones, gains.dt)
+    return k * zoh_plant_ss(plant, gains.dt)
+
+
+def corner_margins(
+    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plants: Sequence[PlantParams]
+) -> list[tuple[float, float, float]]:
+    """(upper gain margin dB, lower gain margin dB, phase margin deg) of the fused loop on each plant."""
+    return [
+        margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
+        for p in plants
+    ]
+
+
+def command_noise_std(
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plant: PlantParams,
+    sensors: Mapping[str, SensorSpec],
+) -> float:
+    """Std of the thrust command from the sources' measurement noise in hover (closed loop, linear).
+
+    Each source's noise is white at the control rate with the variance that carries its information
+    (sigma^2 rate_ctrl / rate_s), the same equivalence the analysed filter uses.
+    """
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
+    gp = zoh_plant_ss(plant, gains.dt)
+    pa, pb, pc = np.asarray(gp.A), np.asarray(gp.B), np.asarray(gp.C)
+    ones = np.ones(len(sources))
+    # u = -(c xk + d (y_true + noise)), y_true = pc xp
+    nk, npl = a.shape[0], pa.shape[0]
+    acl = np.zeros((npl + nk, npl + nk))
+    bn = np.zeros((npl + nk, len(sources)))
+    acl[:npl, :npl] = pa - pb @ (d @ ones)[:, None] @ pc
+    acl[:npl, npl:] = -pb @ c
+    acl[npl:, :npl] = (b @ ones)[:, None] @ pc
+    acl[npl:, npl:] = a
+    bn[:npl] = -pb @ d
+    bn[npl:] = b
+    ccl = np.hstack([-(d @ ones) * pc[0], -c[0]])
+    dcl = -d[0]
+    if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
+        return float("inf")
+    rate = 1.0 / gains.dt
+    w = np.diag([sensors[s].noise_std_m ** 2 * rate / sensors[s].rate_hz for s in sources])
+    x = scipy.linalg.solve_discrete_lyapunov(acl, bn @ w @ bn.T)
+    return float(np.sqrt(ccl @ x @ ccl + dcl @ w @ dcl))

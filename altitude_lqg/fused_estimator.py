@@ -1,0 +1,373 @@
+"""The fused estimator for the controller node (``estimator: fused``): every healthy source, one filter.
+
+The orchestrator of small units, no ROS:
+
+    validation.SampleValidator  per source, at arrival (reasons counted)
+    fusion.FusedFilter          the Kalman filter over z, z', T, d and a bias per source
+    _Health (here)              per-source gate streak, faults, re-anchoring
+    _select (here)              the height reference: the requested source while healthy, else the first
+                                healthy one of ``source_priority`` (a fallback: the reference moves, the
+                                estimate does not)
+    flight.FlightController     trajectory, control law, flight phases
+    _failsafe (here)            no healthy source in flight: dead-reckoning on the learnt trim
+
+``sensor_source`` names the height reference (PX4's EKF2_HGT_REF). Samples are applied at the tick
+after their arrival, with their age from the stamp (``now - stamp``; unstamped samples use the
+source's configured latency), so latency is compensated in the filter. A source is *healthy* while it
+delivers within its timeout, is not faulted and its bias is known; a sample whose innovation exceeds
+``gate_sigma`` predicted standard deviations is rejected ('gated'), ``gate_max_consecutive`` in a row
+fault the source: its bias is re-anchored at its next sample and it serves again after ``recovery_s``
+(a SLAM jump re-anchors SLAM; a barometer step does the same for the barometer). A large innovation
+that every source shares is not a sensor fault: the filter's disturbance state d absorbs model error,
+so gating needs no cross-check here.
+
+Take-off needs the reference's frame zero: ``frame_samples`` samples of it averaged on the ground.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from altitude_lqg.design import DigitalGains
+from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import EstimatorConfig, TickInfo, check_source
+from altitude_lqg.flight import FLIGHT, LANDED, PHASES, FlightController, FlightLimits
+from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusedFilter, FusionModel, FusionNoise, SourceNoise
+from altitude_lqg.sensors import SOURCES
+from altitude_lqg.trajectory import TrajectoryLimits
+from altitude_lqg.validation import REASONS, SampleValidator
+
+FAILSAFE_BRAKE_TIME_S = 0.5
+DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03}
+
+
+@dataclass(frozen=True)
+class FusedSettings:
+    """What the fused estimator adds to :class:`~altitude_lqg.estimator.EstimatorConfig`."""
+
+    force_noise_n: float = FusionNoise.force_noise_n
+    disturbance_rw_n: float = FusionNoise.disturbance_rw_n
+    thrust_noise_n: float = FusionNoise.thrust_noise_n
+    bias_rw_m_per_sqrt_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_BIAS_RW))
+    latency_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_LATENCY_S))
+    trajectory: TrajectoryLimits = field(default_factory=TrajectoryLimits)
+    flight: FlightLimits = field(default_factory=FlightLimits)
+    frame_samples: int = 10
+    initial_altitude_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in SOURCES:
+            for table in ("bias_rw_m_per_sqrt_s", "latency_s"):
+                v = getattr(self, table).get(name)
+                if v is None or not (math.isfinite(v) and v >= 0):
+                    raise UserError(f"{name}.{table} must be >= 0, got {v!r}")
+        if self.frame_samples < 1:
+            raise UserError(f"frame_samples must be >= 1, got {self.frame_samples}")
+        if not (math.isfinite(self.initial_altitude_m) and self.initial_altitude_m >= 0):
+            raise UserError(f"initial_altitude_m must be >= 0, got {self.initial_altitude_m!r}")
+
+    def noise(self, config: EstimatorConfig) -> FusionNoise:
+        return FusionNoise(
+            force_noise_n=self.force_noise_n,
+            disturbance_rw_n=self.disturbance_rw_n,
+            thrust_noise_n=self.thrust_noise_n,
+            sources={
+                s: SourceNoise(
+                    config.sources[s].spec.noise_std_m, config.sources[s].spec.rate_hz, self.bias_rw_m_per_sqrt_s[s]
+                )
+                for s in SOURCES
+            },
+        )
+
+
+class _Health:
+    """Gate streak, faults and ground samples of one source."""
+
+    def __init__(self) -> None:
+        self.gate_streak = 0
+        self.faulted_until = -math.inf
+        self.faults = 0
+        self.ground_samples = 0
+        self.applied = 0
+
+
+class FusedEstimator:
+    """Same interface as :class:`~altitude_lqg.estimator.AltitudeEstimator` (the node drives either)."""
+
+    kind = "fused"
+
+    def __init__(self, gains: DigitalGains, config: EstimatorConfig | None = None, fused: FusedSettings | None = None):
+        self.gains = gains
+        self.config = config or EstimatorConfig()
+        self.fused = fused or FusedSettings()
+        cfg = self.config
+        self.model = FusionModel(gains.plant, gains.dt, self.fused.noise(cfg))
+        self.requested = check_source(cfg.sensor_source)
+        self.filter = FusedFilter(self.model, self.requested)
+        self.flight = FlightController(
+            gains, self.filter, self.fused.trajectory, self.fused.flight, cfg.u_min, cfg.u_max
+        )
+        self.valid = {s: SampleValidator(cfg.sources[s].timeout_s, cfg.sources[s].freeze_samples) for s in SOURCES}
+        self.health = {s: _Health() for s in SOURCES}
+        self.active: str | None = self.requested
+        self._pending: list[tuple[str, float, float]] = []  # source, altitude, stamp
+        self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
+        self._last_now: float | None = None
+        self._start: float | None = None
+        self._frame_std_m = math.nan
+        self._fs_since: float | None = None
+        self._fs_u = float(gains.u_trim)
+        self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
+        self.u = self.flight.u
+        self.info = TickInfo(u=self.u, r_m=0.0, failsafe=False)
+        self.events: list[str] = []
+        self.ticks = 0
+        self.fallbacks = 0
+        self.switches = 0
+        self.failsafe_entries = 0
+        self.setpoints_rejected = 0
+        self.setpoints_clamped = 0
+        self.clock_jumps = 0
+        if self.fused.initial_altitude_m > 0:
+            self.flight.start_airborne(self.fused.initial_altitude_m)
+
+    # -- configuration -------------------------------------------------------------------------
+
+    def request_source(self, name: str) -> None:
+        self.requested = check_source(name)
+        self.config = self.config.with_(sensor_source=self.requested)
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def set_setpoint(self, altitude_m: float) -> str | None:
+        """New altitude setpoint [m]; a reason if rejected ('non_finite') or 'clamped'."""
+        if not math.isfinite(altitude_m):
+            self.setpoints_rejected += 1
+            return "non_finite"
+        lo, hi = self.config.min_altitude_m, self.config.max_altitude_m
+        clamped = min(max(float(altitude_m), lo), hi)
+        self._setpoint_m = clamped
+        if clamped != altitude_m:
+            self.setpoints_clamped += 1
+            return "clamped"
+        return None
+
+    @property
+    def setpoint_m(self) -> float:
+        return self._setpoint_m
+
+    def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
+        """A converted sample arriving at ``now_s`` (stamp 0: unstamped). None if queued, else the reason."""
+        cfg = self.config
+        reason = self.valid[source].check(value, stamp_s, now_s, cfg.max_measurement_age_s, cfg.future_tolerance_s)
+        if reason is None:
+            self._pending.append((source, float(value), float(stamp_s)))
+        return reason
+
+    # -- the tick --------------------------------------------------------------------------------
+
+    def tick(self, now_s: float) -> float:
+        """Fuse what arrived, select the reference, control; the command is finite and in [u_min, u_max]."""
+        if self._start is None:
+            self._start = now_s
+            req = self.valid[self.requested]
+            if req.last_arrival == -math.inf:
+                req.last_arrival = now_s  # start-up grace: the requested source's timeout counts from here
+        periods = self._periods(now_s)
+        for _ in range(periods - 1):  # a late tick: the plant held the last command meanwhile
+            self.filter.predict(self.u - self.gains.u_trim)
+        self.ticks += 1
+        pending, self._pending = self._pending, []
+        for source, y, stamp in pending:
+            self._apply(source, y, stamp, now_s)
+        self._select(now_s)
+        if self.active is None and self.flight.phase != LANDED:
+            u = self._failsafe(now_s)
+        else:
+            self._fs_since = None
+            setpoint = self._setpoint_m if self._can_take_off() else 0.0
+            u = float(self.flight.tick(setpoint))
+        if not math.isfinite(u) or not math.isfinite(float(self.filter.z)):
+            u = self._clip(self.gains.u_trim - self.config.failsafe_margin)  # cannot happen with finite inputs
+            self.events.append("non-finite estimate: failsafe command")
+        self.u = u
+        self.info = TickInfo(
+            u=u, r_m=float(self.flight.traj.r), failsafe=self.active is None, saturated=self.flight.u_cmd != u
+        )
+        return u
+
+    def _periods(self, now_s: float) -> int:
+        if self._last_now is None:
+            self._last_now = now_s
+            return 1
+        n = round((now_s - self._last_now) / self.gains.dt)
+        if n > 1000 or n < -5:
+            self.clock_jumps += 1
+            self.events.append(f"tick clock jumped by {now_s - self._last_now:+.3f} s; model time re-synchronised")
+            self._last_now = now_s
+            return 1
+        n = max(n, 1)
+        self._last_now += n * self.gains.dt
+        return n
+
+    def _can_take_off(self) -> bool:
+        ref = self.active
+        if ref is None:
+            return False
+        if self.flight.phase != LANDED:
+            return True
+        return self.filter.bias_known[ref] and self.health[ref].ground_samples >= self.fused.frame_samples
+
+    def _apply(self, source: str, y: float, stamp_s: float, now_s: float) -> None:
+        h = self.health[source]
+        f = self.filter
+        if now_s < h.faulted_until:
+            return
+        age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
+        age = round(max(age_s, 0.0) / self.gains.dt)
+        landed = self.flight.phase == LANDED
+        if not f.bias_known[source]:
+            f.initialise_bias(source, y, age)
+            h.ground_samples = 1 if landed else 0
+            return
+        e, std, row = f.innovation(source, y, age)
+        if abs(float(e)) > self.config.gate_sigma * std:
+            self.valid[source].reject("gated")
+            h.gate_streak += 1
+            if h.gate_streak >= self.config.gate_max_consecutive:
+                self._fault(source, now_s)
+            return
+        h.gate_streak = 0
+        f.update(e, std, row)
+        h.applied += 1
+        if landed:
+            h.ground_samples += 1
+            if source == f.reference:
+                self._frame_std_m = f.frame_std_m()
+
+    def _fault(self, source: str, now_s: float) -> None:
+        h = self.health[source]
+        h.faults += 1
+        h.gate_streak = 0
+        h.faulted_until = now_s + self.config.recovery_s
+        self.filter.forget_bias(source)  # re-anchored at its first sample after recovery
+        self.events.append(
+            f"{source}: {self.config.gate_max_consecutive} gated samples in a row, source faulted and re-anchored"
+        )
+
+    def _healthy(self, source: str, now_s: float) -> bool:
+        return (
+            self.valid[source].fresh(now_s)
+            and now_s >= self.health[source].faulted_until
+            and self.filter.bias_known[source]
+        )
+
+    def _select(self, now_s: float) -> None:
+        cfg = self.config
+        if self._healthy(self.requested, now_s):
+            target: str | None = self.requested
+        elif self.active is not None and self._healthy(self.active, now_s):
+            target = self.active
+        else:
+            target = next((s for s in cfg.source_priority if self._healthy(s, now_s)), None)
+        if target == self.active:
+            return
+        old, self.active = self.active, target
+        if target is None:
+            if self.flight.phase != LANDED:
+                self.failsafe_entries += 1
+                self.events.append(f"no altitude source left (last: {old}): failsafe, braking to a slow descent")
+            return
+        self.filter.set_reference(target)
+        if old is not None:
+            self.switches += 1
+        if target != self.requested:
+            self.fallbacks += 1
+        self.events.append(
+            f"height reference {old or 'none'} -> {target}"
+            + ("" if target == self.requested else f" (fallback; {self.requested} unavailable)")
+        )
+
+    def _failsafe(self, now_s: float) -> float:
+        """No healthy source in flight: brake to a slow descent on the dead-reckoned climb rate, then hold
+        the learnt hover command minus ``failsafe_margin``; the filter keeps predicting."""
+        cfg, f = self.config, self.filter
+        if self._fs_since is None:
+            self._fs_since = now_s
+        hover = float(self.flight.hover_command())
+        if now_s - self._fs_since < cfg.failsafe_dead_reckoning_s:
+            u = hover - self._k_brake * (float(f.v) + cfg.failsafe_descent_mps)
+        else:
+            u = hover - cfg.failsafe_margin
+        lo, hi = self.flight._flight_bounds()
+        u = min(max(u, lo), hi)
+        f.predict(u - self.gains.u_trim)
+        return u
+
+    def _clip(self, u: float) -> float:
+        return min(max(u, self.config.u_min), self.config.u_max)
+
+    # -- output ----------------------------------------------------------------------------------
+
+    def state_vector(self) -> tuple[float, float, float, float]:
+        """(altitude [m], climb rate [m/s], thrust [N], integrator [m s]) for ``controller_state``."""
+        f = self.filter
+        thrust = float(f.thrust_dev_n) + self.gains.hover_thrust_n
+        return float(f.z), float(f.v), thrust, float(self.flight.x_i)
+
+    @property
+    def phase(self) -> str:
+        return PHASES[int(self.flight.phase)]
+
+    def status(self, now_s: float) -> dict[str, object]:
+        """Everything the diagnostics report, as plain values (keys as the LTR estimator's where they carry over)."""
+        f = self.filter
+        z, v, thrust, x_i = self.state_vector()
+        out: dict[str, object] = {
+            "estimator": self.kind,
+            "requested_source": self.requested,
+            "active_source": self.active or "none",
+            "initialised": bool(f.bias_known.get(self.active or "", False)),
+            "failsafe": self.info.failsafe,
+            "fallback": self.active is not None and self.active != self.requested,
+            "fallbacks": self.fallbacks,
+            "switches": self.switches,
+            "failsafe_entries": self.failsafe_entries,
+            "setpoint_m": self._setpoint_m,
+            "reference_m": float(self.flight.traj.r),
+            "z_hat_m": z,
+            "v_hat_mps": v,
+            "thrust_hat_n": thrust,
+            "integrator_m_s": x_i,
+            "thrust_cmd": self.u,
+            "saturated": self.info.saturated,
+            "setpoints_rejected": self.setpoints_rejected,
+            "setpoints_clamped": self.setpoints_clamped,
+            "u_hover": float(self.flight.hover_command()),
+            "clock_jumps": self.clock_jumps,
+            "phase": self.phase,
+            "disturbance_n": float(f.disturbance_n),
+            "frame_std_m": self._frame_std_m if self.flight.phase != LANDED else f.frame_std_m(),
+            "z_std_m": f.z_std_m(),
+        }
+        for name in SOURCES:
+            val, h = self.valid[name], self.health[name]
+            age = now_s - val.last_arrival
+            out[f"{name}.age_s"] = age if math.isfinite(age) else -1.0
+            out[f"{name}.healthy"] = self._healthy(name, now_s)
+            out[f"{name}.accepted"] = val.accepted
+            out[f"{name}.applied"] = h.applied
+            out[f"{name}.offset_m"] = float(f.bias_m(name)) if f.bias_known[name] else 0.0
+            out[f"{name}.bias_std_m"] = f.bias_std_m(name)
+            out[f"{name}.faults"] = h.faults
+            for reason in REASONS:
+                out[f"{name}.rejected.{reason}"] = val.rejected[reason]
+        return out
+
+    def rejected_total(self) -> int:
+        return sum(sum(v.rejected.values()) for v in self.valid.values())
+
+    @property
+    def flying(self) -> bool:
+        return self.flight.phase == FLIGHT
