@@ -7,7 +7,8 @@ Per tick, after the samples of this tick were fused into the filter:
                                                      minus the estimated disturbance (the trim)
     u_cmd = u_trim + t_ref / Tmax - K [z_hat - r, v_hat - v_r, T_hat - t_ref, x_I]
     u     = clip(u_cmd, in-flight limits)
-    x_I  += dt ((r - z_hat) + delta (u - u_cmd))     eq. (9) with the paper's anti-reset-windup
+    x_I  += dt ((r - z_hat) + delta (u - u_cmd))     eq. (9) with the paper's anti-reset-windup, while
+                                                     the reference is at rest (conditional integration)
 
 K is the paper's discrete LQR with integrator (``DigitalGains.kd``): with the reference states
 subtracted it regulates the tracking error, so the bounds that ``design`` checks are those of the loop
@@ -23,8 +24,9 @@ Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
     2 flight   the control law; the command stays in [min_flight_thrust, max_flight_thrust]
     3 landing  a setpoint at or below ``takeoff_altitude_m``: the reference descends at
                ``landing_rate_mps``; touchdown when the reference is ``TOUCHDOWN_GAP_M`` below the estimate
-               (the ground holds the vehicle) and the estimated climb rate is within
-               ``TOUCHDOWN_SPEED_MPS`` for ``touchdown_s`` -> landed, with the disturbance learnt in flight
+               (the ground holds the vehicle) while the command sits at the in-flight minimum (within
+               ``TOUCHDOWN_THRUST_BAND``) for ``touchdown_s``: in the air that command would drop the vehicle
+               onto the reference within a fraction of a second -> landed, with the disturbance learnt in flight
 
 Vectorised like the filter: each vehicle of a batch has its own phase (arrays of shape (n,)); the
 batch's filter is landed only while every vehicle is.
@@ -45,8 +47,12 @@ from altitude_lqg.trajectory import ReferenceTrajectory, TrajectoryLimits
 PHASES = ("landed", "takeoff", "flight", "landing")
 LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
-TOUCHDOWN_SPEED_MPS = 0.15
+TOUCHDOWN_THRUST_BAND = 0.01
 LANDING_TARGET_BELOW_M = 10.0
+# the integrator integrates only while the reference is at rest: in a manoeuvre the feed-forward and d
+# carry the vehicle, and a slow integrator wound up by a take-off lag takes tens of seconds to unwind
+AT_REST_MPS = 0.05
+AT_REST_MPS2 = 0.05
 # the spool-up ends below the learnt hover command, so a vehicle lighter than the estimate (Table 1's
 # lightest needs 7 % less than the design trim) does not lift off while the filter still holds it landed
 SPOOL_FRACTION = 0.85  # the landing reference aims this far below the ground: it descends until touchdown
@@ -227,9 +233,10 @@ class FlightController:
         z, v = float(f.z), float(f.v)
         u_cmd, u = self._law(z, v, float(f.thrust_dev_n), float(f.disturbance_n), tr.r, tr.v, tr.a, lo, hi)
         if self.phase == FLIGHT:
-            self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
+            if abs(tr.v) < AT_REST_MPS and abs(tr.a) < AT_REST_MPS2:
+                self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
         else:  # landing: the trim is d's; an integrator would wind up against the ground
-            touching = tr.r < float(f.z) - TOUCHDOWN_GAP_M and abs(float(f.v)) < TOUCHDOWN_SPEED_MPS
+            touching = tr.r < float(f.z) - TOUCHDOWN_GAP_M and u <= lo + TOUCHDOWN_THRUST_BAND
             self._touch_t = self._touch_t + dt if touching else 0.0
             if self._touch_t >= lim.touchdown_s:
                 self._touchdown_one()
@@ -287,9 +294,9 @@ class FlightController:
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
-        flying = ph == FLIGHT
+        flying = (ph == FLIGHT) & (np.abs(tr.v) < AT_REST_MPS) & (np.abs(tr.a) < AT_REST_MPS2)
         self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)
-        touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (np.abs(f.v) < TOUCHDOWN_SPEED_MPS)
+        touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
         self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
         down = touching & (self._touch_t >= lim.touchdown_s)
         ph = np.where(down, LANDED, ph)

@@ -49,6 +49,7 @@ class FusedSettings:
     force_noise_n: float = FusionNoise.force_noise_n
     disturbance_rw_n: float = FusionNoise.disturbance_rw_n
     thrust_noise_n: float = FusionNoise.thrust_noise_n
+    gps_only_disturbance_rw_n: float = FusionNoise.gps_only_disturbance_rw_n
     bias_rw_m_per_sqrt_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_BIAS_RW))
     latency_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_LATENCY_S))
     trajectory: TrajectoryLimits = field(default_factory=TrajectoryLimits)
@@ -72,6 +73,7 @@ class FusedSettings:
             force_noise_n=self.force_noise_n,
             disturbance_rw_n=self.disturbance_rw_n,
             thrust_noise_n=self.thrust_noise_n,
+            gps_only_disturbance_rw_n=self.gps_only_disturbance_rw_n,
             sources={
                 s: SourceNoise(
                     config.sources[s].spec.noise_std_m, config.sources[s].spec.rate_hz, self.bias_rw_m_per_sqrt_s[s]
@@ -182,6 +184,7 @@ class FusedEstimator:
         for source, y, stamp in pending:
             self._apply(source, y, stamp, now_s)
         self._select(now_s)
+        self.filter.set_gps_only(not any(self._healthy(s, now_s) for s in SOURCES if s != "gps"))
         if self.active is None and self.flight.phase != LANDED:
             u = self._failsafe(now_s)
         else:

@@ -89,9 +89,12 @@ class FusionNoise:
     disturbance_rw_n: float = 0.06
     thrust_noise_n: float = 0.3
     sources: dict[str, SourceNoise] = field(default_factory=dict)
+    # with GPS alone (1 m, 5 Hz) a trim learnt at the pace above costs the loop its phase margin (about 15
+    # deg at Table 1's corners against 31 deg at this pace; fused_analysis.corner_margins)
+    gps_only_disturbance_rw_n: float = 0.003
 
     def __post_init__(self) -> None:
-        for name in ("force_noise_n", "disturbance_rw_n", "thrust_noise_n"):
+        for name in ("force_noise_n", "disturbance_rw_n", "thrust_noise_n", "gps_only_disturbance_rw_n"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise UserError(f"fusion {name} must be >= 0, got {v!r}")
@@ -126,6 +129,9 @@ class FusionModel:
             qc[BIAS[s], BIAS[s]] = noise.sources[s].bias_rw_m_per_sqrt_s ** 2
         phi, gam, *_ = scipy.signal.cont2discrete((a, b, np.eye(N_STATES), np.zeros((N_STATES, 1))), dt, "zoh")
         _, qd = _van_loan(a, qc, dt)
+        qc_slow = qc.copy()
+        qc_slow[D, D] = noise.gps_only_disturbance_rw_n**2
+        self.qd_gps_only = _van_loan(a, qc_slow, dt)[1]
         self.a, self.b, self.qc = a, b, qc
         self.phi = phi
         self.phi_t = phi.T.copy()
@@ -174,6 +180,7 @@ class FusedFilter:
         # corners in the take-off climb: 33 % take-off overshoot against 12 %, scratch analysis)
         self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2
         self.qd = model.qd.copy()
+        self.gps_only = False
         self.bias_known = dict.fromkeys(SOURCES, False)
         self.landed = True
         self.reference = reference
@@ -182,6 +189,16 @@ class FusedFilter:
         self._k = 0  # ticks predicted so far
 
     # -- frame and phase -----------------------------------------------------------------------
+
+    def set_gps_only(self, gps_only: bool) -> None:
+        """Slow the disturbance's random walk while GPS is the only source (see FusionNoise)."""
+        if gps_only == self.gps_only:
+            return
+        self.gps_only = gps_only
+        base = self.model.qd_gps_only if gps_only else self.model.qd
+        keep = self.qd[4:, 4:].copy()
+        self.qd = base.copy()
+        self.qd[4:, 4:] = keep
 
     def _set_reference_noise(self, reference: str) -> None:
         for s in SOURCES:
@@ -388,6 +405,8 @@ def continuous_equivalent_gain(model: FusionModel, sources: tuple[str, ...], ref
         if s != reference:
             h[i, keep.index(BIAS[s])] = 1.0
         r[i, i] = model.r[s] * rate / model.noise.sources[s].rate_hz
+    if set(sources) == {"gps"}:
+        qd = model.qd_gps_only[np.ix_(keep, keep)]
     p = scipy.linalg.solve_discrete_are(phi.T, h.T, qd + 1e-12 * np.eye(len(keep)), r)
     k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
     full = np.zeros((N_STATES, len(sources)))

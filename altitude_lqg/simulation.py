@@ -209,6 +209,7 @@ def simulate_fused(
         raise ValueError(f"noise_seeds has {len(seeds)} entries for {n} plants")
     model = FusionModel(gains.plant, dt, noise or default_fusion_noise(specs))
     filt = FusedFilter(model, reference, n)
+    filt.set_gps_only(set(sources) == {"gps"})
     ctl = FlightController(gains, filt, trajectory, flight)
     sens = {
         s: AltitudeSensorModel(specs[s], n, PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k), dt)
