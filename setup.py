@@ -16,6 +16,7 @@ COMMANDS = {
     "demo": "altitude_lqg.demo:main",
     "identify": "altitude_lqg.identification_cli:main",
     "evaluate": "altitude_lqg.evaluation_cli:main",
+    "px4_bridge": "altitude_lqg.nodes.px4_bridge_node:main",
 }
 
 setup(

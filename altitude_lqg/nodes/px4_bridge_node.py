@@ -1,0 +1,512 @@
+"""`px4_bridge` (node `px4_bridge`): flies the altitude controller's thrust_cmd on a PX4 vehicle over uXRCE-DDS.
+
+- thrust_cmd (std_msgs/Float64, thrust fraction in [0, 1]) -> at ``rate_hz``: OffboardControlMode
+  (attitude = true) and VehicleAttitudeSetpoint with q_d level at the current yaw and
+  thrust_body = [0, 0, -c], c = inverse thrust curve (THR_MDL_FAC) of the command.
+  A LEVEL ATTITUDE SETPOINT HOLDS NO HORIZONTAL POSITION: the vehicle drifts with the wind unless
+  ``horizontal_hold`` is on (a small position loop on local x/y giving roll/pitch).
+- PX4's fused local position -> px4/altitude (geometry_msgs/PoseWithCovarianceStamped: z = altitude
+  up, resets undone, covariance[14] = epv^2, stamp = ROS time of timestamp_sample) and
+  px4/altitude_pose (geometry_msgs/PoseStamped) for the controller's pose input.
+- Offboard and arming only on request (service ~/engage, or engage_on_start), after the setpoint
+  stream has warmed up; ~/disarm disarms. If thrust_cmd stops for longer than thrust_timeout_s the
+  bridge stops sending offboard setpoints and PX4's offboard-loss failsafe (COM_OF_LOSS_T,
+  COM_OBL_RC_ACT) takes over; a returning thrust_cmd resumes the stream but does not re-engage.
+
+Lockstep (simulation only, ``lockstep: true``): per /clock tick of the simulator the bridge publishes
+the altitude samples that arrived, relays the clock to the controller (``lockstep_clock_topic``;
+start the controller with ``-r /clock:=/px4_bridge/clock``), waits for its thrust_cmd, sends the
+setpoints that are due and acknowledges the tick (``lockstep_ack_topic``, std_msgs/UInt64MultiArray
+[t_ns, setpoints, control modes, commands sent]) so that the simulator can step.
+
+    altitude-lqg px4_bridge [--ros-args -p thrust_model_factor:=0.3 -p engage_on_start:=true ...]
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from types import SimpleNamespace
+from typing import Any
+
+from rclpy.node import Node
+
+from altitude_lqg.errors import UserError
+from altitude_lqg.px4 import (
+    BRIDGE_PARAMETERS,
+    AltitudeTracker,
+    BridgeConfig,
+    Command,
+    OffboardLink,
+    Px4ClockMapper,
+    inverse_thrust_curve,
+    level_quaternion,
+    quaternion_from_euler,
+    yaw_of,
+)
+
+NODE_NAME = "px4_bridge"
+# parameters that may change in flight; the rest are read-only
+MUTABLE = ("thrust_timeout_s", "thrust_model_factor", "engage_warmup_s", "command_retry_s", "command_retries")
+MUTABLE_HOLD = ("horizontal_hold", "hold_kp", "hold_kd", "hold_max_tilt_deg")
+MISSING_PX4_MSGS = (
+    "px4_msgs is not installed: build it in your ROS workspace as PX4 documents "
+    "(https://docs.px4.io/main/en/ros2/user_guide), or run scripts/build_px4_msgs.sh and use "
+    "altitude_lqg.px4_env for a pip venv"
+)
+
+USAGE = (
+    __doc__.split("\n\n")[0]
+    + """
+
+usage: px4_bridge [--ros-args -p NAME:=VALUE ... | --params-file FILE]
+
+Parameters (docs/px4.md documents each):
+  """
+    + ", ".join(name for name, _, _ in BRIDGE_PARAMETERS)
+    + """
+Topics: sub thrust_cmd, /fmu/out/vehicle_attitude, /fmu/out/vehicle_local_position_v1,
+  /fmu/out/vehicle_status_v4; pub /fmu/in/offboard_control_mode, /fmu/in/vehicle_attitude_setpoint_v1,
+  /fmu/in/vehicle_command, px4/altitude, px4/altitude_pose, /diagnostics.
+Services: ~/engage (std_srvs/Trigger: offboard + arm), ~/disarm (std_srvs/Trigger).
+A level attitude setpoint holds no horizontal position: see horizontal_hold.
+With the controller:
+  altitude-lqg px4_bridge &
+  altitude-lqg controller --ros-args -p sensor_source:=slam -p slam_topic:=px4/altitude_pose
+"""
+)
+
+
+def import_px4_msgs() -> SimpleNamespace:
+    """The px4_msgs classes the bridge uses; UserError (one line) when px4_msgs is missing or unusable."""
+    try:
+        from px4_msgs.msg import (
+            OffboardControlMode,
+            VehicleAttitude,
+            VehicleAttitudeSetpoint,
+            VehicleCommand,
+            VehicleLocalPosition,
+            VehicleStatus,
+        )
+    except ImportError as err:
+        raise UserError(f"{MISSING_PX4_MSGS} ({err})") from None
+    classes = (OffboardControlMode, VehicleAttitude, VehicleAttitudeSetpoint, VehicleCommand, VehicleLocalPosition)
+    for cls in (*classes, VehicleStatus):
+        try:
+            # the C type support loads here; without the library path it fails (ImportError or rclpy's own)
+            cls.__class__.__import_type_support__()
+        except Exception as err:
+            why = " ".join(str(err).split())
+            raise UserError(f"px4_msgs found but its type support does not load: {why}") from None
+        if getattr(cls, "_TYPE_SUPPORT", None) is None:
+            raise UserError(f"px4_msgs found but the type support of {cls.__name__} did not load")
+    return SimpleNamespace(
+        OffboardControlMode=OffboardControlMode,
+        VehicleAttitude=VehicleAttitude,
+        VehicleAttitudeSetpoint=VehicleAttitudeSetpoint,
+        VehicleCommand=VehicleCommand,
+        VehicleLocalPosition=VehicleLocalPosition,
+        VehicleStatus=VehicleStatus,
+    )
+
+
+def px4_in_qos() -> Any:
+    """Our writers to /fmu/in: reliable (matches PX4's best-effort and reliable readers alike)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+        history=HistoryPolicy.KEEP_LAST,
+    )
+
+
+def px4_out_qos() -> Any:
+    """Our readers of /fmu/out: best effort, as PX4's documentation subscribes (PX4 writes best effort,
+    transient local; a volatile reader matches it)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        depth=5,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+        history=HistoryPolicy.KEEP_LAST,
+    )
+
+
+class Px4BridgeNode(Node):
+    """thrust_cmd -> PX4 attitude setpoints; PX4 local position -> px4/altitude; offboard handshake."""
+
+    def __init__(self, px4: SimpleNamespace | None = None) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64, UInt64MultiArray
+        from std_srvs.srv import Trigger
+
+        from altitude_lqg.nodes.common import descriptor, reliable_qos, shutdown_safe, stream_qos
+
+        self.px4 = px4 if px4 is not None else import_px4_msgs()
+        super().__init__(NODE_NAME)
+        defaults = {n: v for n, v, _ in BRIDGE_PARAMETERS}
+        self._values: dict[str, Any] = dict(defaults)
+        # validate before declaring, so that -p and --params-file overrides are validated too
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        self.declare_parameters("", [(n, v, descriptor(**kw)) for n, v, kw in BRIDGE_PARAMETERS])  # type: ignore[arg-type]
+        self._values = {n: self.get_parameter(n).value for n in defaults}
+        self.cfg = BridgeConfig.from_values(self._values)
+        c = self.cfg
+        self.link = OffboardLink(c.link)
+        self.hold = c.hold()
+        self.hold_on = bool(c["horizontal_hold"])
+        self.thrust_model_factor = float(c["thrust_model_factor"])  # type: ignore[arg-type]
+        self.clock_map = Px4ClockMapper()
+        self.altitude = AltitudeTracker()
+        self.lockstep = bool(c["lockstep"])
+        self.period_s = 1.0 / float(c["rate_hz"])  # type: ignore[arg-type]
+        self.u = math.nan
+        self.yaw = math.nan
+        self.pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (NED) when xy_valid
+        self.counts = {"setpoints": 0, "control_modes": 0, "commands": 0, "altitude": 0, "z_invalid": 0}
+        self._next_setpoint_t = -math.inf
+        self.frame_id = str(c["frame_id"])
+
+        px4 = self.px4
+        qin, qout = px4_in_qos(), px4_out_qos()
+        self.ocm_pub = self.create_publisher(px4.OffboardControlMode, str(c["offboard_control_mode_topic"]), qin)
+        self.sp_pub = self.create_publisher(px4.VehicleAttitudeSetpoint, str(c["attitude_setpoint_topic"]), qin)
+        self.cmd_pub = self.create_publisher(px4.VehicleCommand, str(c["vehicle_command_topic"]), qin)
+        self.alt_pub = (
+            self.create_publisher(PoseWithCovarianceStamped, str(c["altitude_topic"]), reliable_qos())
+            if c["altitude_topic"]
+            else None
+        )
+        self.pose_pub = (
+            self.create_publisher(PoseStamped, str(c["altitude_pose_topic"]), reliable_qos())
+            if c["altitude_pose_topic"]
+            else None
+        )
+        self._PoseWithCovarianceStamped, self._PoseStamped = PoseWithCovarianceStamped, PoseStamped
+        self.create_subscription(px4.VehicleAttitude, str(c["attitude_topic"]), self._on_attitude, qout)
+        self.create_subscription(px4.VehicleLocalPosition, str(c["local_position_topic"]), self._on_position, qout)
+        self.create_subscription(px4.VehicleStatus, str(c["status_topic"]), self._on_status, qout)
+        self.thrust_sub = self.create_subscription(
+            Float64, str(c["thrust_topic"]), shutdown_safe(self._on_thrust), stream_qos(self.lockstep)
+        )
+        self.create_service(Trigger, "~/engage", self._srv_engage)
+        self.create_service(Trigger, "~/disarm", self._srv_disarm)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0 / float(c["diagnostics_rate_hz"]), shutdown_safe(self._publish_diagnostics))  # type: ignore[arg-type]
+
+        # lockstep state: the tick being served, samples waiting for it, and whether thrust_cmd is awaited
+        self._t = 0.0
+        self._pending_positions: list[Any] = []
+        self._awaiting: float | None = None  # wall deadline of the thrust_cmd of the current tick
+        self._thrust_absent = False
+        self._started = False
+        if self.lockstep:
+            self._Clock = Clock
+            self._ack_msg = UInt64MultiArray()
+            self.relay_pub = self.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
+            self.ack_pub = self.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
+            self.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
+            self.create_timer(0.02, shutdown_safe(self._lockstep_watchdog))
+        else:
+            self.create_timer(self.period_s, shutdown_safe(self._on_timer))
+        if c["engage_on_start"]:
+            self.get_logger().info(self.link.request_engage())
+        self.get_logger().info(
+            f"px4_bridge at {1.0 / self.period_s:g} Hz ({'lockstep' if self.lockstep else 'timer'}), "
+            f"setpoints on {c['attitude_setpoint_topic']}, THR_MDL_FAC {self.thrust_model_factor:g}, "
+            f"horizontal hold {'on' if self.hold_on else 'OFF (a level attitude holds no position)'}, "
+            f"engage {'on start' if c['engage_on_start'] else 'on request (~/engage)'}"
+        )
+
+    # -- parameters --------------------------------------------------------------------------------
+
+    def _validate(self, params: list[Any]) -> Any:
+        from rcl_interfaces.msg import SetParametersResult
+
+        merged = dict(self._values)
+        for p in params:
+            if p.name in merged:
+                merged[p.name] = p.value
+        try:
+            BridgeConfig.from_values(merged)
+        except UserError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list[Any]) -> None:
+        for p in params:
+            if p.name in self._values:
+                self._values[p.name] = p.value
+        if not hasattr(self, "link"):
+            return  # declaration: the constructor builds everything from the values
+        self.cfg = BridgeConfig.from_values(self._values)
+        names = {p.name for p in params}
+        if names & set(MUTABLE):
+            self.link.config = self.cfg.link
+            self.thrust_model_factor = float(self.cfg["thrust_model_factor"])  # type: ignore[arg-type]
+        if names & set(MUTABLE_HOLD):
+            ref = self.hold.ref
+            self.hold = self.cfg.hold()
+            self.hold.ref = ref if self.hold_on and bool(self.cfg["horizontal_hold"]) else None
+            self.hold_on = bool(self.cfg["horizontal_hold"])
+        self.get_logger().info(f"parameters set: {', '.join(sorted(names))}")
+
+    # -- services ----------------------------------------------------------------------------------
+
+    def _srv_engage(self, request: Any, response: Any) -> Any:
+        response.message = self.link.request_engage()
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    def _srv_disarm(self, request: Any, response: Any) -> Any:
+        response.message = self.link.request_disarm()
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    # -- inputs ------------------------------------------------------------------------------------
+
+    def _now(self) -> float:
+        return self._t if self.lockstep else self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_thrust(self, msg: Any) -> None:
+        u = float(msg.data)
+        if not math.isfinite(u):
+            self.get_logger().warning(f"thrust_cmd {u!r} rejected", throttle_duration_sec=2.0)
+        else:
+            self.u = min(max(u, 0.0), 1.0)
+            self.link.on_thrust(self._now())
+            self._thrust_absent = False
+        if self._awaiting is not None:
+            self._finish_tick()
+
+    def _on_attitude(self, msg: Any) -> None:
+        q = [float(v) for v in msg.q]
+        if all(math.isfinite(v) for v in q) and any(q):
+            self.yaw = yaw_of(q)
+
+    def _on_status(self, msg: Any) -> None:
+        self.link.on_status(int(msg.nav_state), int(msg.arming_state))
+        self._log_events()
+
+    def _on_position(self, msg: Any) -> None:
+        if self.lockstep:
+            self._pending_positions.append(msg)  # published at the simulator's tick (see module doc)
+        else:
+            self._handle_position(msg, self._now())
+
+    def _handle_position(self, msg: Any, now: float) -> None:
+        self.pos = (
+            (float(msg.x), float(msg.y), float(msg.vx), float(msg.vy))
+            if msg.xy_valid and msg.v_xy_valid
+            else None
+        )
+        z = float(msg.z)
+        if not (msg.z_valid and math.isfinite(z)):
+            self.counts["z_invalid"] += 1
+            self.get_logger().warning("PX4 local position: z not valid, no altitude sent", throttle_duration_sec=2.0)
+            return
+        if msg.timestamp > 0:
+            self.clock_map.observe(int(msg.timestamp), now)
+        altitude = self.altitude(z, int(msg.z_reset_counter), float(msg.delta_z))
+        sample_us = int(msg.timestamp_sample) or int(msg.timestamp)
+        stamp_s = self.clock_map.to_ros(sample_us) if self.clock_map.ready and sample_us > 0 else now
+        from altitude_lqg.nodes.common import s_to_stamp
+
+        epv = float(msg.epv)
+        var = epv * epv if math.isfinite(epv) and epv > 0 else 0.0
+        if self.alt_pub is not None:
+            m = self._PoseWithCovarianceStamped()
+            s_to_stamp(stamp_s, m.header.stamp)
+            m.header.frame_id = self.frame_id
+            m.pose.pose.position.z = altitude
+            m.pose.pose.orientation.w = 1.0
+            cov = [0.0] * 36
+            cov[14] = var
+            m.pose.covariance = cov
+            self.alt_pub.publish(m)
+        if self.pose_pub is not None:
+            p = self._PoseStamped()
+            s_to_stamp(stamp_s, p.header.stamp)
+            p.header.frame_id = self.frame_id
+            p.pose.position.z = altitude
+            p.pose.orientation.w = 1.0
+            self.pose_pub.publish(p)
+        self.counts["altitude"] += 1
+
+    # -- output ------------------------------------------------------------------------------------
+
+    def _on_timer(self) -> None:
+        self._tick(self._now())
+
+    def _tick(self, now: float) -> None:
+        if now < self._next_setpoint_t:
+            return
+        self._next_setpoint_t = max(self._next_setpoint_t + self.period_s, now)
+        stream, commands = self.link.step(now)
+        stamp_us = max(0, round(now * 1e6))  # ROS time, as px4_ros_com stamps (PX4's timesync maps it)
+        for cmd in commands:
+            self._send_command(cmd, stamp_us)
+        if stream and math.isfinite(self.u):
+            self._send_setpoint(now, stamp_us)
+        elif not self.hold_on:
+            self.hold.reset()
+        self._log_events()
+
+    def _send_setpoint(self, now: float, stamp_us: int) -> None:
+        px4 = self.px4
+        ocm = px4.OffboardControlMode(timestamp=stamp_us, attitude=True)
+        yaw = self.yaw if math.isfinite(self.yaw) else 0.0
+        u = self.u
+        if self.hold_on and self.pos is not None:
+            roll, pitch = self.hold.attitude(*self.pos, yaw)
+            q = quaternion_from_euler(roll, pitch, yaw)
+            u = u / max(math.cos(roll) * math.cos(pitch), 0.5)  # keep the vertical share of the thrust
+        else:
+            q = level_quaternion(yaw)
+        c = inverse_thrust_curve(u, self.thrust_model_factor)
+        sp = px4.VehicleAttitudeSetpoint(timestamp=stamp_us)
+        sp.q_d = [float(v) for v in q]
+        sp.thrust_body = [0.0, 0.0, -float(c)]
+        sp.yaw_sp_move_rate = math.nan
+        self.ocm_pub.publish(ocm)
+        self.sp_pub.publish(sp)
+        self.counts["control_modes"] += 1
+        self.counts["setpoints"] += 1
+
+    def _send_command(self, cmd: Command, stamp_us: int) -> None:
+        c = self.cfg
+        m = self.px4.VehicleCommand(
+            timestamp=stamp_us,
+            command=int(cmd.command),
+            param1=float(cmd.param1),
+            param2=float(cmd.param2),
+            target_system=int(c["target_system"]),  # type: ignore[call-overload]
+            target_component=int(c["target_component"]),  # type: ignore[call-overload]
+            source_system=int(c["source_system"]),  # type: ignore[call-overload]
+            source_component=int(c["source_component"]),  # type: ignore[call-overload]
+            from_external=True,
+        )
+        self.cmd_pub.publish(m)
+        self.counts["commands"] += 1
+        self.get_logger().info(f"VehicleCommand {cmd.command} ({cmd.param1:g}, {cmd.param2:g}) sent")
+
+    def _log_events(self) -> None:
+        for line in self.link.events:
+            self.get_logger().info(line)
+        self.link.events.clear()
+
+    # -- lockstep ----------------------------------------------------------------------------------
+
+    def _on_clock(self, msg: Any) -> None:
+        from altitude_lqg.nodes.common import stamp_to_s
+
+        t = stamp_to_s(msg.clock)
+        if self._awaiting is not None:
+            self.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
+            self._finish_tick()
+        self._t = t
+        for m in self._pending_positions:
+            self._handle_position(m, t)
+        self._pending_positions.clear()
+        self._pending_clock = msg
+        if not self._started and not self._controller_ready():
+            return  # the watchdog relays it once the controller is there
+        self._relay()
+
+    def _controller_ready(self) -> bool:
+        return self.relay_pub.get_subscription_count() > 0 and self.thrust_sub.get_publisher_count() > 0
+
+    def _relay(self) -> None:
+        self._started = True
+        self._awaiting = time.monotonic() + float(self.cfg["lockstep_thrust_wait_s"])  # type: ignore[arg-type]
+        self.relay_pub.publish(self._pending_clock)
+        if self._thrust_absent:
+            self._finish_tick()
+
+    def _lockstep_watchdog(self) -> None:
+        if not self._started:
+            if getattr(self, "_pending_clock", None) is not None and self._controller_ready():
+                self.get_logger().info("lockstep: controller found, relaying the clock")
+                self._relay()
+            return
+        if self._awaiting is not None and time.monotonic() > self._awaiting:
+            self._thrust_absent = True
+            self.get_logger().warning(
+                f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
+                "ticking on without it until it returns"
+            )
+            self._finish_tick()
+
+    def _finish_tick(self) -> None:
+        self._awaiting = None
+        self._tick(self._t)
+        k = self.counts
+        self._ack_msg.data = [round(self._t * 1e9), k["setpoints"], k["control_modes"], k["commands"]]
+        self.ack_pub.publish(self._ack_msg)
+
+    # -- diagnostics -------------------------------------------------------------------------------
+
+    def diagnostics_values(self) -> dict[str, str]:
+        link = self.link
+        return {
+            **{k: str(v) for k, v in self.counts.items()},
+            "streaming": str(link.stream_since_s is not None),
+            "engaged": str(link.engaged),
+            "nav_state": str(link.nav_state),
+            "arming_state": str(link.arming_state),
+            "thrust_timeouts": str(link.timeouts),
+            "px4_clock_offset_s": f"{self.clock_map.offset_s:.6f}",
+            "z_resets": str(self.altitude.resets),
+            "horizontal_hold": str(self.hold_on),
+        }
+
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        link = self.link
+        if link.stream_since_s is None:
+            level, text = DiagnosticStatus.WARN, "no fresh thrust_cmd: not streaming setpoints"
+        elif link.engaged:
+            level, text = DiagnosticStatus.OK, "offboard, armed: flying thrust_cmd"
+        else:
+            level, text = DiagnosticStatus.OK, "streaming setpoints, not engaged"
+        status = DiagnosticStatus(
+            level=level,
+            name=f"{self.get_fully_qualified_name()}: PX4 bridge",
+            message=text,
+            hardware_id="px4",
+            values=[KeyValue(key=k, value=v) for k, v in self.diagnostics_values().items()],
+        )
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+
+def make_node() -> Px4BridgeNode:
+    return Px4BridgeNode()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from altitude_lqg.nodes.common import run_node, wants_help
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not wants_help(args):
+        try:
+            import_px4_msgs()  # before rclpy.init: a missing px4_msgs is one line and exit 2
+        except UserError as err:
+            print(f"px4_bridge: error: {err}", file=sys.stderr)
+            return 2
+    return run_node("px4_bridge", args, USAGE, make_node)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""The px4_bridge over DDS with the fake PX4 (test/fake_px4.py) and the package's controller, in lockstep.
+
+Processes: fake_px4 (owns /clock), px4_bridge (relays the clock to the controller, acknowledges each
+tick) and the controller (sensor_source slam on px4/altitude_pose, clock remapped to the bridge's).
+The fake PX4 is the test's eye on the PX4 side: fake_px4/state (what it received, its mode, the
+vehicle's state). px4_msgs comes from scripts/build_px4_msgs.sh (scripts/test.sh runs it).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fake_px4 import NAVIGATION_STATE_POSCTL, STATE_LABELS
+from nodes_harness import CTL_MODULE, Observer, log_dir, logs, node_argv
+
+from altitude_lqg.procs import ProcessSet, ros_env
+from altitude_lqg.px4 import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAVIGATION_STATE_AUTO_LAND
+from altitude_lqg.px4_env import px4_env, px4_msgs_built
+
+ROOT = Path(__file__).resolve().parent.parent
+BRIDGE_MODULE = "altitude_lqg.nodes.px4_bridge_node"
+FAKE = str(Path(__file__).parent / "fake_px4.py")
+COL = {name: i for i, name in enumerate(STATE_LABELS)}
+THRUST_TIMEOUT_S = 0.2
+OFFBOARD_LOSS_S = 1.0
+RATE_HZ = 100.0
+STEP_S = 12.0  # take-off to 2 m at 3 s, 1 m step here
+STOP_S = 20.0  # thrust_cmd stops here
+
+
+@pytest.fixture(scope="module")
+def px4_environment() -> dict[str, str]:
+    """The environment of px4_msgs processes; builds the subset if scripts/test.sh has not (about 30-50 s)."""
+    if not px4_msgs_built():
+        r = subprocess.run([str(ROOT / "scripts" / "build_px4_msgs.sh")], capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, f"scripts/build_px4_msgs.sh failed:\n{r.stderr[-3000:]}"
+    assert px4_msgs_built()
+    return px4_env(ros_env())
+
+
+class Px4Observer(Observer):
+    """The harness observer plus fake_px4/state and the bridge's services."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        from std_msgs.msg import Float64MultiArray
+
+        from altitude_lqg.nodes.common import reliable_qos
+
+        self.px4_rows: list[tuple[float, ...]] = []
+        self._px4_lock = threading.Lock()
+
+        def on_state(m: Float64MultiArray) -> None:
+            with self._px4_lock:
+                self.px4_rows.append(tuple(m.data))
+
+        self.node.create_subscription(Float64MultiArray, "fake_px4/state", on_state, reliable_qos(1000))
+
+    def px4(self) -> np.ndarray:
+        with self._px4_lock:
+            return np.array(self.px4_rows)
+
+    def last(self) -> dict[str, float]:
+        with self._px4_lock:
+            row = self.px4_rows[-1]
+        return {name: row[i] for name, i in COL.items()}
+
+    def trigger(self, service: str, timeout_s: float = 30.0) -> str:
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout_s), f"no service {service}"
+            fut = client.call_async(Trigger.Request())
+            deadline = time.monotonic() + timeout_s
+            while not fut.done():
+                assert time.monotonic() < deadline, f"{service} timed out"
+                time.sleep(0.01)
+            res = fut.result()
+            assert res.success, res.message
+            return res.message
+        finally:
+            self.node.destroy_client(client)
+
+    def run_px4_to(self, t_s: float, procs: ProcessSet) -> None:
+        """Run the fake PX4 to t_s and wait until its state report of that time has arrived."""
+        self.run_to(t_s, procs, sim="fake_px4")
+        deadline = time.monotonic() + 30.0
+        while not self.px4_rows or self.px4_rows[-1][0] < t_s - 1e-6:
+            assert time.monotonic() < deadline, f"no fake_px4/state at {t_s} s\n{logs(procs)}"
+            time.sleep(0.02)
+
+
+def start_flight(
+    procs: ProcessSet,
+    fake: dict[str, object] | None = None,
+    bridge: dict[str, object] | None = None,
+) -> None:
+    fp: dict[str, object] = {"thrust_model_factor": 0.3, "seed": 3}
+    fp.update(fake or {})
+    bp: dict[str, object] = {
+        "lockstep": True,
+        "thrust_model_factor": 0.3,
+        "rate_hz": RATE_HZ,
+        "thrust_timeout_s": THRUST_TIMEOUT_S,
+    }
+    bp.update(bridge or {})
+    cp: dict[str, object] = {
+        "lockstep": True,
+        "use_sim_time": True,
+        "sensor_source": "slam",
+        "slam_topic": "px4/altitude_pose",
+        "slam.rate_hz": 100.0,
+        "slam.noise_std_m": 0.01,
+    }
+    procs.start("fake_px4", node_argv_path(FAKE, fp))
+    procs.start("bridge", node_argv(BRIDGE_MODULE, bp))
+    procs.start("ctl", node_argv(CTL_MODULE, cp, remap={"/clock": "/px4_bridge/clock"}))
+
+
+def node_argv_path(script: str, params: dict[str, object]) -> list[str]:
+    from altitude_lqg.procs import ros_args
+
+    return [sys.executable, script, *ros_args(params=params)]
+
+
+def test_bridge_without_px4_msgs_exits_2_with_one_line(tmp_path: Path) -> None:
+    env = ros_env()
+    env.pop("PYTHONPATH", None)
+    env["ALQ_PX4_MSGS_PREFIX"] = str(tmp_path / "none")
+    r = subprocess.run(
+        [sys.executable, "-m", "altitude_lqg.cli", "px4_bridge"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("px4_bridge: error: px4_msgs is not installed"), r.stderr
+    h = subprocess.run(
+        [sys.executable, "-m", "altitude_lqg.cli", "px4_bridge", "--help"], env=env, capture_output=True, text=True
+    )
+    assert h.returncode == 0 and "holds no horizontal position" in h.stdout
+
+
+def test_bridge_rejects_a_bad_parameter_with_one_line(px4_environment: dict[str, str]) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", BRIDGE_MODULE, "--ros-args", "-p", "rate_hz:=5.0"],
+        env=px4_environment,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "rate_hz" in r.stderr, r.stderr
+
+
+def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment: dict[str, str]) -> None:
+    obs = Px4Observer()
+    try:
+        with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
+            start_flight(procs)
+            # -- handshake: the stream runs, nothing is armed or switched without a request
+            obs.run_px4_to(2.0, procs)
+            s = obs.last()
+            assert s["nav_state"] == NAVIGATION_STATE_POSCTL and s["arming_state"] == ARMING_STATE_DISARMED, s
+            assert s["commands"] == 0, s
+            assert s["setpoints"] >= 150 and s["control_modes"] == s["setpoints"], s  # 100 Hz since the first thrust
+            assert s["z"] == 0.0
+            obs.trigger("/px4_bridge/engage")
+            obs.run_px4_to(3.0, procs)
+            s = obs.last()
+            assert s["nav_state"] == 14 and s["arming_state"] == ARMING_STATE_ARMED, s
+            assert s["commands"] == 2 and s["rejected_mode_switches"] == 0, s  # one mode switch, one arm
+            # switched at the first setpoint tick after the call (the run was paused at 2 s)
+            assert 2.0 - 1e-9 <= s["offboard_since_t"] <= 2.0 + 1.0 / RATE_HZ, s
+            # -- take-off to 2 m and hover, then the 1 m step, flown by the controller through the bridge
+            obs.publish_setpoint(2.0)
+            obs.run_px4_to(STEP_S, procs)
+            obs.publish_setpoint(3.0)
+            obs.run_px4_to(STOP_S, procs)
+            a = obs.px4()
+            t, z = a[:, COL["t"]], a[:, COL["z"]]
+            hover = z[(t > STEP_S - 3.0) & (t <= STEP_S)]
+            after = z[t > STEP_S]
+            overshoot = (after.max() - 3.0) / 1.0
+            late = np.abs(z[(t >= STEP_S + 5.0) & (t <= STOP_S)] - 3.0)
+            print(
+                f"\nPX4 bridge lockstep: hover 2 m mean {hover.mean():.3f} m, max |e| {np.abs(hover - 2).max():.3f} m; "
+                f"1 m step overshoot {overshoot * 100:.1f} %, max |e| from 5 s after the step {late.max() * 100:.1f} cm"
+            )
+            assert np.abs(hover - 2.0).max() < 0.1
+            assert overshoot <= 0.10
+            assert late.max() <= 0.10
+            # -- thrust_cmd stops: the bridge stops its setpoints within the timeout, PX4 fails safe
+            ctl = next(p for p in procs.procs if p.name == "ctl")
+            ctl.stop()
+            procs.procs.remove(ctl)  # stopped on purpose: the harness treats a dead node as a failure
+            n_before = obs.last()["setpoints"]
+            obs.run_px4_to(STOP_S + THRUST_TIMEOUT_S + OFFBOARD_LOSS_S + 0.3, procs)
+            a = obs.px4()
+            t = a[:, COL["t"]]
+            s = obs.last()
+            last_sp = s["last_setpoint_t"]
+            sent_after = s["setpoints"] - n_before
+            print(f"thrust_cmd stopped at {STOP_S:.3f} s: last setpoint {last_sp:.3f} s, {sent_after:.0f} sent after")
+            assert STOP_S - 1e-9 <= last_sp <= STOP_S + THRUST_TIMEOUT_S + 1.0 / RATE_HZ + 1e-6, s
+            assert s["nav_state"] == NAVIGATION_STATE_AUTO_LAND, s
+            switched = t[a[:, COL["nav_state"]] == NAVIGATION_STATE_AUTO_LAND].min()
+            assert switched <= last_sp + OFFBOARD_LOSS_S + 0.02
+            assert bridge_alive(procs)
+    finally:
+        obs.close()
+
+
+def bridge_alive(procs: ProcessSet) -> bool:
+    return all(p.alive() for p in procs.procs if p.name in ("bridge", "fake_px4"))
+
+
+def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environment: dict[str, str]) -> None:
+    force = np.array([0.4, -0.3])  # N, from 6 s
+    kp = 0.8
+    obs = Px4Observer()
+    try:
+        with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
+            start_flight(
+                procs,
+                fake={"horizontal_force_n": force.tolist(), "disturbance_start_s": 6.0},
+                bridge={"horizontal_hold": True, "hold_kp": kp, "hold_kd": 1.6, "engage_on_start": True},
+            )
+            obs.run_px4_to(1.0, procs)
+            obs.publish_setpoint(2.0)
+            obs.run_px4_to(26.0, procs)
+            a = obs.px4()
+            t = a[:, COL["t"]]
+            xy = a[:, [COL["x"], COL["y"]]]
+            z = a[:, COL["z"]]
+            assert obs.last()["nav_state"] == 14
+            before = np.abs(xy[t <= 6.0]).max()
+            end = xy[t > 22.0].mean(axis=0)
+            # a PD loop settles where kp * offset balances the force's acceleration
+            expected = force / (1.7 * kp)
+            drift = np.linalg.norm(xy[t > 22.0] - end, axis=1).max()
+            print(f"\nhorizontal hold: offset {end.round(3)} m (PD balance {expected.round(3)}), spread {drift:.3f} m")
+            assert before < 0.01
+            np.testing.assert_allclose(end, expected, rtol=0.15, atol=0.02)
+            assert drift < 0.05
+            assert np.abs(z[t > 14.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
+    finally:
+        obs.close()
