@@ -220,33 +220,33 @@ def bridge_alive(procs: ProcessSet) -> bool:
 
 
 def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environment: dict[str, str]) -> None:
-    force = np.array([0.4, -0.3])  # N, from 6 s
+    force = np.array([0.4, -0.3])  # N, from 4 s
     kp = 0.8
     obs = Px4Observer()
     try:
         with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
             start_flight(
                 procs,
-                fake={"horizontal_force_n": force.tolist(), "disturbance_start_s": 6.0},
+                fake={"horizontal_force_n": force.tolist(), "disturbance_start_s": 4.0},
                 bridge={"horizontal_hold": True, "hold_kp": kp, "hold_kd": 1.6, "engage_on_start": True},
             )
             obs.run_px4_to(1.0, procs)
             obs.publish_setpoint(2.0)
-            obs.run_px4_to(26.0, procs)
+            obs.run_px4_to(20.0, procs)
             a = obs.px4()
             t = a[:, COL["t"]]
             xy = a[:, [COL["x"], COL["y"]]]
             z = a[:, COL["z"]]
             assert obs.last()["nav_state"] == 14
-            before = np.abs(xy[t <= 6.0]).max()
-            end = xy[t > 22.0].mean(axis=0)
+            before = np.abs(xy[t <= 4.0]).max()
+            end = xy[t > 16.0].mean(axis=0)
             # a PD loop settles where kp * offset balances the force's acceleration
             expected = force / (1.7 * kp)
-            drift = np.linalg.norm(xy[t > 22.0] - end, axis=1).max()
+            drift = np.linalg.norm(xy[t > 16.0] - end, axis=1).max()
             print(f"\nhorizontal hold: offset {end.round(3)} m (PD balance {expected.round(3)}), spread {drift:.3f} m")
             assert before < 0.01
-            np.testing.assert_allclose(end, expected, rtol=0.15, atol=0.02)
-            assert drift < 0.05
-            assert np.abs(z[t > 14.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
+            np.testing.assert_allclose(end, expected, rtol=0.05, atol=0.005)
+            assert drift < 0.01
+            assert np.abs(z[t > 10.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
     finally:
         obs.close()

@@ -1,0 +1,216 @@
+"""altitude_lqg.px4 without ROS: thrust curve, attitude, PX4 clock mapping, resets, hold, offboard handshake."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from altitude_lqg.errors import UserError
+from altitude_lqg.px4 import (
+    ARMING_STATE_ARMED,
+    ARMING_STATE_DISARMED,
+    BRIDGE_PARAMETERS,
+    NAVIGATION_STATE_OFFBOARD,
+    VEHICLE_CMD_COMPONENT_ARM_DISARM,
+    VEHICLE_CMD_DO_SET_MODE,
+    AltitudeTracker,
+    BridgeConfig,
+    HorizontalHold,
+    LinkConfig,
+    OffboardLink,
+    Px4ClockMapper,
+    body_z_in_ned,
+    check_thrust_model_factor,
+    inverse_thrust_curve,
+    level_quaternion,
+    quaternion_from_euler,
+    thrust_curve,
+    tilt_cosine,
+    yaw_of,
+)
+
+
+@pytest.mark.parametrize("f", [0.0, 1e-12, 0.3, 0.7, 1.0])
+def test_inverse_thrust_curve_round_trips(f: float) -> None:
+    u = np.linspace(0.0, 1.0, 101)
+    c = np.array([inverse_thrust_curve(x, f) for x in u])
+    back = np.array([thrust_curve(x, f) for x in c])
+    np.testing.assert_allclose(back, u, atol=1e-12)
+    assert np.all((c >= 0) & (c <= 1)) and np.all(np.diff(c) > 0)
+
+
+def test_thrust_curve_bends_as_thr_mdl_fac_says() -> None:
+    # f = 0.3 at hover thrust fraction 0.383 (the paper's trim): PX4 must be commanded more than 0.383
+    c = inverse_thrust_curve(0.383, 0.3)
+    assert c == pytest.approx((-0.7 + math.sqrt(0.49 + 4 * 0.3 * 0.383)) / 0.6, rel=1e-12)
+    assert c > 0.383
+    assert thrust_curve(0.5, 0.3) == pytest.approx(0.7 * 0.5 + 0.3 * 0.25)
+
+
+def test_inverse_thrust_curve_limits_bad_commands() -> None:
+    assert inverse_thrust_curve(math.nan, 0.3) == 0.0
+    assert inverse_thrust_curve(-0.2, 0.3) == 0.0
+    assert inverse_thrust_curve(1.7, 0.3) == pytest.approx(1.0)
+    for bad in (-0.1, 1.5, math.nan, math.inf):
+        with pytest.raises(UserError):
+            check_thrust_model_factor(bad)
+
+
+def test_quaternions_yaw_tilt_and_body_axis() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        roll, pitch, yaw = rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-math.pi, math.pi)
+        q = quaternion_from_euler(roll, pitch, yaw)
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+        assert yaw_of(q) == pytest.approx(yaw, abs=1e-12)
+        assert tilt_cosine(q) == pytest.approx(math.cos(roll) * math.cos(pitch), abs=1e-12)
+        # against the rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll), third column
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        col = (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)
+        np.testing.assert_allclose(body_z_in_ned(q), col, atol=1e-12)
+    q = level_quaternion(1.2)
+    assert yaw_of(q) == pytest.approx(1.2) and tilt_cosine(q) == pytest.approx(1.0)
+    assert q[1] == 0.0 and q[2] == 0.0
+
+
+def test_clock_mapper_takes_the_smallest_delay_and_restarts_on_reboot() -> None:
+    rng = np.random.default_rng(1)
+    offset = 1000.25  # ROS time - PX4 time [s]
+    m = Px4ClockMapper(window=100)
+    assert not m.ready and m.to_px4_us(5.0) == 0
+    for k in range(300):
+        px4_us = 5_000_000 + 10_000 * k
+        delay = 0.0005 + rng.exponential(0.002)
+        m.observe(px4_us, px4_us * 1e-6 + offset + delay)
+    assert m.offset_s == pytest.approx(offset + 0.0005, abs=1e-4)
+    # the constant part of the delay (0.5 ms) stays in the mapping: only PX4's timesync could tell it
+    assert m.to_ros(7_000_000) == pytest.approx(7.0 + offset + 0.0005, abs=1e-4)
+    assert m.to_px4_us(7.0 + offset + 0.0005) == pytest.approx(7_000_000, abs=100)
+    # PX4 reboots: its clock starts again near 0 and the offset is re-learnt at once
+    m.observe(200_000, 2000.0)
+    assert m.resets == 1 and m.offset_s == pytest.approx(2000.0 - 0.2)
+
+
+def test_altitude_tracker_undoes_vertical_resets() -> None:
+    track = AltitudeTracker()
+    assert track(-2.0, 0, 0.0) == pytest.approx(2.0)
+    # EKF reset: z jumps by delta_z = +0.7, the counter moves on; the altitude stays continuous
+    assert track(-2.0 + 0.7, 1, 0.7) == pytest.approx(2.0)
+    assert track(-2.5 + 0.7, 1, 0.7) == pytest.approx(2.5)  # the same counter: no second shift
+    assert track(-2.5 + 0.7 - 0.2, 2, -0.2) == pytest.approx(2.5)
+    assert track.resets == 2
+
+
+def test_horizontal_hold_tilts_against_the_offset_at_any_yaw() -> None:
+    for yaw in (0.0, 0.6, -2.5):
+        hold = HorizontalHold(kp=1.0, kd=0.0, max_tilt_rad=math.radians(30))
+        hold.attitude(0.0, 0.0, 0.0, 0.0, yaw)  # holds the origin
+        roll, pitch = hold.attitude(1.0, 0.0, 0.0, 0.0, yaw)  # 1 m north of it: accelerate south
+        q = quaternion_from_euler(roll, pitch, yaw)
+        thrust_dir = -np.array(body_z_in_ned(q))
+        # thrust T along thrust_dir with its vertical share balancing g: a = g thrust_dir / -thrust_dir[2]
+        assert 9.81 * thrust_dir[0] / -thrust_dir[2] == pytest.approx(-1.0, rel=1e-9)  # a_north = -kp * 1 m
+        assert abs(thrust_dir[1]) < 1e-9
+    hold = HorizontalHold(kp=10.0, kd=0.0, max_tilt_rad=math.radians(5))
+    hold.attitude(0.0, 0.0, 0.0, 0.0, 0.0)
+    roll, pitch = hold.attitude(0.0, 50.0, 0.0, 0.0, 0.0)
+    assert roll == pytest.approx(-math.radians(5)) and pitch == 0.0
+
+
+def link_at(warmup_s: float = 1.0) -> OffboardLink:
+    return OffboardLink(LinkConfig(thrust_timeout_s=0.2, warmup_s=warmup_s, retry_s=0.5, max_retries=3))
+
+
+def run(link: OffboardLink, t0: float, t1: float, dt: float = 0.01, thrust: bool = True) -> list[tuple[float, int]]:
+    sent = []
+    for k in range(round((t1 - t0) / dt)):
+        t = t0 + k * dt
+        if thrust:
+            link.on_thrust(t)
+        stream, cmds = link.step(t)
+        assert stream == (thrust or t - link.last_thrust_s <= 0.2)
+        sent += [(t, c.command) for c in cmds]
+    return sent
+
+
+def test_link_streams_but_never_engages_unasked() -> None:
+    link = link_at()
+    assert run(link, 0.0, 5.0) == []
+    assert link.stream_since_s == 0.0
+
+
+def test_link_engages_after_the_warmup_and_stops_retrying_once_engaged() -> None:
+    link = link_at(warmup_s=1.0)
+    run(link, 0.0, 0.3)
+    link.request_engage()  # before the stream has warmed up: deferred
+    sent = run(link, 0.3, 1.2)
+    assert [c for _, c in sent] == [VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_COMPONENT_ARM_DISARM]
+    assert sent[0][0] == pytest.approx(1.0)
+    # PX4 switched but did not arm yet: the retry sends the arm command only
+    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED)
+    sent = run(link, 1.2, 1.6)
+    assert [c for _, c in sent] == [VEHICLE_CMD_COMPONENT_ARM_DISARM]
+    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED)
+    assert run(link, 1.6, 4.0) == [] and link.engaged and not link.engage_requested
+
+
+def test_link_gives_up_after_the_retries() -> None:
+    link = link_at(warmup_s=0.1)
+    link.request_engage()
+    sent = run(link, 0.0, 5.0)
+    assert len(sent) == 2 * 3 and not link.engage_requested
+    assert any("giving up" in e for e in link.events)
+
+
+def test_link_stops_streaming_on_thrust_timeout_and_cancels_a_pending_request() -> None:
+    link = link_at(warmup_s=2.0)
+    run(link, 0.0, 1.0)
+    link.request_engage()
+    last = link.last_thrust_s
+    streaming = []
+    for k in range(100):
+        t = 1.0 + k * 0.01
+        stream, cmds = link.step(t)
+        assert cmds == []
+        streaming.append((t, stream))
+    stops = [t for t, s in streaming if not s]
+    assert stops[0] == pytest.approx(last + 0.2, abs=0.011) and all(not s for t, s in streaming if t >= stops[0])
+    assert not link.engage_requested and link.timeouts == 1
+    # thrust_cmd returns: streaming again, but no engagement without a new request
+    assert run(link, 3.0, 6.0) == [] and link.stream_since_s == 3.0
+
+
+def test_link_disarms_on_request() -> None:
+    link = link_at()
+    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED)
+    link.request_disarm()
+    sent = run(link, 0.0, 0.3)
+    assert [c for _, c in sent] == [VEHICLE_CMD_COMPONENT_ARM_DISARM]
+    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED)
+    assert run(link, 0.3, 2.0) == []
+
+
+def test_bridge_config_validates_every_parameter() -> None:
+    defaults = {n: v for n, v, _ in BRIDGE_PARAMETERS}
+    cfg = BridgeConfig.from_values(defaults)
+    assert cfg["rate_hz"] == 100.0 and cfg.link.thrust_timeout_s == 0.2
+    assert cfg["attitude_setpoint_topic"] == "/fmu/in/vehicle_attitude_setpoint_v1"
+    assert cfg["status_topic"] == "/fmu/out/vehicle_status_v4"
+    assert not cfg["engage_on_start"] and not cfg["horizontal_hold"]  # nothing is armed or tilted by default
+    for name, bad in [
+        ("rate_hz", 5.0),
+        ("thrust_model_factor", 1.5),
+        ("thrust_timeout_s", math.nan),
+        ("command_retries", 2.5),
+        ("horizontal_hold", 1),
+        ("status_topic", ""),
+        ("hold_max_tilt_deg", 90.0),
+    ]:
+        with pytest.raises(UserError, match=name):
+            BridgeConfig.from_values({**defaults, name: bad})
+    with pytest.raises(UserError, match="unknown"):
+        BridgeConfig.from_values({**defaults, "rate": 50.0})
+    assert BridgeConfig.from_values({**defaults, "altitude_pose_topic": ""})["altitude_pose_topic"] == ""
