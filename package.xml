@@ -25,6 +25,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-control-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- px4_bridge only (optional: the bridge exits 2 with one line without it); build px4_msgs as PX4 documents -->
+  <exec_depend condition="$ALQ_WITH_PX4 == 1">px4_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

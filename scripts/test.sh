@@ -8,6 +8,8 @@ if [ "$(id -u)" = 0 ] && ! command -v iptables >/dev/null && command -v apt-get 
   (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iptables) >/dev/null 2>&1 \
     || echo "note: could not install iptables; the packet-loss tests will say so and skip"
 fi
+# px4_msgs test subset for the px4_bridge tests (apt-get cmake/g++/python3-dev as root if missing; ~30-50 s once)
+./scripts/build_px4_msgs.sh
 . scripts/env.sh
 .venv/bin/ruff check altitude_lqg test scripts benchmarks launch
 .venv/bin/python -m pytest -q -p no:cacheprovider "$@"

@@ -1,0 +1,74 @@
+"""Fly a PX4 vehicle: the altitude controller and the px4_bridge (uXRCE-DDS, px4_msgs), docs/px4.md.
+
+    ros2 launch altitude_lqg px4.launch.py                          # stream setpoints, engage on request
+    ros2 service call /px4_bridge/engage std_srvs/srv/Trigger       # then: offboard + arm
+    ros2 topic pub --once /altitude_setpoint std_msgs/msg/Float64 "{data: 2.0}"
+    ros2 launch altitude_lqg px4.launch.py thrust_model_factor:=0.3 horizontal_hold:=true
+
+Arguments: thrust_model_factor (PX4 THR_MDL_FAC as the vehicle flies it), engage_on_start (switch to
+offboard and arm by itself once the setpoint stream has warmed up; default false), horizontal_hold
+(a level attitude setpoint holds NO horizontal position; default false), rate_hz (setpoint rate),
+gains_file (controller gains from `design`, '' = designed at start-up), namespace.
+The controller flies PX4's own fused altitude (px4/altitude_pose) as its only source. Without
+ros2 launch (pip-only): the two `altitude-lqg` command lines in docs/px4.md.
+"""
+
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from launch import LaunchDescription
+
+PACKAGE = "altitude_lqg"
+
+
+def generate_launch_description() -> LaunchDescription:
+    namespace = LaunchConfiguration("namespace")
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "thrust_model_factor", default_value="0.0", description="PX4 THR_MDL_FAC of the vehicle, in [0, 1]"
+            ),
+            DeclareLaunchArgument(
+                "engage_on_start", default_value="false", description="offboard + arm once the stream has warmed up"
+            ),
+            DeclareLaunchArgument(
+                "horizontal_hold", default_value="false", description="hold x/y with roll/pitch (level otherwise)"
+            ),
+            DeclareLaunchArgument("rate_hz", default_value="100.0", description="attitude setpoint rate [Hz]"),
+            DeclareLaunchArgument("gains_file", default_value="", description="gains from `design` ('' = design)"),
+            DeclareLaunchArgument("namespace", default_value="", description="namespace of both nodes"),
+            Node(
+                package=PACKAGE,
+                executable="px4_bridge",
+                name="px4_bridge",
+                namespace=namespace,
+                output="screen",
+                parameters=[
+                    {
+                        "thrust_model_factor": LaunchConfiguration("thrust_model_factor"),
+                        "engage_on_start": LaunchConfiguration("engage_on_start"),
+                        "horizontal_hold": LaunchConfiguration("horizontal_hold"),
+                        "rate_hz": LaunchConfiguration("rate_hz"),
+                    }
+                ],
+            ),
+            Node(
+                package=PACKAGE,
+                executable="controller",
+                name="altitude_controller",
+                namespace=namespace,
+                output="screen",
+                parameters=[
+                    {
+                        "gains_file": LaunchConfiguration("gains_file"),
+                        # PX4's fused estimate is the only source: never fused again with raw sensors
+                        "sensor_source": "slam",
+                        "slam_topic": "px4/altitude_pose",
+                        "slam.rate_hz": 100.0,
+                        "slam.noise_std_m": 0.05,
+                    }
+                ],
+            ),
+        ]
+    )

@@ -1,0 +1,43 @@
+"""launch/px4.launch.py with the launch API stub of test_launch_file: executables, parameters, start-up."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+from test_launch_file import _arguments, _node_params, _stub_modules
+
+from altitude_lqg.cli import COMMANDS
+from altitude_lqg.nodes.controller_node import parameter_table
+from altitude_lqg.px4 import BRIDGE_PARAMETERS
+
+ROOT = Path(__file__).resolve().parent.parent
+LAUNCH_FILE = ROOT / "launch" / "px4.launch.py"
+
+
+@pytest.fixture()
+def description(monkeypatch: pytest.MonkeyPatch):
+    mods = _stub_modules()
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    spec = importlib.util.spec_from_file_location("px4_launch", LAUNCH_FILE)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.generate_launch_description(), mods
+
+
+def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) -> None:
+    desc, mods = description
+    args = _arguments(desc, mods, {"thrust_model_factor": "0.3"})
+    assert args["engage_on_start"] == "false" and args["horizontal_hold"] == "false"  # nothing unasked
+    nodes = {n.kwargs["executable"]: n for n in desc.entities if isinstance(n, mods["launch_ros.actions"].Node)}
+    assert set(nodes) == {"px4_bridge", "controller"} and all(exe in COMMANDS for exe in nodes)
+    _, bridge = _node_params(nodes["px4_bridge"], args, mods)
+    _, ctl = _node_params(nodes["controller"], args, mods)
+    assert set(bridge) <= {n for n, _, _ in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
+    assert set(ctl) <= {n for n, _, _ in parameter_table()}
+    bridge_out = dict((n, v) for n, v, _ in BRIDGE_PARAMETERS)["altitude_pose_topic"]
+    assert ctl["slam_topic"] == bridge_out and ctl["sensor_source"] == "slam"
