@@ -60,6 +60,7 @@ STATE_LABELS = (
     "pitch",
     "offboard_since_t",
     "rejected_mode_switches",
+    "z_resets",
 )
 
 
@@ -297,6 +298,7 @@ def make_node() -> Any:
                 self.pitch,
                 self.offboard_since,
                 float(self.rejected_switches),
+                float(self.z_counter),
             ]
             self.state_pub.publish(st)
 

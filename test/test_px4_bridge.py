@@ -61,6 +61,17 @@ class Px4Observer(Observer):
                 self.px4_rows.append(tuple(m.data))
 
         self.node.create_subscription(Float64MultiArray, "fake_px4/state", on_state, reliable_qos(1000))
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+
+        from altitude_lqg.nodes.common import stamp_to_s
+
+        self.altitude: list[tuple[float, float, float]] = []  # stamp, z, covariance[14] of px4/altitude
+
+        def on_altitude(m: PoseWithCovarianceStamped) -> None:
+            with self._px4_lock:
+                self.altitude.append((stamp_to_s(m.header.stamp), m.pose.pose.position.z, m.pose.covariance[14]))
+
+        self.node.create_subscription(PoseWithCovarianceStamped, "px4/altitude", on_altitude, reliable_qos(1000))
 
     def px4(self) -> np.ndarray:
         with self._px4_lock:
@@ -161,7 +172,8 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
     obs = Px4Observer()
     try:
         with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
-            start_flight(procs)
+            # an EKF height reset of +0.8 m at 7 s, in hover: the bridge keeps the altitude continuous
+            start_flight(procs, fake={"z_reset_at_s": 7.0, "z_reset_m": 0.8})
             # -- handshake: the stream runs, nothing is armed or switched without a request
             obs.run_px4_to(2.0, procs)
             s = obs.last()
@@ -169,6 +181,7 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             assert s["commands"] == 0, s
             assert s["setpoints"] >= 150 and s["control_modes"] == s["setpoints"], s  # 100 Hz since the first thrust
             assert s["z"] == 0.0
+            print(f"\nbefore engage (2 s): {s['setpoints']:.0f} setpoints, {s['commands']:.0f} commands")
             obs.trigger("/px4_bridge/engage")
             obs.run_px4_to(3.0, procs)
             s = obs.last()
@@ -193,6 +206,13 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             )
             assert np.abs(hover - 2.0).max() < 0.1
             assert overshoot <= 0.10
+            # px4/altitude: PX4's sample time in ROS time (samples every 10 ms from 0), epv^2, no step at the reset
+            with obs._px4_lock:
+                alt = np.array(obs.altitude)
+            assert len(alt) > 0.9 * STOP_S * 100
+            assert np.abs(alt[:, 0] - np.round(alt[:, 0] / 0.01) * 0.01).max() < 2e-6
+            np.testing.assert_allclose(alt[:, 2], 0.01**2, rtol=1e-6)
+            assert np.abs(np.diff(alt[:, 1])).max() < 0.08 and obs.last()["z_resets"] == 1
             assert late.max() <= 0.10
             # -- thrust_cmd stops: the bridge stops its setpoints within the timeout, PX4 fails safe
             ctl = next(p for p in procs.procs if p.name == "ctl")
@@ -211,6 +231,47 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             switched = t[a[:, COL["nav_state"]] == NAVIGATION_STATE_AUTO_LAND].min()
             assert switched <= last_sp + OFFBOARD_LOSS_S + 0.02
             assert bridge_alive(procs)
+    finally:
+        obs.close()
+
+
+def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4_environment: dict[str, str]) -> None:
+    """The timer path (no lockstep): stream while thrust_cmd is fresh, stop after it goes quiet."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+
+    from altitude_lqg.nodes.common import reliable_qos
+
+    obs = Observer()
+    diags: list[dict[str, str]] = []
+    obs.node.create_subscription(
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: diags.extend({kv.key: kv.value for kv in s.values} for s in m.status if "px4_bridge" in s.name),
+        reliable_qos(100),
+    )
+    pub = obs.node.create_publisher(Float64, "thrust_cmd", reliable_qos())
+    try:
+        with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
+            bridge = procs.start("bridge", node_argv(BRIDGE_MODULE, {"diagnostics_rate_hz": 20.0}))
+            assert bridge.wait_for_log("px4_bridge at 100 Hz", 60), bridge.log_text()
+
+            def wait_for(pred, what: str, publish: bool, timeout_s: float = 30.0) -> dict[str, str]:
+                deadline = time.monotonic() + timeout_s
+                while time.monotonic() < deadline:
+                    if diags and pred(diags[-1]):
+                        return diags[-1]
+                    if publish:
+                        pub.publish(Float64(data=0.4))
+                    time.sleep(0.01)
+                raise AssertionError(f"{what}; last diagnostics {diags[-1] if diags else None}\n{logs(procs)}")
+
+            wait_for(lambda d: d["streaming"] == "True" and int(d["setpoints"]) > 50, "never streamed", True)
+            d = wait_for(lambda d: d["streaming"] == "False", "kept streaming without thrust_cmd", False)
+            n = int(d["setpoints"])
+            time.sleep(1.0)
+            assert int(diags[-1]["setpoints"]) == n and diags[-1]["thrust_timeouts"] == "1"
+            assert d["commands"] == "0" and d["engaged"] == "False"
     finally:
         obs.close()
 
