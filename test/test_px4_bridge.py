@@ -266,6 +266,10 @@ def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4
                     time.sleep(0.01)
                 raise AssertionError(f"{what}; last diagnostics {diags[-1] if diags else None}\n{logs(procs)}")
 
+            # thrust_cmd without PX4's attitude: the yaw is unknown, so nothing goes to PX4
+            wait_for(lambda d: int(d["altitude"]) == 0 and len(diags) > 10, "no diagnostics", True)
+            assert diags[-1]["streaming"] == "False" and diags[-1]["setpoints"] == "0", diags[-1]
+            procs.start("attitude", [sys.executable, "-c", ATTITUDE_PUBLISHER])
             wait_for(lambda d: d["streaming"] == "True" and int(d["setpoints"]) > 50, "never streamed", True)
             d = wait_for(lambda d: d["streaming"] == "False", "kept streaming without thrust_cmd", False)
             n = int(d["setpoints"])
@@ -274,6 +278,23 @@ def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4
             assert d["commands"] == "0" and d["engaged"] == "False"
     finally:
         obs.close()
+
+
+# PX4's vehicle_attitude at 50 Hz (yaw 0.3 rad), as a process of its own: it needs px4_msgs
+ATTITUDE_PUBLISHER = """
+import math, rclpy
+from px4_msgs.msg import VehicleAttitude
+from altitude_lqg.nodes.px4_bridge_node import px4_out_qos
+rclpy.init()
+node = rclpy.create_node("attitude_publisher")
+pub = node.create_publisher(VehicleAttitude, "/fmu/out/vehicle_attitude", px4_out_qos())
+q = [math.cos(0.15), 0.0, 0.0, math.sin(0.15)]
+node.create_timer(0.02, lambda: pub.publish(VehicleAttitude(timestamp=1, q=q)))
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
 
 
 def bridge_alive(procs: ProcessSet) -> bool:

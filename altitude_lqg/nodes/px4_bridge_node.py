@@ -351,20 +351,26 @@ class Px4BridgeNode(Node):
         if now < self._next_setpoint_t:
             return
         self._next_setpoint_t = max(self._next_setpoint_t + self.period_s, now)
+        if not math.isfinite(self.yaw):
+            # a level setpoint at a guessed yaw would turn the vehicle: nothing is sent before PX4's attitude
+            self.get_logger().warning(
+                "no vehicle_attitude from PX4 yet: no setpoints, no commands", throttle_duration_sec=5.0
+            )
+            return
         stream, commands = self.link.step(now)
         stamp_us = max(0, round(now * 1e6))  # ROS time, as px4_ros_com stamps (PX4's timesync maps it)
         for cmd in commands:
             self._send_command(cmd, stamp_us)
         if stream and math.isfinite(self.u):
             self._send_setpoint(now, stamp_us)
-        elif not self.hold_on:
-            self.hold.reset()
+        else:
+            self.hold.reset()  # PX4 flies meanwhile: hold where the vehicle is when the stream resumes
         self._log_events()
 
     def _send_setpoint(self, now: float, stamp_us: int) -> None:
         px4 = self.px4
         ocm = px4.OffboardControlMode(timestamp=stamp_us, attitude=True)
-        yaw = self.yaw if math.isfinite(self.yaw) else 0.0
+        yaw = self.yaw
         u = self.u
         if self.hold_on and self.pos is not None:
             roll, pitch = self.hold.attitude(*self.pos, yaw)
