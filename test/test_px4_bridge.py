@@ -332,3 +332,65 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
             assert np.abs(z[t > 10.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
     finally:
         obs.close()
+
+
+# the bytes of one message of each type from the built px4_msgs (rclpy) and from rosbags reading the .msg text
+SERIALIZER = """
+import sys, math
+from rclpy.serialization import serialize_message
+from px4_msgs import msg as M
+out = []
+for name in sys.argv[1:]:
+    cls = getattr(M, name)
+    m = cls()
+    for i, field in enumerate(cls.get_fields_and_field_types()):
+        v = getattr(m, field)
+        if isinstance(v, bool):
+            setattr(m, field, i % 2 == 0)
+        elif isinstance(v, int):
+            setattr(m, field, (7 * i + 1) % 200)
+        elif isinstance(v, float):
+            setattr(m, field, 0.25 * i - 3.0)
+        else:
+            setattr(m, field, [0.5 * i + k for k in range(len(v))])
+    out.append(serialize_message(m).hex())
+print(" ".join(out))
+"""
+
+
+def test_built_px4_msgs_match_rosbags_reading_the_definitions(px4_environment: dict[str, str]) -> None:
+    """What the bridge puts on the wire is what a bag reader derives from the .msg files (rosbags, no px4_msgs)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    msg_dir = ROOT / "test" / "px4_msgs" / "msg"
+    names = sorted(p.stem for p in msg_dir.glob("*.msg"))
+    r = subprocess.run(
+        [sys.executable, "-c", SERIALIZER, *names], env=px4_environment, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    built = dict(zip(names, r.stdout.split(), strict=True))
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for name in names:
+        store.register(get_types_from_msg((msg_dir / f"{name}.msg").read_text(), f"px4_msgs/msg/{name}"))
+    for name in names:
+        msgtype = f"px4_msgs/msg/{name}"
+        values: dict[str, object] = {}
+        for i, (field, (kind, detail)) in enumerate(store.fielddefs[msgtype][1]):
+            # the values the serializer above sets, by field index and type
+            if kind.name == "ARRAY":
+                (_, (base, _)), length = detail
+                values[field] = np.array([0.5 * i + k for k in range(length)], dtype=base)
+            elif detail[0] == "bool":
+                values[field] = i % 2 == 0
+            elif detail[0].startswith("float"):
+                values[field] = 0.25 * i - 3.0
+            else:
+                values[field] = (7 * i + 1) % 200
+        ours = bytes(store.serialize_cdr(store.types[msgtype](**values), msgtype))
+        wire = bytes.fromhex(built[name])
+        # same layout (Fast DDS pads the end to 4 bytes) and the same values; Fast DDS leaves alignment
+        # padding unzeroed, so the bytes are compared through rosbags' reading of them
+        assert len(wire) == len(ours) + (-len(ours) % 4), name
+        decoded = store.deserialize_cdr(wire, msgtype)
+        for field, value in values.items():
+            np.testing.assert_array_equal(getattr(decoded, field), value, err_msg=f"{name}.{field}")
