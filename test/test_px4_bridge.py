@@ -276,6 +276,13 @@ def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4
             time.sleep(1.0)
             assert int(diags[-1]["setpoints"]) == n and diags[-1]["thrust_timeouts"] == "1"
             assert d["commands"] == "0" and d["engaged"] == "False"
+            # parameters in flight: validated with a reason, topics and rates read-only
+            res = obs.set_params("px4_bridge", {"thrust_model_factor": 1.5})
+            assert not res[0][0] and "thrust_model_factor" in res[0][1], res
+            assert not obs.set_params("px4_bridge", {"rate_hz": 50.0})[0][0]
+            res = obs.set_params("px4_bridge", {"thrust_model_factor": 0.25, "thrust_timeout_s": 0.5})
+            assert res == [(True, "")] * 2, res
+            assert bridge.wait_for_log("parameters set: thrust_timeout_s", 10), bridge.log_text()
     finally:
         obs.close()
 
