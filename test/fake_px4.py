@@ -83,6 +83,7 @@ def _params(d: Any) -> list[tuple[str, Any, Any]]:
         ("disturbance_start_s", 0.0, d("the force acts from this time [s]")),
         ("z_reset_at_s", 0.0, d("a vertical estimator reset at this time (0 = none) [s]")),
         ("z_reset_m", 0.0, d("z shift of that reset [m]")),
+        ("z_invalid_from_s", 0.0, d("z_valid false from this time (0 = never) [s]")),
         ("pause_at_s", 0.001, d("stop the clock here (0 = never); set it later to resume")),
         ("lockstep_ack_topic", "/px4_bridge/lockstep_ack", d("the bridge's acknowledgements")),
     ]
@@ -262,6 +263,9 @@ def make_node() -> Any:
             z_alt = float(self.plant.state[0, 0]) + (self.rng.normal(0.0, noise) if noise > 0 else 0.0)
             m = self._msgs[0](timestamp=now_us, timestamp_sample=now_us)
             m.xy_valid = m.z_valid = m.v_xy_valid = m.v_z_valid = True
+            invalid_from = float(self.get_parameter("z_invalid_from_s").value)
+            if invalid_from > 0 and self.t >= invalid_from:
+                m.z_valid = m.v_z_valid = False
             m.x, m.y = float(self.x[0]), float(self.x[1])
             m.z = -z_alt + self.z_shift
             m.vx, m.vy = float(self.v[0]), float(self.v[1])

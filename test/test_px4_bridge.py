@@ -316,7 +316,7 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
         with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
             start_flight(
                 procs,
-                fake={"horizontal_force_n": force.tolist(), "disturbance_start_s": 4.0},
+                fake={"horizontal_force_n": force.tolist(), "disturbance_start_s": 4.0, "z_invalid_from_s": 20.0},
                 bridge={"horizontal_hold": True, "hold_kp": kp, "hold_kd": 1.6, "engage_on_start": True},
             )
             obs.run_px4_to(1.0, procs)
@@ -337,6 +337,11 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
             np.testing.assert_allclose(end, expected, rtol=0.05, atol=0.005)
             assert drift < 0.01
             assert np.abs(z[t > 10.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
+            # PX4's z turns invalid at 20 s: the bridge stops giving the controller an altitude
+            obs.run_px4_to(20.5, procs)
+            with obs._px4_lock:
+                stamps = np.array([a[0] for a in obs.altitude])
+            assert stamps.max() == pytest.approx(19.99, abs=1e-6) and len(stamps) >= 1999
     finally:
         obs.close()
 
