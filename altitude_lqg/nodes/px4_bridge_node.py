@@ -208,7 +208,6 @@ class Px4BridgeNode(Node):
         self._thrust_absent = False
         self._started = False
         if self.lockstep:
-            self._Clock = Clock
             self._ack_msg = UInt64MultiArray()
             self.relay_pub = self.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
             self.ack_pub = self.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
