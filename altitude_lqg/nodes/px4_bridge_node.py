@@ -205,7 +205,8 @@ class Px4BridgeNode(Node):
         self._t = 0.0
         self._pending_positions: list[Any] = []
         self._awaiting: float | None = None  # wall deadline of the thrust_cmd of the current tick
-        self._thrust_absent = False
+        self._outstanding = 0  # relayed clocks the controller has not answered yet
+        self._thrust_absent = False  # a tick timed out: tick on without waiting until all are answered
         self._started = False
         if self.lockstep:
             self._ack_msg = UInt64MultiArray()
@@ -283,9 +284,13 @@ class Px4BridgeNode(Node):
         else:
             self.u = min(max(u, 0.0), 1.0)
             self.link.on_thrust(self._now())
-            self._thrust_absent = False
-        if self._awaiting is not None:
-            self._finish_tick()
+        if self.lockstep:
+            # one thrust_cmd answers each relayed clock; once all are answered, ticks wait for the answer again
+            self._outstanding = max(0, self._outstanding - 1)
+            if self._outstanding == 0:
+                self._thrust_absent = False
+                if self._awaiting is not None:
+                    self._finish_tick()
 
     def _on_attitude(self, msg: Any) -> None:
         q = [float(v) for v in msg.q]
@@ -433,6 +438,7 @@ class Px4BridgeNode(Node):
     def _relay(self) -> None:
         self._started = True
         self._awaiting = time.monotonic() + float(self.cfg["lockstep_thrust_wait_s"])  # type: ignore[arg-type]
+        self._outstanding += 1
         self.relay_pub.publish(self._pending_clock)
         if self._thrust_absent:
             self._finish_tick()
@@ -447,7 +453,7 @@ class Px4BridgeNode(Node):
             self._thrust_absent = True
             self.get_logger().warning(
                 f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
-                "ticking on without it until it returns"
+                "ticking on without waiting until the controller has answered every clock"
             )
             self._finish_tick()
 
