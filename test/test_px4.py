@@ -214,3 +214,15 @@ def test_bridge_config_validates_every_parameter() -> None:
     with pytest.raises(UserError, match="unknown"):
         BridgeConfig.from_values({**defaults, "rate": 50.0})
     assert BridgeConfig.from_values({**defaults, "altitude_pose_topic": ""})["altitude_pose_topic"] == ""
+
+
+def test_docs_list_every_bridge_parameter_with_its_default() -> None:
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "px4.md").read_text()
+    for name, default, _ in BRIDGE_PARAMETERS:
+        if isinstance(default, str):
+            text = repr(default)
+        else:
+            text = str(default).lower() if isinstance(default, bool) else str(default)
+        assert f"| `{name}` | `{text}` |" in doc, name
