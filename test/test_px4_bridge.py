@@ -23,6 +23,7 @@ from altitude_lqg.procs import ProcessSet, ros_env
 from altitude_lqg.px4 import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAVIGATION_STATE_AUTO_LAND
 from altitude_lqg.px4_env import px4_env, px4_msgs_built
 
+pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
 BRIDGE_MODULE = "altitude_lqg.nodes.px4_bridge_node"
 FAKE = str(Path(__file__).parent / "fake_px4.py")
@@ -168,6 +169,7 @@ def test_bridge_rejects_a_bad_parameter_with_one_line(px4_environment: dict[str,
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "rate_hz" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment: dict[str, str]) -> None:
     obs = Px4Observer()
     try:
@@ -308,6 +310,7 @@ def bridge_alive(procs: ProcessSet) -> bool:
     return all(p.alive() for p in procs.procs if p.name in ("bridge", "fake_px4"))
 
 
+@pytest.mark.slow
 def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environment: dict[str, str]) -> None:
     force = np.array([0.4, -0.3])  # N, from 4 s
     kp = 0.8
