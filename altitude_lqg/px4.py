@@ -367,7 +367,7 @@ BRIDGE_PARAMETERS: list[Param] = [
     _p("clock_topic", "/clock", "lockstep: the simulator's clock", **RO),
     _p("lockstep_clock_topic", "/px4_bridge/clock", "lockstep: the clock relayed to the controller", **RO),
     _p("lockstep_ack_topic", "/px4_bridge/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
-    _p("lockstep_thrust_wait_s", 1.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
+    _p("lockstep_thrust_wait_s", 3.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
     _p("diagnostics_rate_hz", 1.0, "/diagnostics rate [Hz]", lo=0.1, hi=50.0, **RO),
 ]
 

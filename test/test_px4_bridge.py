@@ -8,6 +8,8 @@ vehicle's state). px4_msgs comes from scripts/build_px4_msgs.sh (scripts/test.sh
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -193,6 +195,15 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             assert 2.0 - 1e-9 <= s["offboard_since_t"] <= 2.0 + 1.0 / RATE_HZ, s
             # -- take-off to 2 m and hover, then the 1 m step, flown by the controller through the bridge
             obs.publish_setpoint(2.0)
+            # the controller stalls for 1.5 s of wall time in the climb: lockstep waits for it, nothing changes
+            obs.run_px4_to(5.0, procs)
+            ctl = next(p for p in procs.procs if p.name == "ctl")
+            os.kill(ctl.pid, signal.SIGSTOP)
+            try:
+                obs.set_params("fake_px4", {"pause_at_s": 5.5})
+                time.sleep(1.5)
+            finally:
+                os.kill(ctl.pid, signal.SIGCONT)
             obs.run_px4_to(STEP_S, procs)
             obs.publish_setpoint(3.0)
             obs.run_px4_to(STOP_S, procs)
@@ -216,8 +227,9 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             np.testing.assert_allclose(alt[:, 2], 0.01**2, rtol=1e-6)
             assert np.abs(np.diff(alt[:, 1])).max() < 0.08 and obs.last()["z_resets"] == 1
             assert late.max() <= 0.10
+            bridge_log = next(p for p in procs.procs if p.name == "bridge").log_text()
+            assert "no thrust_cmd within" not in bridge_log, bridge_log  # no tick went on without its command
             # -- thrust_cmd stops: the bridge stops its setpoints within the timeout, PX4 fails safe
-            ctl = next(p for p in procs.procs if p.name == "ctl")
             ctl.stop()
             procs.procs.remove(ctl)  # stopped on purpose: the harness treats a dead node as a failure
             n_before = obs.last()["setpoints"]

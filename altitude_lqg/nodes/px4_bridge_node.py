@@ -206,7 +206,7 @@ class Px4BridgeNode(Node):
         self._pending_positions: list[Any] = []
         self._awaiting: float | None = None  # wall deadline of the thrust_cmd of the current tick
         self._outstanding = 0  # relayed clocks the controller has not answered yet
-        self._thrust_absent = False  # a tick timed out: tick on without waiting until all are answered
+        self._thrust_absent = False  # a tick timed out: tick on without waiting until a thrust_cmd arrives
         self._started = False
         if self.lockstep:
             self._ack_msg = UInt64MultiArray()
@@ -285,12 +285,16 @@ class Px4BridgeNode(Node):
             self.u = min(max(u, 0.0), 1.0)
             self.link.on_thrust(self._now())
         if self.lockstep:
-            # one thrust_cmd answers each relayed clock; once all are answered, ticks wait for the answer again
+            # one thrust_cmd answers each relayed clock. A live controller is waited for until it has
+            # answered every clock relayed so far (after a stall it catches up while the simulator waits),
+            # so that each tick flies the command computed for it.
             self._outstanding = max(0, self._outstanding - 1)
-            if self._outstanding == 0:
-                self._thrust_absent = False
-                if self._awaiting is not None:
+            self._thrust_absent = False
+            if self._awaiting is not None:
+                if self._outstanding == 0:
                     self._finish_tick()
+                else:
+                    self._awaiting = time.monotonic() + float(self.cfg["lockstep_thrust_wait_s"])  # type: ignore[arg-type]
 
     def _on_attitude(self, msg: Any) -> None:
         q = [float(v) for v in msg.q]
@@ -451,9 +455,10 @@ class Px4BridgeNode(Node):
             return
         if self._awaiting is not None and time.monotonic() > self._awaiting:
             self._thrust_absent = True
+            self._outstanding = 0  # a stopped controller's clocks may be dropped: count afresh when it is back
             self.get_logger().warning(
                 f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
-                "ticking on without waiting until the controller has answered every clock"
+                "ticking on without waiting until it answers again"
             )
             self._finish_tick()
 
