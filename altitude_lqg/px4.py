@@ -7,6 +7,7 @@
 - PX4 stamps are microseconds since PX4's boot; :class:`Px4ClockMapper` maps them to ROS time with
   the smallest offset between reception time and stamp seen in a sliding window (the transport only
   ever adds delay, so the smallest offset is the closest to the true one).
+- :data:`BRIDGE_PARAMETERS` is the one table of the bridge's parameters (:class:`BridgeConfig` validates).
 - :class:`OffboardLink` is the offboard state machine: stream setpoints while ``thrust_cmd`` is fresh,
   switch to offboard and arm only on request, after the stream has run for a warm-up time, and stop
   streaming when ``thrust_cmd`` goes quiet so that PX4's own offboard-loss failsafe takes over.

@@ -226,3 +226,19 @@ def test_docs_list_every_bridge_parameter_with_its_default() -> None:
         else:
             text = str(default).lower() if isinstance(default, bool) else str(default)
         assert f"| `{name}` | `{text}` |" in doc, name
+
+
+def test_px4_env_puts_the_built_subset_first_on_every_path(tmp_path) -> None:
+    import os
+    import sys
+
+    from altitude_lqg.px4_env import px4_env, px4_msgs_built
+
+    base = {"PYTHONPATH": "/x", "LD_LIBRARY_PATH": "/y", "AMENT_PREFIX_PATH": "/z", "OTHER": "1"}
+    env = px4_env(base, prefix=tmp_path)
+    py = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    assert env["PYTHONPATH"] == f"{tmp_path}/lib/{py}/site-packages{os.pathsep}/x"
+    assert env["LD_LIBRARY_PATH"] == f"{tmp_path}/lib{os.pathsep}/y"
+    assert env["AMENT_PREFIX_PATH"] == f"{tmp_path}{os.pathsep}/z" and env["OTHER"] == "1"
+    assert px4_env({}, prefix=tmp_path)["AMENT_PREFIX_PATH"] == f"{tmp_path}{os.pathsep}{sys.prefix}"
+    assert not px4_msgs_built(tmp_path)
