@@ -62,6 +62,15 @@ class DesignWeights:
         return np.eye(3)
 
 
+# The default design flown with the fused estimator (issue 10): meets the four bounds on the paper's design
+# loop (worst +1.34 dB, the cap of (19) at DC for any integrating design) and, with the fused filter's
+# defaults, phase margin >= 31 deg and gain margin >= 9 dB on every flown loop at all 16 Table 1 corners
+# (barometer, SLAM, GPS as reference with the barometer, GPS alone); a soft position loop (the reference
+# trajectory's feed-forward does the tracking), strong velocity damping and a slow integrator (the
+# disturbance state holds the trim). ``design --fused-search`` re-derives it.
+FUSED_WEIGHTS = DesignWeights(q_z=3.0, q_v=30.0, q_t=2.4e-5, q_i=0.01, r=30.0, mu=1e-4)
+
+
 @dataclass(frozen=True)
 class ContinuousDesign:
     """Continuous LQG/LTR controller for one plant; shapes in the field comments."""

@@ -21,7 +21,7 @@ import numpy as np
 
 from altitude_lqg import design_cli
 from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import design
+from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.model import PlantParams
 
 
@@ -75,6 +75,33 @@ def bench_batch(gains, n: int = 1000, steps: int = 2000) -> float:
     return _best_of(run, 3) / steps * 1e6
 
 
+def bench_fused_ticks(gains, seconds: float = 20.0) -> tuple[float, float, float]:
+    """(p50, p99, max) us of FusedEstimator.submit + tick in hover with all three sources at their rates,
+    GPS samples 100 ms late and SLAM 30 ms (the latency-compensated fusion included)."""
+    from altitude_lqg.estimator import EstimatorConfig
+    from altitude_lqg.fused_estimator import FusedEstimator
+
+    est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), None)
+    est.flight.start_airborne(2.0)
+    rng = np.random.default_rng(0)
+    dt = gains.dt
+    times = []
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        t0 = time.perf_counter()
+        if k % 20 == 0:
+            est.submit("pressure", 2.0 + 0.05 * rng.standard_normal(), t, t)
+        if k % 200 == 100:
+            est.submit("gps", 2.0 + rng.standard_normal(), t - 0.1, t)
+        if k % 33 == 0:
+            est.submit("slam", 2.0 + 0.01 * rng.standard_normal(), max(t - 0.03, 1e-6), t)
+        est.set_setpoint(2.0)
+        est.tick(t)
+        times.append(time.perf_counter() - t0)
+    us = np.array(times[1000:]) * 1e6
+    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())
+
+
 def bench_design(argv: list[str]) -> tuple[float, float]:
     """(wall, CPU) seconds of one in-process `altitude-lqg design` run."""
     with tempfile.TemporaryDirectory() as out:
@@ -101,6 +128,13 @@ def main() -> None:
     n = 1000
     b = bench_batch(gains, n)
     print(f"batch n={n}: {b:8.1f} us/step = {b / n:.3f} us per vehicle ({s / (b / n):.1f}x cheaper than scalar)")
+
+    fused = design(PlantParams(), FUSED_WEIGHTS)
+    p50, p99, pmax = bench_fused_ticks(fused)
+    print(
+        f"fused estimator submit+tick (3 sources, GPS 100 ms late): p50 {p50:6.1f} us, p99 {p99:6.1f} us, "
+        f"max {pmax:7.1f} us = {p50 / period_us:.3f} / {p99 / period_us:.3f} of the period (targets 50 / 300 us)"
+    )
 
     t_fig, c_fig = bench_design(["--json"])
     t_nofig, c_nofig = bench_design(["--json", "--no-figures"])

@@ -1,0 +1,196 @@
+"""The default design for the fused estimator: the loops flown, their margins on Table 1, and the search.
+
+Two sets of requirements meet here (issue 10):
+
+* on the paper's design loop (LQR with the LTR observer, continuous and 1 kHz sampled, as
+  :mod:`altitude_lqg.robustness` analyses it) the four bounds (14a), (14b), (15), (19);
+* on every loop actually flown (the fused filter with each reference and source set, linearised at hover,
+  :mod:`altitude_lqg.fused_analysis`): stability at all 16 corners with a phase margin >= 30 deg and a gain
+  margin >= 6 dB, and a thrust command quiet enough for motors (std from the sensors' noise).
+
+:func:`search` evaluates a grid of LQR weights (q_z, q_v, q_i, R; q_t and mu as the paper's search found
+them) on both and returns every point (the trade-off between command noise and the worst flown margin,
+drawn as a Pareto front by ``design --fused-search``) and the choice: the quietest design that meets the
+bounds and the margin requirements.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from altitude_lqg.design import DesignWeights, DigitalGains, design_continuous, digital_gains
+from altitude_lqg.errors import UserError
+from altitude_lqg.fused_analysis import command_noise_std, corner_margins
+from altitude_lqg.fusion import FusionModel, FusionNoise
+from altitude_lqg.model import PlantBox
+from altitude_lqg.robustness import evaluate_bounds, frequency_grid, inverse_uncertainty, response, sampled_loop
+from altitude_lqg.sensors import DEFAULT_SENSORS, SensorSpec
+
+# (name, sources, reference): the loops flown with the fused estimator that the design must hold
+FLOWN_LOOPS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("pressure", ("pressure",), "pressure"),
+    ("slam", ("slam",), "slam"),
+    ("gps+pressure", ("pressure", "gps"), "gps"),
+    ("all, pressure reference", ("pressure", "gps", "slam"), "pressure"),
+    ("gps only", ("gps",), "gps"),
+)
+MIN_PHASE_MARGIN_DEG = 30.0
+MIN_GAIN_MARGIN_DB = 6.0
+SEARCH_GRID: dict[str, tuple[float, ...]] = {
+    "q_z": (1.0, 3.0, 10.0),
+    "q_v": (1.0, 3.0, 10.0, 30.0),
+    "q_i": (0.01, 0.1),
+    "r": (3.0, 10.0, 30.0),
+}
+
+
+@dataclass(frozen=True)
+class FlownLoop:
+    """One flown loop: worst margins over nominal + 16 corners, and the command noise on the nominal plant."""
+
+    name: str
+    sources: tuple[str, ...]
+    reference: str
+    stable: bool
+    phase_margin_deg: float
+    gain_margin_upper_db: float
+    gain_margin_lower_db: float
+    command_std: float
+
+    @property
+    def meets(self) -> bool:
+        return (
+            self.stable
+            and self.phase_margin_deg >= MIN_PHASE_MARGIN_DEG
+            and self.gain_margin_upper_db >= MIN_GAIN_MARGIN_DB
+            and self.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB
+        )
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["sources"] = list(self.sources)
+        d["meets_margins"] = self.meets
+        return d
+
+
+def fused_model(gains: DigitalGains, noise: FusionNoise | None = None, sensors: dict[str, SensorSpec] | None = None):
+    """The fused filter's model for ``gains``' design plant with the sensors' noise and rates."""
+    from altitude_lqg.simulation import default_fusion_noise
+
+    base = default_fusion_noise(sensors)
+    if noise is not None:
+        base = dataclasses.replace(noise, sources=noise.sources or base.sources)
+    return FusionModel(gains.plant, gains.dt, base)
+
+
+def analyse_flown(
+    gains: DigitalGains,
+    box: PlantBox,
+    noise: FusionNoise | None = None,
+    sensors: dict[str, SensorSpec] | None = None,
+    loops: Sequence[tuple[str, tuple[str, ...], str]] = FLOWN_LOOPS,
+) -> list[FlownLoop]:
+    """Margins and command noise of each flown loop (see module docstring)."""
+    model = fused_model(gains, noise, sensors)
+    specs = {**DEFAULT_SENSORS, **(sensors or {})}
+    plants = [box.nominal, *box.corners()]
+    out = []
+    for name, sources, reference in loops:
+        m = corner_margins(gains, model, sources, reference, plants)
+        stable = all(pm > 0 for _, _, pm in m)  # margins_from_closed_loop gives -inf for an unstable loop
+        out.append(
+            FlownLoop(
+                name=name,
+                sources=sources,
+                reference=reference,
+                stable=stable,
+                phase_margin_deg=float(min(pm for _, _, pm in m)),
+                gain_margin_upper_db=float(min(up for up, _, _ in m)),
+                gain_margin_lower_db=float(max(low for _, low, _ in m)),
+                command_std=command_noise_std(gains, model, sources, reference, box.nominal, specs),
+            )
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class SearchPoint:
+    weights: DesignWeights
+    bounds_margin_db: float  # worst of the four bounds on the sampled design loop (positive: all met)
+    worst_phase_margin_deg: float  # over the flown loops and corners
+    worst_gain_margin_db: float  # smallest |gain margin| over the flown loops and corners
+    command_std: float  # largest over the flown loops with a precise source (barometer or SLAM)
+    meets: bool
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["weights"] = dataclasses.asdict(self.weights)
+        return d
+
+
+def evaluate_point(
+    weights: DesignWeights, box: PlantBox, rate_hz: float, noise: FusionNoise | None = None
+) -> SearchPoint | None:
+    """Bounds on the design loop and the flown loops' margins and noise for one set of weights."""
+    try:
+        gains = digital_gains(design_continuous(box.nominal, weights), rate_hz)
+    except (UserError, ValueError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    w = frequency_grid("sampled", gains.dt, n=200)
+    bounds = evaluate_bounds(w, response(sampled_loop(gains), w), inverse_uncertainty(box, w, gains.dt))
+    worst_bound = min(b.margin_db for b in bounds.values())
+    flown = analyse_flown(gains, box, noise)
+    pm = min(f.phase_margin_deg for f in flown)
+    gm = min(min(f.gain_margin_upper_db, -f.gain_margin_lower_db) for f in flown)
+    noise_std = max(f.command_std for f in flown if f.name != "gps only")
+    return SearchPoint(
+        weights=weights,
+        bounds_margin_db=float(worst_bound),
+        worst_phase_margin_deg=float(pm),
+        worst_gain_margin_db=float(gm),
+        command_std=float(noise_std),
+        meets=bool(worst_bound > 0 and all(f.meets for f in flown)),
+    )
+
+
+def search(
+    box: PlantBox,
+    rate_hz: float,
+    base: DesignWeights | None = None,
+    grid: dict[str, Sequence[float]] | None = None,
+    noise: FusionNoise | None = None,
+) -> tuple[SearchPoint | None, list[SearchPoint]]:
+    """Every grid point, and the quietest one that meets the bounds and every flown loop's margins."""
+    base = base or DesignWeights(q_t=2.4e-5, mu=1e-4)
+    grid = grid or SEARCH_GRID
+    points = []
+    for values in itertools.product(*grid.values()):
+        p = evaluate_point(dataclasses.replace(base, **dict(zip(grid, values, strict=True))), box, rate_hz, noise)
+        if p is not None:
+            points.append(p)
+    ok = [p for p in points if p.meets]
+    best = min(ok, key=lambda p: (p.command_std, -p.worst_phase_margin_deg)) if ok else None
+    return best, points
+
+
+def pareto_front(points: Sequence[SearchPoint]) -> list[SearchPoint]:
+    """Points meeting the bounds that no other such point beats in both noise and worst phase margin."""
+    cand = [p for p in points if p.bounds_margin_db > 0]
+    return sorted(
+        (
+            p
+            for p in cand
+            if not any(
+                q.command_std <= p.command_std
+                and q.worst_phase_margin_deg >= p.worst_phase_margin_deg
+                and (q.command_std < p.command_std or q.worst_phase_margin_deg > p.worst_phase_margin_deg)
+                for q in cand
+            )
+        ),
+        key=lambda p: p.command_std,
+    )

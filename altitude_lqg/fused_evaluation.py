@@ -1,0 +1,191 @@
+"""Monte Carlo with the fused estimator and the flight controller (``evaluate --estimator fused``).
+
+Flight (:class:`FusedScenario`): on the ground and idling, a setpoint of ``hover_m`` at ``takeoff_s``
+(spool-up, then the take-off trajectory), a step of ``step_m`` at ``step_s``, a setpoint of 0 (landing)
+at ``land_s``; no wind, the package's default sensor models, each draw its own noise streams. The
+batch is vectorised (one filter covariance for all draws: :func:`~altitude_lqg.simulation.simulate_fused`).
+
+Metrics per draw (z the true altitude; "take-off end": when the take-off trajectory arrives, within
+5 mm of the setpoint and at rest):
+
+* stable: finite, and over the 4 s before the landing peak-to-peak z < 0.3 m and |z - setpoint| < 1 m;
+* hover window: 10 s from 5 s after the take-off end (cut at the step): RMS of z about the setpoint
+  (the frame error included), RMS of z about its own mean, the frame error (mean z - setpoint);
+* command quality in that window: std of the thrust command, largest sample-to-sample step, the
+  fraction of its variance above 10 Hz;
+* overshoot of the step [fraction of the step]; trim time: from the take-off end until z stays within
+  ``trim_band_m`` of the setpoint (until the step);
+* commands at a limit while airborne (flight phase): samples at or below the in-flight minimum or at
+  the maximum;
+* landing: time from the landing setpoint until the phase is ``landed``; the highest z after the
+  first touchdown (a bounce).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from altitude_lqg.design import DigitalGains
+from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
+from altitude_lqg.model import PlantBox, PlantParams
+from altitude_lqg.simulation import SimResult, simulate_fused
+
+HF_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class FusedScenario:
+    takeoff_s: float = 1.0
+    hover_m: float = 2.0
+    step_s: float = 22.0
+    step_m: float = 1.0
+    land_s: float = 34.0
+    duration_s: float = 42.0
+    hover_delay_s: float = 5.0
+    hover_window_s: float = 10.0
+    trim_band_m: float = 0.05
+    record_every: int = 1
+
+    def setpoint(self, t: float) -> float:
+        if t < self.takeoff_s or t >= self.land_s:
+            return 0.0
+        return self.hover_m + (self.step_m if t >= self.step_s else 0.0)
+
+
+def fly(
+    plants: Sequence[PlantParams],
+    gains: DigitalGains,
+    sources: Sequence[str],
+    reference: str,
+    seed: int,
+    scenario: FusedScenario,
+    seed_offset: int = 0,
+    flight: FlightLimits | None = None,
+) -> SimResult:
+    seeds = [[int(seed), seed_offset + i] for i in range(len(plants))]
+    return simulate_fused(
+        list(plants),
+        gains,
+        scenario.duration_s,
+        scenario.setpoint,
+        sources=sources,
+        reference=reference,
+        seed=seed,
+        noise_seeds=seeds,
+        record_every=scenario.record_every,
+        flight=flight,
+    )
+
+
+def _first(mask: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Per row: the first t where mask holds, NaN if never."""
+    idx = np.argmax(mask, axis=1)
+    return np.where(mask.any(axis=1), t[idx], np.nan)
+
+
+def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = None) -> dict[str, np.ndarray]:
+    """Per-draw metrics (see the module docstring), arrays of shape (n,)."""
+    lim = flight or FlightLimits()
+    t, z, u = res.t, res.z, res.u
+    extra = res.extra or {}
+    phase, r_traj = extra["phase"], extra["r_traj"]
+    n = z.shape[0]
+    dt = float(t[1] - t[0])
+    arrived = (t[None, :] >= sc.takeoff_s) & (np.abs(r_traj - sc.hover_m) < 0.005) & (t[None, :] < sc.step_s)
+    takeoff_end = _first(arrived, t)
+    out: dict[str, np.ndarray] = {"takeoff_end_s": takeoff_end}
+    keys = ("hover_rms_m", "hover_own_rms_m", "frame_error_m", "u_std", "u_step_max", "u_hf_fraction", "trim_s")
+    for key in keys:
+        out[key] = np.full(n, np.nan)
+    for i in range(n):
+        if not math.isfinite(takeoff_end[i]):
+            continue
+        t0 = takeoff_end[i] + sc.hover_delay_s
+        win = (t >= t0) & (t < min(t0 + sc.hover_window_s, sc.step_s))
+        if win.sum() < 10:
+            continue
+        zi, ui = z[i, win], u[i, win]
+        out["hover_rms_m"][i] = np.sqrt(np.mean((zi - sc.hover_m) ** 2))
+        out["hover_own_rms_m"][i] = zi.std()
+        out["frame_error_m"][i] = zi.mean() - sc.hover_m
+        out["u_std"][i] = ui.std()
+        out["u_step_max"][i] = np.abs(np.diff(ui)).max()
+        x = ui - ui.mean()
+        power = np.abs(np.fft.rfft(x)) ** 2
+        f = np.fft.rfftfreq(x.size, dt)
+        total = power[1:].sum()
+        out["u_hf_fraction"][i] = power[f > HF_HZ].sum() / total if total > 0 else 0.0
+        hover = (t >= takeoff_end[i]) & (t < sc.step_s)
+        outside = np.flatnonzero(np.abs(z[i, hover] - sc.hover_m) > sc.trim_band_m)
+        th = t[hover]
+        out["trim_s"][i] = 0.0 if outside.size == 0 else (th[outside[-1]] - takeoff_end[i] if outside[-1] + 1 < th.size else np.nan)
+    after = (t >= sc.step_s) & (t < sc.land_s)
+    target = sc.hover_m + sc.step_m
+    out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
+    last = (t >= sc.land_s - 4.0) & (t < sc.land_s)
+    finite = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(u), axis=1)
+    out["stable"] = finite & (np.ptp(z[:, last], axis=1) < 0.3) & (np.abs(z[:, last] - target).max(axis=1) < 1.0)
+    flying = phase == FLIGHT
+    lo = lim.min_flight_thrust
+    hi = lim.max_flight_thrust
+    out["limit_samples"] = ((flying & (u <= lo + 1e-9)) | (flying & (u >= hi - 1e-9))).sum(axis=1).astype(float)
+    landed_after = (phase == LANDED) & (t[None, :] >= sc.land_s)
+    out["landing_s"] = _first(landed_after, t) - sc.land_s
+    touch = (z <= 0.0) & (t[None, :] >= sc.land_s)
+    first_touch = _first(touch, t)
+    out["bounce_m"] = np.array(
+        [z[i, t >= first_touch[i]].max() if math.isfinite(first_touch[i]) else np.nan for i in range(n)]
+    )
+    return out
+
+
+def _stat(values: np.ndarray, fn) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(fn(v)) if v.size else None
+
+
+def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
+    n = int(m["stable"].size)
+    s: dict[str, float | int | None] = {"draws": n, "stable_fraction": float(m["stable"].mean()) if n else None}
+    for key in ("hover_rms_m", "hover_own_rms_m", "u_std", "u_step_max", "u_hf_fraction", "overshoot", "trim_s",
+                "landing_s", "bounce_m", "limit_samples"):
+        s[f"{key}_max"] = _stat(m[key], np.max)
+        s[f"{key}_median"] = _stat(m[key], np.median)
+    s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
+    s["not_trimmed"] = int(np.sum(~np.isfinite(m["trim_s"])))
+    s["not_landed"] = int(np.sum(~np.isfinite(m["landing_s"])))
+    return s
+
+
+def monte_carlo(
+    box: PlantBox,
+    gains: DigitalGains,
+    sources: Sequence[str],
+    reference: str,
+    draws: int,
+    seed: int,
+    scenario: FusedScenario | None = None,
+    batch_size: int = 1024,
+) -> dict:
+    """The 16 corners and ``draws`` random plants; returns the summary, the nominal's and per-draw metrics."""
+    sc = scenario or FusedScenario()
+    plants = box.corners() + box.sample(np.random.default_rng(seed), draws)
+    parts = []
+    for start in range(0, len(plants), batch_size):
+        res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
+        parts.append(metrics(res, sc))
+    m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    nominal = metrics(fly([box.nominal], gains, sources, reference, seed, sc, seed_offset=len(plants)), sc)
+    return {
+        "sources": list(sources),
+        "reference": reference,
+        "scenario": asdict(sc),
+        "summary": summarise(m),
+        "corners": summarise({k: v[:16] for k, v in m.items()}),
+        "nominal": {k: float(v[0]) for k, v in nominal.items()},
+        "per_draw": m,
+    }
