@@ -55,7 +55,19 @@ import numpy as np
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
 from altitude_lqg.errors import UserError
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_m
+
+# The conversions and their limits are defined once, in sensors.py; re-exported for the node and tests.
+from altitude_lqg.sensors import (
+    DEFAULT_SENSORS,
+    MAX_ABS_ALTITUDE_M,
+    SOURCES,
+    SensorSpec,
+)
+from altitude_lqg.sensors import MAX_PRESSURE_PA as MAX_PRESSURE_PA
+from altitude_lqg.sensors import MIN_PRESSURE_PA as MIN_PRESSURE_PA
+from altitude_lqg.sensors import GpsConverter as GpsConverter
+from altitude_lqg.sensors import PressureConverter as PressureConverter
+from altitude_lqg.sensors import SlamConverter as SlamConverter
 
 # A source's offset is learnt only against an active source at most this many times noisier: an
 # estimate flown on GPS (1 m) wanders by tens of centimetres, and barometer or SLAM offsets learnt
@@ -77,11 +89,6 @@ REASONS = (
     "frozen",
     "gated",
 )
-
-# Validation limits for "absurd" values
-MIN_PRESSURE_PA = 1.0e3  # far above any multicopter's ceiling
-MAX_PRESSURE_PA = 2.0e5
-MAX_ABS_ALTITUDE_M = 1.0e4  # altitude relative to the source's origin
 
 FAILSAFE_BRAKE_TIME_S = 0.5  # failsafe: time constant of the velocity loop on the dead-reckoned velocity
 HOVER_CORRECTION_MAX = 0.25  # failsafe: largest deviation of the learnt hover command from trim believed
@@ -216,82 +223,6 @@ def check_source(name: object) -> str:
     if name not in SOURCES:
         raise UserError(f"unknown altitude source {name!r} (one of: {', '.join(SOURCES)})")
     return str(name)
-
-
-# ----------------------------------------------------------------------------------------------
-# Conversions: message fields -> altitude [m] relative to the source's origin, or a rejection reason
-
-
-class PressureConverter:
-    """Static pressure [Pa] -> ISA altitude [m] above the reference pressure.
-
-    ``reference_pa`` 0 takes the first valid sample as the reference (altitude 0 at start).
-    """
-
-    def __init__(self, reference_pa: float = 0.0) -> None:
-        ok = reference_pa == 0 or MIN_PRESSURE_PA <= reference_pa <= MAX_PRESSURE_PA
-        if not (math.isfinite(reference_pa) and ok):
-            raise UserError(f"reference pressure must be 0 (first sample) or in [1e3, 2e5] Pa, got {reference_pa!r}")
-        self.reference_pa = float(reference_pa)
-
-    def __call__(self, pressure_pa: float) -> float | str:
-        if not math.isfinite(pressure_pa):
-            return "non_finite"
-        if not MIN_PRESSURE_PA <= pressure_pa <= MAX_PRESSURE_PA:
-            return "out_of_range"
-        if self.reference_pa == 0.0:
-            self.reference_pa = float(pressure_pa)
-        return pressure_altitude_m(pressure_pa, self.reference_pa)
-
-
-class GpsConverter:
-    """NavSatFix altitude [m] -> altitude above home; home = mean of the first ``home_samples`` fixes.
-
-    ``status`` < 0 (NavSatStatus.STATUS_NO_FIX) and NaN altitude are rejected. Until home is
-    established the converter returns the reason 'initialising' (not a rejection).
-    """
-
-    def __init__(self, home_altitude_m: float = math.nan, home_samples: int = 10) -> None:
-        if home_samples < 1:
-            raise UserError(f"gps home_samples must be >= 1, got {home_samples}")
-        self.home_samples = int(home_samples)
-        self._sum = 0.0
-        self._n = 0
-        self.home_m = float(home_altitude_m) if math.isfinite(home_altitude_m) else math.nan
-
-    def __call__(self, status: int, altitude_m: float) -> float | str:
-        if status < 0:
-            return "no_fix"
-        if not math.isfinite(altitude_m):
-            return "non_finite"
-        if abs(altitude_m) > 2 * MAX_ABS_ALTITUDE_M:
-            return "out_of_range"
-        if math.isnan(self.home_m):
-            self._sum += altitude_m
-            self._n += 1
-            if self._n < self.home_samples:
-                return "initialising"
-            self.home_m = self._sum / self._n
-        return altitude_m - self.home_m
-
-
-class SlamConverter:
-    """SLAM pose z [m] -> altitude above the first valid pose (``origin_z_m`` if given)."""
-
-    def __init__(self, origin_z_m: float = math.nan) -> None:
-        self.origin_m = float(origin_z_m)
-
-    def __call__(self, z_m: float) -> float | str:
-        if not math.isfinite(z_m):
-            return "non_finite"
-        if abs(z_m) > MAX_ABS_ALTITUDE_M:
-            return "out_of_range"
-        if math.isnan(self.origin_m):
-            self.origin_m = float(z_m)
-        return z_m - self.origin_m
-
-
-# ----------------------------------------------------------------------------------------------
 
 
 class _Source:

@@ -7,10 +7,11 @@ paper-notes.md "Identifiability")::
 
 Method
 ------
-1. Altitude from the source exactly as the controller converts it (``sensors.pressure_altitude_array``
-   relative to the first valid pressure, GPS altitude relative to the first valid fix, pose z relative
-   to the first pose), on the sensor's header stamps when they share the log clock (so a sensor's
-   latency is not mistaken for thrust lag), else on the log times. The thrust command is held (ZOH)
+1. Altitude from the source exactly as the controller converts it (``sensors.altitude_series``: the
+   node's validity rules; ISA altitude relative to the first valid pressure, GPS altitude relative to
+   the mean of the first 10 fixes, pose z relative to the first pose), on the sensor's header
+   stamps when they share the log clock (so a sensor's latency is not mistaken for thrust lag),
+   else on the log times. The thrust command is held (ZOH)
    from each log time to the next.
 2. Airborne part: smoothed altitude above the ground level (its 1st percentile) by a threshold set
    by the measured noise, minus a margin after each take-off and before each landing (ground
@@ -66,7 +67,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from altitude_lqg.bags import TopicSeries, read_topics
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import GRAVITY, PlantBox, PlantParams
-from altitude_lqg.sensors import SOURCES, pressure_altitude_array
+from altitude_lqg.sensors import SOURCES, altitude_series
 
 THRUST_TOPIC = "thrust_cmd"
 SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose"}
@@ -96,7 +97,7 @@ MIN_EXCITATION_M = 0.5  # peak-to-peak of the smoothed altitude below this: hove
 @dataclass
 class FlightData:
     """One bag's flight. t_u (k,), u (k,): thrust command log times [s] and values (normalised Tc);
-    t_y (n,), y (n,): altitude times [s] and altitude [m] above the first valid sample. Times are
+    t_y (n,), y (n,): altitude times [s] and altitude [m] above the source's origin. Times are
     seconds from the first thrust message."""
 
     bag: str
@@ -133,17 +134,12 @@ def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]
 
 
 def _altitude(series: TopicSeries, source: str) -> tuple[np.ndarray, int]:
-    """Altitude [m] of each sample as the controller converts it; NaN for rejected samples."""
-    v = series.values.astype(float).copy()
-    if source == "pressure":
-        v[~(np.isfinite(v) & (v > 0))] = np.nan
-    else:
-        v[~np.isfinite(v)] = np.nan
-    valid = np.isfinite(v)
-    if not valid.any():
-        raise UserError(f"topic {series.topic} has no valid {source} sample")
-    first = v[np.argmax(valid)]
-    z = pressure_altitude_array(v, first) if source == "pressure" else v - first
+    """Altitude [m] of each sample as the controller converts it (``sensors.altitude_series``: same
+    validity rules, same frame origin); NaN for rejected samples."""
+    try:
+        z, valid, _ = altitude_series(source, series.values)
+    except UserError:
+        raise UserError(f"topic {series.topic} has no valid {source} sample") from None
     return z, int((~valid).sum())
 
 
@@ -195,7 +191,7 @@ def load_flight(
                 "using log times, so the sensor latency adds to the identified thrust lag"
             )
     if rejected:
-        warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix / not finite)")
+        warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix, not finite or out of range)")
     keep = np.isfinite(z)
     t0 = t_u[0]
     t_y, z = t_alt[keep] - t0, z[keep]

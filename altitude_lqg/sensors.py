@@ -1,7 +1,18 @@
 """Altitude sources: conversions from sensor messages to altitude, and simulated sensor models.
 
 Conversions are the single definition used by the controller node, the simulator and the
-identification, so that all three agree on what altitude a message means.
+identification, so that all three agree on what altitude a message means. Each source has
+
+- validity rules (``pressure_reason``/``gps_reason``/``slam_reason`` for one message, the
+  ``*_valid`` functions for arrays of them): a rejection reason, or None for a usable value;
+- a frame origin, chosen separately from the conversion (the first valid pressure, the mean of the
+  first ``home_samples`` GPS fixes, the first valid pose: ``*_origin``), since a fusing estimator
+  treats the frame zero as a bias of its own;
+- the conversion relative to that origin (``pressure_altitude_m``/``_array``, ``altitude - home``,
+  ``z - origin``).
+
+The stateful ``*Converter`` classes put the three together for the node, one message at a time;
+:func:`altitude_series` does the same for a recorded array (identification).
 """
 
 from __future__ import annotations
@@ -24,6 +35,12 @@ _ISA_EXP = ISA_R_J_PER_MOL_K * ISA_LAPSE_K_PER_M / (ISA_G * ISA_M_KG_PER_MOL)  #
 
 SOURCES = ("pressure", "gps", "slam")
 
+# Validation limits for "absurd" values
+MIN_PRESSURE_PA = 1.0e3  # far above any multicopter's ceiling
+MAX_PRESSURE_PA = 2.0e5
+MAX_ABS_ALTITUDE_M = 1.0e4  # altitude relative to the source's origin (raw pose z; GPS: twice this)
+GPS_HOME_SAMPLES = 10  # GPS home altitude: mean of this many first fixes
+
 
 def pressure_altitude_m(pressure_pa: float, reference_pa: float = ISA_P0_PA) -> float:
     """Altitude above the point where the pressure is ``reference_pa`` (ISA hypsometric formula)."""
@@ -39,8 +56,191 @@ def altitude_to_pressure_pa(altitude_m: float | np.ndarray, reference_pa: float 
 
 
 def pressure_altitude_array(pressure_pa: np.ndarray, reference_pa: float = ISA_P0_PA) -> np.ndarray:
+    """Vectorised :func:`pressure_altitude_m`."""
     scale = ISA_T0_K / ISA_LAPSE_K_PER_M
     return scale * ((reference_pa / ISA_P0_PA) ** _ISA_EXP - (np.asarray(pressure_pa) / ISA_P0_PA) ** _ISA_EXP)
+
+
+# ----------------------------------------------------------------------------------------------
+# Validity rules: one message (a reason or None) and arrays of messages (True where usable)
+
+
+def pressure_reason(pressure_pa: float) -> str | None:
+    if not math.isfinite(pressure_pa):
+        return "non_finite"
+    if not MIN_PRESSURE_PA <= pressure_pa <= MAX_PRESSURE_PA:
+        return "out_of_range"
+    return None
+
+
+def gps_reason(status: int, altitude_m: float) -> str | None:
+    """``status`` < 0 is NavSatStatus.STATUS_NO_FIX: the altitude of such a fix means nothing."""
+    if status < 0:
+        return "no_fix"
+    if not math.isfinite(altitude_m):
+        return "non_finite"
+    if abs(altitude_m) > 2 * MAX_ABS_ALTITUDE_M:
+        return "out_of_range"
+    return None
+
+
+def slam_reason(z_m: float) -> str | None:
+    if not math.isfinite(z_m):
+        return "non_finite"
+    if abs(z_m) > MAX_ABS_ALTITUDE_M:
+        return "out_of_range"
+    return None
+
+
+def pressure_valid(pressure_pa: np.ndarray) -> np.ndarray:
+    p = np.asarray(pressure_pa, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(p) & (p >= MIN_PRESSURE_PA) & (p <= MAX_PRESSURE_PA)
+
+
+def gps_valid(altitude_m: np.ndarray, status: np.ndarray | None = None) -> np.ndarray:
+    """``status`` None: no-fix samples already carry a NaN altitude (as :mod:`altitude_lqg.bags` reads them)."""
+    a = np.asarray(altitude_m, dtype=float)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(a) & (np.abs(a) <= 2 * MAX_ABS_ALTITUDE_M)
+    return ok if status is None else ok & (np.asarray(status) >= 0)
+
+
+def slam_valid(z_m: np.ndarray) -> np.ndarray:
+    z = np.asarray(z_m, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(z) & (np.abs(z) <= MAX_ABS_ALTITUDE_M)
+
+
+def source_valid(source: str, values: np.ndarray) -> np.ndarray:
+    """The validity rule of ``source`` on an array of its raw values (Pa, GPS altitude or pose z)."""
+    return {"pressure": pressure_valid, "gps": gps_valid, "slam": slam_valid}[source](values)
+
+
+# ----------------------------------------------------------------------------------------------
+# Frame origins (what altitude 0 is), kept apart from the conversion
+
+
+def pressure_origin(valid_pa: np.ndarray) -> float:
+    """Reference pressure [Pa]: the first valid sample."""
+    return float(valid_pa[0])
+
+
+def gps_home(valid_altitude_m: np.ndarray, home_samples: int = GPS_HOME_SAMPLES) -> float:
+    """Home altitude [m]: the mean of the first ``home_samples`` valid fixes (all of them if fewer)."""
+    fixes = [float(a) for a in valid_altitude_m[:home_samples]]
+    total = 0.0
+    for a in fixes:  # summed in arrival order, as the node accumulates them
+        total += a
+    return total / len(fixes)
+
+
+def slam_origin(valid_z_m: np.ndarray) -> float:
+    """Origin [m]: the first valid pose z."""
+    return float(valid_z_m[0])
+
+
+def source_origin(source: str, valid_values: np.ndarray, gps_home_samples: int = GPS_HOME_SAMPLES) -> float:
+    """The frame origin of ``source`` from its valid raw values in arrival order (at least one)."""
+    if source == "pressure":
+        return pressure_origin(valid_values)
+    if source == "gps":
+        return gps_home(valid_values, gps_home_samples)
+    return slam_origin(valid_values)
+
+
+def altitude_from_origin(source: str, values: np.ndarray, origin: float) -> np.ndarray:
+    """Altitude [m] of raw values relative to ``origin`` (the pure conversion, no validity)."""
+    if source == "pressure":
+        return pressure_altitude_array(values, origin)
+    return np.asarray(values, dtype=float) - origin
+
+
+def altitude_series(
+    source: str, values: np.ndarray, gps_home_samples: int = GPS_HOME_SAMPLES
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """A recorded array of raw values as the controller converts it, vectorised.
+
+    Returns (altitude [m] relative to the source's origin, NaN where the value is rejected; the
+    validity mask; the origin). UserError when no value is valid.
+    """
+    if source not in SOURCES:
+        raise UserError(f"unknown altitude source {source!r} (one of: {', '.join(SOURCES)})")
+    v = np.asarray(values, dtype=float)
+    valid = source_valid(source, v)
+    if not valid.any():
+        raise UserError(f"no valid {source} sample")
+    origin = source_origin(source, v[valid], gps_home_samples)
+    z = np.full(v.shape, np.nan)
+    z[valid] = altitude_from_origin(source, v[valid], origin)
+    return z, valid, origin
+
+
+# ----------------------------------------------------------------------------------------------
+# Scalar converters for the node: message fields -> altitude [m] relative to the source's origin,
+# or a rejection reason
+
+
+class PressureConverter:
+    """Static pressure [Pa] -> ISA altitude [m] above the reference pressure.
+
+    ``reference_pa`` 0 takes the first valid sample as the reference (altitude 0 at start).
+    """
+
+    def __init__(self, reference_pa: float = 0.0) -> None:
+        ok = reference_pa == 0 or MIN_PRESSURE_PA <= reference_pa <= MAX_PRESSURE_PA
+        if not (math.isfinite(reference_pa) and ok):
+            raise UserError(f"reference pressure must be 0 (first sample) or in [1e3, 2e5] Pa, got {reference_pa!r}")
+        self.reference_pa = float(reference_pa)
+
+    def __call__(self, pressure_pa: float) -> float | str:
+        reason = pressure_reason(pressure_pa)
+        if reason is not None:
+            return reason
+        if self.reference_pa == 0.0:
+            self.reference_pa = float(pressure_pa)
+        return pressure_altitude_m(pressure_pa, self.reference_pa)
+
+
+class GpsConverter:
+    """NavSatFix altitude [m] -> altitude above home; home = mean of the first ``home_samples`` fixes.
+
+    ``status`` < 0 (NavSatStatus.STATUS_NO_FIX) and NaN altitude are rejected. Until home is
+    established the converter returns the reason 'initialising' (not a rejection).
+    """
+
+    def __init__(self, home_altitude_m: float = math.nan, home_samples: int = GPS_HOME_SAMPLES) -> None:
+        if home_samples < 1:
+            raise UserError(f"gps home_samples must be >= 1, got {home_samples}")
+        self.home_samples = int(home_samples)
+        self._fixes: list[float] = []
+        self.home_m = float(home_altitude_m) if math.isfinite(home_altitude_m) else math.nan
+
+    def __call__(self, status: int, altitude_m: float) -> float | str:
+        reason = gps_reason(status, altitude_m)
+        if reason is not None:
+            return reason
+        if math.isnan(self.home_m):
+            self._fixes.append(altitude_m)
+            if len(self._fixes) < self.home_samples:
+                return "initialising"
+            self.home_m = gps_home(np.array(self._fixes), self.home_samples)
+        return altitude_m - self.home_m
+
+
+class SlamConverter:
+    """SLAM pose z [m] -> altitude above the first valid pose (``origin_z_m`` if given)."""
+
+    def __init__(self, origin_z_m: float = math.nan) -> None:
+        self.origin_m = float(origin_z_m)
+
+    def __call__(self, z_m: float) -> float | str:
+        reason = slam_reason(z_m)
+        if reason is not None:
+            return reason
+        if math.isnan(self.origin_m):
+            self.origin_m = float(z_m)
+        return z_m - self.origin_m
 
 
 @dataclass(frozen=True)

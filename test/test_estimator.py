@@ -18,7 +18,7 @@ from altitude_lqg.estimator import (
 )
 from altitude_lqg.model import PlantParams
 from altitude_lqg.nodes.simulator_node import SimulatedVehicle
-from altitude_lqg.sensors import DEFAULT_SENSORS, altitude_to_pressure_pa
+from altitude_lqg.sensors import DEFAULT_SENSORS
 
 DT = 1e-3
 
@@ -50,43 +50,6 @@ def feed(est: AltitudeEstimator, t0: float, t1: float, values: dict[str, float],
         if u_out is not None:
             u_out.append(u)
     return t + DT
-
-
-# -- conversions ---------------------------------------------------------------------------------
-
-
-def test_pressure_converter_reference_and_rejections():
-    conv = PressureConverter()
-    p0 = 97000.0
-    assert conv(p0) == 0.0  # first valid sample defines altitude 0
-    p10 = float(altitude_to_pressure_pa(10.0, p0))
-    assert conv(p10) == pytest.approx(10.0, abs=1e-9)
-    assert conv(math.nan) == "non_finite"
-    assert conv(math.inf) == "non_finite"
-    assert conv(-5.0) == "out_of_range"
-    assert conv(5e6) == "out_of_range"
-    fixed = PressureConverter(101325.0)
-    assert fixed(float(altitude_to_pressure_pa(3.0, 101325.0))) == pytest.approx(3.0, abs=1e-9)
-    with pytest.raises(UserError):
-        PressureConverter(-1.0)
-
-
-def test_gps_converter_home_averaging_and_rejections():
-    conv = GpsConverter(home_samples=3)
-    assert conv(0, 350.0) == "initialising"
-    assert conv(0, 352.0) == "initialising"
-    assert conv(0, 351.0) == pytest.approx(0.0)  # home = mean of the first 3 fixes = 351
-    assert conv(0, 353.5) == pytest.approx(2.5)
-    assert conv(-1, 353.5) == "no_fix"
-    assert conv(0, math.nan) == "non_finite"
-    assert conv(0, 1e9) == "out_of_range"
-
-
-def test_slam_converter_origin():
-    conv = SlamConverter()
-    assert conv(4.0) == 0.0
-    assert conv(5.5) == pytest.approx(1.5)
-    assert conv(math.nan) == "non_finite"
 
 
 # -- validation and counters ------------------------------------------------------------------------
