@@ -30,9 +30,9 @@ from altitude_lqg.errors import UserError
 NS_PER_S = 1_000_000_000
 
 
-def _stamp_ns(msg: object) -> int:
-    stamp = msg.header.stamp  # type: ignore[attr-defined]
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+def stamp_ns(stamp: object) -> int:
+    """A builtin_interfaces/msg/Time as integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)  # type: ignore[attr-defined]
 
 
 def _navsat_altitude(msg: object) -> float:
@@ -196,6 +196,6 @@ def _decode(reader: AnyReader, msgtype: str, raws: list[bytes], origin: int) -> 
     for i, raw in enumerate(raws):
         msg = reader.deserialize(raw, msgtype)
         if has_header:
-            stamps[i] = _stamp_ns(msg) - origin
+            stamps[i] = stamp_ns(msg.header.stamp) - origin  # type: ignore[attr-defined]
         values[i] = extract(msg)
     return stamps, values

@@ -463,7 +463,9 @@ class FlightData:
 
 
 def _stamp_ns(stamp: object) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)  # type: ignore[attr-defined]
+    from altitude_lqg.bags import stamp_ns
+
+    return stamp_ns(stamp)
 
 
 def read_flight(bag: Path, t0_ns: int) -> FlightData:

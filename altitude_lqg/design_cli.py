@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
+from altitude_lqg.cli_common import OneLineArgumentParser, json_safe
 from altitude_lqg.design import DEFAULT_RATE_HZ, DesignWeights, DigitalGains, design_continuous, digital_gains
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import DEFAULT_INTEGRATE_ESTIMATE
@@ -81,11 +82,7 @@ MIN_DECAY_RATE = 3.0 / 6.0  # [1/s]: slowest closed-loop mode down to 5 % within
 DECAY_PENALTY_DB = 20.0  # objective penalty per 1/s of decay rate below MIN_DECAY_RATE
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a bad flag as one UserError line instead of usage + exit."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UserError(message)
+_Parser = OneLineArgumentParser
 
 
 def _positive(name: str):
@@ -305,21 +302,7 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
 # ---------------------------------------------------------------------------------------------------
 
 
-def _clean(obj: object) -> object:
-    """JSON-safe copy: numpy to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
+_clean = json_safe
 
 
 def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -> dict:

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from altitude_lqg.cli_common import OneLineArgumentParser
 from altitude_lqg.design import design
 from altitude_lqg.errors import UserError
 from altitude_lqg.evaluation import evaluate, to_markdown
@@ -25,9 +26,7 @@ from altitude_lqg.sensors import DEFAULT_SENSORS
 MAX_DRAWS = 100_000
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line instead of usage + message
-        raise UserError(message)
+_Parser = OneLineArgumentParser
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -500,30 +500,19 @@ def _estimate(value: float, std: float, lo: float, hi: float) -> Estimate:
     return Estimate(float(value), float(std), (float(lo), float(hi)))
 
 
-def fit_flight(
-    data: FlightData,
-    mass_kg: float,
-    mass_from: str = "--mass",
-    g: float = GRAVITY,
-    alpha1: float = 1.0,
-    alpha2: float = 0.5,
-    prior: PlantParams | None = None,
-    window_s: float | None = None,
-    keep_trace: bool = False,
-    normalise: bool = True,
-) -> FlightFit:
-    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+@dataclass
+class Airborne:
+    """Step 2's result: the airborne samples of a flight and the smoothing chosen for its noise."""
 
-    ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
-    alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
-    """
-    for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
-        if not (math.isfinite(v) and v >= 0):
-            raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
-    if not (math.isfinite(mass_kg) and mass_kg > 0):
-        raise UserError(f"mass must be a positive number of kg, got {mass_kg!r}")
-    prior = prior or PlantParams()
-    warnings = list(data.warnings)
+    period_s: float  # median altitude sample period
+    noise_std_m: float  # white-noise std of the altitude
+    sg_len: int  # Savitzky-Golay length (samples) for the derivatives of the cost
+    z_smooth: np.ndarray  # (n,) smoothed altitude
+    mask: np.ndarray  # (n,) True where airborne (with the take-off/landing margins)
+
+
+def airborne_part(data: FlightData) -> Airborne:
+    """Step 2: noise, smoothing and the airborne samples of ``data``; UserError if never airborne."""
     bag = data.bag
     if data.t_y.shape[0] < 20 or data.t_u.shape[0] < 20:
         raise UserError(
@@ -562,50 +551,93 @@ def fit_flight(
                 f"bag {bag}: never airborne (smoothed altitude never more than {height:.2f} m above the "
                 f"ground level for over {2 * MARGIN_S:.0f} s)"
             )
+    return Airborne(period, noise, smooth_len, z_smooth, mask)
+
+
+def fit_windows(
+    data: FlightData, air: Airborne, window_s: float | None, warnings: list[str]
+) -> tuple[np.ndarray, int]:
+    """Step 2, continued: the airborne samples cut into gap-free windows (G, n) of equal length n;
+    a warning appended for windows dropped over thrust-command gaps; UserError if too few."""
+    period = air.period_s
     if window_s is None:
-        window_s = max(MIN_WINDOW_S, 2.0 * smooth_len * period)
+        window_s = max(MIN_WINDOW_S, 2.0 * air.sg_len * period)
     n_win = round(window_s / period)
-    if n_win < 2 * smooth_len:
-        n_win = 2 * smooth_len
-    windows = _windows(mask, data.t_y, period, n_win)
+    if n_win < 2 * air.sg_len:
+        n_win = 2 * air.sg_len
+    windows = _windows(air.mask, data.t_y, period, n_win)
     windows, lost = _drop_thrust_gaps(windows, data)
     if lost:
         warnings.append(
             f"{lost} fit windows dropped: the thrust command has gaps over {THRUST_GAP_S * 1000:.0f} ms there "
             "(messages lost by the recorder?)"
         )
-    airborne_s = float(mask.sum() * period)
     if windows.shape[0] < MIN_WINDOWS:
         raise UserError(
-            f"bag {bag}: flight too short: {airborne_s:.1f} s airborne in gap-free stretches, need at least "
-            f"{MIN_WINDOWS} windows of {n_win * period:.1f} s"
+            f"bag {data.bag}: flight too short: {float(air.mask.sum() * period):.1f} s airborne in gap-free "
+            f"stretches, need at least {MIN_WINDOWS} windows of {n_win * period:.1f} s"
         )
-    problem = _Problem(data, windows, period, smooth_len, alpha1, alpha2, g, normalise)
-    u_air = np.interp(data.t_y[mask], problem.t_grid, problem.u_grid)
+    return windows, n_win
+
+
+@dataclass(frozen=True)
+class StartPoint:
+    """Step 3: where the least squares starts, its bounds and scales, for theta = (log tau, a, b)."""
+
+    theta0: np.ndarray
+    lower: list[float]
+    upper: list[float]
+    x_scale: list[float]
+
+
+def initial_guess(problem: _Problem, data: FlightData, air: Airborne, g: float, prior: PlantParams) -> StartPoint:
+    """Step 3: a from the hover trim (a u_trim = g), b from the prior, tau from a coarse scan."""
+    u_air = np.interp(data.t_y[air.mask], problem.t_grid, problem.u_grid)
     a0 = g / max(float(np.median(u_air)), 1e-3)
     a0 = min(max(a0, g * 1.05), g * 50)
     b0 = min(max(prior.zeta / prior.m, B_BOUNDS[0] * 2), B_BOUNDS[1] / 2)
     lower = [math.log(TAU_BOUNDS[0]), g * 1.0001, B_BOUNDS[0]]
     upper = [math.log(TAU_BOUNDS[1]), g * 100.0, B_BOUNDS[1]]
-    # coarse scan over tau at the starting (a, b), then one bounded fit from the best point
+    # coarse scan over tau at the starting (a, b); the bounded fit starts from the best point
     scan = [(float(np.sum(problem.residual(np.array([math.log(t0), a0, b0])) ** 2)), t0) for t0 in TAU_SCAN]
     tau0 = min((c, t0) for c, t0 in scan if np.isfinite(c))[1] if any(np.isfinite(c) for c, _ in scan) else 0.05
+    return StartPoint(np.array([math.log(tau0), a0, b0]), lower, upper, [0.5, 0.05 * a0, 0.05])
+
+
+def least_squares_fit(problem: _Problem, start: StartPoint, bag: str) -> scipy.optimize.OptimizeResult:
+    """Step 4: the bounded least squares of cost (10) from ``start``; UserError if it fails."""
     try:
         best = scipy.optimize.least_squares(
             problem.residual,
-            np.array([math.log(tau0), a0, b0]),
-            bounds=(lower, upper),
-            x_scale=[0.5, 0.05 * a0, 0.05],
+            start.theta0,
+            bounds=(start.lower, start.upper),
+            x_scale=start.x_scale,
             method="trf",
         )
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise UserError(f"bag {bag}: fit failed: {exc}") from None
     if not np.isfinite(best.cost):
         raise UserError(f"bag {bag}: fit failed (non-finite cost)")
-    theta = best.x
-    resid = best.fun
-    jac = best.jac
-    groups, per = windows.shape[0], resid.shape[0] // windows.shape[0]
+    return best
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """Step 5: standard errors of theta = (log tau, a, b) and the 95 % intervals of (tau, a, b)."""
+
+    se: np.ndarray  # (3,)
+    quantile: float  # the Student-t quantile the intervals use
+    half_log_tau: float  # half-width of tau's interval on log tau, before clipping
+    tau_ci: tuple[float, float]
+    a_ci: tuple[float, float]
+    b_ci: tuple[float, float]
+
+
+def cluster_robust_intervals(best: scipy.optimize.OptimizeResult, groups: int, g: float) -> Intervals:
+    """Step 5: sandwich covariance with the windows as clusters, never below the i.i.d. one;
+    Student-t quantiles for (windows - 1) degrees of freedom."""
+    resid, jac = best.fun, best.jac
+    per = resid.shape[0] // groups
     try:
         bread = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
@@ -616,18 +648,37 @@ def fit_flight(
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
     tq = float(scipy.special.stdtrit(max(groups - 1, 1), 0.975))  # Student-t quantile
-    log_tau, a, b = theta
-    tau = math.exp(log_tau)
+    log_tau, a, b = best.x
     # intervals clipped to what the model admits: the search range of tau, a > g, b >= 0
     half_log = min(tq * se[0], 50.0) if math.isfinite(se[0]) else 50.0
     tau_ci = (max(math.exp(log_tau - half_log), TAU_BOUNDS[0]), min(math.exp(log_tau + half_log), TAU_BOUNDS[1]))
     a_ci = (max(a - tq * se[1], g), a + tq * se[1])
     b_ci = (max(b - tq * se[2], 0.0), b + tq * se[2])
+    return Intervals(se, tq, half_log, tau_ci, a_ci, b_ci)
+
+
+@dataclass(frozen=True)
+class Flags:
+    """Step 6: what the data could not determine."""
+
+    excited: bool
+    tau_poor: bool
+    zeta_poor: bool
+
+
+def quality_flags(
+    theta: np.ndarray, start: StartPoint, ci: Intervals, air: Airborne, source: str, warnings: list[str]
+) -> Flags:
+    """Step 6: hover-only flights, poorly determined tau or zeta/m, estimates at a search bound;
+    each with a warning appended to ``warnings``."""
+    log_tau, _, b = theta
+    tau = math.exp(log_tau)
+    lower, upper = start.lower, start.upper
     at_bound = any(abs(theta[i] - lim[i]) < 1e-3 * max(1.0, abs(lim[i])) for i in range(3) for lim in (lower, upper))
-    tau_rel = math.sinh(half_log)  # relative half-width of the interval before clipping
+    tau_rel = math.sinh(ci.half_log_tau)  # relative half-width of the interval before clipping
     tau_poor = tau_rel > TAU_REL_HALFWIDTH_MAX or abs(log_tau - lower[0]) < 1e-3 or abs(log_tau - upper[0]) < 1e-3
-    zeta_poor = tq * se[2] / b > ZETA_REL_HALFWIDTH_MAX
-    ptp = float(np.ptp(z_smooth[mask]))
+    zeta_poor = ci.quantile * ci.se[2] / b > ZETA_REL_HALFWIDTH_MAX
+    ptp = float(np.ptp(air.z_smooth[air.mask]))
     excited = ptp >= MIN_EXCITATION_M
     if not excited:
         warnings.append(
@@ -636,42 +687,78 @@ def fit_flight(
         )
     if tau_poor:
         warnings.append(
-            f"tau is poorly determined: 95 % interval [{tau_ci[0]:.4g}, {tau_ci[1]:.4g}] s around {tau:.4g} s "
+            f"tau is poorly determined: 95 % interval [{ci.tau_ci[0]:.4g}, {ci.tau_ci[1]:.4g}] s around {tau:.4g} s "
             f"({'+-' + format(100 * tau_rel, '.0f') + ' %' if tau_rel < 10 else 'the whole search range'}); "
-            f"the {data.source} altitude cannot resolve the thrust lag"
+            f"the {source} altitude cannot resolve the thrust lag"
         )
     if zeta_poor:
-        warnings.append(f"zeta/m is poorly determined: 95 % interval [{b_ci[0]:.4g}, {b_ci[1]:.4g}] 1/s")
+        warnings.append(f"zeta/m is poorly determined: 95 % interval [{ci.b_ci[0]:.4g}, {ci.b_ci[1]:.4g}] 1/s")
     if at_bound and not tau_poor:
         warnings.append("a parameter ended at its search bound; the estimate is unreliable")
-    m = mass_kg
-    rms_z = float(np.sqrt(np.mean(resid.reshape(groups, per)[:, : windows.shape[1]] ** 2)))
+    return Flags(excited, bool(tau_poor), bool(zeta_poor))
+
+
+def fit_flight(
+    data: FlightData,
+    mass_kg: float,
+    mass_from: str = "--mass",
+    g: float = GRAVITY,
+    alpha1: float = 1.0,
+    alpha2: float = 0.5,
+    prior: PlantParams | None = None,
+    window_s: float | None = None,
+    keep_trace: bool = False,
+    normalise: bool = True,
+) -> FlightFit:
+    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+
+    ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
+    alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
+    """
+    for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
+    if not (math.isfinite(mass_kg) and mass_kg > 0):
+        raise UserError(f"mass must be a positive number of kg, got {mass_kg!r}")
+    prior = prior or PlantParams()
+    warnings = list(data.warnings)
+    air = airborne_part(data)
+    windows, n_win = fit_windows(data, air, window_s, warnings)
+    problem = _Problem(data, windows, air.period_s, air.sg_len, alpha1, alpha2, g, normalise)
+    start = initial_guess(problem, data, air, g, prior)
+    best = least_squares_fit(problem, start, data.bag)
+    groups = windows.shape[0]
+    ci = cluster_robust_intervals(best, groups, g)
+    flags = quality_flags(best.x, start, ci, air, data.source, warnings)
+    tau, a, b = math.exp(best.x[0]), float(best.x[1]), float(best.x[2])
+    se, m = ci.se, mass_kg
+    rms_z = float(np.sqrt(np.mean(best.fun.reshape(groups, -1)[:, : windows.shape[1]] ** 2)))
     return FlightFit(
-        bag=bag,
+        bag=data.bag,
         source=data.source,
-        tau=_estimate(tau, tau * se[0], *tau_ci),
-        tmax_over_m=_estimate(a, se[1], *a_ci),
-        zeta_over_m=_estimate(b, se[2], *b_ci),
+        tau=_estimate(tau, tau * se[0], *ci.tau_ci),
+        tmax_over_m=_estimate(a, se[1], *ci.a_ci),
+        zeta_over_m=_estimate(b, se[2], *ci.b_ci),
         m=_estimate(m, 0.0, m, m),
-        tmax=_estimate(a * m, se[1] * m, a_ci[0] * m, a_ci[1] * m),
-        zeta=_estimate(b * m, se[2] * m, b_ci[0] * m, b_ci[1] * m),
+        tmax=_estimate(a * m, se[1] * m, ci.a_ci[0] * m, ci.a_ci[1] * m),
+        zeta=_estimate(b * m, se[2] * m, ci.b_ci[0] * m, ci.b_ci[1] * m),
         mass_from=mass_from,
         cost=float(best.cost),
         windows=int(groups),
-        airborne_s=airborne_s,
+        airborne_s=float(air.mask.sum() * air.period_s),
         samples=int(windows.size),
-        noise_std_m=float(noise),
-        sg_window_s=float(smooth_len * period),
-        window_s=float(n_win * period),
+        noise_std_m=float(air.noise_std_m),
+        sg_window_s=float(air.sg_len * air.period_s),
+        window_s=float(n_win * air.period_s),
         rms_z_m=rms_z,
         time_base=data.time_base,
-        excited=excited,
-        tau_poorly_determined=bool(tau_poor),
-        zeta_poorly_determined=bool(zeta_poor),
+        excited=flags.excited,
+        tau_poorly_determined=flags.tau_poor,
+        zeta_poorly_determined=flags.zeta_poor,
         warnings=warnings,
         alpha1=float(alpha1),
         alpha2=float(alpha2),
-        trace=problem.trace(theta) if keep_trace else None,
+        trace=problem.trace(best.x) if keep_trace else None,
     )
 
 

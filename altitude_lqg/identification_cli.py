@@ -17,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from altitude_lqg.cli_common import OneLineArgumentParser, json_safe
 from altitude_lqg.errors import UserError
 from altitude_lqg.identification import (
     SOURCE_TOPICS,
@@ -32,12 +33,6 @@ from altitude_lqg.model import load_plant
 from altitude_lqg.sensors import SOURCES
 
 PROG = "identify"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, not usage + error
-        print(f"{PROG}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
 
 
 def _finite_float(text: str) -> float:
@@ -58,7 +53,7 @@ def _mass(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = OneLineArgumentParser(
         prog=PROG,
         description="Identify tau, Tmax/m, zeta/m (and m, Tmax, zeta from the mass) from rosbag2 bags.",
     )
@@ -85,17 +80,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="DIR", help="write a Fig. 4 style PNG per flight into DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
-
-
-def _clean(obj: object) -> object:
-    """JSON-safe copy: non-finite floats become null (never NaN in the output)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 def _fmt(fit: FlightFit, name: str, digits: int) -> str:
@@ -188,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: wrote plant file {args.out}", file=sys.stderr)
     if args.json:
         out = {"flights": [f.to_json() for f in fits], "combined": summary}
-        print(json.dumps(_clean(out), indent=2, allow_nan=False))
+        print(json.dumps(json_safe(out), indent=2, allow_nan=False))
     else:
         print(_report(fits, summary))
     return 0

@@ -8,7 +8,6 @@ quote.
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import signal
@@ -17,8 +16,8 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import NoReturn
 
+from altitude_lqg.cli_common import OneLineArgumentParser as OneLineArgumentParser  # re-exported for the nodes
 from altitude_lqg.errors import UserError
 
 DEFAULT_DOMAIN_ID = 42  # the same default as scripts/env.sh
@@ -222,13 +221,6 @@ class ProcessSet:
 
     def __exit__(self, *exc: object) -> None:
         self.stop_all()
-
-
-class OneLineArgumentParser(argparse.ArgumentParser):
-    """argparse that reports a bad command line in one line on stderr and exits 2 (no usage dump)."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def strip_ros_args(argv: Sequence[str]) -> list[str]:

@@ -119,7 +119,7 @@ def test_read_values_and_conversions(bag_dir: Path, flight: SyntheticFlight) -> 
     np.testing.assert_allclose(data.y, ys - ys[0], atol=1e-6)
     gps = load_flight(bag_dir / "good_mcap", "gps")
     _, _, yg = flight.samples["gps"]
-    np.testing.assert_allclose(gps.y, yg - yg[0], atol=1e-6)
+    np.testing.assert_allclose(gps.y, yg - np.mean(yg[:10]), atol=1e-6)  # home: the node's mean of 10 fixes
     assert gps.time_base == "header"  # stamps of a sim-time bag start at 0 and are still used
 
 

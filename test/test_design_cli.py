@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg import design_cli
+from altitude_lqg.cli_common import exit_code
 from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.robustness import analyse
@@ -125,8 +126,9 @@ def _write(tmp_path, text: str):
 )
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv_maker):
     argv = argv_maker(tmp_path)
-    code = design_cli.main(
-        [*argv, "--no-figures"] if "--out" in argv else [*argv, "--no-figures", "--out", str(tmp_path / "o")]
+    code = exit_code(
+        design_cli.main,
+        [*argv, "--no-figures"] if "--out" in argv else [*argv, "--no-figures", "--out", str(tmp_path / "o")],
     )
     err = capsys.readouterr().err
     assert code == 2
@@ -181,3 +183,12 @@ def test_command_line_subprocess(tmp_path):
     assert (tmp_path / "gains.yaml").is_file()
     bad = subprocess.run([*cmd, "design", "--r", "-1"], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and bad.stdout == ""
+
+
+@pytest.mark.parametrize("value", ["-1e3", "-2.5E-3", "-inf", "-1000"])
+def test_negative_rate_says_what_is_wrong_with_the_value(value, capsys):
+    """A negative number in exponent form is a value, not an option ("expected one argument" before)."""
+    assert exit_code(design_cli.main, ["--rate", value, "--no-figures"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    reason = f"--rate must be a positive finite number, got {value!r}"
+    assert line == f"altitude-lqg design: error: argument --rate: {reason}"

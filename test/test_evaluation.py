@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from altitude_lqg.cli_common import exit_code
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import design
 from altitude_lqg.evaluation import (
@@ -223,7 +224,7 @@ def test_cli_writes_results_and_prints_json(tmp_path, capsys):
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(argv, fragment, capsys, tmp_path):
-    assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+    assert exit_code(main, [*argv, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert fragment in err and err.count("\n") == 1
 
