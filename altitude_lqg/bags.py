@@ -126,11 +126,17 @@ def resolve_topic(name: str, topics: dict[str, str], path: Path) -> str:
     raise UserError(f"bag {path} has no topic '{name}' (topics: {_describe(topics)})")
 
 
-def read_topics(path: str | Path, names: list[str], expected: dict[str, tuple[str, ...]] | None = None) -> dict:
+def read_topics(
+    path: str | Path,
+    names: list[str],
+    expected: dict[str, tuple[str, ...]] | list[tuple[str, ...]] | None = None,
+) -> dict | list[TopicSeries]:
     """Read the topics ``names`` (resolved with :func:`resolve_topic`) of the bag at ``path``.
 
-    ``expected`` optionally maps a requested name to the message types accepted for it.
-    Returns {requested name: TopicSeries}. Raises UserError for every bad-bag case.
+    ``expected`` optionally gives the message types accepted for each requested name: a dict
+    {name: types} (returns {requested name: TopicSeries}) or a list aligned with ``names`` (returns a
+    list of TopicSeries in that order; a name requested twice is checked against each list entry).
+    Raises UserError for every bad-bag case.
     """
     path = Path(path)
     reader = _open(path)
@@ -139,9 +145,13 @@ def read_topics(path: str | Path, names: list[str], expected: dict[str, tuple[st
         if not topics or all(c.msgcount == 0 for c in reader.connections):
             raise UserError(f"bag {path} is empty (no messages)")
         resolved = {name: resolve_topic(name, topics, path) for name in names}
-        for name, topic in resolved.items():
+        if isinstance(expected, list):
+            checks = [(resolved[name], types) for name, types in zip(names, expected, strict=True)]
+        else:
+            checks = [(topic, (expected or {}).get(name)) for name, topic in resolved.items()]
+        for topic, types in checks:
             msgtype = topics[topic]
-            allowed = (expected or {}).get(name) or tuple(EXTRACTORS)
+            allowed = types or tuple(EXTRACTORS)
             if msgtype not in allowed or msgtype not in EXTRACTORS:
                 raise UserError(
                     f"bag {path}: topic {topic} has type {msgtype}, expected {' or '.join(a for a in allowed)}"
@@ -176,7 +186,7 @@ def read_topics(path: str | Path, names: list[str], expected: dict[str, tuple[st
         has_header = EXTRACTORS[topics[topic]][1]
         stamp = stamps[order] / NS_PER_S if has_header else None
         out[name] = TopicSeries(topic, topics[topic], origin, log_s, stamp, values[order])
-    return out
+    return [out[name] for name in names] if isinstance(expected, list) else out
 
 
 _CDR_LE = b"\x00\x01\x00\x00"

@@ -158,15 +158,16 @@ def load_flight(
         raise UserError(f"unknown altitude source '{source}' (one of: {', '.join(SOURCES)})")
     topic = altitude_topic or SOURCE_TOPICS[source or "pressure"]
     allowed = SOURCE_TYPES[source] if source else tuple(t for ts in SOURCE_TYPES.values() for t in ts)
-    series = read_topics(bag, [thrust_topic, topic], {thrust_topic: THRUST_TYPES, topic: allowed})
-    thrust, alt = series[thrust_topic], series[topic]
+    # the types as a list per requested name: the same topic given for both must fail the thrust check
+    series = read_topics(bag, [thrust_topic, topic], [THRUST_TYPES, allowed])
+    thrust, alt = series
     source = source or _source_of(alt.msgtype) or "pressure"
     u = thrust.values
     bad = ~(np.isfinite(u) & (u >= -1e-9) & (u <= 1.0 + 1e-9))
     if bad.any():
         i = int(np.argmax(bad))
         raise UserError(
-            f"bag {bag}: {bad.sum()} thrust commands on {thrust.topic} outside [0, 1] (first {u[i]!r} at "
+            f"bag {bag}: {bad.sum()} thrust commands on {thrust.topic} outside [0, 1] (first {float(u[i]):.6g} at "
             f"{thrust.log_time_s[i] - thrust.log_time_s[0]:.3f} s); expected the normalised command Tc"
         )
     u = np.clip(u, 0.0, 1.0)
@@ -717,9 +718,9 @@ def fit_flight(
     """
     for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
         if not (math.isfinite(v) and v >= 0):
-            raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
+            raise UserError(f"{name} must be a finite number >= 0, got {float(v):g}")
     if not (math.isfinite(mass_kg) and mass_kg > 0):
-        raise UserError(f"mass must be a positive number of kg, got {mass_kg!r}")
+        raise UserError(f"mass must be a positive number of kg, got {float(mass_kg):g}")
     prior = prior or PlantParams()
     warnings = list(data.warnings)
     air = airborne_part(data)

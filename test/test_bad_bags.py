@@ -264,3 +264,25 @@ def test_corrupt_bag_from_the_command_line(good, tmp_path):
         timeout=120,
     )
     check_clean(proc.returncode, "", proc.stderr, "cli corrupt", must_fail=True)
+
+
+@pytest.mark.parametrize(
+    ("argv", "reason"),
+    [
+        # the altitude topic given as thrust: its type is checked (the two checks once shared one dict key)
+        (
+            ["--thrust-topic", "sensors/pressure"],
+            "topic /sensors/pressure has type sensor_msgs/msg/FluidPressure, expected std_msgs/msg/Float64",
+        ),
+        (["--thrust-topic", "/sensors/pressure", "--source", "pressure"], "expected std_msgs/msg/Float64"),
+        # a Float64 topic that is not a normalised command: plain numbers in the message
+        (
+            ["--thrust-topic", "altitude_setpoint"],
+            "thrust commands on /altitude_setpoint outside [0, 1] (first 2 at 1.000 s)",
+        ),
+    ],
+)
+def test_wrong_thrust_topic_is_checked(good, argv, reason):
+    rc, out, err = identify(str(good["sqlite3"]), *argv)
+    check_clean(rc, out, err, " ".join(argv), must_fail=True)
+    assert reason in err and "np.float64" not in err, err
