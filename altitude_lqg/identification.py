@@ -86,6 +86,8 @@ IDLE_THRUST = 0.05  # a command below this on a flat record: motors at idle, on 
 THRUST_GAP_S = 0.05  # a longer gap between thrust commands: the ZOH between them is not what was flown
 GAP_MEMORY_S = 0.5  # a gap this long before a window still matters (thrust lag, velocity)
 MIN_WINDOWS = 2
+SHORT_MIN_S = 2.0  # a flight without MIN_WINDOWS windows: one airborne stretch this long is fitted alone
+SHORT_BLOCKS_MAX = 8  # its covariance: blocks of the one window as clusters, at most this many
 TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
 B_BOUNDS = (1e-3, 2.0)  # [1/s]
 TAU_REL_HALFWIDTH_MAX = 0.10  # tau "poorly determined" when its 95 % interval is wider than +-10 %
@@ -109,6 +111,7 @@ class FlightData:
     time_base: str  # "header" (sensor stamps) or "log" (receive times)
     rejected_samples: int = 0
     warnings: list[str] = field(default_factory=list)
+    info: dict = field(default_factory=dict)  # what was read and how (PX4 logs: topics, thrust curve)
 
 
 def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]:
@@ -257,6 +260,7 @@ class FlightFit:
     sg_window_s: float
     window_s: float
     rms_z_m: float
+    rms_v_mps: float  # RMS of (simulated - measured) climb rate, both through the same smoothing
     time_base: str
     excited: bool
     tau_poorly_determined: bool
@@ -264,6 +268,8 @@ class FlightFit:
     warnings: list[str]
     alpha1: float = 1.0
     alpha2: float = 0.5
+    short_flight: bool = False  # one window only: intervals from that window's covariance
+    info: dict = field(default_factory=dict)
     trace: FitTrace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -285,12 +291,16 @@ class FlightFit:
             sg_window_s=self.sg_window_s,
             window_s=self.window_s,
             rms_z_m=self.rms_z_m,
+            rms_v_mps=self.rms_v_mps,
             time_base=self.time_base,
+            short_flight=self.short_flight,
             excited=self.excited,
             tau_poorly_determined=self.tau_poorly_determined,
             zeta_poorly_determined=self.zeta_poorly_determined,
             warnings=list(self.warnings),
         )
+        if self.info:
+            out["input"] = dict(self.info)
         return out
 
 
@@ -555,30 +565,53 @@ def airborne_part(data: FlightData) -> Airborne:
     return Airborne(period, noise, smooth_len, z_smooth, mask)
 
 
+def _longest_run(mask: np.ndarray, t: np.ndarray, period_s: float) -> int:
+    """Samples in the longest gap-free run of ``mask``."""
+    gap = np.concatenate([[True], np.diff(t) > 2.5 * period_s])
+    best = run = 0
+    for inside, new in zip(mask, gap, strict=True):
+        run = (run + 1 if not new else 1) if inside else 0
+        best = max(best, run)
+    return best
+
+
 def fit_windows(
     data: FlightData, air: Airborne, window_s: float | None, warnings: list[str]
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, int, bool]:
     """Step 2, continued: the airborne samples cut into gap-free windows (G, n) of equal length n;
-    a warning appended for windows dropped over thrust-command gaps; UserError if too few."""
+    a warning appended for windows dropped over thrust-command gaps. A flight too short for
+    MIN_WINDOWS windows is fitted on its longest airborne stretch if that is SHORT_MIN_S long
+    (returned flag True); UserError if not even that."""
     period = air.period_s
     if window_s is None:
         window_s = max(MIN_WINDOW_S, 2.0 * air.sg_len * period)
-    n_win = round(window_s / period)
-    if n_win < 2 * air.sg_len:
-        n_win = 2 * air.sg_len
+    n_win = max(round(window_s / period), 2 * air.sg_len)
     windows = _windows(air.mask, data.t_y, period, n_win)
     windows, lost = _drop_thrust_gaps(windows, data)
+    short = False
+    if windows.shape[0] < MIN_WINDOWS:
+        n_short = _longest_run(air.mask, data.t_y, period)
+        if n_short * period >= SHORT_MIN_S and n_short >= 4 * air.sg_len:
+            short_windows, lost = _drop_thrust_gaps(_windows(air.mask, data.t_y, period, n_short), data)
+            if short_windows.shape[0]:
+                windows, n_win, short = short_windows[:1], n_short, True
     if lost:
         warnings.append(
             f"{lost} fit windows dropped: the thrust command has gaps over {THRUST_GAP_S * 1000:.0f} ms there "
             "(messages lost by the recorder?)"
         )
-    if windows.shape[0] < MIN_WINDOWS:
+    if not short and windows.shape[0] < MIN_WINDOWS:
         raise UserError(
             f"bag {data.bag}: flight too short: {float(air.mask.sum() * period):.1f} s airborne in gap-free "
-            f"stretches, need at least {MIN_WINDOWS} windows of {n_win * period:.1f} s"
+            f"stretches, need at least {MIN_WINDOWS} windows of {n_win * period:.1f} s or one stretch of "
+            f"{max(SHORT_MIN_S, 4 * air.sg_len * period):.1f} s"
         )
-    return windows, n_win
+    if short:
+        warnings.append(
+            f"short flight: fitted on one airborne stretch of {n_win * period:.1f} s; its intervals come from "
+            "that window alone (blocks of it as clusters) and are less reliable than over several windows"
+        )
+    return windows, n_win, short
 
 
 @dataclass(frozen=True)
@@ -634,18 +667,35 @@ class Intervals:
     b_ci: tuple[float, float]
 
 
-def cluster_robust_intervals(best: scipy.optimize.OptimizeResult, groups: int, g: float) -> Intervals:
-    """Step 5: sandwich covariance with the windows as clusters, never below the i.i.d. one;
-    Student-t quantiles for (windows - 1) degrees of freedom."""
+def cluster_labels(problem: _Problem, short: bool) -> np.ndarray:
+    """Cluster of each residual row: its window; for a single short window, contiguous time blocks
+    of it (each at least 4 smoothing lengths long), the derivative rows by their centre sample."""
+    groups, n = problem.idx.shape
+    rows = problem.ry.shape[1]
+    if not short:
+        return np.repeat(np.arange(groups), rows)
+    blocks = int(min(SHORT_BLOCKS_MAX, max(2, n // (4 * problem.sg_len))))
+    half = problem.sg_len // 2
+    centres = np.arange(half, n - half)
+    sample = np.concatenate([np.arange(n), centres, centres])
+    return np.minimum(sample * blocks // n, blocks - 1)
+
+
+def cluster_robust_intervals(
+    best: scipy.optimize.OptimizeResult, labels: np.ndarray, windows: int, g: float
+) -> Intervals:
+    """Step 5: sandwich covariance over the clusters ``labels`` (one per residual row), never below
+    the i.i.d. one; Student-t quantiles for (clusters - 1) degrees of freedom."""
     resid, jac = best.fun, best.jac
-    per = resid.shape[0] // groups
+    groups = int(labels.max()) + 1
     try:
         bread = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         bread = np.linalg.pinv(jac.T @ jac)
-    scores = np.einsum("gik,gi->gk", jac.reshape(groups, per, 3), resid.reshape(groups, per))
+    scores = np.zeros((groups, 3))
+    np.add.at(scores, labels, jac * resid[:, None])
     cov_cluster = bread @ (scores.T @ scores) @ bread * groups / max(groups - 1, 1)
-    dof = max(resid.shape[0] - 3 - 2 * groups, 1)
+    dof = max(resid.shape[0] - 3 - 2 * windows, 1)
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
     tq = float(scipy.special.stdtrit(max(groups - 1, 1), 0.975))  # Student-t quantile
@@ -724,16 +774,19 @@ def fit_flight(
     prior = prior or PlantParams()
     warnings = list(data.warnings)
     air = airborne_part(data)
-    windows, n_win = fit_windows(data, air, window_s, warnings)
+    windows, n_win, short = fit_windows(data, air, window_s, warnings)
     problem = _Problem(data, windows, air.period_s, air.sg_len, alpha1, alpha2, g, normalise)
     start = initial_guess(problem, data, air, g, prior)
     best = least_squares_fit(problem, start, data.bag)
     groups = windows.shape[0]
-    ci = cluster_robust_intervals(best, groups, g)
+    ci = cluster_robust_intervals(best, cluster_labels(problem, short), groups, g)
     flags = quality_flags(best.x, start, ci, air, data.source, warnings)
     tau, a, b = math.exp(best.x[0]), float(best.x[1]), float(best.x[2])
     se, m = ci.se, mass_kg
     rms_z = float(np.sqrt(np.mean(best.fun.reshape(groups, -1)[:, : windows.shape[1]] ** 2)))
+    trace = problem.trace(best.x)
+    dv = trace.v_sim_smoothed - trace.v_meas  # same filter on both: the model's climb rate error
+    rms_v = float(np.sqrt(np.nanmean(dv**2)))
     return FlightFit(
         bag=data.bag,
         source=data.source,
@@ -752,14 +805,17 @@ def fit_flight(
         sg_window_s=float(air.sg_len * air.period_s),
         window_s=float(n_win * air.period_s),
         rms_z_m=rms_z,
+        rms_v_mps=rms_v,
         time_base=data.time_base,
+        short_flight=short,
+        info=dict(data.info),
         excited=flags.excited,
         tau_poorly_determined=flags.tau_poor,
         zeta_poorly_determined=flags.zeta_poor,
         warnings=warnings,
         alpha1=float(alpha1),
         alpha2=float(alpha2),
-        trace=problem.trace(best.x) if keep_trace else None,
+        trace=trace if keep_trace else None,
     )
 
 
@@ -836,7 +892,7 @@ def plot_fit(fit: FlightFit, path: str | Path) -> Path:
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(
         f"{Path(fit.bag).name} ({fit.source}): tau = {fit.tau.value:.4f} s, Tmax/m = {fit.tmax_over_m.value:.3f}, "
-        f"zeta/m = {fit.zeta_over_m.value:.4f}"
+        f"zeta/m = {fit.zeta_over_m.value:.4f}; RMS residual {100 * fit.rms_v_mps:.1f} cm/s in z'"
     )
     fig.tight_layout()
     path = Path(path)

@@ -1,4 +1,8 @@
-"""`altitude-lqg identify BAG [BAG ...]`: plant parameters with uncertainty from rosbag2 flights.
+"""`altitude-lqg identify LOG [LOG ...]`: plant parameters with uncertainty from recorded flights.
+
+A LOG is a rosbag2 bag of the package's own topics, a bag recorded from a PX4 vehicle through the
+uXRCE-DDS bridge (px4_msgs types, recognised by themselves) or a PX4 ULog file (see
+:mod:`altitude_lqg.px4_logs`).
 
 Per bag: thrust command and altitude are read, the airborne part is fitted (see
 :mod:`altitude_lqg.identification`), and tau, Tmax/m, zeta/m with standard errors and 95 % intervals
@@ -30,6 +34,7 @@ from altitude_lqg.identification import (
     summarize,
 )
 from altitude_lqg.model import load_plant
+from altitude_lqg.px4_logs import PX4_SOURCES, THRUST_MODEL_PARAM, is_px4_bag, is_ulog, load_px4_flight
 from altitude_lqg.sensors import SOURCES
 
 PROG = "identify"
@@ -52,21 +57,52 @@ def _mass(text: str) -> float:
     return value
 
 
+def _unit_interval(text: str) -> float:
+    value = _finite_float(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineArgumentParser(
         prog=PROG,
-        description="Identify tau, Tmax/m, zeta/m (and m, Tmax, zeta from the mass) from rosbag2 bags.",
+        description="Identify tau, Tmax/m, zeta/m (and m, Tmax, zeta from the mass) from rosbag2 bags, "
+        "PX4 bags or PX4 ULog files.",
     )
-    p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 bag directories (sqlite3 or mcap)")
+    p.add_argument(
+        "bags",
+        nargs="+",
+        metavar="LOG",
+        help="rosbag2 bag directories (sqlite3 or mcap; the package's topics or a PX4 bridge recording) "
+        "or PX4 ULog files (.ulg)",
+    )
     p.add_argument("--mass", type=_mass, help="vehicle mass [kg] (default: nominal m of the plant file)")
     p.add_argument("--plant", help="plant file for the default mass and g (default: config/plant.yaml)")
-    p.add_argument("--thrust-topic", default=THRUST_TOPIC, help=f"thrust command topic (default {THRUST_TOPIC})")
-    p.add_argument("--altitude-topic", help="altitude topic (default: the source's topic, e.g. sensors/pressure)")
+    p.add_argument(
+        "--thrust-topic",
+        help=f"thrust command topic (default {THRUST_TOPIC}; PX4: the VehicleThrustSetpoint topic, else the "
+        "VehicleAttitudeSetpoint one)",
+    )
+    p.add_argument(
+        "--altitude-topic",
+        help="altitude topic (default: the source's topic, e.g. sensors/pressure; PX4: by its px4_msgs type)",
+    )
+    p.add_argument("--attitude-topic", help="PX4 only: the VehicleAttitude topic for the tilt (default: by type)")
     p.add_argument(
         "--source",
-        choices=SOURCES,
-        help="altitude source (default: from the altitude topic's type, else pressure); "
-        + ", ".join(f"{k}: {v}" for k, v in SOURCE_TOPICS.items()),
+        choices=(*SOURCES, *PX4_SOURCES),
+        help="altitude source (default: from the altitude topic's type, else pressure; PX4: local_position); "
+        + ", ".join(f"{k}: {v}" for k, v in SOURCE_TOPICS.items())
+        + "; PX4: local_position (vehicle_local_position.z), air_data (vehicle_air_data.baro_alt_meter), "
+        "sensor_baro (sensor_baro.pressure)",
+    )
+    p.add_argument(
+        "--thrust-model-factor",
+        type=_unit_interval,
+        metavar="F",
+        help=f"PX4 only: thrust curve factor {THRUST_MODEL_PARAM} in [0, 1] (thrust ~ (1 - F) u + F u^2); "
+        "default: the ULog's parameter, else 0",
     )
     p.add_argument("--alpha1", type=_finite_float, default=1.0, help="weight of z' in J, eq. (10) (default 1)")
     p.add_argument(
@@ -91,12 +127,21 @@ def _report(fits: list[FlightFit], summary: dict) -> str:
     lines = []
     for f in fits:
         lines.append(f"{f.bag} ({f.source}, {f.windows} windows of {f.window_s:.1f} s, {f.airborne_s:.0f} s airborne)")
+        if f.info:
+            lines.append(
+                f"  {f.info['format']}: thrust {f.info['thrust_topic']}, altitude {f.info['altitude_topic']}, tilt "
+                f"{f.info['attitude_topic'] or 'none'}; {THRUST_MODEL_PARAM} = {f.info['thrust_model_factor']:g} "
+                f"({f.info['thrust_model_from']})"
+            )
+        if f.short_flight:
+            lines.append("  SHORT FLIGHT: one window; intervals from that window alone")
         lines.append(f"  tau      {_fmt(f, 'tau', 4)} s{'   POORLY DETERMINED' if f.tau_poorly_determined else ''}")
         lines.append(f"  Tmax/m   {_fmt(f, 'tmax_over_m', 3)} m/s^2")
         lines.append(f"  zeta/m   {_fmt(f, 'zeta_over_m', 4)} 1/s")
         lines.append(
             f"  m {f.m.value:.3f} kg ({f.mass_from}), Tmax {_fmt(f, 'tmax', 2)} N, zeta {_fmt(f, 'zeta', 4)} kg/s"
         )
+        lines.append(f"  model vs measurement: RMS {100 * f.rms_z_m:.1f} cm in z, {100 * f.rms_v_mps:.1f} cm/s in z'")
     lines.append(f"combined over {summary['flights']} flight(s) (min/max: {summary['box_from']}):")
     lines.append(f"  {'':8}{'nominal':>10}{'min':>10}{'max':>10}")
     for name, unit in (("m", "kg"), ("tau", "s"), ("zeta", "kg/s"), ("tmax", "N")):
@@ -144,7 +189,17 @@ def run(args: argparse.Namespace) -> int:
 
     for i, bag in enumerate(args.bags, 1):
         say(f"[{i}/{n}] {bag}: reading")
-        data = load_flight(bag, args.source, args.thrust_topic, args.altitude_topic)
+        if is_ulog(bag) or is_px4_bag(bag):
+            data = load_px4_flight(
+                bag, args.source, args.thrust_topic, args.altitude_topic, args.attitude_topic, args.thrust_model_factor
+            )
+        else:
+            if args.source in PX4_SOURCES or args.attitude_topic or args.thrust_model_factor is not None:
+                raise UserError(
+                    f"{bag} is not a PX4 log; --source {'/'.join(PX4_SOURCES)}, --attitude-topic and "
+                    "--thrust-model-factor apply to PX4 logs only"
+                )
+            data = load_flight(bag, args.source, args.thrust_topic or THRUST_TOPIC, args.altitude_topic)
         say(f"[{i}/{n}] {bag}: fitting {data.source} altitude")
         fit = fit_flight(
             data,

@@ -32,7 +32,7 @@ from rosbags.typesys import Stores, get_typestore
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, design
 from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel, altitude_to_pressure_pa
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel, SensorSpec, altitude_to_pressure_pa
 from altitude_lqg.simulation import simulate
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -110,10 +110,12 @@ def simulate_flights(
     gains: DigitalGains | None = None,
     process_noise_n: float = 0.0,
     z0_m: float = 0.0,
+    sensor: SensorSpec | None = None,
 ) -> list[SyntheticFlight]:
     """Fly each plant of ``plants`` (one batch, one time grid, independent noise) with the controller
     designed for the nominal plant, ``source`` in the loop, all sensors at their default noise.
-    ``z0_m`` > 0 starts in hover at that altitude (a recording started in flight)."""
+    ``z0_m`` > 0 starts in hover at that altitude (a recording started in flight). ``sensor``
+    replaces the default spec of the source in the loop (recorded under ``source``)."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     plist = list(plants)
@@ -128,7 +130,7 @@ def simulate_flights(
         gains,
         duration_s,
         reference,
-        sensor=DEFAULT_SENSORS[source],
+        sensor=sensor or DEFAULT_SENSORS[source],
         seed=seed,
         controller=rec,
         process_noise_n=process_noise_n,
@@ -142,7 +144,7 @@ def simulate_flights(
     v = np.hstack([np.zeros((n, 1)), res.v[:, :-1]])
     samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for s in SOURCES:
-        spec = DEFAULT_SENSORS[s]
+        spec = (sensor or DEFAULT_SENSORS[s]) if s == source else DEFAULT_SENSORS[s]
         if s == source:
             ticks = np.array([i for i, _ in rec.samples], dtype=float)
             ys = np.array([y for _, y in rec.samples]).reshape(len(rec.samples), n)
