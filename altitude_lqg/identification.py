@@ -36,16 +36,21 @@ Method
    Closed-loop caveat: when the altitude source is the one the controller flew on, its noise drives
    the thrust command, and every derivative term (a filter over neighbouring samples, so over noise
    the command has already reacted to) correlates residual and model; the z term alone does not.
-   On 10 simulated 60 s flights (pressure in the loop, pressure identified) the defaults
-   alpha1 = 1, alpha2 = 0.5 gave tau errors up to +9 % (+43 % for a 14 ms lag) with 8 of 10 intervals
-   covering the truth; alpha1 = alpha2 = 0 gave at most +5 % (+12 %) and 10 of 10. A source that is
-   not in the loop shows no such bias. The defaults stay those of the paper; pass
-   ``--alpha1 0 --alpha2 0`` for closed-loop flights on the identified source.
-5. Uncertainty: from the Jacobian at the optimum, with the residual covariance estimated per window
-   (cluster-robust "sandwich": residuals within a window are strongly correlated by the smoothing
-   and the closed loop, windows are nearly independent), never smaller than the i.i.d. estimate;
-   95 % intervals with Student-t quantiles for (windows - 1) degrees of freedom. tau's interval is
-   formed on log tau (positive, asymmetric).
+   Over 200 plants of the Table 1 box (60 s flights, flown and identified on the same source;
+   ``benchmarks/bench_identify.py --plants 200``) the paper's alpha1 = 1, alpha2 = 0.5 biased tau
+   (+1.8 % on average for pressure, errors up to +62 % for short lags) and its 95 % intervals held
+   the truth in 91.5 % (pressure) and 92 % (SLAM) of the flights; with the z term alone the median
+   error of tau fell (pressure 2.8 % -> 1.9 %, SLAM 0.58 % -> 0.42 %) and, with the intervals of
+   step 5, the coverage is about 95 %. So the defaults are alpha1 = alpha2 = 0 (the z term of
+   eq. 10); ``--alpha1 1 --alpha2 0.5`` gives the paper's weights, for flights where the identified
+   source was not in the loop.
+5. Uncertainty: from the Jacobian at the optimum, clustered by window (residuals within a window are
+   strongly correlated by the smoothing and the closed loop, windows are nearly independent): the
+   leave-one-window-out jackknife (each window's removal applied as one Gauss-Newton step from the
+   optimum), which unlike the plain sandwich is not too small for 8-10 windows of unequal
+   information; never smaller than the i.i.d. estimate; 95 % intervals with Student-t quantiles for
+   (windows - 1) degrees of freedom. tau's interval is formed on log tau (positive, asymmetric). A
+   short flight (one window) uses contiguous blocks of its window as the clusters.
 
 Gravity is known (plant file, 9.81) and no constant acceleration bias is fitted: with a bias, Tmax/m
 would no longer be fixed by the hover trim (a u_trim = g), the strongest information in any flight.
@@ -266,8 +271,8 @@ class FlightFit:
     tau_poorly_determined: bool
     zeta_poorly_determined: bool
     warnings: list[str]
-    alpha1: float = 1.0
-    alpha2: float = 0.5
+    alpha1: float = 0.0
+    alpha2: float = 0.0
     short_flight: bool = False  # one window only: intervals from that window's covariance
     info: dict = field(default_factory=dict)
     trace: FitTrace | None = field(default=None, repr=False)
@@ -681,10 +686,20 @@ def cluster_labels(problem: _Problem, short: bool) -> np.ndarray:
     return np.minimum(sample * blocks // n, blocks - 1)
 
 
+def _jackknife_cov(jac: np.ndarray, labels: np.ndarray, scores: np.ndarray, groups: int) -> np.ndarray:
+    """Leave-one-cluster-out covariance, each refit by one Gauss-Newton step from the optimum."""
+    info = jac.T @ jac
+    per = np.zeros((groups, 3, 3))
+    np.add.at(per, labels, jac[:, :, None] * jac[:, None, :])
+    deltas = np.stack([np.linalg.lstsq(info - per[k], scores[k], rcond=None)[0] for k in range(groups)])
+    centred = deltas - deltas.mean(axis=0)
+    return centred.T @ centred * (groups - 1) / groups
+
+
 def cluster_robust_intervals(
     best: scipy.optimize.OptimizeResult, labels: np.ndarray, windows: int, g: float
 ) -> Intervals:
-    """Step 5: sandwich covariance over the clusters ``labels`` (one per residual row), never below
+    """Step 5: jackknife covariance over the clusters ``labels`` (one per residual row), never below
     the i.i.d. one; Student-t quantiles for (clusters - 1) degrees of freedom."""
     resid, jac = best.fun, best.jac
     groups = int(labels.max()) + 1
@@ -694,7 +709,7 @@ def cluster_robust_intervals(
         bread = np.linalg.pinv(jac.T @ jac)
     scores = np.zeros((groups, 3))
     np.add.at(scores, labels, jac * resid[:, None])
-    cov_cluster = bread @ (scores.T @ scores) @ bread * groups / max(groups - 1, 1)
+    cov_cluster = _jackknife_cov(jac, labels, scores, groups)
     dof = max(resid.shape[0] - 3 - 2 * windows, 1)
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
@@ -754,8 +769,8 @@ def fit_flight(
     mass_kg: float,
     mass_from: str = "--mass",
     g: float = GRAVITY,
-    alpha1: float = 1.0,
-    alpha2: float = 0.5,
+    alpha1: float = 0.0,
+    alpha2: float = 0.0,
     prior: PlantParams | None = None,
     window_s: float | None = None,
     keep_trace: bool = False,

@@ -104,13 +104,15 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"PX4 only: thrust curve factor {THRUST_MODEL_PARAM} in [0, 1] (thrust ~ (1 - F) u + F u^2); "
         "default: the ULog's parameter, else 0",
     )
-    p.add_argument("--alpha1", type=_finite_float, default=1.0, help="weight of z' in J, eq. (10) (default 1)")
     p.add_argument(
-        "--alpha2",
+        "--alpha1",
         type=_finite_float,
-        default=0.5,
-        help="weight of z'' in J, eq. (10) (default 0.5); with the source the controller flew on, "
-        "--alpha1 0 --alpha2 0 avoids a closed-loop bias of tau (see altitude_lqg.identification)",
+        default=0.0,
+        help="weight of z' in J, eq. (10) (default 0: on the source the controller flew on, the derivative "
+        "terms bias tau; the paper's 1 for a source that was not in the loop, see altitude_lqg.identification)",
+    )
+    p.add_argument(
+        "--alpha2", type=_finite_float, default=0.0, help="weight of z'' in J, eq. (10) (default 0; the paper's 0.5)"
     )
     p.add_argument("--out", help="write the Table 1 style summary as a plant file (config/plant.yaml layout)")
     p.add_argument("--plot", metavar="DIR", help="write a Fig. 4 style PNG per flight into DIR")

@@ -272,3 +272,53 @@ def write_flight_bag(
             conn, msgtype = conns[topic]
             writer.write(conn, stamp, ts.serialize_cdr(msg, msgtype))
     return path
+
+
+def flight_data(flight: SyntheticFlight, source: str):  # -> identification.FlightData
+    """What ``identification.load_flight`` reads from the bag of ``flight`` for ``source``, without
+    writing the bag: raw values as the messages carry them, through the same conversion."""
+    from altitude_lqg.identification import FlightData
+    from altitude_lqg.sensors import altitude_series
+
+    tm, _, ys = flight.samples[source]
+    if source == "pressure":
+        raw = np.asarray(altitude_to_pressure_pa(ys, GROUND_PRESSURE_PA), dtype=float)
+    elif source == "gps":
+        raw = HOME_ALTITUDE_M + ys
+    else:
+        raw = np.asarray(ys, dtype=float)
+    z, valid, _ = altitude_series(source, raw)
+    t0 = flight.t_s[0]
+    u = np.clip(flight.u, 0.0, 1.0)
+    return FlightData("synthetic", source, flight.t_s - t0, u, tm[valid] - t0, z[valid], "header")
+
+
+def interval_coverage(
+    plants: Sequence[PlantParams],
+    source: str,
+    duration_s: float = 60.0,
+    seed: int = 0,
+    batch: int = 50,
+    **fit_kwargs: object,
+) -> list[dict]:
+    """Closed-loop flights on ``source``, identified from ``source``: per plant, whether each 95 %
+    interval holds the truth, the relative errors and the flags (the identification benchmark)."""
+    from altitude_lqg.errors import UserError
+    from altitude_lqg.identification import fit_flight
+
+    rows = []
+    for start in range(0, len(plants), batch):
+        chunk = list(plants[start : start + batch])
+        for p, fl in zip(chunk, simulate_flights(chunk, duration_s, source, seed=seed + start), strict=True):
+            try:
+                fit = fit_flight(flight_data(fl, source), p.m, **fit_kwargs)  # type: ignore[arg-type]
+            except UserError as exc:  # e.g. a GPS-flown flight whose take-off the noise hides
+                rows.append({"plant": p, "fit": None, "error": str(exc)})
+                continue
+            row: dict = {"plant": p, "fit": fit}
+            for name, true in (("tau", p.tau), ("tmax_over_m", p.tmax / p.m), ("zeta_over_m", p.zeta / p.m)):
+                e = getattr(fit, name)
+                row[name] = {"covered": e.ci95[0] <= true <= e.ci95[1], "error": e.value / true - 1}
+            row["tau_flagged"], row["zeta_flagged"] = fit.tau_poorly_determined, fit.zeta_poorly_determined
+            rows.append(row)
+    return rows

@@ -1,10 +1,17 @@
-"""Benchmark: time to identify 10 flights of 60 s each (issue 4 target: under 10 s on 2 cores).
+"""Benchmark: time to identify 10 flights of 60 s each (issue 4 target: under 10 s on 2 cores), and
+the coverage of the 95 % intervals over many plants (issue 12, defect 2).
 
-Simulates 10 closed-loop climb/descent flights of plants drawn from the Table 1 box (one batch),
-writes them as rosbag2 bags (not timed), then times `identify` over all 10 bags end to end (bag
-reading, conversion, fit, intervals, summary) and prints the per-flight errors against the truth.
+Speed (default): simulates 10 closed-loop climb/descent flights of plants drawn from the Table 1 box
+(one batch), writes them as rosbag2 bags (not timed), then times `identify` over all 10 bags end to
+end (bag reading, conversion, fit, intervals, summary) and prints the per-flight errors.
+
+Coverage (``--plants N``, N >= 200 for a figure that tells 95 % from 85 %): N plants from the box,
+each flown in closed loop on the source it is identified from (the usual case), 60 s each, fitted
+in memory (no bags); prints per source and parameter how many 95 % intervals hold the truth, with
+the binomial 95 % range of that fraction.
 
     python benchmarks/bench_identify.py [--source pressure|gps|slam] [--storage sqlite3|mcap] [--bags DIR]
+    python benchmarks/bench_identify.py --plants 200 [--sources pressure,slam,gps]
 """
 
 from __future__ import annotations
@@ -38,9 +45,13 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per flight")
     ap.add_argument("--bags", help="directory to keep the bags in (default: a temporary one)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--alpha1", default="1", help="passed to identify (default 1, the paper's)")
-    ap.add_argument("--alpha2", default="0.5", help="passed to identify (default 0.5, the paper's)")
+    ap.add_argument("--alpha1", default="0", help="passed to identify (default 0, identify's; the paper's 1)")
+    ap.add_argument("--alpha2", default="0", help="passed to identify (default 0, identify's; the paper's 0.5)")
+    ap.add_argument("--plants", type=int, help="coverage mode: this many plants per source")
+    ap.add_argument("--sources", default=",".join(SOURCES), help="coverage mode: sources, comma separated")
     args = ap.parse_args()
+    if args.plants:
+        return coverage(args)
 
     box = load_plant()
     plants = box.sample(np.random.default_rng(args.seed), args.flights)
@@ -101,6 +112,42 @@ def main() -> int:
         f"target {TARGET_S:.0f} s -> {wall / TARGET_S:.2f} of the budget "
         f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
     )
+    return 0
+
+
+def coverage(args: argparse.Namespace) -> int:
+    import scipy.stats
+
+    from altitude_lqg.synthetic_bags import interval_coverage
+
+    plants = load_plant().sample(np.random.default_rng(args.seed), args.plants)
+    print(
+        f"coverage of the 95 % intervals: {args.plants} plants from the Table 1 box, {args.duration:.0f} s each, "
+        f"flown on the source identified from, alpha1 {args.alpha1}, alpha2 {args.alpha2}"
+    )
+    head = f"{'source':<10}{'parameter':<13}{'covered':>9}{'fraction':>10}{'binomial 95 %':>17}"
+    print(head + f"{'flagged':>9}{'median |err|':>14}")
+    t0 = time.perf_counter()
+    for source in args.sources.split(","):
+        rows = interval_coverage(
+            plants, source, args.duration, seed=args.seed, alpha1=float(args.alpha1), alpha2=float(args.alpha2)
+        )
+        failed = [r for r in rows if r["fit"] is None]
+        rows = [r for r in rows if r["fit"] is not None]
+        if failed:
+            print(f"{source:<10}{len(failed)} of {args.plants} flights not identified, e.g.: {failed[0]['error']}")
+        for name, flag in (("tau", "tau_flagged"), ("tmax_over_m", None), ("zeta_over_m", "zeta_flagged")):
+            k = sum(r[name]["covered"] for r in rows)
+            n = len(rows)
+            lo = scipy.stats.beta.ppf(0.025, k, n - k + 1) if k else 0.0
+            hi = scipy.stats.beta.ppf(0.975, k + 1, n - k) if k < n else 1.0
+            flagged = sum(r[flag] for r in rows) if flag else 0
+            err = float(np.median([abs(r[name]["error"]) for r in rows]))
+            print(
+                f"{source:<10}{name:<13}{k:>5}/{n:<3}{100 * k / n:>9.1f}%   [{100 * lo:5.1f}, {100 * hi:5.1f}] %"
+                f"{flagged:>9}{100 * err:>13.2f}%"
+            )
+    print(f"({time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     return 0
 
 
