@@ -48,6 +48,7 @@ BAG_TOPICS = {
 }
 ULOG_TOPICS = {
     "VehicleThrustSetpoint": "vehicle_thrust_setpoint",
+    "VehicleAttitudeSetpoint": "vehicle_attitude_setpoint",
     "VehicleAttitude": "vehicle_attitude",
     "VehicleLocalPosition": "vehicle_local_position",
     "VehicleAirData": "vehicle_air_data",
@@ -255,20 +256,31 @@ def simulate_px4_flight(
 
 def write_ulog(path: Path, flight: Px4Flight, parameters: dict[str, float] | None = None) -> Path:
     w = ULogWriter(path, BOOT_US)
-    for name, topic in ULOG_TOPICS.items():
+    logged = {name: topic for name, topic in ULOG_TOPICS.items() if flight.messages.get(name)}
+    for name, topic in logged.items():
         w.add_format(topic, msg_fields(name))
     w.info("sys_name", "PX4")
     w.info("ver_hw", "PX4_SITL")
     params = {"THR_MDL_FAC": flight.thrust_model_factor, "MPC_THR_HOVER": 0.5} if parameters is None else parameters
     for name, value in params.items():
         w.parameter(name, value)
-    for topic in ULOG_TOPICS.values():
+    for topic in logged.values():
         w.subscribe(topic)
     stream = sorted(((t, name, f) for name, ms in flight.messages.items() for t, f in ms), key=lambda x: x[0])
     for _, name, fields in stream:
         w.data(ULOG_TOPICS[name], fields)
     w.close()
     return path
+
+
+def with_attitude_setpoint_thrust(flight: Px4Flight) -> Px4Flight:
+    """The same flight logged by a PX4 without vehicle_thrust_setpoint: thrust_body of the attitude setpoint."""
+    msgs = {k: v for k, v in flight.messages.items() if k != "VehicleThrustSetpoint"}
+    msgs["VehicleAttitudeSetpoint"] = [
+        (t, {"timestamp": t, "q_d": np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32), "thrust_body": f["xyz"]})
+        for t, f in flight.messages["VehicleThrustSetpoint"]
+    ]
+    return Px4Flight(flight.plant, flight.thrust_model_factor, msgs, flight.synthetic, flight.hover_force)
 
 
 def write_px4_bag(path: Path, flight: Px4Flight, storage: str = "mcap", topics: dict[str, str] | None = None) -> Path:

@@ -16,7 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from px4_fixtures import BAG_TOPICS, simulate_px4_flight, write_px4_bag, write_ulog
+from px4_fixtures import (
+    BAG_TOPICS,
+    simulate_px4_flight,
+    with_attitude_setpoint_thrust,
+    write_px4_bag,
+    write_ulog,
+)
 from pyulog import ULog
 
 from altitude_lqg import identification_cli
@@ -177,3 +183,14 @@ def test_damaged_ulog_never_a_traceback(hop, tmp_path: Path) -> None:
             assert all(math.isfinite(v) for v in json.loads(out)["flights"][0]["tmax_over_m_ci95"])
         outcomes.add(rc)
     assert 2 in outcomes  # a header-only file cannot be identified
+
+
+def test_thrust_from_the_attitude_setpoint(hop, tmp_path: Path) -> None:
+    """A log without vehicle_thrust_setpoint: thrust_body[2] of vehicle_attitude_setpoint, same fit."""
+    flight, logs = hop
+    older = write_ulog(tmp_path / "older.ulg", with_attitude_setpoint_thrust(flight))
+    data = load_px4_flight(older)
+    assert data.info["thrust_topic"] == "vehicle_attitude_setpoint"
+    fit, ref = fit_flight(data, PLANT.m), fit_flight(load_px4_flight(logs["ulog"]), PLANT.m)
+    assert fit.tmax_over_m.value == pytest.approx(ref.tmax_over_m.value, rel=1e-12)
+    assert fit.tau.value == pytest.approx(ref.tau.value, rel=1e-9)
