@@ -194,3 +194,21 @@ def test_thrust_from_the_attitude_setpoint(hop, tmp_path: Path) -> None:
     fit, ref = fit_flight(data, PLANT.m), fit_flight(load_px4_flight(logs["ulog"]), PLANT.m)
     assert fit.tmax_over_m.value == pytest.approx(ref.tmax_over_m.value, rel=1e-12)
     assert fit.tau.value == pytest.approx(ref.tau.value, rel=1e-9)
+
+
+def test_short_flight_intervals_hold_the_truth(tmp_path: Path) -> None:
+    """10 hops of plants from the Table 1 box, each through a ULog: the single-window intervals
+    hold the truth (measured: 10 of 10 for each parameter; 40 of 40 in a longer run)."""
+    from altitude_lqg.model import load_plant
+
+    held = {"tau": 0, "tmax_over_m": 0, "zeta_over_m": 0}
+    plants = load_plant().sample(np.random.default_rng(5), 10)
+    for i, p in enumerate(plants):
+        log = write_ulog(tmp_path / f"hop{i}.ulg", simulate_px4_flight(p, seed=100 + i))
+        fit = fit_flight(load_px4_flight(log), p.m)
+        assert fit.short_flight
+        for name, true in (("tau", p.tau), ("tmax_over_m", p.tmax / p.m), ("zeta_over_m", p.zeta / p.m)):
+            lo, hi = getattr(fit, name).ci95
+            held[name] += lo <= true <= hi
+    print(held)
+    assert all(n >= 9 for n in held.values()), held
