@@ -50,7 +50,7 @@ Method
    optimum), which unlike the plain sandwich is not too small for 8-10 windows of unequal
    information; never smaller than the i.i.d. estimate; 95 % intervals with Student-t quantiles for
    (windows - 1) degrees of freedom. tau's interval is formed on log tau (positive, asymmetric). A
-   short flight (one window) uses contiguous blocks of its window as the clusters.
+   short flight (one window) uses contiguous blocks of at least 1 s of its window as the clusters.
 
 Gravity is known (plant file, 9.81) and no constant acceleration bias is fitted: with a bias, Tmax/m
 would no longer be fixed by the hover trim (a u_trim = g), the strongest information in any flight.
@@ -92,7 +92,8 @@ THRUST_GAP_S = 0.05  # a longer gap between thrust commands: the ZOH between the
 GAP_MEMORY_S = 0.5  # a gap this long before a window still matters (thrust lag, velocity)
 MIN_WINDOWS = 2
 SHORT_MIN_S = 2.0  # a flight without MIN_WINDOWS windows: one airborne stretch this long is fitted alone
-SHORT_BLOCKS_MAX = 8  # its covariance: blocks of the one window as clusters, at most this many
+SHORT_BLOCKS_MAX = 8  # its covariance: blocks of the one window as clusters, at most this many,
+SHORT_BLOCK_S = 1.0  # each at least this long
 TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
 B_BOUNDS = (1e-3, 2.0)  # [1/s]
 TAU_REL_HALFWIDTH_MAX = 0.10  # tau "poorly determined" when its 95 % interval is wider than +-10 %
@@ -679,7 +680,8 @@ def cluster_labels(problem: _Problem, short: bool) -> np.ndarray:
     rows = problem.ry.shape[1]
     if not short:
         return np.repeat(np.arange(groups), rows)
-    blocks = int(min(SHORT_BLOCKS_MAX, max(2, n // (4 * problem.sg_len))))
+    span_s = float(problem.t[0, -1] - problem.t[0, 0])
+    blocks = int(min(SHORT_BLOCKS_MAX, max(2, span_s // SHORT_BLOCK_S)))
     half = problem.sg_len // 2
     centres = np.arange(half, n - half)
     sample = np.concatenate([np.arange(n), centres, centres])

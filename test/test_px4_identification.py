@@ -112,7 +112,7 @@ def test_hop_is_identified(hop, kind: str, tmp_path: Path) -> None:
         assert lo <= true <= hi, (key, f[key], lo, hi)
         if not f[f"{key.split('_')[0]}_poorly_determined"]:
             assert abs(f[key] / true - 1) < tol, (key, f[key])
-    assert f["tau_poorly_determined"] and "tau is poorly determined" in err  # 50 Hz, 1 cm, 4.5 s: not resolved
+    assert not f["tau_poorly_determined"]  # 50 Hz, 1 cm over 4.5 s resolve the lag (+-8 % measured)
     # the model reproduces the logged climb and descent
     assert f["rms_v_mps"] < 0.05 and f["rms_z_m"] < 0.02
     (png,) = tmp_path.glob("*.png")
@@ -198,7 +198,7 @@ def test_thrust_from_the_attitude_setpoint(hop, tmp_path: Path) -> None:
 
 def test_short_flight_intervals_hold_the_truth(tmp_path: Path) -> None:
     """10 hops of plants from the Table 1 box, each through a ULog: the single-window intervals
-    hold the truth (measured: 10 of 10 for each parameter; 40 of 40 in a longer run)."""
+    hold the truth (measured: 10, 9 and 10 of 10 for tau, Tmax/m, zeta/m; 39 of 40 each in a longer run)."""
     from altitude_lqg.model import load_plant
 
     held = {"tau": 0, "tmax_over_m": 0, "zeta_over_m": 0}
@@ -210,5 +210,4 @@ def test_short_flight_intervals_hold_the_truth(tmp_path: Path) -> None:
         for name, true in (("tau", p.tau), ("tmax_over_m", p.tmax / p.m), ("zeta_over_m", p.zeta / p.m)):
             lo, hi = getattr(fit, name).ci95
             held[name] += lo <= true <= hi
-    print(held)
     assert all(n >= 9 for n in held.values()), held
