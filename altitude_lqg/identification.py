@@ -526,6 +526,7 @@ class Airborne:
     sg_len: int  # Savitzky-Golay length (samples) for the derivatives of the cost
     z_smooth: np.ndarray  # (n,) smoothed altitude
     mask: np.ndarray  # (n,) True where airborne (with the take-off/landing margins)
+    warning: str | None = None  # why the airborne part may be wrong
 
 
 def airborne_part(data: FlightData) -> Airborne:
@@ -557,6 +558,11 @@ def airborne_part(data: FlightData) -> Airborne:
             raise UserError(
                 f"bag {bag}: never airborne (altitude flat within {np.ptp(z_smooth):.2f} m, thrust command at idle)"
             )
+        warning = (
+            f"no take-off or landing found (smoothed altitude within {np.ptp(z_smooth):.2f} m, noise "
+            f"{noise:.2f} m): the whole record is taken as airborne; any time on the ground in it biases Tmax/m"
+        )
+        return Airborne(period, noise, smooth_len, z_smooth, mask, warning)
     else:
         # ground level: a low percentile of the smoothed altitude, not 0, since the reference sample
         # itself is noisy (a GPS home fix is off by about a metre); a bag that never lands loses its
@@ -791,6 +797,8 @@ def fit_flight(
     prior = prior or PlantParams()
     warnings = list(data.warnings)
     air = airborne_part(data)
+    if air.warning:
+        warnings.append(air.warning)
     windows, n_win, short = fit_windows(data, air, window_s, warnings)
     problem = _Problem(data, windows, air.period_s, air.sg_len, alpha1, alpha2, g, normalise)
     start = initial_guess(problem, data, air, g, prior)
