@@ -284,14 +284,17 @@ def with_attitude_setpoint_thrust(flight: Px4Flight) -> Px4Flight:
 
 
 def write_px4_bag(path: Path, flight: Px4Flight, storage: str = "mcap", topics: dict[str, str] | None = None) -> Path:
-    """The flight as the bridge publishes it, log time = PX4 time (a bag recorded on the same machine)."""
+    """The flight as the bridge publishes it, log time = PX4 time (a bag recorded on the same machine);
+    ``topics`` (type name -> topic) chooses which types are recorded and under which names."""
     ts = px4_typestore()
     names = topics or BAG_TOPICS
     with Writer(path, version=9, storage_plugin=STORAGES[storage]) as writer:
         conns = {
             name: writer.add_connection(topic, f"px4_msgs/msg/{name}", typestore=ts) for name, topic in names.items()
         }
-        stream = sorted(((t, name, f) for name, ms in flight.messages.items() for t, f in ms), key=lambda x: x[0])
+        stream = sorted(
+            ((t, name, f) for name, ms in flight.messages.items() if name in names for t, f in ms), key=lambda x: x[0]
+        )
         for t_us, name, fields in stream:
             cls = ts.types[f"px4_msgs/msg/{name}"]
             msg = cls(**_complete(name, fields))

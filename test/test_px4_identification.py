@@ -211,3 +211,20 @@ def test_short_flight_intervals_hold_the_truth(tmp_path: Path) -> None:
             lo, hi = getattr(fit, name).ci95
             held[name] += lo <= true <= hi
     assert all(n >= 9 for n in held.values()), held
+
+
+def test_px4_bag_without_thrust_or_attitude(hop, tmp_path: Path) -> None:
+    flight, _ = hop
+    no_thrust = {k: v for k, v in BAG_TOPICS.items() if k != "VehicleThrustSetpoint"}
+    bag = write_px4_bag(tmp_path / "no_thrust", flight, "mcap", topics=no_thrust)
+    rc, out, err = identify(str(bag))
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+    assert "has no thrust topic (px4_msgs/msg/VehicleThrustSetpoint or px4_msgs/msg/VehicleAttitudeSetpoint" in err
+    level = {k: v for k, v in BAG_TOPICS.items() if k != "VehicleAttitude"}
+    bag = write_px4_bag(tmp_path / "no_attitude", flight, "sqlite3", topics=level)
+    rc, out, err = identify(str(bag), "--thrust-model-factor", str(FACTOR), "--json")
+    assert rc == 0 and "thrust taken as vertical" in err
+    (f,) = json.loads(out)["flights"]
+    assert f["input"]["attitude_topic"] is None
+    # without the tilt the vertical force is overstated by about 1 / mean(cos roll cos pitch): Tmax/m low
+    assert -0.0125 < f["tmax_over_m"] / (PLANT.tmax / PLANT.m) - 1 < -0.0075  # measured -0.98 %
