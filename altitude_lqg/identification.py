@@ -7,10 +7,11 @@ paper-notes.md "Identifiability")::
 
 Method
 ------
-1. Altitude from the source exactly as the controller converts it (``sensors.pressure_altitude_array``
-   relative to the first valid pressure, GPS altitude relative to the first valid fix, pose z relative
-   to the first pose), on the sensor's header stamps when they share the log clock (so a sensor's
-   latency is not mistaken for thrust lag), else on the log times. The thrust command is held (ZOH)
+1. Altitude from the source exactly as the controller converts it (``sensors.altitude_series``: the
+   node's validity rules; ISA altitude relative to the first valid pressure, GPS altitude relative to
+   the mean of the first 10 fixes, pose z relative to the first pose), on the sensor's header
+   stamps when they share the log clock (so a sensor's latency is not mistaken for thrust lag),
+   else on the log times. The thrust command is held (ZOH)
    from each log time to the next.
 2. Airborne part: smoothed altitude above the ground level (its 1st percentile) by a threshold set
    by the measured noise, minus a margin after each take-off and before each landing (ground
@@ -35,16 +36,21 @@ Method
    Closed-loop caveat: when the altitude source is the one the controller flew on, its noise drives
    the thrust command, and every derivative term (a filter over neighbouring samples, so over noise
    the command has already reacted to) correlates residual and model; the z term alone does not.
-   On 10 simulated 60 s flights (pressure in the loop, pressure identified) the defaults
-   alpha1 = 1, alpha2 = 0.5 gave tau errors up to +9 % (+43 % for a 14 ms lag) with 8 of 10 intervals
-   covering the truth; alpha1 = alpha2 = 0 gave at most +5 % (+12 %) and 10 of 10. A source that is
-   not in the loop shows no such bias. The defaults stay those of the paper; pass
-   ``--alpha1 0 --alpha2 0`` for closed-loop flights on the identified source.
-5. Uncertainty: from the Jacobian at the optimum, with the residual covariance estimated per window
-   (cluster-robust "sandwich": residuals within a window are strongly correlated by the smoothing
-   and the closed loop, windows are nearly independent), never smaller than the i.i.d. estimate;
-   95 % intervals with Student-t quantiles for (windows - 1) degrees of freedom. tau's interval is
-   formed on log tau (positive, asymmetric).
+   Over 200 plants of the Table 1 box (60 s flights, flown and identified on the same source;
+   ``benchmarks/bench_identify.py --plants 200``) the paper's alpha1 = 1, alpha2 = 0.5 biased tau
+   (+1.8 % on average for pressure, errors up to +62 % for short lags) and its 95 % intervals held
+   the truth in 91.5 % (pressure) and 92 % (SLAM) of the flights; with the z term alone the median
+   error of tau fell (pressure 2.8 % -> 1.9 %, SLAM 0.58 % -> 0.42 %) and, with the intervals of
+   step 5, the coverage is about 95 %. So the defaults are alpha1 = alpha2 = 0 (the z term of
+   eq. 10); ``--alpha1 1 --alpha2 0.5`` gives the paper's weights, for flights where the identified
+   source was not in the loop.
+5. Uncertainty: from the Jacobian at the optimum, clustered by window (residuals within a window are
+   strongly correlated by the smoothing and the closed loop, windows are nearly independent): the
+   leave-one-window-out jackknife (each window's removal applied as one Gauss-Newton step from the
+   optimum), which unlike the plain sandwich is not too small for 8-10 windows of unequal
+   information; never smaller than the i.i.d. estimate; 95 % intervals with Student-t quantiles for
+   (windows - 1) degrees of freedom. tau's interval is formed on log tau (positive, asymmetric). A
+   short flight (one window) uses contiguous blocks of at least 1 s of its window as the clusters.
 
 Gravity is known (plant file, 9.81) and no constant acceleration bias is fitted: with a bias, Tmax/m
 would no longer be fixed by the hover trim (a u_trim = g), the strongest information in any flight.
@@ -66,7 +72,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from altitude_lqg.bags import TopicSeries, read_topics
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import GRAVITY, PlantBox, PlantParams
-from altitude_lqg.sensors import SOURCES, pressure_altitude_array
+from altitude_lqg.sensors import SOURCES, altitude_series
 
 THRUST_TOPIC = "thrust_cmd"
 SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose"}
@@ -85,6 +91,9 @@ IDLE_THRUST = 0.05  # a command below this on a flat record: motors at idle, on 
 THRUST_GAP_S = 0.05  # a longer gap between thrust commands: the ZOH between them is not what was flown
 GAP_MEMORY_S = 0.5  # a gap this long before a window still matters (thrust lag, velocity)
 MIN_WINDOWS = 2
+SHORT_MIN_S = 2.0  # a flight without MIN_WINDOWS windows: one airborne stretch this long is fitted alone
+SHORT_BLOCKS_MAX = 8  # its covariance: blocks of the one window as clusters, at most this many,
+SHORT_BLOCK_S = 1.0  # each at least this long
 TAU_BOUNDS = (1e-3, 0.3)  # [s]; 1/tau must stay well above b (distinct modes)
 B_BOUNDS = (1e-3, 2.0)  # [1/s]
 TAU_REL_HALFWIDTH_MAX = 0.10  # tau "poorly determined" when its 95 % interval is wider than +-10 %
@@ -96,7 +105,7 @@ MIN_EXCITATION_M = 0.5  # peak-to-peak of the smoothed altitude below this: hove
 @dataclass
 class FlightData:
     """One bag's flight. t_u (k,), u (k,): thrust command log times [s] and values (normalised Tc);
-    t_y (n,), y (n,): altitude times [s] and altitude [m] above the first valid sample. Times are
+    t_y (n,), y (n,): altitude times [s] and altitude [m] above the source's origin. Times are
     seconds from the first thrust message."""
 
     bag: str
@@ -108,6 +117,7 @@ class FlightData:
     time_base: str  # "header" (sensor stamps) or "log" (receive times)
     rejected_samples: int = 0
     warnings: list[str] = field(default_factory=list)
+    info: dict = field(default_factory=dict)  # what was read and how (PX4 logs: topics, thrust curve)
 
 
 def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]:
@@ -133,17 +143,12 @@ def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]
 
 
 def _altitude(series: TopicSeries, source: str) -> tuple[np.ndarray, int]:
-    """Altitude [m] of each sample as the controller converts it; NaN for rejected samples."""
-    v = series.values.astype(float).copy()
-    if source == "pressure":
-        v[~(np.isfinite(v) & (v > 0))] = np.nan
-    else:
-        v[~np.isfinite(v)] = np.nan
-    valid = np.isfinite(v)
-    if not valid.any():
-        raise UserError(f"topic {series.topic} has no valid {source} sample")
-    first = v[np.argmax(valid)]
-    z = pressure_altitude_array(v, first) if source == "pressure" else v - first
+    """Altitude [m] of each sample as the controller converts it (``sensors.altitude_series``: same
+    validity rules, same frame origin); NaN for rejected samples."""
+    try:
+        z, valid, _ = altitude_series(source, series.values)
+    except UserError:
+        raise UserError(f"topic {series.topic} has no valid {source} sample") from None
     return z, int((~valid).sum())
 
 
@@ -162,15 +167,16 @@ def load_flight(
         raise UserError(f"unknown altitude source '{source}' (one of: {', '.join(SOURCES)})")
     topic = altitude_topic or SOURCE_TOPICS[source or "pressure"]
     allowed = SOURCE_TYPES[source] if source else tuple(t for ts in SOURCE_TYPES.values() for t in ts)
-    series = read_topics(bag, [thrust_topic, topic], {thrust_topic: THRUST_TYPES, topic: allowed})
-    thrust, alt = series[thrust_topic], series[topic]
+    # the types as a list per requested name: the same topic given for both must fail the thrust check
+    series = read_topics(bag, [thrust_topic, topic], [THRUST_TYPES, allowed])
+    thrust, alt = series
     source = source or _source_of(alt.msgtype) or "pressure"
     u = thrust.values
     bad = ~(np.isfinite(u) & (u >= -1e-9) & (u <= 1.0 + 1e-9))
     if bad.any():
         i = int(np.argmax(bad))
         raise UserError(
-            f"bag {bag}: {bad.sum()} thrust commands on {thrust.topic} outside [0, 1] (first {u[i]!r} at "
+            f"bag {bag}: {bad.sum()} thrust commands on {thrust.topic} outside [0, 1] (first {float(u[i]):.6g} at "
             f"{thrust.log_time_s[i] - thrust.log_time_s[0]:.3f} s); expected the normalised command Tc"
         )
     u = np.clip(u, 0.0, 1.0)
@@ -195,7 +201,7 @@ def load_flight(
                 "using log times, so the sensor latency adds to the identified thrust lag"
             )
     if rejected:
-        warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix / not finite)")
+        warnings.append(f"{rejected} altitude samples of {alt.topic} rejected (no fix, not finite or out of range)")
     keep = np.isfinite(z)
     t0 = t_u[0]
     t_y, z = t_alt[keep] - t0, z[keep]
@@ -260,13 +266,16 @@ class FlightFit:
     sg_window_s: float
     window_s: float
     rms_z_m: float
+    rms_v_mps: float  # RMS of (simulated - measured) climb rate, both through the same smoothing
     time_base: str
     excited: bool
     tau_poorly_determined: bool
     zeta_poorly_determined: bool
     warnings: list[str]
-    alpha1: float = 1.0
-    alpha2: float = 0.5
+    alpha1: float = 0.0
+    alpha2: float = 0.0
+    short_flight: bool = False  # one window only: intervals from that window's covariance
+    info: dict = field(default_factory=dict)
     trace: FitTrace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -288,12 +297,16 @@ class FlightFit:
             sg_window_s=self.sg_window_s,
             window_s=self.window_s,
             rms_z_m=self.rms_z_m,
+            rms_v_mps=self.rms_v_mps,
             time_base=self.time_base,
+            short_flight=self.short_flight,
             excited=self.excited,
             tau_poorly_determined=self.tau_poorly_determined,
             zeta_poorly_determined=self.zeta_poorly_determined,
             warnings=list(self.warnings),
         )
+        if self.info:
+            out["input"] = dict(self.info)
         return out
 
 
@@ -504,30 +517,20 @@ def _estimate(value: float, std: float, lo: float, hi: float) -> Estimate:
     return Estimate(float(value), float(std), (float(lo), float(hi)))
 
 
-def fit_flight(
-    data: FlightData,
-    mass_kg: float,
-    mass_from: str = "--mass",
-    g: float = GRAVITY,
-    alpha1: float = 1.0,
-    alpha2: float = 0.5,
-    prior: PlantParams | None = None,
-    window_s: float | None = None,
-    keep_trace: bool = False,
-    normalise: bool = True,
-) -> FlightFit:
-    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+@dataclass
+class Airborne:
+    """Step 2's result: the airborne samples of a flight and the smoothing chosen for its noise."""
 
-    ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
-    alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
-    """
-    for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
-        if not (math.isfinite(v) and v >= 0):
-            raise UserError(f"{name} must be a finite number >= 0, got {v!r}")
-    if not (math.isfinite(mass_kg) and mass_kg > 0):
-        raise UserError(f"mass must be a positive number of kg, got {mass_kg!r}")
-    prior = prior or PlantParams()
-    warnings = list(data.warnings)
+    period_s: float  # median altitude sample period
+    noise_std_m: float  # white-noise std of the altitude
+    sg_len: int  # Savitzky-Golay length (samples) for the derivatives of the cost
+    z_smooth: np.ndarray  # (n,) smoothed altitude
+    mask: np.ndarray  # (n,) True where airborne (with the take-off/landing margins)
+    warning: str | None = None  # why the airborne part may be wrong
+
+
+def airborne_part(data: FlightData) -> Airborne:
+    """Step 2: noise, smoothing and the airborne samples of ``data``; UserError if never airborne."""
     bag = data.bag
     if data.t_y.shape[0] < 20 or data.t_u.shape[0] < 20:
         raise UserError(
@@ -555,6 +558,11 @@ def fit_flight(
             raise UserError(
                 f"bag {bag}: never airborne (altitude flat within {np.ptp(z_smooth):.2f} m, thrust command at idle)"
             )
+        warning = (
+            f"no take-off or landing found (smoothed altitude within {np.ptp(z_smooth):.2f} m, noise "
+            f"{noise:.2f} m): the whole record is taken as airborne; any time on the ground in it biases Tmax/m"
+        )
+        return Airborne(period, noise, smooth_len, z_smooth, mask, warning)
     else:
         # ground level: a low percentile of the smoothed altitude, not 0, since the reference sample
         # itself is noisy (a GPS home fix is off by about a metre); a bag that never lands loses its
@@ -566,72 +574,185 @@ def fit_flight(
                 f"bag {bag}: never airborne (smoothed altitude never more than {height:.2f} m above the "
                 f"ground level for over {2 * MARGIN_S:.0f} s)"
             )
+    return Airborne(period, noise, smooth_len, z_smooth, mask)
+
+
+def _longest_run(mask: np.ndarray, t: np.ndarray, period_s: float) -> int:
+    """Samples in the longest gap-free run of ``mask``."""
+    gap = np.concatenate([[True], np.diff(t) > 2.5 * period_s])
+    best = run = 0
+    for inside, new in zip(mask, gap, strict=True):
+        run = (run + 1 if not new else 1) if inside else 0
+        best = max(best, run)
+    return best
+
+
+def fit_windows(
+    data: FlightData, air: Airborne, window_s: float | None, warnings: list[str]
+) -> tuple[np.ndarray, int, bool]:
+    """Step 2, continued: the airborne samples cut into gap-free windows (G, n) of equal length n;
+    a warning appended for windows dropped over thrust-command gaps. A flight too short for
+    MIN_WINDOWS windows is fitted on its longest airborne stretch if that is SHORT_MIN_S long
+    (returned flag True); UserError if not even that."""
+    period = air.period_s
     if window_s is None:
-        window_s = max(MIN_WINDOW_S, 2.0 * smooth_len * period)
-    n_win = round(window_s / period)
-    if n_win < 2 * smooth_len:
-        n_win = 2 * smooth_len
-    windows = _windows(mask, data.t_y, period, n_win)
+        window_s = max(MIN_WINDOW_S, 2.0 * air.sg_len * period)
+    n_win = max(round(window_s / period), 2 * air.sg_len)
+    windows = _windows(air.mask, data.t_y, period, n_win)
     windows, lost = _drop_thrust_gaps(windows, data)
+    short = False
+    if windows.shape[0] < MIN_WINDOWS:
+        n_short = _longest_run(air.mask, data.t_y, period)
+        if n_short * period >= SHORT_MIN_S and n_short >= 4 * air.sg_len:
+            short_windows, lost = _drop_thrust_gaps(_windows(air.mask, data.t_y, period, n_short), data)
+            if short_windows.shape[0]:
+                windows, n_win, short = short_windows[:1], n_short, True
     if lost:
         warnings.append(
             f"{lost} fit windows dropped: the thrust command has gaps over {THRUST_GAP_S * 1000:.0f} ms there "
             "(messages lost by the recorder?)"
         )
-    airborne_s = float(mask.sum() * period)
-    if windows.shape[0] < MIN_WINDOWS:
+    if not short and windows.shape[0] < MIN_WINDOWS:
         raise UserError(
-            f"bag {bag}: flight too short: {airborne_s:.1f} s airborne in gap-free stretches, need at least "
-            f"{MIN_WINDOWS} windows of {n_win * period:.1f} s"
+            f"bag {data.bag}: flight too short: {float(air.mask.sum() * period):.1f} s airborne in gap-free "
+            f"stretches, need at least {MIN_WINDOWS} windows of {n_win * period:.1f} s or one stretch of "
+            f"{max(SHORT_MIN_S, 4 * air.sg_len * period):.1f} s"
         )
-    problem = _Problem(data, windows, period, smooth_len, alpha1, alpha2, g, normalise)
-    u_air = np.interp(data.t_y[mask], problem.t_grid, problem.u_grid)
+    if short:
+        warnings.append(
+            f"short flight: fitted on one airborne stretch of {n_win * period:.1f} s; its intervals come from "
+            "that window alone (blocks of it as clusters) and are less reliable than over several windows"
+        )
+    return windows, n_win, short
+
+
+@dataclass(frozen=True)
+class StartPoint:
+    """Step 3: where the least squares starts, its bounds and scales, for theta = (log tau, a, b)."""
+
+    theta0: np.ndarray
+    lower: list[float]
+    upper: list[float]
+    x_scale: list[float]
+
+
+def initial_guess(problem: _Problem, data: FlightData, air: Airborne, g: float, prior: PlantParams) -> StartPoint:
+    """Step 3: a from the hover trim (a u_trim = g), b from the prior, tau from a coarse scan."""
+    u_air = np.interp(data.t_y[air.mask], problem.t_grid, problem.u_grid)
     a0 = g / max(float(np.median(u_air)), 1e-3)
     a0 = min(max(a0, g * 1.05), g * 50)
     b0 = min(max(prior.zeta / prior.m, B_BOUNDS[0] * 2), B_BOUNDS[1] / 2)
     lower = [math.log(TAU_BOUNDS[0]), g * 1.0001, B_BOUNDS[0]]
     upper = [math.log(TAU_BOUNDS[1]), g * 100.0, B_BOUNDS[1]]
-    # coarse scan over tau at the starting (a, b), then one bounded fit from the best point
+    # coarse scan over tau at the starting (a, b); the bounded fit starts from the best point
     scan = [(float(np.sum(problem.residual(np.array([math.log(t0), a0, b0])) ** 2)), t0) for t0 in TAU_SCAN]
     tau0 = min((c, t0) for c, t0 in scan if np.isfinite(c))[1] if any(np.isfinite(c) for c, _ in scan) else 0.05
+    return StartPoint(np.array([math.log(tau0), a0, b0]), lower, upper, [0.5, 0.05 * a0, 0.05])
+
+
+def least_squares_fit(problem: _Problem, start: StartPoint, bag: str) -> scipy.optimize.OptimizeResult:
+    """Step 4: the bounded least squares of cost (10) from ``start``; UserError if it fails."""
     try:
         best = scipy.optimize.least_squares(
             problem.residual,
-            np.array([math.log(tau0), a0, b0]),
-            bounds=(lower, upper),
-            x_scale=[0.5, 0.05 * a0, 0.05],
+            start.theta0,
+            bounds=(start.lower, start.upper),
+            x_scale=start.x_scale,
             method="trf",
         )
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise UserError(f"bag {bag}: fit failed: {exc}") from None
     if not np.isfinite(best.cost):
         raise UserError(f"bag {bag}: fit failed (non-finite cost)")
-    theta = best.x
-    resid = best.fun
-    jac = best.jac
-    groups, per = windows.shape[0], resid.shape[0] // windows.shape[0]
+    return best
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """Step 5: standard errors of theta = (log tau, a, b) and the 95 % intervals of (tau, a, b)."""
+
+    se: np.ndarray  # (3,)
+    quantile: float  # the Student-t quantile the intervals use
+    half_log_tau: float  # half-width of tau's interval on log tau, before clipping
+    tau_ci: tuple[float, float]
+    a_ci: tuple[float, float]
+    b_ci: tuple[float, float]
+
+
+def cluster_labels(problem: _Problem, short: bool) -> np.ndarray:
+    """Cluster of each residual row: its window; for a single short window, contiguous time blocks
+    of it (each at least 4 smoothing lengths long), the derivative rows by their centre sample."""
+    groups, n = problem.idx.shape
+    rows = problem.ry.shape[1]
+    if not short:
+        return np.repeat(np.arange(groups), rows)
+    span_s = float(problem.t[0, -1] - problem.t[0, 0])
+    blocks = int(min(SHORT_BLOCKS_MAX, max(2, span_s // SHORT_BLOCK_S)))
+    half = problem.sg_len // 2
+    centres = np.arange(half, n - half)
+    sample = np.concatenate([np.arange(n), centres, centres])
+    return np.minimum(sample * blocks // n, blocks - 1)
+
+
+def _jackknife_cov(jac: np.ndarray, labels: np.ndarray, scores: np.ndarray, groups: int) -> np.ndarray:
+    """Leave-one-cluster-out covariance, each refit by one Gauss-Newton step from the optimum."""
+    info = jac.T @ jac
+    per = np.zeros((groups, 3, 3))
+    np.add.at(per, labels, jac[:, :, None] * jac[:, None, :])
+    deltas = np.stack([np.linalg.lstsq(info - per[k], scores[k], rcond=None)[0] for k in range(groups)])
+    centred = deltas - deltas.mean(axis=0)
+    return centred.T @ centred * (groups - 1) / groups
+
+
+def cluster_robust_intervals(
+    best: scipy.optimize.OptimizeResult, labels: np.ndarray, windows: int, g: float
+) -> Intervals:
+    """Step 5: jackknife covariance over the clusters ``labels`` (one per residual row), never below
+    the i.i.d. one; Student-t quantiles for (clusters - 1) degrees of freedom."""
+    resid, jac = best.fun, best.jac
+    groups = int(labels.max()) + 1
     try:
         bread = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         bread = np.linalg.pinv(jac.T @ jac)
-    scores = np.einsum("gik,gi->gk", jac.reshape(groups, per, 3), resid.reshape(groups, per))
-    cov_cluster = bread @ (scores.T @ scores) @ bread * groups / max(groups - 1, 1)
-    dof = max(resid.shape[0] - 3 - 2 * groups, 1)
+    scores = np.zeros((groups, 3))
+    np.add.at(scores, labels, jac * resid[:, None])
+    cov_cluster = _jackknife_cov(jac, labels, scores, groups)
+    dof = max(resid.shape[0] - 3 - 2 * windows, 1)
     cov_iid = bread * float(resid @ resid) / dof
     se = np.sqrt(np.maximum(np.diag(cov_cluster), np.diag(cov_iid)))
     tq = float(scipy.special.stdtrit(max(groups - 1, 1), 0.975))  # Student-t quantile
-    log_tau, a, b = theta
-    tau = math.exp(log_tau)
+    log_tau, a, b = best.x
     # intervals clipped to what the model admits: the search range of tau, a > g, b >= 0
     half_log = min(tq * se[0], 50.0) if math.isfinite(se[0]) else 50.0
     tau_ci = (max(math.exp(log_tau - half_log), TAU_BOUNDS[0]), min(math.exp(log_tau + half_log), TAU_BOUNDS[1]))
     a_ci = (max(a - tq * se[1], g), a + tq * se[1])
     b_ci = (max(b - tq * se[2], 0.0), b + tq * se[2])
+    return Intervals(se, tq, half_log, tau_ci, a_ci, b_ci)
+
+
+@dataclass(frozen=True)
+class Flags:
+    """Step 6: what the data could not determine."""
+
+    excited: bool
+    tau_poor: bool
+    zeta_poor: bool
+
+
+def quality_flags(
+    theta: np.ndarray, start: StartPoint, ci: Intervals, air: Airborne, source: str, warnings: list[str]
+) -> Flags:
+    """Step 6: hover-only flights, poorly determined tau or zeta/m, estimates at a search bound;
+    each with a warning appended to ``warnings``."""
+    log_tau, _, b = theta
+    tau = math.exp(log_tau)
+    lower, upper = start.lower, start.upper
     at_bound = any(abs(theta[i] - lim[i]) < 1e-3 * max(1.0, abs(lim[i])) for i in range(3) for lim in (lower, upper))
-    tau_rel = math.sinh(half_log)  # relative half-width of the interval before clipping
+    tau_rel = math.sinh(ci.half_log_tau)  # relative half-width of the interval before clipping
     tau_poor = tau_rel > TAU_REL_HALFWIDTH_MAX or abs(log_tau - lower[0]) < 1e-3 or abs(log_tau - upper[0]) < 1e-3
-    zeta_poor = tq * se[2] / b > ZETA_REL_HALFWIDTH_MAX
-    ptp = float(np.ptp(z_smooth[mask]))
+    zeta_poor = ci.quantile * ci.se[2] / b > ZETA_REL_HALFWIDTH_MAX
+    ptp = float(np.ptp(air.z_smooth[air.mask]))
     excited = ptp >= MIN_EXCITATION_M
     if not excited:
         warnings.append(
@@ -640,42 +761,86 @@ def fit_flight(
         )
     if tau_poor:
         warnings.append(
-            f"tau is poorly determined: 95 % interval [{tau_ci[0]:.4g}, {tau_ci[1]:.4g}] s around {tau:.4g} s "
+            f"tau is poorly determined: 95 % interval [{ci.tau_ci[0]:.4g}, {ci.tau_ci[1]:.4g}] s around {tau:.4g} s "
             f"({'+-' + format(100 * tau_rel, '.0f') + ' %' if tau_rel < 10 else 'the whole search range'}); "
-            f"the {data.source} altitude cannot resolve the thrust lag"
+            f"the {source} altitude cannot resolve the thrust lag"
         )
     if zeta_poor:
-        warnings.append(f"zeta/m is poorly determined: 95 % interval [{b_ci[0]:.4g}, {b_ci[1]:.4g}] 1/s")
+        warnings.append(f"zeta/m is poorly determined: 95 % interval [{ci.b_ci[0]:.4g}, {ci.b_ci[1]:.4g}] 1/s")
     if at_bound and not tau_poor:
         warnings.append("a parameter ended at its search bound; the estimate is unreliable")
-    m = mass_kg
-    rms_z = float(np.sqrt(np.mean(resid.reshape(groups, per)[:, : windows.shape[1]] ** 2)))
+    return Flags(excited, bool(tau_poor), bool(zeta_poor))
+
+
+def fit_flight(
+    data: FlightData,
+    mass_kg: float,
+    mass_from: str = "--mass",
+    g: float = GRAVITY,
+    alpha1: float = 0.0,
+    alpha2: float = 0.0,
+    prior: PlantParams | None = None,
+    window_s: float | None = None,
+    keep_trace: bool = False,
+    normalise: bool = True,
+) -> FlightFit:
+    """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+
+    ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
+    alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
+    """
+    for name, v in (("alpha1", alpha1), ("alpha2", alpha2)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UserError(f"{name} must be a finite number >= 0, got {float(v):g}")
+    if not (math.isfinite(mass_kg) and mass_kg > 0):
+        raise UserError(f"mass must be a positive number of kg, got {float(mass_kg):g}")
+    prior = prior or PlantParams()
+    warnings = list(data.warnings)
+    air = airborne_part(data)
+    if air.warning:
+        warnings.append(air.warning)
+    windows, n_win, short = fit_windows(data, air, window_s, warnings)
+    problem = _Problem(data, windows, air.period_s, air.sg_len, alpha1, alpha2, g, normalise)
+    start = initial_guess(problem, data, air, g, prior)
+    best = least_squares_fit(problem, start, data.bag)
+    groups = windows.shape[0]
+    ci = cluster_robust_intervals(best, cluster_labels(problem, short), groups, g)
+    flags = quality_flags(best.x, start, ci, air, data.source, warnings)
+    tau, a, b = math.exp(best.x[0]), float(best.x[1]), float(best.x[2])
+    se, m = ci.se, mass_kg
+    rms_z = float(np.sqrt(np.mean(best.fun.reshape(groups, -1)[:, : windows.shape[1]] ** 2)))
+    trace = problem.trace(best.x)
+    dv = trace.v_sim_smoothed - trace.v_meas  # same filter on both: the model's climb rate error
+    rms_v = float(np.sqrt(np.nanmean(dv**2)))
     return FlightFit(
-        bag=bag,
+        bag=data.bag,
         source=data.source,
-        tau=_estimate(tau, tau * se[0], *tau_ci),
-        tmax_over_m=_estimate(a, se[1], *a_ci),
-        zeta_over_m=_estimate(b, se[2], *b_ci),
+        tau=_estimate(tau, tau * se[0], *ci.tau_ci),
+        tmax_over_m=_estimate(a, se[1], *ci.a_ci),
+        zeta_over_m=_estimate(b, se[2], *ci.b_ci),
         m=_estimate(m, 0.0, m, m),
-        tmax=_estimate(a * m, se[1] * m, a_ci[0] * m, a_ci[1] * m),
-        zeta=_estimate(b * m, se[2] * m, b_ci[0] * m, b_ci[1] * m),
+        tmax=_estimate(a * m, se[1] * m, ci.a_ci[0] * m, ci.a_ci[1] * m),
+        zeta=_estimate(b * m, se[2] * m, ci.b_ci[0] * m, ci.b_ci[1] * m),
         mass_from=mass_from,
         cost=float(best.cost),
         windows=int(groups),
-        airborne_s=airborne_s,
+        airborne_s=float(air.mask.sum() * air.period_s),
         samples=int(windows.size),
-        noise_std_m=float(noise),
-        sg_window_s=float(smooth_len * period),
-        window_s=float(n_win * period),
+        noise_std_m=float(air.noise_std_m),
+        sg_window_s=float(air.sg_len * air.period_s),
+        window_s=float(n_win * air.period_s),
         rms_z_m=rms_z,
+        rms_v_mps=rms_v,
         time_base=data.time_base,
-        excited=excited,
-        tau_poorly_determined=bool(tau_poor),
-        zeta_poorly_determined=bool(zeta_poor),
+        short_flight=short,
+        info=dict(data.info),
+        excited=flags.excited,
+        tau_poorly_determined=flags.tau_poor,
+        zeta_poorly_determined=flags.zeta_poor,
         warnings=warnings,
         alpha1=float(alpha1),
         alpha2=float(alpha2),
-        trace=problem.trace(theta) if keep_trace else None,
+        trace=trace if keep_trace else None,
     )
 
 
@@ -752,7 +917,7 @@ def plot_fit(fit: FlightFit, path: str | Path) -> Path:
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(
         f"{Path(fit.bag).name} ({fit.source}): tau = {fit.tau.value:.4f} s, Tmax/m = {fit.tmax_over_m.value:.3f}, "
-        f"zeta/m = {fit.zeta_over_m.value:.4f}"
+        f"zeta/m = {fit.zeta_over_m.value:.4f}; RMS residual {100 * fit.rms_v_mps:.1f} cm/s in z'"
     )
     fig.tight_layout()
     path = Path(path)
