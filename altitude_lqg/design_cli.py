@@ -36,8 +36,16 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
+from altitude_lqg import fused_design
 from altitude_lqg.cli_common import OneLineArgumentParser, json_safe
-from altitude_lqg.design import DEFAULT_RATE_HZ, DesignWeights, DigitalGains, design_continuous, digital_gains
+from altitude_lqg.design import (
+    DEFAULT_RATE_HZ,
+    FUSED_WEIGHTS,
+    DesignWeights,
+    DigitalGains,
+    design_continuous,
+    digital_gains,
+)
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import DEFAULT_INTEGRATE_ESTIMATE
 from altitude_lqg.gains_io import write_gains_file
@@ -115,19 +123,38 @@ def build_parser() -> argparse.ArgumentParser:
     d = DesignWeights()
     p = _Parser(prog="altitude-lqg design", description="LQG/LTR altitude design, robustness report, gains file.")
     p.add_argument("--plant", metavar="FILE", help="plant file (config/plant.yaml layout; default: packaged Table 1)")
-    p.add_argument("--q-z", type=_positive("--q-z"), default=d.q_z, help=f"LQR weight on z (default {d.q_z})")
-    p.add_argument("--q-v", type=_non_negative("--q-v"), default=d.q_v, help=f"LQR weight on z' (default {d.q_v})")
-    p.add_argument("--q-t", type=_non_negative("--q-t"), default=d.q_t, help=f"LQR weight on T (default {d.q_t})")
-    p.add_argument("--q-i", type=_positive("--q-i"), default=d.q_i, help=f"LQR weight on x_I (default {d.q_i})")
-    p.add_argument("--r", type=_positive("--r"), default=d.r, help=f"LQR input weight R (default {d.r})")
-    p.add_argument("--mu", type=_positive("--mu"), default=d.mu, help=f"LTR parameter mu (default {d.mu})")
-    p.add_argument("--rn0", type=_positive("--rn0"), default=d.rn0, help=f"observer Rn0 (default {d.rn0})")
+    f = FUSED_WEIGHTS
+    for flag, conv, name, what in (
+        ("--q-z", _positive, "q_z", "LQR weight on z"),
+        ("--q-v", _non_negative, "q_v", "LQR weight on z'"),
+        ("--q-t", _non_negative, "q_t", "LQR weight on T"),
+        ("--q-i", _positive, "q_i", "LQR weight on x_I"),
+        ("--r", _positive, "r", "LQR input weight R"),
+        ("--mu", _positive, "mu", "LTR parameter mu"),
+        ("--rn0", _positive, "rn0", "observer Rn0"),
+    ):
+        p.add_argument(
+            flag,
+            type=conv(flag),
+            default=None,
+            help=f"{what} (default {getattr(d, name):g}; with --fused {getattr(f, name):g})",
+        )
     p.add_argument("--rate", type=_positive("--rate"), default=DEFAULT_RATE_HZ, help="controller rate [Hz]")
     p.add_argument(
         "--ref-time-constant",
         type=_non_negative("--ref-time-constant"),
         default=None,
         help="reference prefilter time constant [s] (default 0 = error feed-forward; --search picks one)",
+    )
+    p.add_argument(
+        "--fused",
+        action="store_true",
+        help="the default design for the fused estimator (FUSED_WEIGHTS) instead of the paper's weights",
+    )
+    p.add_argument(
+        "--fused-search",
+        action="store_true",
+        help="grid search for the fused estimator: bounds, flown-loop margins, noise, settling; Pareto figure",
     )
     p.add_argument("--search", action="store_true", help="search weights maximising the sampled-loop margins")
     p.add_argument(
@@ -428,6 +455,25 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {label:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
             f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
         )
+    lines.append("")
+    lines.append(
+        f"flown with the fused estimator (steady-state gains, nominal + 16 corners; need PM >= "
+        f"{fused_design.MIN_PHASE_MARGIN_DEG:g} deg, GM >= {fused_design.MIN_GAIN_MARGIN_DB:g} dB):"
+    )
+    for fl in rep["flown_fused"]:
+        lines.append(
+            f"  {fl['name']:<24} PM {_fmt(fl['phase_margin_deg'])} deg, GM +{_fmt(fl['gain_margin_upper_db'])}/"
+            f"{_fmt(fl['gain_margin_lower_db'])} dB, command std {fl['command_std']:.4f}, slowest mode "
+            f"{_fmt(fl['decay_rate_per_s'])}/s: {'meets' if fl['meets_margins'] else 'FAILS'}"
+        )
+    if "fused_search" in rep:
+        fs = rep["fused_search"]
+        w2 = fs["chosen"]
+        lines.append(
+            f"fused search: {len(fs['points'])} designs, chosen q = [{w2['q_z']:g}, {w2['q_v']:g}, {w2['q_t']:g}, "
+            f"{w2['q_i']:g}], R = {w2['r']:g} (meets all, command std <= {fs['requirements']['max_command_std']:g}, "
+            f"fastest slowest mode); Pareto front of {len(fs['pareto'])} designs in fused_pareto.png"
+        )
     unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]
     if unstable:
         lines.append(f"  WARNING: with {', '.join(unstable)} some Table 1 corner plant is unstable with this design")
@@ -479,7 +525,16 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise UserError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {args.rate:g}")
     box = load_plant(args.plant)
-    weights = DesignWeights(q_z=args.q_z, q_v=args.q_v, q_t=args.q_t, q_i=args.q_i, r=args.r, mu=args.mu, rn0=args.rn0)
+    base = FUSED_WEIGHTS if (args.fused or args.fused_search) else DesignWeights()
+    names = ("q_z", "q_v", "q_t", "q_i", "r", "mu", "rn0")
+    given = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    weights = dataclasses.replace(base, **given)
+    fused_points = None
+    if args.fused_search:
+        best, fused_points = fused_design.search(box, args.rate, weights)
+        if best is None:
+            raise UserError("no design in the fused search grid meets the bounds, flown margins and noise target")
+        weights = best.weights
     search_info = None
     if args.search:
         if args.search_points < 2 or args.search_points > 8:
@@ -496,6 +551,19 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
         gains = dataclasses.replace(gains, ref_time_constant_s=tc)
     robust = analyse(gains, box)
     rep = build_report(gains, box, robust)
+    rep["flown_fused"] = [f.as_dict() for f in fused_design.analyse_flown(gains, box)]
+    if fused_points is not None:
+        rep["fused_search"] = {
+            "chosen": dataclasses.asdict(weights),
+            "grid": {k: list(v) for k, v in fused_design.SEARCH_GRID.items()},
+            "requirements": {
+                "min_phase_margin_deg": fused_design.MIN_PHASE_MARGIN_DEG,
+                "min_gain_margin_db": fused_design.MIN_GAIN_MARGIN_DB,
+                "max_command_std": fused_design.MAX_COMMAND_STD,
+            },
+            "points": [p.as_dict() for p in fused_points],
+            "pareto": [p.as_dict() for p in fused_design.pareto_front(fused_points)],
+        }
     if search_info is not None:
         rep["search"] = {
             "all_met": search_info.all_met,
@@ -518,6 +586,8 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
             from altitude_lqg.design_figures import write_figures
 
             written += write_figures(gains, box, out)
+            if fused_points is not None:
+                written.append(fused_design.pareto_figure(fused_points, weights, out / "fused_pareto.png"))
     except OSError as exc:
         raise UserError(f"cannot write to {out}: {exc.strerror or exc}") from None
     rep["files"] = {"gains": str(written[0]), "written": [str(p) for p in written]}

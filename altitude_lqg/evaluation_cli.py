@@ -2,9 +2,16 @@
 
     evaluate [--plant FILE] [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
              [--source pressure|gps|slam] [--no-gusts]
+    evaluate --estimator fused [--source S] [--sources a,b,...] [--plant FILE] [--gains FILE] [--draws N]
+             [--seed S] [--out DIR] [--json]
 
 Writes evaluation.md, evaluation.json and PNG figures into DIR (default ./evaluation); ``--json``
 prints the JSON object on stdout, otherwise a short summary. Bad input: one line on stderr, exit 2.
+
+``--estimator fused`` flies the fused estimator with the flight controller (take-off from the ground, hover,
+a 1 m step, landing; :mod:`altitude_lqg.fused_evaluation`): ``--source`` is the height reference, every
+source present and fused unless ``--sources`` names the ones present (``--sources gps``: GPS alone); it
+writes fused_evaluation.json. The default design is then ``FUSED_WEIGHTS``.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ import time
 from pathlib import Path
 
 from altitude_lqg.cli_common import OneLineArgumentParser
-from altitude_lqg.design import design
+from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.errors import UserError
 from altitude_lqg.evaluation import evaluate, to_markdown
 from altitude_lqg.gains_io import load_gains_file
@@ -39,7 +46,60 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--source", default="pressure", help="altitude sensor: " + ", ".join(DEFAULT_SENSORS))
     p.add_argument("--no-gusts", action="store_true", help="skip the gust and turbulence scenarios")
+    p.add_argument("--estimator", default="ltr", help="ltr (the paper's observer, default) or fused")
+    p.add_argument("--sources", default="", help="with --estimator fused: the sources present, comma-separated")
     return p
+
+
+def _sources(text: str, reference: str) -> tuple[str, ...]:
+    if not text:
+        return tuple(DEFAULT_SENSORS)
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in DEFAULT_SENSORS]
+    if bad or not names:
+        raise UserError(f"--sources must name sources of {', '.join(DEFAULT_SENSORS)}, got {text!r}")
+    if reference not in names:
+        raise UserError(f"--sources {text!r} must include the reference --source {reference!r}")
+    return names
+
+
+def run_fused(args: argparse.Namespace, draws: int, seed: int) -> int:
+    from altitude_lqg.fused_evaluation import monte_carlo
+
+    sources = _sources(args.sources, args.source)
+    box = load_plant(args.plant)
+    gains = load_gains_file(args.gains) if args.gains else design(box.nominal, FUSED_WEIGHTS)
+    out = Path(args.out)
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = monte_carlo(box, gains, sources, args.source, draws, seed)
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    result.pop("per_draw")
+    result["config"] = {
+        "seed": seed,
+        "random_draws": draws,
+        "wall_time_s": round(elapsed, 2),
+        "cpu_time_s": round(cpu, 2),
+        "gains_plant": gains.plant.as_dict(),
+    }
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "fused_evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    except OSError as exc:
+        raise UserError(f"cannot write results into {out}: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    s = result["summary"]
+    print(
+        f"fused, reference {args.source}, sources {','.join(sources)}: {s['draws']} draws, stable "
+        f"{_fmt(s['stable_fraction'], 100, '%')}; hover RMS max {_fmt(s['hover_rms_m_max'], 100, ' cm')} "
+        f"(about its mean {_fmt(s['hover_own_rms_m_max'], 100, ' cm')}); "
+        f"command std max {_fmt(s['u_std_max'], 1, '')}, "
+        f"step max {_fmt(s['u_step_max_max'], 1, '')}, above 10 Hz max {_fmt(s['u_hf_fraction_max'], 100, '%')}; "
+        f"overshoot max {_fmt(s['overshoot_max'], 100, '%')}; landing max {_fmt(s['landing_s_max'], 1, ' s')}"
+    )
+    print(f"wrote {out / 'fused_evaluation.json'} in {elapsed:.1f} s (cpu {cpu:.1f} s)")
+    return 0
 
 
 def _int(text: str, name: str, lo: int, hi: int) -> int:
@@ -62,6 +122,12 @@ def run(argv: list[str] | None) -> int:
     seed = _int(args.seed, "seed", 0, 2**63 - 1)
     if args.source not in DEFAULT_SENSORS:
         raise UserError(f"--source must be one of {', '.join(DEFAULT_SENSORS)}, got {args.source!r}")
+    if args.estimator not in ("ltr", "fused"):
+        raise UserError(f"--estimator must be ltr or fused, got {args.estimator!r}")
+    if args.estimator == "fused":
+        return run_fused(args, draws, seed)
+    if args.sources:
+        raise UserError("--sources needs --estimator fused (the LTR observer flies one source)")
     box = load_plant(args.plant)
     gains = load_gains_file(args.gains) if args.gains else design(box.nominal)
     out = Path(args.out)

@@ -88,6 +88,19 @@ def corner_margins(
     ]
 
 
+def slowest_decay_rate(
+    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plants: Sequence[PlantParams]
+) -> float:
+    """Decay rate [1/s] of the slowest closed-loop mode over ``plants`` (negative: unstable): how fast the
+    loop settles a position error or learns a trim, the tracking side of the design trade-off."""
+    worst = np.inf
+    for p in plants:
+        a_cl = loop_closed_matrix(fused_loop(gains, model, sources, reference, p))(1.0)
+        radius = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
+        worst = min(worst, -np.log(max(radius, 1e-300)) / gains.dt)
+    return float(worst)
+
+
 def command_noise_std(
     gains: DigitalGains,
     model: FusionModel,

@@ -25,7 +25,7 @@ import numpy as np
 
 from altitude_lqg.design import DesignWeights, DigitalGains, design_continuous, digital_gains
 from altitude_lqg.errors import UserError
-from altitude_lqg.fused_analysis import command_noise_std, corner_margins
+from altitude_lqg.fused_analysis import command_noise_std, corner_margins, slowest_decay_rate
 from altitude_lqg.fusion import FusionModel, FusionNoise
 from altitude_lqg.model import PlantBox
 from altitude_lqg.robustness import evaluate_bounds, frequency_grid, inverse_uncertainty, response, sampled_loop
@@ -41,6 +41,7 @@ FLOWN_LOOPS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 MIN_PHASE_MARGIN_DEG = 30.0
 MIN_GAIN_MARGIN_DB = 6.0
+MAX_COMMAND_STD = 0.012  # linear estimate; the simulated hover meets 0.01 on SLAM and 0.02 on the barometer
 SEARCH_GRID: dict[str, tuple[float, ...]] = {
     "q_z": (1.0, 3.0, 10.0),
     "q_v": (1.0, 3.0, 10.0, 30.0),
@@ -61,6 +62,7 @@ class FlownLoop:
     gain_margin_upper_db: float
     gain_margin_lower_db: float
     command_std: float
+    decay_rate_per_s: float  # slowest closed-loop mode over nominal + corners
 
     @property
     def meets(self) -> bool:
@@ -113,6 +115,7 @@ def analyse_flown(
                 gain_margin_upper_db=float(min(up for up, _, _ in m)),
                 gain_margin_lower_db=float(max(low for _, low, _ in m)),
                 command_std=command_noise_std(gains, model, sources, reference, box.nominal, specs),
+                decay_rate_per_s=slowest_decay_rate(gains, model, sources, reference, plants),
             )
         )
     return out
@@ -125,6 +128,7 @@ class SearchPoint:
     worst_phase_margin_deg: float  # over the flown loops and corners
     worst_gain_margin_db: float  # smallest |gain margin| over the flown loops and corners
     command_std: float  # largest over the flown loops with a precise source (barometer or SLAM)
+    decay_rate_per_s: float  # slowest closed-loop mode of the single-source loops over the corners (tracking)
     meets: bool
 
     def as_dict(self) -> dict:
@@ -147,13 +151,17 @@ def evaluate_point(
     flown = analyse_flown(gains, box, noise)
     pm = min(f.phase_margin_deg for f in flown)
     gm = min(min(f.gain_margin_upper_db, -f.gain_margin_lower_db) for f in flown)
-    noise_std = max(f.command_std for f in flown if f.name != "gps only")
+    precise = [f for f in flown if f.name != "gps only"]
+    noise_std = max(f.command_std for f in precise)
     return SearchPoint(
         weights=weights,
         bounds_margin_db=float(worst_bound),
         worst_phase_margin_deg=float(pm),
         worst_gain_margin_db=float(gm),
         command_std=float(noise_std),
+        # single-source loops only: a fused set adds the bias estimates' slow modes (the barometer's bias
+        # against GPS takes minutes), which do not move the vehicle
+        decay_rate_per_s=float(min(f.decay_rate_per_s for f in precise if len(f.sources) == 1)),
         meets=bool(worst_bound > 0 and all(f.meets for f in flown)),
     )
 
@@ -165,7 +173,9 @@ def search(
     grid: dict[str, Sequence[float]] | None = None,
     noise: FusionNoise | None = None,
 ) -> tuple[SearchPoint | None, list[SearchPoint]]:
-    """Every grid point, and the quietest one that meets the bounds and every flown loop's margins."""
+    """Every grid point, and the choice: of the points that meet the bounds, every flown loop's margins and
+    the command-noise target, the one whose slowest closed-loop mode decays fastest (it tracks and trims
+    best); the noise target is issue 10's 0.01 (SLAM alone), estimated on the linear loop."""
     base = base or DesignWeights(q_t=2.4e-5, mu=1e-4)
     grid = grid or SEARCH_GRID
     points = []
@@ -173,8 +183,8 @@ def search(
         p = evaluate_point(dataclasses.replace(base, **dict(zip(grid, values, strict=True))), box, rate_hz, noise)
         if p is not None:
             points.append(p)
-    ok = [p for p in points if p.meets]
-    best = min(ok, key=lambda p: (p.command_std, -p.worst_phase_margin_deg)) if ok else None
+    ok = [p for p in points if p.meets and p.command_std <= MAX_COMMAND_STD]
+    best = max(ok, key=lambda p: p.decay_rate_per_s) if ok else None
     return best, points
 
 
@@ -194,3 +204,41 @@ def pareto_front(points: Sequence[SearchPoint]) -> list[SearchPoint]:
         ),
         key=lambda p: p.command_std,
     )
+
+
+def pareto_figure(points: Sequence[SearchPoint], chosen: DesignWeights, path):
+    """Command noise against the worst flown phase margin, every searched design; the front and the choice."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for met, style, label in ((True, "o", "meets the four bounds"), (False, "x", "fails a bound")):
+        sel = [p for p in points if (p.bounds_margin_db > 0) == met]
+        if sel:
+            ax.scatter(
+                [p.command_std for p in sel],
+                [p.worst_phase_margin_deg for p in sel],
+                c=[p.decay_rate_per_s for p in sel],
+                cmap="viridis",
+                marker=style,
+                label=label,
+            )
+    front = pareto_front(points)
+    xs, ys = [p.command_std for p in front], [p.worst_phase_margin_deg for p in front]
+    ax.plot(xs, ys, "k--", lw=1, label="Pareto front")
+    pick = [p for p in points if p.weights == chosen]
+    if pick:
+        ax.scatter([pick[0].command_std], [pick[0].worst_phase_margin_deg], s=160, facecolors="none", edgecolors="r",
+                   label="chosen (default)")
+    ax.axhline(MIN_PHASE_MARGIN_DEG, color="r", lw=0.8)
+    ax.axvline(MAX_COMMAND_STD, color="r", lw=0.8)
+    ax.set_xlabel("thrust command std from sensor noise (linear, worst precise loop)")
+    ax.set_ylabel("worst phase margin over flown loops and corners [deg]")
+    ax.set_title("Fused-estimator design trade-off (colour: slowest mode decay rate [1/s])")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -122,7 +122,10 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
         hover = (t >= takeoff_end[i]) & (t < sc.step_s)
         outside = np.flatnonzero(np.abs(z[i, hover] - sc.hover_m) > sc.trim_band_m)
         th = t[hover]
-        out["trim_s"][i] = 0.0 if outside.size == 0 else (th[outside[-1]] - takeoff_end[i] if outside[-1] + 1 < th.size else np.nan)
+        if outside.size == 0:
+            out["trim_s"][i] = 0.0
+        elif outside[-1] + 1 < th.size:
+            out["trim_s"][i] = th[outside[-1] + 1] - takeoff_end[i]
     after = (t >= sc.step_s) & (t < sc.land_s)
     target = sc.hover_m + sc.step_m
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
@@ -151,8 +154,18 @@ def _stat(values: np.ndarray, fn) -> float | None:
 def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
     n = int(m["stable"].size)
     s: dict[str, float | int | None] = {"draws": n, "stable_fraction": float(m["stable"].mean()) if n else None}
-    for key in ("hover_rms_m", "hover_own_rms_m", "u_std", "u_step_max", "u_hf_fraction", "overshoot", "trim_s",
-                "landing_s", "bounce_m", "limit_samples"):
+    for key in (
+        "hover_rms_m",
+        "hover_own_rms_m",
+        "u_std",
+        "u_step_max",
+        "u_hf_fraction",
+        "overshoot",
+        "trim_s",
+        "landing_s",
+        "bounce_m",
+        "limit_samples",
+    ):
         s[f"{key}_max"] = _stat(m[key], np.max)
         s[f"{key}_median"] = _stat(m[key], np.median)
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
