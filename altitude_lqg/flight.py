@@ -136,6 +136,8 @@ class FlightController:
         self._touch_t = zero + 0.0
         self._d_flight = zero + 0.0  # disturbance learnt in flight, kept through landing
         self._spool_from = zero + self.limits.idle_thrust
+        self._all_flying = False  # batch: every vehicle in flight (the fast path)
+        self._shared: ReferenceTrajectory | None = None  # batch: one trajectory all vehicles share
 
     # -- configuration ---------------------------------------------------------------------------
 
@@ -150,12 +152,20 @@ class FlightController:
     def start_airborne(self, z_m: Value) -> None:
         """Start in flight at z (a start in the air: no ground phase)."""
         self.phase = FLIGHT if self.n is None else np.full(self.n, FLIGHT)
+        self._all_flying = self.n is not None
         self.traj.reset(z_m)
         self.filter.x[..., 0] = z_m
         self.filter.set_landed(False)
         self.u = self.u_cmd = self.u_roll = self.hover_command()
 
     # -- read-out --------------------------------------------------------------------------------
+
+    @property
+    def reference_m(self) -> Value:
+        """The trajectory's current altitude [m] (per vehicle in a batch)."""
+        if self._shared is not None:
+            return np.full(self.n, self._shared.r)
+        return self.traj.r
 
     def hover_command(self) -> Value:
         """The command that holds hover with the estimated disturbance (the learnt trim)."""
@@ -187,7 +197,7 @@ class FlightController:
         self.u_roll = self.u_roll + self._roll_alpha * (self._u_trim + t_ref / self._tmax - feedback - self.u_roll)
         u_cmd = self.u_roll
         if isinstance(u_cmd, np.ndarray):
-            u = np.clip(np.nan_to_num(u_cmd, nan=lo), lo, hi)
+            u = np.fmin(np.fmax(u_cmd, lo), hi)  # fmax takes lo for a NaN: never fly one
         else:
             u = lo if u_cmd != u_cmd else min(max(u_cmd, lo), hi)
         return u_cmd, u
@@ -253,6 +263,50 @@ class FlightController:
         self.traj.reset(0.0)
 
     def _tick_batch(self, setpoint: np.ndarray) -> np.ndarray:
+        if self._all_flying and setpoint.min() > self.limits.takeoff_altitude_m:
+            return self._tick_batch_flying(setpoint)
+        if self._shared is not None:  # leaving the fast path: the batch trajectory takes the shared state
+            for key in ("r", "v", "a", "j"):
+                setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
+            self.traj.target = np.full(self.n, self._shared.target)
+            self._shared = None
+        self._all_flying = False
+        u = self._tick_batch_phases(setpoint)
+        self._all_flying = bool(np.all(self.phase == FLIGHT))
+        if self._all_flying and np.ptp(self.traj.r) == 0.0 and np.ptp(self.traj.v) == 0.0:
+            # every vehicle took off together from the ground (z = 0 exactly while landed): one trajectory
+            self._shared = ReferenceTrajectory(self.traj.limits, self._dt, float(self.traj.r[0]))
+            self._shared.v, self._shared.a = float(self.traj.v[0]), float(self.traj.a[0])
+            self._shared.target = float(self.traj.target[0])
+        return u
+
+    def _tick_batch_flying(self, setpoint: np.ndarray) -> np.ndarray:
+        """The common case of a Monte Carlo batch: every vehicle in flight, none landing."""
+        f, dt = self.filter, self._dt
+        self._phase_t = self._phase_t + dt
+        lo, hi = self._flight_bounds()
+        shared = self._shared
+        if shared is not None and np.ptp(setpoint) == 0.0:
+            shared.step(float(setpoint[0]))
+            r, v_r, a_r = shared.r, shared.v, shared.a
+        else:
+            if shared is not None:
+                for key in ("r", "v", "a", "j"):
+                    setattr(self.traj, key, np.full(self.n, getattr(shared, key)))
+                self._shared = None
+            self.traj.step(setpoint)
+            r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
+        u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
+        at_rest = (np.abs(v_r) < AT_REST_MPS) & (np.abs(a_r) < AT_REST_MPS2)
+        if np.ndim(at_rest) == 0:
+            if at_rest:
+                self.x_i = self.x_i + dt * ((r - f.z) + self._aw * (u - u_cmd))
+        else:
+            self.x_i = np.where(at_rest, self.x_i + dt * ((r - f.z) + self._aw * (u - u_cmd)), self.x_i)
+        self.u, self.u_cmd = u, u_cmd
+        return u
+
+    def _tick_batch_phases(self, setpoint: np.ndarray) -> np.ndarray:
         lim, f, dt = self.limits, self.filter, self._dt
         ph = self.phase
         self._phase_t = self._phase_t + dt

@@ -253,7 +253,7 @@ def simulate_fused(
             out["u"][:, j] = u
             out["z_hat"][:, j] = filt.z
             out["wind_mps"][:, j] = w
-            out["r"][:, j] = ctl.traj.r
+            out["r"][:, j] = ctl.reference_m
             out["phase"][:, j] = ctl.phase
             out["d_hat"][:, j] = filt.disturbance_n
     res = SimResult(t=t_rec, r=sp_rec, **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")})

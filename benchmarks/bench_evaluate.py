@@ -14,8 +14,10 @@ import cProfile
 import pstats
 import time
 
-from altitude_lqg.design import design
+from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.evaluation import CONTROLLERS, StepScenario, monte_carlo
+from altitude_lqg.fused_evaluation import FusedScenario
+from altitude_lqg.fused_evaluation import monte_carlo as fused_mc
 from altitude_lqg.model import load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS
 
@@ -48,6 +50,20 @@ def main() -> None:
         )
         if prof:
             pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+    # the fused estimator with the flight controller, every source present (GPS the reference), the same
+    # vehicles and duration: take-off at 1 s, a step at half time, no landing within the run
+    fused = design(box.nominal, FUSED_WEIGHTS)
+    fsc = FusedScenario(step_s=d / 2, land_s=d + 1.0, duration_s=d, record_every=10)
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = fused_mc(box, fused, ("pressure", "gps", "slam"), "gps", args.draws, 0, fsc)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    n = res["summary"]["draws"]
+    ticks = round(args.duration * fused.rate_hz)
+    print(
+        f"fused   : {n} vehicles x {args.duration:g} s at {fused.rate_hz:g} Hz: wall {wall:.1f} s "
+        f"(cpu {cpu:.1f} s), {n * args.duration / wall:.0f} draw-s per wall s, "
+        f"{wall / ticks * 1e6:.0f} us per tick for the batch (issue 9: within 2x of the LQG/LTR's)"
+    )
 
 
 if __name__ == "__main__":
