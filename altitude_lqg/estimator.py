@@ -48,13 +48,14 @@ estimate.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
 from altitude_lqg.errors import UserError
+from altitude_lqg.params import check_fields
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_m
 
 # A source's offset is learnt only against an active source at most this many times noisier: an
@@ -115,14 +116,9 @@ class SourceSettings:
     freeze_samples: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("timeout_s", "offset_time_constant_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise UserError(f"source {self.spec.name}: {name} must be positive, got {v!r}")
-        if self.freeze_samples < 0 or self.freeze_samples == 1:
-            raise UserError(
-                f"source {self.spec.name}: freeze_samples must be 0 (off) or >= 2, got {self.freeze_samples}"
-            )
+        check_fields(self, f"{self.spec.name}.")  # the parameter spec's ranges (altitude_lqg.params)
+        if self.freeze_samples == 1:
+            raise UserError(f"{self.spec.name}.freeze_samples must be 0 (off) or >= 2, got {self.freeze_samples}")
 
 
 DEFAULT_INTEGRATE_ESTIMATE = {"pressure": False, "gps": True, "slam": False}
@@ -140,6 +136,17 @@ def default_sources() -> dict[str, SourceSettings]:
         )
         for name in SOURCES
     }
+
+
+def _source_values(st: SourceSettings) -> dict[str, object]:
+    """A source's settings as parameter suffixes -> values (``rate_hz``, ``timeout_s``, ...)."""
+    out = {f.name: getattr(st.spec, f.name) for f in fields(st.spec) if f.name != "name"}
+    out.update({f.name: getattr(st, f.name) for f in fields(st) if f.name != "spec"})
+    return out
+
+
+def _observer_inputs(st: SourceSettings) -> tuple[float, float, float]:
+    return (st.spec.rate_hz, st.spec.noise_std_m, st.spec.input_noise_scale)
 
 
 @dataclass(frozen=True)
@@ -168,54 +175,22 @@ class EstimatorConfig:
     u_max: float = 1.0
 
     def __post_init__(self) -> None:
-        check_source(self.sensor_source)
+        check_fields(self)  # ranges and choices of the parameter spec (altitude_lqg.params)
         if not self.source_priority:
             raise UserError("source_priority must name at least one source")
-        for s in self.source_priority:
-            check_source(s)
         if len(set(self.source_priority)) != len(self.source_priority):
             raise UserError(f"source_priority has duplicates: {list(self.source_priority)}")
         if set(self.sources) != set(SOURCES):
             raise UserError(f"sources must configure exactly {', '.join(SOURCES)}")
-        positive = ("gate_sigma", "max_measurement_age_s", "failsafe_ramp_s")
-        nonneg = (
-            "future_tolerance_s",
-            "recovery_s",
-            "max_climb_rate_mps",
-            "failsafe_margin",
-            "failsafe_descent_mps",
-            "failsafe_dead_reckoning_s",
-            "gate_settle_s",
-        )
-        for name in positive:
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise UserError(f"{name} must be positive, got {v!r}")
-        if not (math.isfinite(self.reference_time_constant_s) and self.reference_time_constant_s >= -1.0):
+        if -1.0 < self.reference_time_constant_s < 0.0:
             raise UserError(f"reference_time_constant_s must be >= 0 or -1, got {self.reference_time_constant_s!r}")
-        for name in nonneg:
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise UserError(f"{name} must be >= 0, got {v!r}")
-        if self.min_switch_samples < 1:
-            raise UserError(f"min_switch_samples must be >= 1, got {self.min_switch_samples}")
-        if self.gate_max_consecutive < 1:
-            raise UserError(f"gate_max_consecutive must be >= 1, got {self.gate_max_consecutive}")
-        if not (math.isfinite(self.min_altitude_m) and math.isfinite(self.max_altitude_m)):
-            raise UserError("altitude limits must be finite")
         if self.min_altitude_m >= self.max_altitude_m:
             raise UserError(f"min_altitude_m {self.min_altitude_m} must be below max_altitude_m {self.max_altitude_m}")
-        if not 0.0 <= self.u_min < self.u_max <= 1.0:
-            raise UserError(f"need 0 <= u_min < u_max <= 1, got {self.u_min}, {self.u_max}")
+        if self.u_min >= self.u_max:
+            raise UserError(f"u_min {self.u_min} must be below u_max {self.u_max}")
 
     def with_(self, **changes: object) -> EstimatorConfig:
         return replace(self, **changes)
-
-
-def check_source(name: object) -> str:
-    if name not in SOURCES:
-        raise UserError(f"unknown altitude source {name!r} (one of: {', '.join(SOURCES)})")
-    return str(name)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -301,7 +276,6 @@ class _Source:
         self.name = name
         self.settings = settings
         self.gain = gain
-        self.gate_m = 0.0
         self.alpha_min = 1.0 - math.exp(-settings.spec.period_s / settings.offset_time_constant_s)
         self.last_stamp = -math.inf
         self.last_arrival = -math.inf
@@ -374,7 +348,6 @@ class AltitudeEstimator:
         p = gains.phi
         self._phi = tuple(float(v) for v in np.asarray(p).ravel())
         self._gam = tuple(float(v) for v in gains.gamma)
-        self._ki = float(gains.kd[3])
         # failsafe braking: u = u_hover - k (v_hat + v_descent), k for a velocity time constant
         self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
         # the hover command the real vehicle needs, learnt as a 2 s mean of the command in steady hover
@@ -414,48 +387,45 @@ class AltitudeEstimator:
 
     def request_source(self, name: str) -> None:
         """Switch to ``name`` (bumpless) at the next tick where it is healthy."""
-        self.requested = check_source(name)
-        self._user_switch = True
+        self.reconfigure(replace(self.config, sensor_source=name))
+        self._user_switch = True  # also a repeated request: take it over without waiting recovery_s
 
-    def set_priority(self, priority: tuple[str, ...]) -> None:
-        self.config = self.config.with_(source_priority=tuple(priority))
+    def reconfigure(self, config: EstimatorConfig) -> list[str]:
+        """Apply a new configuration in flight, only what changed; returns the changed names.
 
-    def set_limits(
-        self,
-        min_altitude_m: float | None = None,
-        max_altitude_m: float | None = None,
-        max_climb_rate_mps: float | None = None,
-    ) -> None:
-        changes = {
-            k: v
-            for k, v in (
-                ("min_altitude_m", min_altitude_m),
-                ("max_altitude_m", max_altitude_m),
-                ("max_climb_rate_mps", max_climb_rate_mps),
-            )
-            if v is not None
+        A source whose settings changed gets its observer gain recomputed (its offset is kept); a new
+        ``sensor_source`` is requested (bumpless switch at the next tick where it is healthy); new
+        altitude limits re-clamp the setpoint. ``u_min``, ``u_max`` and ``reference_time_constant_s``
+        shape the controller built at start-up and cannot change here (UserError). Raises before
+        changing anything if a new observer gain cannot be designed.
+        """
+        old = self.config
+        fixed = [k for k in ("u_min", "u_max", "reference_time_constant_s") if getattr(config, k) != getattr(old, k)]
+        if fixed:
+            raise UserError(f"{', '.join(fixed)} cannot change in flight")
+        gains = {
+            name: sensor_observer_gain(self.gains, st.spec.period_s, st.spec.noise_std_m, st.spec.input_noise_scale)
+            for name, st in config.sources.items()
+            if _observer_inputs(st) != _observer_inputs(old.sources[name])
         }
-        self.config = self.config.with_(**changes)
-        self._setpoint_m = min(max(self._setpoint_m, self.config.min_altitude_m), self.config.max_altitude_m)
-
-    def set_gate(self, gate_sigma: float | None = None, gate_max_consecutive: int | None = None) -> None:
-        changes: dict[str, object] = {}
-        if gate_sigma is not None:
-            changes["gate_sigma"] = gate_sigma
-        if gate_max_consecutive is not None:
-            changes["gate_max_consecutive"] = gate_max_consecutive
-        self.config = self.config.with_(**changes)
-
-    def set_source_settings(self, name: str, settings: SourceSettings) -> None:
-        """New noise/rate/timeout for a source: recomputes its observer gain, keeps its offset."""
-        s = self.sources[check_source(name)]
-        gain = sensor_observer_gain(
-            self.gains, settings.spec.period_s, settings.spec.noise_std_m, settings.spec.input_noise_scale
-        )
-        self.config = self.config.with_(sources={**self.config.sources, name: settings})
-        s.settings = settings
-        s.gain = gain
-        s.alpha_min = 1.0 - math.exp(-settings.spec.period_s / settings.offset_time_constant_s)
+        changed = [
+            f.name for f in fields(config) if f.name != "sources" and getattr(config, f.name) != getattr(old, f.name)
+        ]
+        for name, st in config.sources.items():
+            before = old.sources[name]
+            changed += [f"{name}.{k}" for k, v in _source_values(st).items() if _source_values(before)[k] != v]
+            s = self.sources[name]
+            s.settings = st
+            s.alpha_min = 1.0 - math.exp(-st.spec.period_s / st.offset_time_constant_s)
+            if name in gains:
+                s.gain = gains[name]
+        self.config = config
+        if config.sensor_source != old.sensor_source:
+            self.requested = config.sensor_source
+            self._user_switch = True
+        self._setpoint_m = min(max(self._setpoint_m, config.min_altitude_m), config.max_altitude_m)
+        self._u_failsafe = self._clip(float(self.gains.u_trim) - config.failsafe_margin)
+        return changed
 
     # -- inputs ----------------------------------------------------------------------------------
 
@@ -926,6 +896,8 @@ class AltitudeEstimator:
             out[f"{name}.offset_m"] = s.offset_m
             out[f"{name}.offset_samples"] = s.offset_n
             out[f"{name}.faults"] = s.faults
+            out[f"{name}.applied"] = s.applied
+            out[f"{name}.offset_resets"] = s.offset_resets
             out[f"{name}.observer_gain"] = list(s.gain.l)
             for reason, n in s.rejected.items():
                 out[f"{name}.rejected.{reason}"] = n

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from altitude_lqg.errors import UserError
+from altitude_lqg.params import check_fields
 
 # International Standard Atmosphere, troposphere
 ISA_P0_PA = 101325.0
@@ -63,14 +63,7 @@ class SensorSpec:
     input_noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        for f in ("rate_hz", "noise_std_m"):
-            v = getattr(self, f)
-            if not (math.isfinite(v) and v > 0):
-                raise UserError(f"sensor {self.name}: {f} must be positive, got {v!r}")
-        for f in ("latency_s", "drift_std_m_per_sqrt_s", "dropout_rate_hz", "dropout_s"):
-            v = getattr(self, f)
-            if not (math.isfinite(v) and v >= 0):
-                raise UserError(f"sensor {self.name}: {f} must be >= 0, got {v!r}")
+        check_fields(self, f"{self.name}.")  # the parameter spec's ranges (altitude_lqg.params)
 
     @property
     def period_s(self) -> float:

@@ -1,5 +1,6 @@
 # Defaults of the altitude controller node (`controller`, node altitude_controller); docs/nodes.md
 # documents each. Use: --ros-args --params-file config/controller.yaml (or the launch file).
+# Generated from altitude_lqg/params.py: python -m altitude_lqg.params --write
 /**:
   ros__parameters:
     gains_file: ""  # gains file written by `design` ('' = design at start-up) [read-only]
@@ -7,12 +8,12 @@
     rate_hz: 1000.0  # control rate [Hz] [read-only]
     lockstep: false  # tick once per /clock message (simulator lockstep) [read-only]
     sensor_source: "pressure"  # altitude source (pressure, gps, slam)
-    source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out
+    source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out (names from sensor_source's choices, no repeats) (pressure, gps, slam)
     pressure_topic: "sensors/pressure"  # FluidPressure topic [read-only]
     gps_topic: "sensors/gps"  # NavSatFix topic [read-only]
     slam_topic: "slam/pose"  # SLAM pose topic [read-only]
     slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
-    reference_pressure_pa: 0.0  # pressure at altitude 0 [Pa] (0 = first sample) [read-only]
+    reference_pressure_pa: 0.0  # pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa) [Pa] [read-only]
     gps_home_samples: 10  # GPS fixes averaged for the home altitude [read-only]
     gate_sigma: 6.0  # innovation gate, multiples of the innovation std
     gate_max_consecutive: 10  # gated samples in a row that mark a source faulted
@@ -20,16 +21,16 @@
     future_tolerance_s: 0.05  # stamps this far ahead are accepted [s]
     recovery_s: 1.0  # requested source must deliver this long before it takes over again after a fallback [s]
     min_switch_samples: 10  # a planned switch waits until the new source's offset has this many samples
-    min_altitude_m: 0.0  # lowest setpoint [m above start]
+    min_altitude_m: 0.0  # lowest setpoint (below max_altitude_m) [m above start]
     max_altitude_m: 100.0  # highest setpoint [m above start]
-    max_climb_rate_mps: 0.0  # setpoint rate limit [m/s] (0 = none)
+    max_climb_rate_mps: 0.0  # setpoint rate limit (0 = none) [m/s]
     failsafe_margin: 0.01  # no source: thrust u_trim - margin (slow descent)
     failsafe_ramp_s: 2.0  # ramp time into the failsafe thrust [s]
     failsafe_descent_mps: 0.5  # no source: descent rate held on the dead-reckoned velocity [m/s]
     failsafe_dead_reckoning_s: 3.0  # no source: how long the dead-reckoned velocity is trusted [s]
     gate_settle_s: 1.0  # no innovation gating this long after a re-synchronisation [s]
-    reference_time_constant_s: -1.0  # setpoint prefilter time constant [s] (0 = the paper's plain feed-forward, -1 = the gains file's) [read-only]
-    u_min: 0.0  # lowest thrust command [read-only]
+    reference_time_constant_s: -1.0  # setpoint prefilter time constant (0 = the paper's plain feed-forward, -1 = the gains file's, which `design --search` may set; nothing between -1 and 0) [s] [read-only]
+    u_min: 0.0  # lowest thrust command (below u_max) [read-only]
     u_max: 1.0  # highest thrust command [read-only]
     estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]
     diagnostics_rate_hz: 2.0  # /diagnostics rate [Hz] [read-only]
@@ -41,7 +42,7 @@
       timeout_s: 0.2  # pressure timeout -> fallback [s]
       offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
       integrate_estimate: false  # pressure: integrator on r - z_hat instead of r - y (for a noisy source)
-      freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off)
+      freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     gps:
       rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
       noise_std_m: 1.0  # gps altitude noise std [m]
@@ -49,7 +50,7 @@
       timeout_s: 1.0  # gps timeout -> fallback [s]
       offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
       integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)
-      freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off)
+      freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     slam:
       rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
       noise_std_m: 0.01  # slam altitude noise std [m]
@@ -57,4 +58,4 @@
       timeout_s: 0.3  # slam timeout -> fallback [s]
       offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
       integrate_estimate: false  # slam: integrator on r - z_hat instead of r - y (for a noisy source)
-      freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off)
+      freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)

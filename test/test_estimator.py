@@ -17,8 +17,8 @@ from altitude_lqg.estimator import (
     SlamConverter,
 )
 from altitude_lqg.model import PlantParams
-from altitude_lqg.nodes.simulator_node import SimulatedVehicle
 from altitude_lqg.sensors import DEFAULT_SENSORS, altitude_to_pressure_pa
+from altitude_lqg.vehicle import SimulatedVehicle
 
 DT = 1e-3
 

@@ -24,8 +24,8 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
 from altitude_lqg.faults import Fault, FaultInjector
 from altitude_lqg.model import PlantParams
-from altitude_lqg.nodes.simulator_node import SimulatedVehicle
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+from altitude_lqg.vehicle import SimulatedVehicle
 
 HOME_M = 350.0
 DT = 1e-3

@@ -14,11 +14,8 @@ import sys
 
 import numpy as np
 import pytest
-import yaml
 from nodes_harness import CTL_MODULE, SIM_MODULE, Observer, log_dir, logs, node_argv, start_pair, window
 
-from altitude_lqg.nodes import controller_node, simulator_node
-from altitude_lqg.paths import config_file
 from altitude_lqg.procs import ProcessSet, ros_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -64,28 +61,6 @@ def test_help_and_bad_override_exit_cleanly():
     )
     assert res.returncode == 2, (res.returncode, res.stderr)
     assert "median" in res.stderr and "Traceback" not in res.stderr
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
-
-
-@pytest.mark.parametrize("module, name", [(controller_node, "controller.yaml"), (simulator_node, "simulator.yaml")])
-def test_config_yaml_lists_every_parameter_with_its_default(module, name):
-    data = yaml.safe_load(config_file(name).read_text())
-    listed = _flatten(data["/**"]["ros__parameters"])
-    table = {n: default for n, default, _ in module.parameter_table()}
-    assert set(listed) == set(table)
-    for key, default in table.items():
-        # ROS rejects a value of another type (an int for a double parameter), so the types must match too
-        assert type(listed[key]) is type(default), (key, listed[key], default)
-        assert listed[key] == (pytest.approx(default) if isinstance(default, float) else default), key
 
 
 # GPS: a fallback flies while GPS averages its home, then the slow GPS loop settles (about 10 s)

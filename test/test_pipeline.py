@@ -28,7 +28,7 @@ SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, an
 @pytest.mark.slow
 def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from altitude_lqg import demo
-    from altitude_lqg.nodes.simulator_node import plant_from
+    from altitude_lqg.vehicle import plant_from
 
     truth = plant_from("", "random", SEED, {})
     scenario = demo.Scenario(

@@ -1,7 +1,7 @@
 """Helpers shared by the controller and simulator nodes: QoS, parameter descriptors, the main() wrapper.
 
-rclpy is imported inside the functions, so that ``--help`` works without a ROS graph and the
-ROS-free parts of the node modules stay importable anywhere.
+rclpy is imported inside the functions, so that the entry modules (``controller_node``,
+``simulator_node``) answer ``--help`` before rclpy is imported.
 """
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ from __future__ import annotations
 import functools
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from altitude_lqg.errors import UserError
+from altitude_lqg.params import Param
 
 # Reliable, keep-last: the lockstep handshake must not lose a command or a clock tick, and a
 # sensor sample lost on loopback would make a lockstep run non-deterministic.
@@ -38,14 +38,37 @@ def shutdown_safe(callback: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def stream_qos(lockstep: bool) -> Any:
-    """QoS of the 1 kHz streams (thrust_cmd, ground_truth).
+    """QoS of the 1 kHz publishers (thrust_cmd, thrust_setpoint, ground_truth).
 
-    In real time not deeper than the default: over a lossy link a deep reliable history delays every
-    message (451 ms median at 10 % loss with depth 1000 against 23 ms with 50, docs/reliability.md).
+    Reliable, so that reliable and best-effort subscribers both match (a best-effort subscriber gets
+    best-effort delivery from it). In real time not deeper than the default: over a lossy link a deep
+    reliable history delays every message to a reliable subscriber (docs/reliability.md, finding 12).
     In lockstep nothing waits on the wire, and a deep history keeps a recorder that falls behind on a
     loaded machine from losing messages.
     """
     return reliable_qos(1000 if lockstep else QOS_DEPTH)
+
+
+# Real-time subscriptions of sensor and command streams: what ROS 2 uses for sensor data (the
+# qos_profile_sensor_data depth). A lost sample is a gap, not a 50-150 ms stall of in-order delivery.
+STREAM_DEPTH = 5
+
+
+def stream_subscription_qos(lockstep: bool) -> Any:
+    """QoS of the sensor, thrust and ground-truth subscriptions: best effort, short, in real time;
+    reliable in lockstep, where a lost sample or command would stall or change the run."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if lockstep:
+        return reliable_qos()
+    return QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+
+
+def qos_overrides() -> Any:
+    """rclpy's standard QoS overriding: read-only parameters ``qos_overrides.<topic>.subscription.*``."""
+    from rclpy.qos_overriding_options import QoSOverridingOptions
+
+    return QoSOverridingOptions.with_default_policies()
 
 
 def reliable_qos(depth: int = QOS_DEPTH) -> Any:
@@ -59,29 +82,23 @@ def clock_qos() -> Any:
     return reliable_qos(10)
 
 
-def descriptor(
-    description: str,
-    *,
-    read_only: bool = False,
-    lo: float | None = None,
-    hi: float | None = None,
-    step: float = 0.0,
-    integer: bool = False,
-    choices: Sequence[str] | None = None,
-) -> Any:
-    """A ParameterDescriptor with a description, optional range and read-only flag."""
+def descriptor(p: Param) -> Any:
+    """The ParameterDescriptor of spec entry ``p``: description (with unit and choices), range, read-only."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-    text = description
-    if choices:
-        text += f" (one of: {', '.join(choices)})"
-    d = ParameterDescriptor(description=text, read_only=read_only)
-    if lo is not None and hi is not None:
-        if integer:
-            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
+    text = p.text() + (f" (one of: {', '.join(p.choices)})" if p.choices else "")
+    d = ParameterDescriptor(description=text, read_only=p.read_only)
+    if p.lo is not None and p.hi is not None:
+        if p.integer:
+            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=0)]
         else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=float(step))]
+            d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi), step=0.0)]
     return d
+
+
+def declare_spec(node: Any, params: tuple[Param, ...]) -> None:
+    """Declare every parameter of the spec on ``node`` (its on-set callback is registered before)."""
+    node.declare_parameters("", [(p.name, p.default, descriptor(p)) for p in params])
 
 
 def wants_help(argv: Sequence[str]) -> bool:
@@ -113,9 +130,9 @@ def s_to_stamp(t_s: float, msg_stamp: Any) -> None:
 def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Callable[[], Any]) -> int:
     """Common main(): --help, rclpy init, spin until SIGINT/SIGTERM or the node asks to stop, one-line errors.
 
-    ``make_node()`` builds the node (after rclpy.init); if the node has ``done()`` the loop ends when
-    it returns True. Bad input (UserError, a parameter override rejected by validation) prints one
-    line to stderr and returns 2.
+    ``make_node()`` imports and builds the node (after rclpy.init); if the node has ``done()`` the
+    loop ends when it returns True. Bad input (UserError, a parameter override rejected by
+    validation) prints one line to stderr and returns 2. SIGINT and SIGTERM end it with status 0.
     """
     args = list(sys.argv[1:] if argv is None else argv)
     if wants_help(args):
@@ -194,5 +211,67 @@ class PeriodStats:
         return max(self.values) if self.values else math.nan
 
 
-def monotonic() -> float:
-    return time.monotonic()
+class TickTiming:
+    """Wall-clock timing of a node's ticks: periods, late/missed ticks, compute time, message latency.
+
+    The controller reports it in its diagnostics (``tick.*``, ``latency.*``); the benchmarks read it.
+    """
+
+    def __init__(self, rate_hz: float) -> None:
+        self.nominal_s = 1.0 / rate_hz
+        self.periods = PeriodStats()
+        self.compute = PeriodStats()
+        self.latency = PeriodStats()
+        self.stamp_age = PeriodStats()
+        self.pending_arrivals: list[float] = []
+        self.last_wall: float | None = None
+        self.late = 0
+        self.missed = 0
+        self.ticks = 0
+        self._rate_window: tuple[float, int] | None = None
+        self.achieved_rate_hz = math.nan
+
+    def tick_started(self, wall: float) -> None:
+        if self.last_wall is not None:
+            period = wall - self.last_wall
+            self.periods.add(period)
+            if period > 1.5 * self.nominal_s:
+                self.late += 1
+            if period >= 2.0 * self.nominal_s:
+                self.missed += int(period / self.nominal_s) - 1
+        self.last_wall = wall
+        self.ticks += 1
+
+    def command_published(self, wall: float) -> None:
+        """Message arrivals (callbacks) since the last tick -> the command that used them, just published."""
+        for arrival in self.pending_arrivals:
+            self.latency.add(wall - arrival)
+        self.pending_arrivals.clear()
+
+    def values(self, wall: float) -> dict[str, str]:
+        if self._rate_window is None:
+            self._rate_window = (wall, self.ticks)
+        w0, n0 = self._rate_window
+        if wall - w0 > 0.2:
+            self.achieved_rate_hz = (self.ticks - n0) / (wall - w0)
+            self._rate_window = (wall, self.ticks)
+        p50, p99 = self.periods.percentiles(50, 99)
+        c50, c99 = self.compute.percentiles(50, 99)
+        l50, l99 = self.latency.percentiles(50, 99)
+        a50, a99 = self.stamp_age.percentiles(50, 99)
+        return {
+            "tick.count": str(self.ticks),
+            "tick.rate_hz": f"{self.achieved_rate_hz:.1f}",
+            "tick.period_p50_ms": f"{p50 * 1e3:.3f}",
+            "tick.period_p99_ms": f"{p99 * 1e3:.3f}",
+            "tick.period_max_ms": f"{self.periods.max() * 1e3:.3f}",
+            "tick.late_1.5T": str(self.late),
+            "tick.missed_deadlines": str(self.missed),
+            "tick.compute_p50_us": f"{c50 * 1e6:.1f}",
+            "tick.compute_p99_us": f"{c99 * 1e6:.1f}",
+            "latency.sensor_to_thrust_p50_ms": f"{l50 * 1e3:.3f}",
+            "latency.sensor_to_thrust_p99_ms": f"{l99 * 1e3:.3f}",
+            "latency.samples": str(self.latency.count),
+            "latency.stamp_age_at_arrival_p50_ms": f"{a50 * 1e3:.3f}",
+            "latency.stamp_age_at_arrival_p99_ms": f"{a99 * 1e3:.3f}",
+        }

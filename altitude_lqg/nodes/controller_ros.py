@@ -1,0 +1,324 @@
+"""The controller node class (rclpy): messages and parameters in, ``AltitudeEstimator`` calls, commands out.
+
+Started by :mod:`altitude_lqg.nodes.controller_node` (the entry point, which answers ``--help``
+without importing this module). Parameters come from ``altitude_lqg.params.CONTROLLER``: the on-set
+callback, registered before they are declared (so ``-p`` and ``--params-file`` overrides are
+validated too), builds the new :class:`EstimatorConfig` (the core checks it) and rejects an invalid
+one with the reason, leaving the node unchanged; the post-set callback hands it to
+``AltitudeEstimator.reconfigure``, which applies only what changed.
+
+QoS: in real time the sensor subscriptions are best effort with a short history (a lost sample is a
+gap, not a stall of in-order delivery); in lockstep reliable. Both can be overridden with rclpy's
+``qos_overrides.<topic>.subscription.*`` parameters.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, NavSatFix
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+from altitude_lqg import params
+from altitude_lqg.design import sensor_observer_gain
+from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
+from altitude_lqg.nodes.common import (
+    TickTiming,
+    clock_qos,
+    declare_spec,
+    qos_overrides,
+    reliable_qos,
+    s_to_stamp,
+    shutdown_safe,
+    stamp_to_s,
+    stream_qos,
+    stream_subscription_qos,
+)
+from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS, config_from, load_gains
+
+
+class AltitudeControllerNode(Node):
+    """Node ``altitude_controller``: the estimator and controller core on ROS topics and parameters."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._spec = params.node_params("controller")
+        self._values: dict[str, Any] = params.defaults("controller")
+        self.estimator: AltitudeEstimator | None = None
+        # validate before declaring, so -p and --params-file overrides are validated too
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        declare_spec(self, self._spec)
+        self._values = {n: self.get_parameter(n).value for n in self._values}
+        v = self._values
+        self.rate_hz = float(v["rate_hz"])
+        self.lockstep = bool(v["lockstep"])
+        overrides = {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
+        self.gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz, overrides)
+        origin = (
+            f"from {v['gains_file']}"
+            if v["gains_file"]
+            else "from --params-file"
+            if "gains.kd" in overrides
+            else "designed at start-up"
+        )
+        try:
+            self.estimator = AltitudeEstimator(self.gains, config_from(v))
+        except UserError:
+            raise
+        except Exception as err:  # e.g. a Riccati solver failing for extreme noise settings
+            raise UserError(f"observer design failed for these source settings: {err}") from None
+        self.conv_pressure = PressureConverter(float(v["reference_pressure_pa"]))
+        self.conv_gps = GpsConverter(home_samples=int(v["gps_home_samples"]))
+        self.conv_slam = SlamConverter()
+        self._make_topics(v)
+        self._next_estimate = -math.inf
+        self._next_diag = -math.inf
+        self._last_tick_t: float | None = None
+        self.timing = TickTiming(self.rate_hz)
+        self.clock_repeats = 0
+        self.clock_backwards = 0
+        if self.lockstep:
+            self.create_subscription(Clock, "/clock", shutdown_safe(self._on_clock), clock_qos())
+        else:
+            self.create_timer(1.0 / self.rate_hz, shutdown_safe(self._on_timer))
+        c = self.estimator.config
+        self.get_logger().info(
+            f"altitude controller at {self.rate_hz:g} Hz ({'lockstep on /clock' if self.lockstep else 'timer'}),"
+            f" source {c.sensor_source}, fallback order {list(c.source_priority)}, gains {origin} "
+            f"(kd={[round(float(k), 3) for k in self.gains.kd]})"
+        )
+
+    def _make_topics(self, v: dict[str, Any]) -> None:
+        qos = reliable_qos()
+        sensor_qos = stream_subscription_qos(self.lockstep)
+        over = qos_overrides()
+        # sensor subscriptions first: in one executor pass they are served before /clock (lockstep order)
+        self.create_subscription(
+            FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos, qos_overriding_options=over
+        )
+        self.create_subscription(NavSatFix, v["gps_topic"], self._on_gps, sensor_qos, qos_overriding_options=over)
+        slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
+        self.create_subscription(slam_type, v["slam_topic"], self._on_slam, sensor_qos, qos_overriding_options=over)
+        self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
+        self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", stream_qos(self.lockstep))
+        self.setpoint_pub = self.create_publisher(Vector3Stamped, "thrust_setpoint", stream_qos(self.lockstep))
+        self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
+        self.state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._estimate_period = 1.0 / float(v["estimate_rate_hz"])
+        self._diag_period = 1.0 / float(v["diagnostics_rate_hz"])
+        assert self.estimator is not None
+        self._thrust_msg = Float64(data=float(self.estimator.u))
+        self._stamped_msg = Vector3Stamped()
+        self._stamped_msg.header.frame_id = "base_link"
+        self._state_msg = Float64MultiArray()
+        self._state_msg.layout.dim = [
+            MultiArrayDimension(label=",".join(STATE_LABELS), size=len(STATE_LABELS), stride=len(STATE_LABELS))
+        ]
+        self.frame_id = v["frame_id"]
+
+    # -- parameters ----------------------------------------------------------------------------
+
+    def _validate(self, changes: list[Parameter]) -> SetParametersResult:
+        given = {p.name: p.value for p in changes if p.name in self._values}
+        merged = {**self._values, **given}
+        try:
+            params.check_node_only("controller", given)
+            cfg = config_from(merged)
+            if float(merged["reference_pressure_pa"]) != 0.0:
+                PressureConverter(float(merged["reference_pressure_pa"]))
+            if self.estimator is not None:
+                self._check_observers(cfg)
+        except UserError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        except (TypeError, ValueError) as err:
+            return SetParametersResult(successful=False, reason=f"bad parameter value: {err}")
+        return SetParametersResult(successful=True)
+
+    def _check_observers(self, cfg: EstimatorConfig) -> None:
+        """An observer gain exists for every source whose rate, noise or LTR weight changes."""
+        assert self.estimator is not None
+        old = self.estimator.config.sources
+        for name, st in cfg.sources.items():
+            if st.spec == old[name].spec:
+                continue
+            try:
+                sensor_observer_gain(self.gains, st.spec.period_s, st.spec.noise_std_m, st.spec.input_noise_scale)
+            except UserError:
+                raise
+            except Exception as err:
+                raise UserError(f"no observer for these {name} settings: {err}") from None
+
+    def _apply(self, changes: list[Parameter]) -> None:
+        for p in changes:
+            if p.name in self._values:
+                self._values[p.name] = p.value
+        if self.estimator is None:
+            return  # declaration: the constructor builds everything from the values
+        try:
+            changed = self.estimator.reconfigure(config_from(self._values))
+        except Exception as err:  # validated before; never let a parameter change kill the node
+            self.get_logger().error(f"applying {[p.name for p in changes]} failed: {err}")
+            return
+        if changed:
+            self.get_logger().info(f"reconfigured: {', '.join(changed)}")
+
+    # -- inputs --------------------------------------------------------------------------------
+
+    def _now(self) -> float:
+        """Node clock [s]; in lockstep the time of the last /clock tick (so use_sim_time is optional)."""
+        if self.lockstep:
+            return 0.0 if self._last_tick_t is None else self._last_tick_t
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _submit(self, source: str, value: float | str, stamp: Any) -> None:
+        assert self.estimator is not None
+        st = stamp_to_s(stamp)
+        reason = self.estimator.submit(source, value, st, self._now())
+        if reason is None and not self.lockstep:
+            self.timing.pending_arrivals.append(time.monotonic())
+            if st > 0:
+                self.timing.stamp_age.add(time.time() - st)
+        elif reason is not None and reason != "initialising":
+            self.get_logger().warning(f"{source} sample rejected: {reason}", throttle_duration_sec=2.0)
+
+    def _on_pressure(self, msg: FluidPressure) -> None:
+        self._submit("pressure", self.conv_pressure(float(msg.fluid_pressure)), msg.header.stamp)
+
+    def _on_gps(self, msg: NavSatFix) -> None:
+        self._submit("gps", self.conv_gps(int(msg.status.status), float(msg.altitude)), msg.header.stamp)
+
+    def _on_slam(self, msg: Any) -> None:
+        pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+        self._submit("slam", self.conv_slam(float(pose.position.z)), msg.header.stamp)
+
+    def _on_setpoint(self, msg: Float64) -> None:
+        assert self.estimator is not None
+        reason = self.estimator.set_setpoint(float(msg.data))
+        if reason is not None:
+            self.get_logger().warning(
+                f"setpoint {msg.data!r} {'clamped to' if reason == 'clamped' else 'rejected:'} "
+                f"{self.estimator.setpoint_m if reason == 'clamped' else reason}",
+                throttle_duration_sec=2.0,
+            )
+
+    # -- ticking -------------------------------------------------------------------------------
+
+    def _on_clock(self, msg: Clock) -> None:
+        t = stamp_to_s(msg.clock)
+        if self._last_tick_t is not None and t <= self._last_tick_t:
+            if t == self._last_tick_t:
+                # the simulator re-sent the clock (its command may be lost): answer it again
+                self.clock_repeats += 1
+                self._publish_command()
+            else:
+                self.clock_backwards += 1
+                self.get_logger().warning(f"/clock went backwards to {t:.3f} s; ignored", throttle_duration_sec=2.0)
+            return
+        self._tick(t)
+
+    def _on_timer(self) -> None:
+        self._tick(self._now())
+
+    def _publish_command(self) -> None:
+        self.thrust_pub.publish(self._thrust_msg)
+        self.setpoint_pub.publish(self._stamped_msg)
+
+    def _tick(self, now: float) -> None:
+        w0 = time.monotonic()
+        self.timing.tick_started(w0)
+        self._last_tick_t = now
+        est = self.estimator
+        assert est is not None
+        u = float(est.tick(now))
+        self._thrust_msg.data = u
+        self._stamped_msg.vector.z = u
+        s_to_stamp(now, self._stamped_msg.header.stamp)
+        self._publish_command()
+        if self.timing.pending_arrivals:
+            self.timing.command_published(time.monotonic())
+        if est.events:
+            for line in est.events:
+                self.get_logger().info(line)
+            est.events.clear()
+        if now >= self._next_estimate:
+            self._next_estimate = max(self._next_estimate + self._estimate_period, now)
+            self._publish_estimate(now)
+        if now >= self._next_diag:
+            self._next_diag = max(self._next_diag + self._diag_period, now)
+            self._publish_diagnostics(now)
+        self.timing.compute.add(time.monotonic() - w0)
+
+    # -- outputs -------------------------------------------------------------------------------
+
+    def _publish_estimate(self, now: float) -> None:
+        e = self.estimator
+        assert e is not None
+        ctl = e.ctl
+        m = Odometry()
+        s_to_stamp(now, m.header.stamp)
+        m.header.frame_id = self.frame_id
+        m.child_frame_id = "base_link"
+        m.pose.pose.position.z = float(ctl.z)
+        m.pose.pose.orientation.w = 1.0
+        m.twist.twist.linear.z = float(ctl.v)
+        self.estimate_pub.publish(m)
+        self._state_msg.data = [
+            float(ctl.z),
+            float(ctl.v),
+            float(ctl.dt_n + self.gains.hover_thrust_n),
+            float(ctl.x_i),
+            float(e.u),
+            float(e.info.r_m),
+            float(e.setpoint_m),
+            1.0 if e.info.failsafe else 0.0,
+        ]
+        self.state_pub.publish(self._state_msg)
+
+    def diagnostics_values(self, now: float) -> dict[str, str]:
+        assert self.estimator is not None
+        st = self.estimator.status(now)
+        out = {k: (f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in st.items()}
+        out.update(self.timing.values(time.monotonic()))
+        out["clock.repeats"] = str(self.clock_repeats)
+        out["clock.backwards"] = str(self.clock_backwards)
+        return out
+
+    def _publish_diagnostics(self, now: float) -> None:
+        e = self.estimator
+        assert e is not None
+        values = self.diagnostics_values(now)
+        if e.info.failsafe:
+            level = DiagnosticStatus.ERROR
+            msg = (
+                "waiting for the first altitude measurement"
+                if e.failsafe_entries == 0
+                else "failsafe descent: no altitude source"
+            )
+        elif e.active != e.requested:
+            level = DiagnosticStatus.WARN
+            msg = f"fallback: {e.active} active, {e.requested} unavailable"
+        else:
+            level = DiagnosticStatus.OK
+            msg = f"{e.active} active"
+        status = DiagnosticStatus(
+            level=level,
+            name=f"{self.get_fully_qualified_name()}: altitude estimator",
+            message=msg,
+            hardware_id="altitude_lqg",
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )
+        arr = DiagnosticArray(status=[status])
+        s_to_stamp(now, arr.header.stamp)
+        self.diag_pub.publish(arr)

@@ -1,0 +1,428 @@
+"""The simulator node class (rclpy): a :class:`SimulatedVehicle` on topics and parameters.
+
+Started by :mod:`altitude_lqg.nodes.simulator_node` (the entry point; its docstring describes the
+real-time and lockstep timing and the command handling).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
+from std_msgs.msg import Float64
+
+from altitude_lqg import params
+from altitude_lqg.errors import UserError
+from altitude_lqg.model import PARAMETER_NAMES
+from altitude_lqg.nodes.common import (
+    declare_spec,
+    qos_overrides,
+    reliable_qos,
+    s_to_stamp,
+    shutdown_safe,
+    stamp_to_s,
+    stream_qos,
+    stream_subscription_qos,
+)
+from altitude_lqg.nodes.simulator_node import NODE_NAME
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec
+from altitude_lqg.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from
+
+# parameters <s>.<field> that set the SensorSpec of source s
+SENSOR_FIELDS = tuple(
+    p.name.split(".", 1)[1] for p in params.SIMULATOR if p.field.startswith("SensorSpec.") and "{s}" in p.name
+)
+
+
+class CommandHold:
+    """The thrust command the vehicle flies in real time: the latest fresh one, held for a bounded time.
+
+    Stamped commands (thrust_setpoint) are preferred: while they arrive, thrust_cmd is ignored. A
+    stamped command older than ``timeout_s`` or not newer than the last one is dropped (counted).
+    With no fresh command for ``timeout_s`` (after the first one) ``action`` applies: 'zero' (motors
+    off) or 'hold' (keep the last command); each such entry is counted.
+    """
+
+    def __init__(self, u0: float, timeout_s: float, action: str) -> None:
+        self.u = u0
+        self.timeout_s = timeout_s
+        self.action = action
+        self.last_wall: float | None = None
+        self.last_stamped_wall = -float("inf")
+        self.last_stamp = -float("inf")
+        self.stamped = 0
+        self.unstamped = 0
+        self.stale = 0
+        self.timeouts = 0
+        self.timed_out = False
+
+    def stamped_command(self, u: float, stamp_s: float, clock_s: float, wall: float) -> None:
+        if stamp_s <= self.last_stamp or clock_s - stamp_s > self.timeout_s:
+            self.stale += 1
+            return
+        self.last_stamp = stamp_s
+        self.last_stamped_wall = wall
+        self.stamped += 1
+        self._fresh(u, wall)
+
+    def plain_command(self, u: float, wall: float) -> None:
+        self.unstamped += 1
+        if wall - self.last_stamped_wall <= self.timeout_s:
+            return  # the stamped stream is flowing: it is the one flown
+        self._fresh(u, wall)
+
+    def _fresh(self, u: float, wall: float) -> None:
+        self.u = u
+        self.last_wall = wall
+        self.timed_out = False
+
+    def command(self, wall: float) -> tuple[float, bool]:
+        """(command to fly, True if a timeout began now)."""
+        if self.last_wall is None or wall - self.last_wall <= self.timeout_s:
+            return self.u, False
+        began = not self.timed_out
+        if began:
+            self.timeouts += 1
+            self.timed_out = True
+        return (0.0 if self.action == "zero" else self.u), began
+
+
+class PlantSimulatorNode(Node):
+    """Node ``plant_simulator``."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._values: dict[str, Any] = params.defaults("simulator")
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        declare_spec(self, params.node_params("simulator"))
+        g = self.get_parameter
+        self.lockstep = bool(g("lockstep").value)
+        rate = float(g("control_rate_hz").value)
+        substeps = max(1, round(float(g("physics_rate_hz").value) / rate))
+        self.vehicle = self._make_vehicle(rate, substeps)
+        plant = self.vehicle.params
+        self.u = plant.u_trim if self.vehicle.z > 0 else 0.0
+        self.hold = CommandHold(self.u, float(g("command_timeout_s").value), g("command_timeout_action").value)
+        self.frame_id = g("frame_id").value
+        self.lat = float(g("home_latitude_deg").value)
+        self.lon = float(g("home_longitude_deg").value)
+        gt_rate = float(g("ground_truth_rate_hz").value)
+        self.gt_every = 1 if gt_rate <= 0 else max(1, round(rate / gt_rate))
+        self.duration_s = float(g("duration_s").value)
+        self.pause_at_s = float(g("pause_at_s").value)
+        self.paused = False
+        self._make_topics()
+        self.commands = 0
+        self.resends = 0
+        self._finished = False
+        self._wall_start = time.monotonic()
+        self._wall_at_clock = time.monotonic()
+        self._waiting_since = time.monotonic()
+        self._started = False
+        self._last_wait_log = 0.0
+        self._rt_t0: float | None = None
+        self._rt_t0_wall = 0.0
+        if self.lockstep:
+            self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(10))
+            self._watchdog = self.create_timer(0.05, shutdown_safe(self._lockstep_watchdog))
+        else:
+            self._rt_timer = self.create_timer(1.0 / rate, shutdown_safe(self._realtime_step))
+        self._diag_timer = self.create_timer(1.0, shutdown_safe(self._publish_diagnostics))
+        self.get_logger().info(
+            f"plant m={plant.m:.4g} kg tau={plant.tau:.4g} s zeta={plant.zeta:.4g} kg/s tmax={plant.tmax:.4g} N "
+            f"({g('plant_draw').value}), z0={self.vehicle.z:.2f} m, {'lockstep' if self.lockstep else 'real time'}"
+            f" at {rate:g} Hz x{substeps}"
+        )
+
+    def _make_vehicle(self, rate: float, substeps: int) -> SimulatedVehicle:
+        g = self.get_parameter
+        plant = plant_from(
+            g("plant_file").value,
+            g("plant_draw").value,
+            int(g("seed").value),
+            {k: float(g(k).value) for k in PARAMETER_NAMES},
+        )
+        wind = wind_from(
+            float(g("wind.steady_mps").value),
+            list(g("wind.gust_start_s").value),
+            list(g("wind.gust_duration_s").value),
+            list(g("wind.gust_amplitude_mps").value),
+            float(g("wind.turbulence_sigma_mps").value),
+            float(g("wind.turbulence_length_m").value),
+            float(g("wind.airspeed_mps").value),
+        )
+        wind = replace(wind, gusts=tuple(x for x in wind.gusts if x.amplitude_mps != 0.0))
+        vehicle = SimulatedVehicle(
+            plant,
+            1.0 / rate,
+            substeps,
+            sensors={n: self._spec(n) for n in SOURCES},
+            enabled={n: bool(g(f"{n}.enabled").value) for n in SOURCES},
+            wind=wind,
+            seed=int(g("seed").value),
+            z0_m=float(g("initial_altitude_m").value),
+            reference_pressure_pa=float(g("reference_pressure_pa").value),
+            home_altitude_m=float(g("home_altitude_m").value),
+        )
+        for n in SOURCES:
+            vehicle.faults[n] = SensorFault(float(g(f"{n}.bias_m").value), bool(g(f"{n}.frozen").value))
+        return vehicle
+
+    def _make_topics(self) -> None:
+        g = self.get_parameter
+        qos = reliable_qos()
+        self.slam_odometry = g("slam_msg_type").value == "odometry"
+        self.pubs = {
+            "pressure": self.create_publisher(FluidPressure, g("pressure_topic").value, qos),
+            "gps": self.create_publisher(NavSatFix, g("gps_topic").value, qos),
+            "slam": self.create_publisher(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos),
+        }
+        self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        cmd_qos = stream_subscription_qos(self.lockstep)
+        self.thrust_sub = self.create_subscription(
+            Float64,
+            g("thrust_topic").value,
+            shutdown_safe(self._on_thrust),
+            cmd_qos,
+            qos_overriding_options=qos_overrides(),
+        )
+        if not self.lockstep:  # lockstep steps once per thrust_cmd; the stamped companion is for real time
+            self.create_subscription(
+                Vector3Stamped,
+                g("thrust_setpoint_topic").value,
+                shutdown_safe(self._on_thrust_stamped),
+                cmd_qos,
+                qos_overriding_options=qos_overrides(),
+            )
+
+    # -- parameters --------------------------------------------------------------------------
+
+    def _spec(self, name: str, overrides: dict[str, Any] | None = None) -> SensorSpec:
+        values = {**self._values, **(overrides or {})}
+        return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in SENSOR_FIELDS})
+
+    def _validate(self, new: list[Parameter]) -> SetParametersResult:
+        given = {p.name: p.value for p in new if p.name in self._values}
+        merged = {**self._values, **given}
+        try:
+            params.check_node_only("simulator", given)
+            for name in SOURCES:
+                if any(k.startswith(name + ".") for k in given):
+                    self._spec(name, given)  # SensorSpec checks the spec's ranges
+            rate, phys = float(merged["control_rate_hz"]), float(merged["physics_rate_hz"])
+            if abs(phys / rate - round(phys / rate)) > 1e-9 or phys < rate:
+                raise UserError(f"physics_rate_hz {phys} must be a multiple of control_rate_hz {rate}")
+        except UserError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, new: list[Parameter]) -> None:
+        self._values.update({p.name: p.value for p in new if p.name in self._values})
+        if not hasattr(self, "vehicle"):
+            return  # declaration: the constructor reads the values
+        names = {p.name for p in new}
+        g = self.get_parameter
+        for name in SOURCES:
+            if any(k.startswith(name + ".") for k in names):
+                self.vehicle.configure_sensor(name, self._spec(name), bool(g(f"{name}.enabled").value))
+                fault = SensorFault(float(g(f"{name}.bias_m").value), bool(g(f"{name}.frozen").value))
+                self.vehicle.faults[name] = fault
+        self.hold.timeout_s = float(g("command_timeout_s").value)
+        self.hold.action = g("command_timeout_action").value
+        if "duration_s" in names:
+            self.duration_s = float(g("duration_s").value)
+        if "pause_at_s" in names:
+            self.pause_at_s = float(g("pause_at_s").value)
+            if self.paused and not self._pause_due():
+                self.paused = False
+                self._publish_samples(self.vehicle.t)
+                self._publish_clock()
+
+    def _pause_due(self) -> bool:
+        return self.pause_at_s > 0 and self.vehicle.t >= self.pause_at_s - 1e-9
+
+    # -- publishing --------------------------------------------------------------------------
+
+    def _sample_message(self, s: Sample, stamp: float) -> Any:
+        if s.source == "pressure":
+            m = FluidPressure()
+            m.header.frame_id = "baro"
+            m.fluid_pressure = s.value
+            m.variance = 0.0
+        elif s.source == "gps":
+            m = NavSatFix()
+            m.header.frame_id = "gps"
+            m.status.status = NavSatStatus.STATUS_FIX
+            m.status.service = NavSatStatus.SERVICE_GPS
+            m.latitude = self.lat
+            m.longitude = self.lon
+            m.altitude = s.value
+            sd = self.vehicle.sensors["gps"].spec.noise_std_m
+            m.position_covariance = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, sd * sd]
+            m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+        elif self.slam_odometry:
+            m = Odometry()
+            m.header.frame_id = self.frame_id
+            m.child_frame_id = "base_link"
+            m.pose.pose.position.z = s.value
+            m.pose.pose.orientation.w = 1.0
+        else:
+            m = PoseStamped()
+            m.header.frame_id = self.frame_id
+            m.pose.position.z = s.value
+            m.pose.orientation.w = 1.0
+        s_to_stamp(stamp, m.header.stamp)
+        return m
+
+    def _publish_samples(self, stamp_base: float) -> None:
+        v = self.vehicle
+        for s in v.samples():
+            # lockstep: simulated time; real time: the wall clock at publication minus the sensor latency
+            stamp = stamp_base + s.stamp_s - v.t if not self.lockstep else s.stamp_s
+            self.pubs[s.source].publish(self._sample_message(s, stamp))
+        if v.k % self.gt_every == 0:
+            m = Odometry()
+            s_to_stamp(stamp_base, m.header.stamp)
+            m.header.frame_id = self.frame_id
+            m.child_frame_id = "base_link"
+            m.pose.pose.position.z = v.z
+            m.pose.pose.orientation.w = 1.0
+            m.twist.twist.linear.z = v.v
+            self.gt_pub.publish(m)
+
+    def _publish_clock(self) -> None:
+        m = Clock()
+        s_to_stamp(self.vehicle.t, m.clock)
+        self.clock_pub.publish(m)
+        self._wall_at_clock = time.monotonic()
+
+    def _publish_diagnostics(self) -> None:
+        v = self.vehicle
+        h = self.hold
+        wall = time.monotonic() - self._wall_start
+        st = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if h.timed_out else DiagnosticStatus.OK,
+            name=f"{self.get_fully_qualified_name()}: plant",
+            hardware_id="plant_simulator",
+            message=("command timeout: " + h.action if h.timed_out else "")
+            or ("lockstep" if self.lockstep else "real time"),
+        )
+        values = {
+            "sim_time_s": f"{v.t:.3f}",
+            "sim_to_wall_ratio": f"{v.t / wall:.3f}" if wall > 0 else "nan",
+            "z_m": f"{v.z:.4f}",
+            "v_mps": f"{v.v:.4f}",
+            "thrust_n": f"{v.thrust_n:.4f}",
+            "wind_mps": f"{v.wind_mps:.4f}",
+            "paused": str(self.paused),
+            "commands": str(self.commands),
+            "stamped_commands": str(h.stamped),
+            "stale_commands": str(h.stale),
+            "command_timeouts": str(h.timeouts),
+            "clock_resends": str(self.resends),
+            "nonfinite_commands": str(v.nonfinite_commands),
+            "clipped_commands": str(v.clipped_commands),
+        }
+        st.values = [KeyValue(key=k, value=val) for k, val in values.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+    # -- stepping ----------------------------------------------------------------------------
+
+    def _finish_if_done(self) -> None:
+        if self.duration_s > 0 and self.vehicle.t >= self.duration_s - 1e-9 and not self._finished:
+            self._finished = True
+            wall = time.monotonic() - self._wall_start
+            self.get_logger().info(f"duration {self.duration_s:g} s reached (sim/wall {self.vehicle.t / wall:.2f})")
+
+    def _on_thrust_stamped(self, msg: Vector3Stamped) -> None:
+        self.commands += 1
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.hold.stamped_command(float(msg.vector.z), stamp_to_s(msg.header.stamp), now, time.monotonic())
+
+    def _on_thrust(self, msg: Float64) -> None:
+        if not self.lockstep:
+            self.commands += 1
+            self.hold.plain_command(float(msg.data), time.monotonic())
+            return
+        self.commands += 1
+        self.u = float(msg.data)
+        if not self._started or self._finished:
+            return
+        self.vehicle.step(self.u)
+        self._finish_if_done()
+        if self._finished:
+            return
+        if self._pause_due():
+            self.paused = True  # the samples and clock of this time go out on resume
+            return
+        self._publish_samples(self.vehicle.t)
+        self._publish_clock()
+
+    def _ready(self) -> bool:
+        if self.thrust_sub.get_publisher_count() < 1 or self.clock_pub.get_subscription_count() < 1:
+            return False
+        return all(self.pubs[n].get_subscription_count() >= 1 for n in SOURCES if self.vehicle.sensors[n].enabled)
+
+    def _lockstep_watchdog(self) -> None:
+        now = time.monotonic()
+        if not self._started:
+            if not self._ready():
+                if now - self._last_wait_log > 5.0:
+                    self._last_wait_log = now
+                    self.get_logger().info("lockstep: waiting for the controller (thrust_cmd, /clock, sensors)")
+                self._waiting_since = now
+                return
+            if now - self._waiting_since < 0.3:
+                return  # let the other side finish matching our endpoints too
+            self._started = True
+            self._wall_start = now
+            self.get_logger().info("lockstep: controller found, starting the clock")
+            self._publish_samples(0.0)
+            self._publish_clock()
+            return
+        if (
+            not self._finished
+            and not self.paused
+            and now - self._wall_at_clock > float(self.get_parameter("lockstep_resend_s").value)
+        ):
+            self.resends += 1
+            self._publish_clock()
+
+    def _realtime_step(self) -> None:
+        if self._finished:
+            return
+        if self._rt_t0 is None:
+            self._rt_t0 = time.monotonic()
+            self._rt_t0_wall = self.get_clock().now().nanoseconds * 1e-9
+            self._wall_start = self._rt_t0
+            self._publish_samples(self._rt_t0_wall)
+        wall = time.monotonic()
+        u, began = self.hold.command(wall)
+        if began:
+            self.get_logger().warning(
+                f"no thrust command for {self.hold.timeout_s:g} s: "
+                + ("motors off" if self.hold.action == "zero" else "holding the last command")
+            )
+        target = round((wall - self._rt_t0) / self.vehicle.dt)
+        n = min(max(target - self.vehicle.k, 0), 100)  # catch up after a late timer call, boundedly
+        for _ in range(n):
+            self.vehicle.step(u)
+            self._publish_samples(self.get_clock().now().nanoseconds * 1e-9)
+        self.u = u
+        self._finish_if_done()
+
+    def done(self) -> bool:
+        return self._finished

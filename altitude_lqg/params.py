@@ -1,0 +1,688 @@
+"""The parameters of the `controller` and `plant_simulator` nodes, each declared once; no ROS.
+
+One :class:`Param` per parameter: name, default, unit, range or choices, read-only, description and
+the core field it sets (``"EstimatorConfig.gate_sigma"``, ``"SensorSpec.rate_hz"``; '' for what only
+the node uses, such as topic names). Names with ``{s}`` stand for one parameter per altitude source
+(``pressure.rate_hz``, ``gps.rate_hz``, ...). Everything else follows from these tables:
+
+- the nodes' parameter descriptors and ``--help`` text (:func:`usage_lines`);
+- the range and choice checks: :func:`check_fields` is what ``EstimatorConfig``, ``SourceSettings``
+  and ``SensorSpec`` call in ``__post_init__``, so the core and the node apply one rule;
+- ``config/controller.yaml``, ``config/simulator.yaml`` and the parameter tables of ``docs/nodes.md``
+  (``python -m altitude_lqg.params --write`` regenerates them, ``--check`` compares).
+
+A default given as :data:`CORE` is read from the core field (``EstimatorConfig()``,
+``default_sources()``, ``DEFAULT_SENSORS``), so a default lives in one place. Adding a parameter is
+one entry here plus the core field.
+
+Ranges are closed intervals, as ROS parameter ranges are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from altitude_lqg.errors import UserError
+
+SOURCE_NAMES = ("pressure", "gps", "slam")  # = sensors.SOURCES (not imported: sensors imports this module)
+CORE: Any = object()  # default: the core field's default
+
+
+@dataclass(frozen=True)
+class Param:
+    """One node parameter (see the module docstring)."""
+
+    name: str
+    description: str
+    default: Any = CORE
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    field: str = ""
+    source: str = ""  # set when ``{s}`` is expanded
+
+    @property
+    def integer(self) -> bool:
+        return isinstance(self.default, int) and not isinstance(self.default, bool)
+
+    @property
+    def numeric(self) -> bool:
+        return self.lo is not None
+
+    def text(self) -> str:
+        """Description with the unit, for descriptors, YAML comments and the help."""
+        return f"{self.description} [{self.unit}]" if self.unit else self.description
+
+
+def _p(name: str, description: str, **kw: Any) -> Param:
+    return Param(name, description, **kw)
+
+
+# -- the controller (node altitude_controller) ------------------------------------------------
+
+CONTROLLER: tuple[Param, ...] = (
+    _p("gains_file", "gains file written by `design` ('' = design at start-up)", default="", read_only=True),
+    _p("plant_file", "plant file for the start-up design ('' = packaged)", default="", read_only=True),
+    _p("rate_hz", "control rate", default=1000.0, unit="Hz", lo=10.0, hi=10000.0, read_only=True),
+    _p("lockstep", "tick once per /clock message (simulator lockstep)", default=False, read_only=True),
+    _p("sensor_source", "altitude source", choices=SOURCE_NAMES, field="EstimatorConfig.sensor_source"),
+    _p(
+        "source_priority",
+        "fallback order when the source times out (names from sensor_source's choices, no repeats)",
+        choices=SOURCE_NAMES,
+        field="EstimatorConfig.source_priority",
+    ),
+    _p("pressure_topic", "FluidPressure topic", default="sensors/pressure", read_only=True),
+    _p("gps_topic", "NavSatFix topic", default="sensors/gps", read_only=True),
+    _p("slam_topic", "SLAM pose topic", default="slam/pose", read_only=True),
+    _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
+    _p(
+        "reference_pressure_pa",
+        "pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa)",
+        default=0.0,
+        unit="Pa",
+        lo=0.0,
+        hi=2e5,
+        read_only=True,
+    ),
+    _p("gps_home_samples", "GPS fixes averaged for the home altitude", default=10, lo=1, hi=10000, read_only=True),
+    _p(
+        "gate_sigma",
+        "innovation gate, multiples of the innovation std",
+        lo=1.0,
+        hi=1000.0,
+        field="EstimatorConfig.gate_sigma",
+    ),
+    _p(
+        "gate_max_consecutive",
+        "gated samples in a row that mark a source faulted",
+        lo=1,
+        hi=100000,
+        field="EstimatorConfig.gate_max_consecutive",
+    ),
+    _p(
+        "max_measurement_age_s",
+        "older stamps are rejected",
+        unit="s",
+        lo=0.001,
+        hi=60.0,
+        field="EstimatorConfig.max_measurement_age_s",
+    ),
+    _p(
+        "future_tolerance_s",
+        "stamps this far ahead are accepted",
+        unit="s",
+        lo=0.0,
+        hi=10.0,
+        field="EstimatorConfig.future_tolerance_s",
+    ),
+    _p(
+        "recovery_s",
+        "requested source must deliver this long before it takes over again after a fallback",
+        unit="s",
+        lo=0.0,
+        hi=600.0,
+        field="EstimatorConfig.recovery_s",
+    ),
+    _p(
+        "min_switch_samples",
+        "a planned switch waits until the new source's offset has this many samples",
+        lo=1,
+        hi=1000000,
+        field="EstimatorConfig.min_switch_samples",
+    ),
+    _p(
+        "min_altitude_m",
+        "lowest setpoint (below max_altitude_m)",
+        unit="m above start",
+        lo=-1e4,
+        hi=1e4,
+        field="EstimatorConfig.min_altitude_m",
+    ),
+    _p(
+        "max_altitude_m",
+        "highest setpoint",
+        unit="m above start",
+        lo=-1e4,
+        hi=1e4,
+        field="EstimatorConfig.max_altitude_m",
+    ),
+    _p(
+        "max_climb_rate_mps",
+        "setpoint rate limit (0 = none)",
+        unit="m/s",
+        lo=0.0,
+        hi=100.0,
+        field="EstimatorConfig.max_climb_rate_mps",
+    ),
+    _p(
+        "failsafe_margin",
+        "no source: thrust u_trim - margin (slow descent)",
+        lo=0.0,
+        hi=0.5,
+        field="EstimatorConfig.failsafe_margin",
+    ),
+    _p(
+        "failsafe_ramp_s",
+        "ramp time into the failsafe thrust",
+        unit="s",
+        lo=0.001,
+        hi=60.0,
+        field="EstimatorConfig.failsafe_ramp_s",
+    ),
+    _p(
+        "failsafe_descent_mps",
+        "no source: descent rate held on the dead-reckoned velocity",
+        unit="m/s",
+        lo=0.0,
+        hi=5.0,
+        field="EstimatorConfig.failsafe_descent_mps",
+    ),
+    _p(
+        "failsafe_dead_reckoning_s",
+        "no source: how long the dead-reckoned velocity is trusted",
+        unit="s",
+        lo=0.0,
+        hi=60.0,
+        field="EstimatorConfig.failsafe_dead_reckoning_s",
+    ),
+    _p(
+        "gate_settle_s",
+        "no innovation gating this long after a re-synchronisation",
+        unit="s",
+        lo=0.0,
+        hi=60.0,
+        field="EstimatorConfig.gate_settle_s",
+    ),
+    _p(
+        "reference_time_constant_s",
+        "setpoint prefilter time constant (0 = the paper's plain feed-forward, -1 = the gains file's, "
+        "which `design --search` may set; nothing between -1 and 0)",
+        unit="s",
+        lo=-1.0,
+        hi=60.0,
+        read_only=True,
+        field="EstimatorConfig.reference_time_constant_s",
+    ),
+    _p("u_min", "lowest thrust command (below u_max)", lo=0.0, hi=1.0, read_only=True, field="EstimatorConfig.u_min"),
+    _p("u_max", "highest thrust command", lo=0.0, hi=1.0, read_only=True, field="EstimatorConfig.u_max"),
+    _p(
+        "estimate_rate_hz",
+        "altitude_estimate / controller_state rate",
+        default=50.0,
+        unit="Hz",
+        lo=0.1,
+        hi=10000.0,
+        read_only=True,
+    ),
+    _p("diagnostics_rate_hz", "/diagnostics rate", default=2.0, unit="Hz", lo=0.1, hi=100.0, read_only=True),
+    _p("frame_id", "frame_id of altitude_estimate", default="odom", read_only=True),
+    _p(
+        "{s}.rate_hz",
+        "{s} sample rate the observer assumes",
+        unit="Hz",
+        lo=0.01,
+        hi=10000.0,
+        field="SensorSpec.rate_hz",
+    ),
+    _p("{s}.noise_std_m", "{s} altitude noise std", unit="m", lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
+    _p(
+        "{s}.input_noise_scale",
+        "{s} observer LTR input-noise weight (1 = full recovery)",
+        lo=1e-15,
+        hi=1e3,
+        field="SensorSpec.input_noise_scale",
+    ),
+    _p("{s}.timeout_s", "{s} timeout -> fallback", unit="s", lo=0.001, hi=600.0, field="SourceSettings.timeout_s"),
+    _p(
+        "{s}.offset_time_constant_s",
+        "{s} offset averaging window for bumpless switching",
+        unit="s",
+        lo=0.001,
+        hi=1e5,
+        field="SourceSettings.offset_time_constant_s",
+    ),
+    _p(
+        "{s}.integrate_estimate",
+        "{s}: integrator on r - z_hat instead of r - y (for a noisy source)",
+        field="SourceSettings.integrate_estimate",
+    ),
+    _p(
+        "{s}.freeze_samples",
+        "{s}: identical values in a row that mean a stuck sensor (0 = off, else >= 2)",
+        lo=0,
+        hi=100000,
+        field="SourceSettings.freeze_samples",
+    ),
+)
+
+# -- the simulator (node plant_simulator) -----------------------------------------------------
+
+PLANT_NAMES = ("m", "tau", "zeta", "tmax")  # = model.PARAMETER_NAMES
+
+SIMULATOR: tuple[Param, ...] = (
+    _p("lockstep", "publish /clock and advance one control period per thrust_cmd", default=False, read_only=True),
+    _p(
+        "control_rate_hz",
+        "control period = 1/control_rate_hz",
+        default=1000.0,
+        unit="Hz",
+        lo=1.0,
+        hi=10000.0,
+        read_only=True,
+    ),
+    _p(
+        "physics_rate_hz",
+        "plant integration rate, a multiple of control_rate_hz, >= 1000",
+        default=1000.0,
+        unit="Hz",
+        lo=1000.0,
+        hi=100000.0,
+        read_only=True,
+    ),
+    _p(
+        "duration_s",
+        "stop after this much simulated time; 0 = run until stopped",
+        default=0.0,
+        unit="s",
+        lo=0.0,
+        hi=1e7,
+    ),
+    _p(
+        "pause_at_s",
+        "lockstep: stop advancing when the simulated time reaches this (0 = never); set it later to "
+        "resume, e.g. after sending a setpoint at an exact time",
+        default=0.0,
+        unit="s",
+        lo=0.0,
+        hi=1e7,
+    ),
+    _p(
+        "lockstep_resend_s",
+        "lockstep: re-send /clock if no command within this wall time",
+        default=1.0,
+        unit="s",
+        lo=0.01,
+        hi=60.0,
+    ),
+    _p(
+        "command_timeout_s",
+        "real time: no fresh thrust command for this long -> command_timeout_action",
+        default=0.5,
+        unit="s",
+        lo=0.001,
+        hi=60.0,
+    ),
+    _p(
+        "command_timeout_action",
+        "what the vehicle does when the commands stop: zero = motors off (an ESC's signal-loss cut-off), "
+        "hold = keep the last command",
+        default="zero",
+        choices=("zero", "hold"),
+    ),
+    _p("plant_file", "plant parameter file ('' = packaged config/plant.yaml)", default="", read_only=True),
+    _p(
+        "plant_draw",
+        "nominal plant or a seeded random draw inside the Table 1 box",
+        default="nominal",
+        choices=("nominal", "random"),
+        read_only=True,
+    ),
+    _p("seed", "seed of the plant draw, sensor noise and turbulence", default=0, lo=0, hi=2**31 - 1, read_only=True),
+    *(
+        _p(k, f"explicit plant parameter {k} (0 = from plant_draw)", default=0.0, lo=0.0, hi=1e4, read_only=True)
+        for k in PLANT_NAMES
+    ),
+    _p(
+        "initial_altitude_m",
+        "initial altitude; 0 = on the ground, > 0 = hovering there",
+        default=0.0,
+        unit="m",
+        lo=0.0,
+        hi=1e4,
+        read_only=True,
+    ),
+    _p("reference_pressure_pa", "static pressure at altitude 0", default=101325.0, unit="Pa", lo=1e3, hi=2e5,
+       read_only=True),
+    _p(
+        "home_altitude_m",
+        "GPS altitude (above mean sea level) of altitude 0",
+        default=350.0,
+        unit="m",
+        lo=-500.0,
+        hi=9000.0,
+        read_only=True,
+    ),
+    _p("home_latitude_deg", "GPS latitude reported", default=47.0707, unit="deg", lo=-90.0, hi=90.0, read_only=True),
+    _p("home_longitude_deg", "GPS longitude reported", default=15.4395, unit="deg", lo=-180.0, hi=180.0,
+       read_only=True),
+    _p(
+        "ground_truth_rate_hz",
+        "ground_truth publication rate (0 = every control period)",
+        default=100.0,
+        unit="Hz",
+        lo=0.0,
+        hi=10000.0,
+        read_only=True,
+    ),
+    _p("frame_id", "frame_id of ground_truth and slam/pose", default="odom", read_only=True),
+    _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
+    _p("thrust_topic", "thrust command subscription (std_msgs/Float64)", default="thrust_cmd", read_only=True),
+    _p(
+        "thrust_setpoint_topic",
+        "stamped thrust command subscription (geometry_msgs/Vector3Stamped), preferred in real time",
+        default="thrust_setpoint",
+        read_only=True,
+    ),
+    _p("ground_truth_topic", "true state publication", default="ground_truth", read_only=True),
+    _p("pressure_topic", "barometer publication", default="sensors/pressure", read_only=True),
+    _p("gps_topic", "GPS publication", default="sensors/gps", read_only=True),
+    _p("slam_topic", "SLAM pose publication", default="slam/pose", read_only=True),
+    _p("wind.steady_mps", "steady vertical wind, positive up", default=0.0, unit="m/s", lo=-20.0, hi=20.0,
+       read_only=True),
+    _p(
+        "wind.gust_start_s",
+        "1-cosine gust start times (empty list: [] is not typed in ROS, so gusts with amplitude 0 are none)",
+        default=[0.0],
+        unit="s",
+        read_only=True,
+    ),
+    _p("wind.gust_duration_s", "gust durations", default=[1.0], unit="s", read_only=True),
+    _p("wind.gust_amplitude_mps", "gust peak amplitudes", default=[0.0], unit="m/s", read_only=True),
+    _p("wind.turbulence_sigma_mps", "Dryden turbulence std", default=0.0, unit="m/s", lo=0.0, hi=10.0,
+       read_only=True),
+    _p("wind.turbulence_length_m", "Dryden scale length L", default=10.0, unit="m", lo=0.1, hi=1000.0,
+       read_only=True),
+    _p(
+        "wind.airspeed_mps",
+        "speed carrying the turbulence past the vehicle",
+        default=5.0,
+        unit="m/s",
+        lo=0.1,
+        hi=100.0,
+        read_only=True,
+    ),
+    _p("{s}.enabled", "publish the {s} sensor", default=True),
+    _p("{s}.rate_hz", "{s} sample rate", unit="Hz", lo=0.01, hi=10000.0, field="SensorSpec.rate_hz"),
+    _p("{s}.noise_std_m", "{s} white altitude noise std", unit="m", lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
+    _p("{s}.latency_s", "{s} delay of each sample", unit="s", lo=0.0, hi=5.0, field="SensorSpec.latency_s"),
+    _p(
+        "{s}.drift_std_m_per_sqrt_s",
+        "{s} random-walk bias",
+        unit="m/sqrt(s)",
+        lo=0.0,
+        hi=10.0,
+        field="SensorSpec.drift_std_m_per_sqrt_s",
+    ),
+    _p("{s}.dropout_rate_hz", "{s} dropouts per second", unit="1/s", lo=0.0, hi=10.0,
+       field="SensorSpec.dropout_rate_hz"),
+    _p("{s}.dropout_s", "{s} dropout length", unit="s", lo=0.0, hi=600.0, field="SensorSpec.dropout_s"),
+    _p("{s}.bias_m", "fault injection: {s} altitude offset", default=0.0, unit="m", lo=-1e4, hi=1e4),
+    _p("{s}.frozen", "fault injection: {s} repeats its last value", default=False),
+)
+
+NODES = {"controller": CONTROLLER, "simulator": SIMULATOR}
+
+
+# -- expansion and defaults -------------------------------------------------------------------
+
+
+def _core_default(field_name: str, source: str) -> Any:
+    """The default of core field ``Class.attr`` (for source ``source`` if the class is per source)."""
+    from altitude_lqg.estimator import EstimatorConfig, default_sources
+    from altitude_lqg.sensors import DEFAULT_SENSORS
+
+    cls, attr = field_name.split(".", 1)
+    if cls == "EstimatorConfig":
+        value = getattr(EstimatorConfig(), attr)
+    elif cls == "SourceSettings":
+        value = getattr(default_sources()[source], attr)
+    elif cls == "SensorSpec":
+        value = getattr(DEFAULT_SENSORS[source], attr)
+    else:
+        raise KeyError(f"no core defaults for {field_name}")
+    return list(value) if isinstance(value, tuple) else value
+
+
+@functools.cache
+def node_params(node: str) -> tuple[Param, ...]:
+    """The parameters of ``node`` ('controller' or 'simulator'), ``{s}`` expanded, defaults resolved."""
+    table = NODES[node]
+    # the plain parameters in table order, then each source's parameters together (pressure.*, gps.*, ...)
+    pairs = [(p, "") for p in table if "{s}" not in p.name]
+    pairs += [(p, s) for s in SOURCE_NAMES for p in table if "{s}" in p.name]
+    out: list[Param] = []
+    for p, s in pairs:
+        q = replace(p, name=p.name.format(s=s), description=p.description.format(s=s), source=s)
+        if q.default is CORE:
+            q = replace(q, default=_core_default(q.field, s))
+        out.append(q)
+    return tuple(out)
+
+
+def defaults(node: str) -> dict[str, Any]:
+    return {p.name: p.default for p in node_params(node)}
+
+
+def by_name(node: str) -> dict[str, Param]:
+    return {p.name: p for p in node_params(node)}
+
+
+# -- the one rule per value (the core's __post_init__ and the node's on-set check) ------------
+
+
+def check_value(label: str, value: Any, p: Param) -> None:
+    """Range / choices of ``p`` on ``value`` (a sequence: each element); raises UserError naming ``label``."""
+    if p.choices:
+        items = list(value) if isinstance(value, (list, tuple)) else [value]
+        for v in items:
+            if v not in p.choices:
+                raise UserError(f"unknown {label} {v!r} (one of: {', '.join(p.choices)})")
+    if p.lo is not None and p.hi is not None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and p.lo <= value <= p.hi
+        if not ok:
+            raise UserError(f"{label} must be in [{p.lo:g}, {p.hi:g}], got {value!r}")
+        if p.integer and not float(value).is_integer():
+            raise UserError(f"{label} must be a whole number, got {value!r}")
+
+
+@functools.cache
+def field_rules(cls_name: str) -> dict[str, Param]:
+    """attribute -> the Param whose rule applies to core field ``cls_name.attribute``.
+
+    Several parameters may set one field (``SensorSpec.rate_hz`` in both nodes); they must agree
+    (a test checks it), and the first one is the rule.
+    """
+    out: dict[str, Param] = {}
+    for table in NODES.values():
+        for p in table:
+            cls, _, attr = p.field.partition(".")
+            if cls == cls_name and attr not in out:
+                out[attr] = p
+    return out
+
+
+def check_fields(obj: object, prefix: str = "") -> None:
+    """Check every field of dataclass ``obj`` that a parameter sets against that parameter's rule.
+
+    ``prefix`` makes the message name the parameter (``"gps."`` for a source's settings).
+    """
+    rules = field_rules(type(obj).__name__)
+    for f in fields(obj):  # type: ignore[arg-type]
+        p = rules.get(f.name)
+        if p is not None:
+            check_value(prefix + f.name, getattr(obj, f.name), p)
+
+
+def check_node_only(node: str, values: dict[str, Any]) -> None:
+    """The rules of the given parameters that no core field checks (choices of a node-only string)."""
+    table = by_name(node)
+    for name, value in values.items():
+        p = table.get(name)
+        if p is not None and not p.field:
+            check_value(name, value, p)
+
+
+# -- generated text: help, YAML, docs -----------------------------------------------------------
+
+
+def _fmt(v: Any) -> str:
+    """A value as YAML (and ROS -p) text of the parameter's exact type."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, float):
+        r = repr(v)
+        if "e" in r and "." not in r.split("e")[0]:
+            m, e = r.split("e")
+            r = f"{m}.0e{e}"  # YAML 1.1 reads 1e-05 as a string
+        return r
+    return str(v)
+
+
+def _range_text(p: Param) -> str:
+    if p.choices:
+        return ", ".join(p.choices)
+    if p.lo is None or p.hi is None:
+        return ""
+    return f"{p.lo:g} .. {p.hi:g}"
+
+
+def _generic(node: str) -> list[Param]:
+    """The parameters with ``{s}`` kept (for the help): one line per template."""
+    seen: set[str] = set()
+    out = []
+    for p in NODES[node]:
+        if p.name not in seen:
+            seen.add(p.name)
+            out.append(p)
+    return out
+
+
+def usage_lines(node: str) -> list[str]:
+    """The parameter part of the node's ``--help``."""
+    lines = [f"Parameters (<s> = {'|'.join(SOURCE_NAMES)}; docs/nodes.md has defaults and ranges):"]
+    for p in _generic(node):
+        name = p.name.replace("{s}", "<s>")
+        extra = [x for x in (_range_text(p), "read-only" if p.read_only else "") if x]
+        desc = p.text().replace("{s}", "<s>")
+        lines.append(f"  {name}: {desc}" + (f" ({'; '.join(extra)})" if extra else ""))
+    return lines
+
+
+YAML_HEADERS = {
+    "controller": (
+        "# Defaults of the altitude controller node (`controller`, node altitude_controller); docs/nodes.md\n"
+        "# documents each. Use: --ros-args --params-file config/controller.yaml (or the launch file).\n"
+        "# Generated from altitude_lqg/params.py: python -m altitude_lqg.params --write\n"
+    ),
+    "simulator": (
+        "# Defaults of the plant simulator node (`plant_simulator`); docs/nodes.md documents each.\n"
+        "# Use: --ros-args --params-file config/simulator.yaml (or the launch file).\n"
+        "# Generated from altitude_lqg/params.py: python -m altitude_lqg.params --write\n"
+    ),
+}
+
+
+def render_yaml(node: str) -> str:
+    params = node_params(node)
+    lines = [YAML_HEADERS[node].rstrip("\n"), "/**:", "  ros__parameters:"]
+    groups: dict[str, list[Param]] = {}
+    for p in params:
+        head, dot, _ = p.name.partition(".")
+        groups.setdefault(head if dot else "", []).append(p)
+
+    def line(indent: int, key: str, p: Param) -> str:
+        comment = p.text() + (f" ({', '.join(p.choices)})" if p.choices else "")
+        return f"{' ' * indent}{key}: {_fmt(p.default)}  # {comment}" + (" [read-only]" if p.read_only else "")
+
+    lines += [line(4, p.name, p) for p in groups.pop("", [])]
+    for head, ps in groups.items():
+        lines.append(f"    {head}:")
+        lines += [line(6, p.name.split(".", 1)[1], p) for p in ps]
+    return "\n".join(lines) + "\n"
+
+
+def _doc_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def render_doc_table(node: str) -> str:
+    rows = ["| parameter | default | unit | read-only | range | description |", "|---|---|---|---|---|---|"]
+    for p in node_params(node):
+        rows.append(
+            f"| `{p.name}` | {_doc_value(p.default)} | {p.unit} | {'yes' if p.read_only else ''} | "
+            f"{_range_text(p)} | {p.description} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def _markers(node: str) -> tuple[str, str]:
+    return (
+        f"<!-- BEGIN GENERATED {node} parameters (python -m altitude_lqg.params --write) -->\n",
+        f"<!-- END GENERATED {node} parameters -->\n",
+    )
+
+
+def render_docs(text: str) -> str:
+    """``docs/nodes.md`` text with each generated block replaced by the current table."""
+    for node in NODES:
+        begin, end = _markers(node)
+        i, j = text.find(begin), text.find(end)
+        if i < 0 or j < i:
+            raise UserError(f"docs/nodes.md has no generated block for the {node} parameters")
+        text = text[: i + len(begin)] + render_doc_table(node) + text[j:]
+    return text
+
+
+def generated_files(root: Path) -> dict[Path, str]:
+    """Every file generated from the spec, with the text it must have."""
+    docs = root / "docs" / "nodes.md"
+    return {
+        root / "config" / "controller.yaml": render_yaml("controller"),
+        root / "config" / "simulator.yaml": render_yaml("simulator"),
+        docs: render_docs(docs.read_text()),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m altitude_lqg.params", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--write", action="store_true", help="rewrite config/*.yaml and docs/nodes.md's tables")
+    ap.add_argument("--check", action="store_true", help="exit 1 if a generated file is out of date")
+    ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parent.parent, help="source tree")
+    args = ap.parse_args(argv)
+    try:
+        files = generated_files(args.root)
+    except (OSError, UserError) as err:
+        print(f"{ap.prog}: error: {err}", file=sys.stderr)
+        return 2
+    stale = [path for path, text in files.items() if path.read_text() != text]
+    if args.write:
+        for path in stale:
+            path.write_text(files[path])
+            print(f"wrote {path}")
+        return 0
+    for path in stale:
+        print(f"out of date: {path} (python -m altitude_lqg.params --write)")
+    return 1 if (args.check and stale) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
