@@ -26,7 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from altitude_lqg import identification_cli
 from altitude_lqg.model import PlantParams
-from altitude_lqg.synthetic_bags import climb_descent_reference, simulate_flights, write_flight_bag
+from altitude_lqg.testing.synthetic_bags import climb_descent_reference, simulate_flights, write_flight_bag
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 

@@ -19,7 +19,7 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.identification import load_flight
 from altitude_lqg.model import PlantParams
 from altitude_lqg.sensors import pressure_altitude_m
-from altitude_lqg.synthetic_bags import (
+from altitude_lqg.testing.synthetic_bags import (
     HOME_ALTITUDE_M,
     SyntheticFlight,
     climb_descent_reference,

@@ -2,7 +2,7 @@
 
 The loop is the lockstep loop of the nodes without the transport: the simulator's
 :class:`SimulatedVehicle` (nonlinear plant, three sensors with noise, latency, drift) with a
-:class:`~altitude_lqg.faults.FaultInjector` on its sensor hooks, the controller node's converters
+:class:`~altitude_lqg.testing.faults.FaultInjector` on its sensor hooks, the controller node's converters
 and :class:`~altitude_lqg.estimator.AltitudeEstimator` (validation, innovation gating, fallback).
 
 Every scenario is flown twice with the same noise seeds, without and with the fault, so the
@@ -22,9 +22,9 @@ import pytest
 from altitude_lqg.design import DigitalGains, design
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
-from altitude_lqg.faults import Fault, FaultInjector
 from altitude_lqg.model import PlantParams
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+from altitude_lqg.testing.faults import Fault, FaultInjector
 from altitude_lqg.vehicle import SimulatedVehicle
 
 HOME_M = 350.0

@@ -1,6 +1,6 @@
 """Two hosts: ROS 2 over Fast DDS/UDP across a veth link between two network namespaces, with loss.
 
-The test makes the namespaces itself (altitude_lqg/netns.py) and always removes them, also on
+The test makes the namespaces itself (test/netns.py) and always removes them, also on
 failure. It is skipped, with the reason, only where namespaces cannot be made (not root, no ``ip``).
 Figures (round trip, drops, flight quality) are printed: run with ``-s`` to see them.
 """
@@ -14,8 +14,7 @@ import textwrap
 
 import numpy as np
 import pytest
-
-from altitude_lqg.netns import NetnsPair, NetnsUnavailable, loss_unavailable, why_unavailable
+from netns import NetnsPair, NetnsUnavailable, loss_unavailable, why_unavailable
 
 pytestmark = pytest.mark.ros
 

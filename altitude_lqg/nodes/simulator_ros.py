@@ -43,6 +43,50 @@ SENSOR_FIELDS = tuple(
 )
 
 
+def sensor_spec(values: dict[str, Any], name: str) -> SensorSpec:
+    """The SensorSpec of source ``name`` from the simulator parameters (SensorSpec checks the ranges)."""
+    return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in SENSOR_FIELDS})
+
+
+def vehicle_from(values: dict[str, Any], rate: float, substeps: int) -> SimulatedVehicle:
+    """The simulated vehicle the simulator parameters ``values`` describe."""
+
+    def g(name: str) -> Any:
+        return values[name]
+
+    plant = plant_from(
+        g("plant_file"),
+        g("plant_draw"),
+        int(g("seed")),
+        {k: float(g(k)) for k in PARAMETER_NAMES},
+    )
+    wind = wind_from(
+        float(g("wind.steady_mps")),
+        list(g("wind.gust_start_s")),
+        list(g("wind.gust_duration_s")),
+        list(g("wind.gust_amplitude_mps")),
+        float(g("wind.turbulence_sigma_mps")),
+        float(g("wind.turbulence_length_m")),
+        float(g("wind.airspeed_mps")),
+    )
+    wind = replace(wind, gusts=tuple(x for x in wind.gusts if x.amplitude_mps != 0.0))
+    vehicle = SimulatedVehicle(
+        plant,
+        1.0 / rate,
+        substeps,
+        sensors={n: sensor_spec(values, n) for n in SOURCES},
+        enabled={n: bool(g(f"{n}.enabled")) for n in SOURCES},
+        wind=wind,
+        seed=int(g("seed")),
+        z0_m=float(g("initial_altitude_m")),
+        reference_pressure_pa=float(g("reference_pressure_pa")),
+        home_altitude_m=float(g("home_altitude_m")),
+    )
+    for n in SOURCES:
+        vehicle.faults[n] = SensorFault(float(g(f"{n}.bias_m")), bool(g(f"{n}.frozen")))
+    return vehicle
+
+
 class CommandHold:
     """The thrust command the vehicle flies in real time: the latest fresh one, held for a bounded time.
 
@@ -105,11 +149,12 @@ class PlantSimulatorNode(Node):
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         declare_spec(self, params.node_params("simulator"))
+        self._values = {n: self.get_parameter(n).value for n in self._values}
         g = self.get_parameter
         self.lockstep = bool(g("lockstep").value)
         rate = float(g("control_rate_hz").value)
         substeps = max(1, round(float(g("physics_rate_hz").value) / rate))
-        self.vehicle = self._make_vehicle(rate, substeps)
+        self.vehicle = vehicle_from(self._values, rate, substeps)
         plant = self.vehicle.params
         self.u = plant.u_trim if self.vehicle.z > 0 else 0.0
         self.hold = CommandHold(self.u, float(g("command_timeout_s").value), g("command_timeout_action").value)
@@ -144,40 +189,6 @@ class PlantSimulatorNode(Node):
             f" at {rate:g} Hz x{substeps}"
         )
 
-    def _make_vehicle(self, rate: float, substeps: int) -> SimulatedVehicle:
-        g = self.get_parameter
-        plant = plant_from(
-            g("plant_file").value,
-            g("plant_draw").value,
-            int(g("seed").value),
-            {k: float(g(k).value) for k in PARAMETER_NAMES},
-        )
-        wind = wind_from(
-            float(g("wind.steady_mps").value),
-            list(g("wind.gust_start_s").value),
-            list(g("wind.gust_duration_s").value),
-            list(g("wind.gust_amplitude_mps").value),
-            float(g("wind.turbulence_sigma_mps").value),
-            float(g("wind.turbulence_length_m").value),
-            float(g("wind.airspeed_mps").value),
-        )
-        wind = replace(wind, gusts=tuple(x for x in wind.gusts if x.amplitude_mps != 0.0))
-        vehicle = SimulatedVehicle(
-            plant,
-            1.0 / rate,
-            substeps,
-            sensors={n: self._spec(n) for n in SOURCES},
-            enabled={n: bool(g(f"{n}.enabled").value) for n in SOURCES},
-            wind=wind,
-            seed=int(g("seed").value),
-            z0_m=float(g("initial_altitude_m").value),
-            reference_pressure_pa=float(g("reference_pressure_pa").value),
-            home_altitude_m=float(g("home_altitude_m").value),
-        )
-        for n in SOURCES:
-            vehicle.faults[n] = SensorFault(float(g(f"{n}.bias_m").value), bool(g(f"{n}.frozen").value))
-        return vehicle
-
     def _make_topics(self) -> None:
         g = self.get_parameter
         qos = reliable_qos()
@@ -209,8 +220,7 @@ class PlantSimulatorNode(Node):
     # -- parameters --------------------------------------------------------------------------
 
     def _spec(self, name: str, overrides: dict[str, Any] | None = None) -> SensorSpec:
-        values = {**self._values, **(overrides or {})}
-        return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in SENSOR_FIELDS})
+        return sensor_spec({**self._values, **(overrides or {})}, name)
 
     def _validate(self, new: list[Parameter]) -> SetParametersResult:
         given = {p.name: p.value for p in new if p.name in self._values}
@@ -254,43 +264,12 @@ class PlantSimulatorNode(Node):
 
     # -- publishing --------------------------------------------------------------------------
 
-    def _sample_message(self, s: Sample, stamp: float) -> Any:
-        if s.source == "pressure":
-            m = FluidPressure()
-            m.header.frame_id = "baro"
-            m.fluid_pressure = s.value
-            m.variance = 0.0
-        elif s.source == "gps":
-            m = NavSatFix()
-            m.header.frame_id = "gps"
-            m.status.status = NavSatStatus.STATUS_FIX
-            m.status.service = NavSatStatus.SERVICE_GPS
-            m.latitude = self.lat
-            m.longitude = self.lon
-            m.altitude = s.value
-            sd = self.vehicle.sensors["gps"].spec.noise_std_m
-            m.position_covariance = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, sd * sd]
-            m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
-        elif self.slam_odometry:
-            m = Odometry()
-            m.header.frame_id = self.frame_id
-            m.child_frame_id = "base_link"
-            m.pose.pose.position.z = s.value
-            m.pose.pose.orientation.w = 1.0
-        else:
-            m = PoseStamped()
-            m.header.frame_id = self.frame_id
-            m.pose.position.z = s.value
-            m.pose.orientation.w = 1.0
-        s_to_stamp(stamp, m.header.stamp)
-        return m
-
     def _publish_samples(self, stamp_base: float) -> None:
         v = self.vehicle
         for s in v.samples():
             # lockstep: simulated time; real time: the wall clock at publication minus the sensor latency
             stamp = stamp_base + s.stamp_s - v.t if not self.lockstep else s.stamp_s
-            self.pubs[s.source].publish(self._sample_message(s, stamp))
+            self.pubs[s.source].publish(sample_message(s, stamp, self))
         if v.k % self.gt_every == 0:
             m = Odometry()
             s_to_stamp(stamp_base, m.header.stamp)
@@ -426,3 +405,36 @@ class PlantSimulatorNode(Node):
 
     def done(self) -> bool:
         return self._finished
+
+
+def sample_message(s: Sample, stamp: float, node: PlantSimulatorNode) -> Any:
+    """The ROS message of sensor sample ``s`` as ``node`` publishes it (frame, GPS position, SLAM type)."""
+    if s.source == "pressure":
+        m = FluidPressure()
+        m.header.frame_id = "baro"
+        m.fluid_pressure = s.value
+        m.variance = 0.0
+    elif s.source == "gps":
+        m = NavSatFix()
+        m.header.frame_id = "gps"
+        m.status.status = NavSatStatus.STATUS_FIX
+        m.status.service = NavSatStatus.SERVICE_GPS
+        m.latitude = node.lat
+        m.longitude = node.lon
+        m.altitude = s.value
+        sd = node.vehicle.sensors["gps"].spec.noise_std_m
+        m.position_covariance = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, sd * sd]
+        m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    elif node.slam_odometry:
+        m = Odometry()
+        m.header.frame_id = node.frame_id
+        m.child_frame_id = "base_link"
+        m.pose.pose.position.z = s.value
+        m.pose.pose.orientation.w = 1.0
+    else:
+        m = PoseStamped()
+        m.header.frame_id = node.frame_id
+        m.pose.position.z = s.value
+        m.pose.orientation.w = 1.0
+    s_to_stamp(stamp, m.header.stamp)
+    return m

@@ -10,10 +10,12 @@ Fault kinds (``magnitude`` in metres of altitude, or metres per second for ``dri
 Each fault lasts ``duration_s`` (inf = until the end); when it ends, the sensor is healthy again
 (an offset goes back to 0).
 
-:class:`FaultInjector` acts on :class:`~altitude_lqg.nodes.simulator_node.SimulatedVehicle` through
-its fault hooks (``faults[name].bias_m``, ``faults[name].frozen``, ``sensors[name].enabled``), so the
-same schedule drives the offline tests and, called from the simulator node's step, a live run:
-``injector.apply(vehicle)`` once per control period before ``vehicle.samples()``.
+:class:`FaultInjector` acts on :class:`~altitude_lqg.vehicle.SimulatedVehicle` through its fault
+hooks (``faults[name].bias_m``, ``faults[name].frozen``, ``sensors[name].enabled``):
+``injector.apply(vehicle)`` once per control period before ``vehicle.samples()``. The offline tests
+(``test/test_faults.py``) drive it so. The simulator node does not run a schedule; a live run injects
+the same faults by setting its parameters ``<s>.bias_m``, ``<s>.frozen`` and ``<s>.enabled``, which
+set the same hooks.
 """
 
 from __future__ import annotations
