@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from altitude_lqg import params
 from altitude_lqg.cli import COMMANDS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -136,7 +137,7 @@ def test_nodes_executables_and_parameter_files_exist(description) -> None:
         assert exe in COMMANDS and f'"{exe}":' in setup_text  # a console script, so `ros2 run` finds it
         files, overrides = _node_params(node, args, mods)
         assert files, f"{exe} takes no parameters file from config/"
-        module_src = (ROOT / (COMMANDS[exe][0].replace(".", "/") + ".py")).read_text()
+        declared = params.by_name("controller" if exe == "controller" else "simulator")
         for path in files:
             assert path.parent == ROOT / "config" and path.is_file(), path
             content = yaml.safe_load(path.read_text())
@@ -145,7 +146,7 @@ def test_nodes_executables_and_parameter_files_exist(description) -> None:
             assert keys and "ros__parameters" in content[keys[0]], f"{path} has no section for {node.kwargs['name']}"
         for name in overrides:
             if name != "use_sim_time":  # declared by rclpy itself
-                assert f'"{name}"' in module_src or f"'{name}'" in module_src, f"{exe} declares no parameter {name}"
+                assert name in declared, f"{exe} declares no parameter {name}"
         if exe == "controller":
             assert overrides["use_sim_time"] is True  # follows lockstep unless given
         else:  # the lockstep simulator owns /clock; on sim time its own wall-clock watchdog would never run
