@@ -8,7 +8,9 @@ writes it. SIGINT,
 SIGTERM or ``--duration`` end the recording cleanly: pending messages are taken, the writer flushes
 and closes (metadata.yaml with per-topic counts, as ``ros2 bag info`` reads it). Messages the
 middleware lost before they arrived (gaps in a publisher's sequence numbers) are counted, logged and
-written to the metadata's custom_data.
+written to the metadata's custom_data. In real time the sensor, thrust and ground-truth streams
+(``REALTIME_STREAMS``) are subscribed best effort, so a lossy link loses messages instead of stalling
+them; other topics match their publishers' reliability.
 
     altitude-lqg record -o BAG [--storage sqlite3|mcap] [--topics T ...] [--all] [--duration S]
                         [--use-sim-time] [--ros-args ...]
@@ -51,6 +53,12 @@ DEFAULT_TOPICS = (
     "controller_state",
     "/diagnostics",
 )
+
+# The real-time streams, subscribed best effort in real time (without --use-sim-time) as the nodes'
+# own subscriptions are: over a lossy link a reliable subscription stalls in-order delivery for every
+# lost packet (and can slow the publisher's other readers); the recorder keeps what arrives and
+# reports what was lost (publication sequence-number gaps).
+REALTIME_STREAMS = ("thrust_cmd", "thrust_setpoint", "ground_truth", "sensors/pressure", "sensors/gps", "slam/pose")
 
 GRAPH_POLL_S = 0.1  # how often the graph is searched for topics not yet subscribed (cheap: a local cache)
 DRAIN_S = 0.3  # after a stop request: time spent taking messages already delivered
@@ -190,6 +198,7 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
             super().__init__("recorder")
             self.writer = writer
             self.wanted = None if topics is None else [self.resolve_topic_name(t) for t in topics]
+            self.best_effort = set() if use_sim_time else {self.resolve_topic_name(t) for t in REALTIME_STREAMS}
             self.subscribed: dict[str, object] = {}
             self.skipped: dict[str, str] = {}  # topic -> why it cannot be recorded
             # sequence numbers identify lost messages only while a topic has exactly one publisher
@@ -318,7 +327,11 @@ def make_recorder_node(writer: BagWriter, topics: list[str] | None, use_sim_time
                 return
             offered = [info.qos_profile for info in publishers]
             # request no more than every publisher offers, else DDS refuses the match
-            reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            reliable = (
+                bool(offered)
+                and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+                and topic not in self.best_effort
+            )
             latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
