@@ -83,7 +83,7 @@ class NetnsPair:
             raise NetnsUnavailable(reason)
         tag = f"{os.getpid() % 100000}{next(_counter)}"
         pair = cls(
-            ns={"a": f"alqg{tag}a", "b": f"alqg{tag}b"},
+            ns={"a": f"alqgn{tag}a", "b": f"alqgn{tag}b"},
             veth={"a": f"va{tag}"[:15], "b": f"vb{tag}"[:15]},
             addr={"a": f"{subnet}.1", "b": f"{subnet}.2"},
         )

@@ -7,18 +7,16 @@ Figures (round trip, drops, flight quality) are printed: run with ``-s`` to see 
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import textwrap
 
-import numpy as np
 import pytest
 from netns import NetnsPair, NetnsUnavailable, loss_unavailable, why_unavailable
+from two_hosts_flight import DOMAIN_ID, PHASES, clean_latency_ms, fly, non_log_lines, phase_figures
 
 pytestmark = pytest.mark.ros
 
-DOMAIN_ID = 63  # the namespaces have their own network stacks; a fixed id cannot meet other runs
 
 PINGPONG = textwrap.dedent(
     '''
@@ -157,108 +155,7 @@ def test_ros_reliable_messages_survive_20_percent_loss(link, tmp_path):
     assert fig["echoes"] > 0.3 * fig["sent"] > 0
 
 
-# --- closed loop across the link: controller in namespace a, simulator (and this driver) in b -------
-
-DRIVER = textwrap.dedent(
-    '''
-    """Runs in namespace b next to the simulator: records ground_truth, sends setpoints across the link.
-
-    argv: JSON list of phases [name, setpoint_m, duration_s]. Before each phase it prints
-    "PHASE <name>" and waits for a line on stdin (the test sets the link's loss meanwhile).
-    Prints one JSON line at the end.
-    """
-    import json, sys, threading, time
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Float64
-
-    phases = json.loads(sys.argv[1])
-    rclpy.init()
-    node = rclpy.create_node("two_hosts_driver")
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-    gt, sim_diag, ctl_diag = [], [], {}
-    lock = threading.Lock()
-
-    def on_gt(m):
-        with lock:
-            gt.append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.pose.pose.position.z))
-
-    def on_diag(m):
-        for s in m.status:
-            kv = {k.key: k.value for k in s.values}
-            with lock:
-                if "plant_simulator" in s.name:
-                    sim_diag.append((time.time(), int(kv.get("commands", 0)), int(kv.get("nonfinite_commands", 0))))
-                elif "altitude_controller" in s.name:
-                    ctl_diag.update(kv)
-                    ctl_diag["_message"] = s.message
-
-    node.create_subscription(Odometry, "ground_truth", on_gt, qos)
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-    pub = node.create_publisher(Float64, "altitude_setpoint", qos)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-
-    def spin():
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-
-    threading.Thread(target=spin, daemon=True).start()
-    give_up = time.monotonic() + 90.0
-    while not (pub.get_subscription_count() and gt and ctl_diag):
-        if time.monotonic() > give_up:
-            print(json.dumps({"error": "controller not discovered across the link in 90 s"}), flush=True)
-            sys.exit(1)
-        time.sleep(0.1)
-    marks = []
-    for name, setpoint, duration in phases:
-        print(f"PHASE {name}", flush=True)
-        sys.stdin.readline()
-        t0 = time.time()
-        pub.publish(Float64(data=float(setpoint)))
-        marks.append([name, t0, float(setpoint), float(duration)])
-        time.sleep(float(duration))
-    with lock:
-        print(json.dumps({"gt": gt, "phases": marks, "sim_diag": sim_diag, "ctl_diag": ctl_diag}), flush=True)
-    '''
-)
-
-# (name, link loss, setpoint [m above the start point], duration [s]); the vehicle starts hovering at 2 m
-PHASES = [
-    ("settle", 0.0, 0.0, 2.0),
-    ("clean", 0.0, 1.0, 5.0),
-    ("loss10", 0.10, 0.0, 5.0),
-    ("loss30", 0.30, 1.0, 5.0),
-]
-START_ALTITUDE_M = 2.0
-
-
-def _phase_figures(data: dict, name: str) -> dict[str, float]:
-    gt = np.array(data["gt"])
-    marks = {m[0]: m for m in data["phases"]}
-    names = [m[0] for m in data["phases"]]
-    _, t0, sp, dur = marks[name]
-    prev_sp = marks[names[names.index(name) - 1]][2] if names.index(name) > 0 else sp
-    t, z = gt[:, 0], gt[:, 1] - START_ALTITUDE_M
-    m = (t >= t0) & (t < t0 + dur)
-    late = (t >= t0 + dur - 3.0) & (t < t0 + dur)
-    step = sp - prev_sp
-    over = 0.0 if step == 0 else 100.0 * max(0.0, float(np.max((z[m] - sp) * np.sign(step)))) / abs(step)
-    err = z[late] - sp
-    cmds = [(w, c) for w, c, _ in data["sim_diag"] if t0 <= w < t0 + dur]
-    rate = (cmds[-1][1] - cmds[0][1]) / (cmds[-1][0] - cmds[0][0]) if len(cmds) >= 2 else float("nan")
-    return {
-        "overshoot_pct": round(over, 1),
-        "late_mean_err_m": round(float(np.mean(err)), 3),
-        "late_rms_err_m": round(float(np.sqrt(np.mean(err**2))), 3),
-        "late_max_err_m": round(float(np.max(np.abs(err))), 3),
-        "min_z_m": round(float(np.min(z[m]) + START_ALTITUDE_M), 2),
-        "thrust_cmds_per_s_at_sim": round(rate, 0),
-        "samples": int(np.sum(m)),
-    }
+# --- closed loop across the link: controller in namespace a, simulator (and the driver) in b --------
 
 
 @pytest.mark.slow
@@ -266,80 +163,39 @@ def _phase_figures(data: dict, name: str) -> dict[str, float]:
 def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path):
     """Controller (ns a) and plant simulator (ns b) in real time at 1 kHz across the veth link.
 
-    One flight: hover, then a 1 m step per phase, the link clean, then 10 %, then 30 % random loss
-    in both directions. Real time (lockstep would only slow down under loss, not fly differently),
-    so the flight figures depend on the machine load: they are printed, not asserted, except that
-    the clean link holds the setpoint. Asserted: both nodes survive the loss, messages cross in
-    every phase, the simulator never received a non-finite thrust command."""
-    import json
-
-    script = tmp_path / "driver.py"
-    script.write_text(DRIVER)
-    logs = {side: open(tmp_path / f"{side}.log", "wb") for side in ("a", "b")}
-    py = [sys.executable, "-m", "altitude_lqg.cli"]
-    ctl = link.popen(
-        "a", [*py, "controller"], env=link.ros_env("a", DOMAIN_ID), stdout=logs["a"], stderr=subprocess.STDOUT
-    )
-    sim = link.popen(
-        "b",
-        [*py, "plant_simulator", "--ros-args", "-p", f"initial_altitude_m:={START_ALTITUDE_M}", "-p", "seed:=1"],
-        env=link.ros_env("b", DOMAIN_ID),
-        stdout=logs["b"],
-        stderr=subprocess.STDOUT,
-    )
-    phases = [[n, sp, d] for n, _, sp, d in PHASES]
-    drv = link.popen(
-        "b",
-        [sys.executable, str(script), json.dumps(phases)],
-        env=link.ros_env("b", DOMAIN_ID),
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    result = None
-    try:
-        for _name, loss, _, _ in PHASES:
-            line = drv.stdout.readline()
-            assert line.startswith("PHASE"), f"driver: {line!r}; controller log: {_tail(tmp_path / 'a.log')}"
-            link.set_loss("a", loss)
-            link.set_loss("b", loss)
-            drv.stdin.write("go\n")
-            drv.stdin.flush()
-        out = drv.stdout.readline()
-        drv.wait(timeout=30)
-        result = json.loads(out)
-        dropped = link.dropped_packets("a") + link.dropped_packets("b")
-        assert ctl.poll() is None and sim.poll() is None, "a node died"
-    finally:
-        for p in (drv, ctl, sim):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in (drv, ctl, sim):
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for f in logs.values():
-            f.close()
-    assert "error" not in result, result
-    figs = {name: _phase_figures(result, name) for name, *_ in PHASES[1:]}
-    diag = result["ctl_diag"]
-    print(f"\nclosed loop across the veth link (real time, 1 kHz), dropped packets {dropped}:")
+    One flight (two_hosts_flight.PHASES): hover at 2 m, then a 1 m step per phase, the link clean, then
+    10 %, 30 % and 50 % random loss in both directions. Asserted, issue 14's targets: clean and 10 %:
+    overshoot <= 10 %, error 5-10 s after the step <= 0.15 m; 30 %: <= 20 %, <= 0.30 m; no failsafe
+    entry at 10 % and 30 %; 50 %: no flyaway (within 1 m of the setpoint, or a failsafe descent);
+    the clean link holds the setpoint (issue 12, defect 1) within 5 cm; thrust always finite; both
+    nodes exit 0 after SIGINT with only log lines on stderr. Real time, so the figures vary with the
+    machine's load: benchmarks/bench_two_hosts.py repeats the flight and prints the spread."""
+    rec = fly(link, tmp_path)
+    assert "error" not in rec, (rec["error"], rec["stderr"]["ctl"][-2000:])
+    figs = {name: phase_figures(rec, name) for name, *_ in PHASES[1:]}
+    print(f"\nclosed loop across the veth link (real time, 1 kHz), dropped packets {rec['dropped_packets']}:")
     for name, f in figs.items():
         print(f"  {name:<7} {f}")
-    keys = ("tick.rate_hz", "tick.missed_deadlines", "latency.sensor_to_thrust_p50_ms", "pressure.rejected.stale")
-    print("  controller diagnostics at the end:", {k: diag.get(k) for k in keys}, diag.get("_message"))
-    assert dropped > 0
+    print("  clean-link latency [ms]:", clean_latency_ms(rec))
+    sim_end = rec["sim_diag"][-1][1] if rec["sim_diag"] else {}
+    print("  simulator:", {k: sim_end.get(k) for k in ("stamped_commands", "stale_commands", "command_timeouts")})
+    print("  controller events:", [e for _, e in rec["ctl_events"] if "source" in e or "failsafe" in e][:12])
+    print("  exit codes:", rec["exit_codes"])
+    assert rec["alive_at_end"] == {"ctl": True, "sim": True}, rec["stderr"]
+    assert rec["dropped_packets"] > 0
     for name, f in figs.items():
-        assert f["samples"] > 100, (name, f)  # ground truth and setpoints kept flowing
-    assert result["sim_diag"] and max(n for *_, n in result["sim_diag"]) == 0  # thrust always finite
-    events = [ln.split("]: ", 1)[-1] for ln in (tmp_path / "a.log").read_text(errors="replace").splitlines()]
-    print("  controller events:", [e for e in events if "source" in e or "failsafe" in e or "initialised" in e][:12])
-
-
-def _tail(path, n: int = 5) -> str:
-    try:
-        return " | ".join(path.read_text(errors="replace").splitlines()[-n:])
-    except OSError:
-        return "(no log)"
+        assert f["samples"] > 500, (name, f)  # ground truth kept flowing (100 Hz)
+    assert all(int(d.get("nonfinite_commands", 0)) == 0 for _, d in rec["sim_diag"])
+    assert all(int(d.get("command_timeouts", 0)) == 0 for _, d in rec["sim_diag"])
+    for name, over, err in (("clean", 10.0, 0.15), ("loss10", 10.0, 0.15), ("loss30", 20.0, 0.30)):
+        assert figs[name]["overshoot_pct"] <= over and figs[name]["late_max_err_m"] <= err, (name, figs[name])
+    assert figs["loss10"]["failsafe_entries"] == 0 and figs["loss30"]["failsafe_entries"] == 0, figs
+    f50 = figs["loss50"]
+    assert f50["max_dev_m"] <= 1.0 + 1.0 or f50["failsafe_entries"] > 0, f50  # the 1 m step itself + 1 m
+    assert abs(f50["late_mean_err_m"]) <= 1.0 or f50["failsafe_entries"] > 0, f50
+    # the clean link holds the setpoint (measured: about 2-3 cm mean error 5-10 s after the step)
+    assert abs(figs["clean"]["late_mean_err_m"]) <= 0.05, figs["clean"]
+    # clean shutdown: exit 0 after SIGINT, nothing on stderr but log lines
+    assert rec["exit_codes"] == {"driver": 0, "ctl": 0, "sim": 0}, rec["exit_codes"]
+    for side in ("ctl", "sim"):
+        assert non_log_lines(rec["stderr"][side]) == [], (side, non_log_lines(rec["stderr"][side])[:10])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -21,12 +22,15 @@ QOS_DEPTH = 50
 
 
 def shutdown_safe(callback: Callable[..., Any]) -> Callable[..., Any]:
-    """The callback, ending quietly when SIGINT shuts the context down mid-call (publish then raises)."""
+    """The callback, ending quietly when SIGINT shuts the context down mid-call (publish then raises),
+    or lands in it (rclpy chains to Python's handler: KeyboardInterrupt; the spin loop then ends)."""
 
     @functools.wraps(callback)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return callback(*args, **kwargs)
+        except KeyboardInterrupt:
+            return None
         except Exception:
             import rclpy
 
@@ -138,14 +142,16 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
     if wants_help(args):
         print(usage)
         return 0
-    import rclpy
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    rclpy.init(args=[prog, *args])
+    try:
+        import rclpy
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+        from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    except KeyboardInterrupt:
+        return 0  # SIGINT while still importing: nothing started yet
     node = None
     code = 0
     try:
+        rclpy.init(args=[prog, *args])
         node = make_node()
         import os
 
@@ -157,7 +163,8 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
             from rclpy.experimental import EventsExecutor
 
             executor = EventsExecutor()
-        executor.add_node(node)
+        if rclpy.ok():  # not when SIGINT came during the start-up
+            executor.add_node(node)
         done = getattr(node, "done", None)
         while rclpy.ok() and not (done is not None and done()):
             executor.spin_once(timeout_sec=0.1)
@@ -169,6 +176,10 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
     except (InvalidParameterValueException, InvalidParameterTypeException) as err:
         print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
         code = 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the node was being built (a publish then fails)
     finally:
         if node is not None:
             close = getattr(node, "close", None)
@@ -223,7 +234,10 @@ class TickTiming:
         self.compute = PeriodStats()
         self.latency = PeriodStats()
         self.stamp_age = PeriodStats()
-        self.pending_arrivals: list[float] = []
+        # per source: header stamp -> publication of the command that used the sample (across hosts:
+        # transport + waiting for the tick; needs synchronised clocks, and includes a simulated latency)
+        self.stamp_to_thrust: dict[str, PeriodStats] = {}
+        self.pending_arrivals: list[tuple[float, str, float]] = []  # (monotonic arrival, source, stamp [s])
         self.last_wall: float | None = None
         self.late = 0
         self.missed = 0
@@ -242,10 +256,18 @@ class TickTiming:
         self.last_wall = wall
         self.ticks += 1
 
-    def command_published(self, wall: float) -> None:
+    def sample_arrived(self, source: str, stamp_s: float) -> None:
+        self.pending_arrivals.append((time.monotonic(), source, stamp_s))
+        if stamp_s > 0:
+            self.stamp_age.add(time.time() - stamp_s)
+
+    def command_published(self) -> None:
         """Message arrivals (callbacks) since the last tick -> the command that used them, just published."""
-        for arrival in self.pending_arrivals:
+        wall, epoch = time.monotonic(), time.time()
+        for arrival, source, stamp in self.pending_arrivals:
             self.latency.add(wall - arrival)
+            if stamp > 0:
+                self.stamp_to_thrust.setdefault(source, PeriodStats()).add(epoch - stamp)
         self.pending_arrivals.clear()
 
     def values(self, wall: float) -> dict[str, str]:
@@ -259,7 +281,7 @@ class TickTiming:
         c50, c99 = self.compute.percentiles(50, 99)
         l50, l99 = self.latency.percentiles(50, 99)
         a50, a99 = self.stamp_age.percentiles(50, 99)
-        return {
+        out = {
             "tick.count": str(self.ticks),
             "tick.rate_hz": f"{self.achieved_rate_hz:.1f}",
             "tick.period_p50_ms": f"{p50 * 1e3:.3f}",
@@ -275,3 +297,8 @@ class TickTiming:
             "latency.stamp_age_at_arrival_p50_ms": f"{a50 * 1e3:.3f}",
             "latency.stamp_age_at_arrival_p99_ms": f"{a99 * 1e3:.3f}",
         }
+        for source, stats in sorted(self.stamp_to_thrust.items()):
+            s50, s99 = stats.percentiles(50, 99)
+            out[f"latency.{source}.stamp_to_thrust_p50_ms"] = f"{s50 * 1e3:.3f}"
+            out[f"latency.{source}.stamp_to_thrust_p99_ms"] = f"{s99 * 1e3:.3f}"
+        return out

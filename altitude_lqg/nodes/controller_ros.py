@@ -104,13 +104,14 @@ class AltitudeControllerNode(Node):
         sensor_qos = stream_subscription_qos(self.lockstep)
         over = qos_overrides()
         # sensor subscriptions first: in one executor pass they are served before /clock (lockstep order)
-        self.create_subscription(
-            FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos, qos_overriding_options=over
-        )
-        self.create_subscription(NavSatFix, v["gps_topic"], self._on_gps, sensor_qos, qos_overriding_options=over)
         slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
-        self.create_subscription(slam_type, v["slam_topic"], self._on_slam, sensor_qos, qos_overriding_options=over)
-        self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
+        for msg_type, topic, callback, profile in (
+            (FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos),
+            (NavSatFix, v["gps_topic"], self._on_gps, sensor_qos),
+            (slam_type, v["slam_topic"], self._on_slam, sensor_qos),
+            (Float64, "altitude_setpoint", self._on_setpoint, qos),
+        ):
+            self.create_subscription(msg_type, topic, shutdown_safe(callback), profile, qos_overriding_options=over)
         self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", stream_qos(self.lockstep))
         self.setpoint_pub = self.create_publisher(Vector3Stamped, "thrust_setpoint", stream_qos(self.lockstep))
         self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
@@ -187,9 +188,7 @@ class AltitudeControllerNode(Node):
         st = stamp_to_s(stamp)
         reason = self.estimator.submit(source, value, st, self._now())
         if reason is None and not self.lockstep:
-            self.timing.pending_arrivals.append(time.monotonic())
-            if st > 0:
-                self.timing.stamp_age.add(time.time() - st)
+            self.timing.sample_arrived(source, st)
         elif reason is not None and reason != "initialising":
             self.get_logger().warning(f"{source} sample rejected: {reason}", throttle_duration_sec=2.0)
 
@@ -247,7 +246,7 @@ class AltitudeControllerNode(Node):
         s_to_stamp(now, self._stamped_msg.header.stamp)
         self._publish_command()
         if self.timing.pending_arrivals:
-            self.timing.command_published(time.monotonic())
+            self.timing.command_published()
         if est.events:
             for line in est.events:
                 self.get_logger().info(line)

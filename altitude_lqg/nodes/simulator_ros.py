@@ -10,6 +10,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
@@ -381,8 +382,8 @@ class PlantSimulatorNode(Node):
             self._publish_clock()
 
     def _realtime_step(self) -> None:
-        if self._finished:
-            return
+        if self._finished or not rclpy.ok():
+            return  # not ok: SIGINT is shutting the node down (a log line now could not reach rosout)
         if self._rt_t0 is None:
             self._rt_t0 = time.monotonic()
             self._rt_t0_wall = self.get_clock().now().nanoseconds * 1e-9
