@@ -74,7 +74,8 @@ DRIVER = textwrap.dedent(
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     # streamed: only the newest setpoint matters, so a history of 1 (a deep reliable history would
     # repair every lost sample in order first and hold the newest back at high loss)
-    pub = node.create_publisher(Float64, "altitude_setpoint", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))  # noqa: E501
+    latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Float64, "altitude_setpoint", latest)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
 
