@@ -278,7 +278,7 @@ def test_gps_offset_is_a_running_mean(gains):
 def test_gains_file_given_as_params_file_overrides(gains):
     """The controller node flies a gains file passed with --params-file (its flattened parameter overrides)."""
     from altitude_lqg.gains_io import gains_to_dict
-    from altitude_lqg.nodes.controller_node import gains_from_overrides, load_gains
+    from altitude_lqg.nodes.controller_config import gains_from_overrides, load_gains
 
     def flatten(d, prefix=""):
         out = {}

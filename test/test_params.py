@@ -24,7 +24,7 @@ from altitude_lqg.design import design
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, SourceSettings, default_sources
 from altitude_lqg.model import PlantParams
-from altitude_lqg.nodes.controller_node import config_from
+from altitude_lqg.nodes.controller_config import config_from
 from altitude_lqg.paths import config_file
 from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec

@@ -142,17 +142,31 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
     if wants_help(args):
         print(usage)
         return 0
-    try:
-        import rclpy
-        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-        from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    except KeyboardInterrupt:
-        return 0  # SIGINT while still importing: nothing started yet
+    # SIGINT/SIGTERM only set a flag (checked after each start-up step, and by the spin loop): never a
+    # KeyboardInterrupt in the middle of an import, a callback or rclpy, which left tracebacks on stderr or
+    # was swallowed by a library and lost. Once rclpy runs, its own handler shuts the context down and
+    # chains to this one.
+    import signal
+
+    stop = []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    if stop:
+        return 0
     node = None
     code = 0
     try:
         rclpy.init(args=[prog, *args])
-        node = make_node()
+        if not stop:
+            node = make_node()
         import os
 
         # rclpy's EventsExecutor (C++ event queue, callbacks in arrival order) runs the lockstep loop
@@ -163,10 +177,11 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
             from rclpy.experimental import EventsExecutor
 
             executor = EventsExecutor()
-        if rclpy.ok():  # not when SIGINT came during the start-up
-            executor.add_node(node)
+        if stop or not rclpy.ok():  # SIGINT came during the start-up
+            return code
+        executor.add_node(node)
         done = getattr(node, "done", None)
-        while rclpy.ok() and not (done is not None and done()):
+        while rclpy.ok() and not stop and not (done is not None and done()):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

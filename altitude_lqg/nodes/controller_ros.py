@@ -44,7 +44,8 @@ from altitude_lqg.nodes.common import (
     stream_qos,
     stream_subscription_qos,
 )
-from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS, config_from, load_gains
+from altitude_lqg.nodes.controller_config import config_from, load_gains
+from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS
 
 
 class AltitudeControllerNode(Node):

@@ -1,0 +1,73 @@
+"""Controller parameters -> the core's configuration and gains; no ROS.
+
+:func:`config_from` sets each parameter on the core field its spec entry names
+(``altitude_lqg.params``); :func:`load_gains` picks the flown gains (a gains file, the gains of a
+``--params-file``, or a design at start-up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from altitude_lqg import params
+from altitude_lqg.design import DesignWeights, DigitalGains, design
+from altitude_lqg.errors import UserError
+from altitude_lqg.estimator import EstimatorConfig, SourceSettings
+from altitude_lqg.gains_io import gains_from_dict, load_gains_file
+from altitude_lqg.model import load_plant
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+
+
+def config_from(values: dict[str, object]) -> EstimatorConfig:
+    """EstimatorConfig from parameter values, each set on the core field its spec entry names.
+
+    The core's ``__post_init__`` checks (ranges, choices, cross-field rules) raise UserError with the reason.
+    """
+    top: dict[str, object] = {}
+    per: dict[str, dict[str, dict[str, object]]] = {s: {"SensorSpec": {}, "SourceSettings": {}} for s in SOURCES}
+    for p in params.node_params("controller"):
+        if not p.field:
+            continue
+        cls, attr = p.field.split(".", 1)
+        value = values[p.name]
+        if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+            value = tuple(value)  # type: ignore[arg-type]
+        if cls == "EstimatorConfig":
+            top[attr] = value
+        else:
+            per[p.source][cls][attr] = value
+    sources = {
+        s: SourceSettings(replace(DEFAULT_SENSORS[s], **per[s]["SensorSpec"]), **per[s]["SourceSettings"])  # type: ignore[arg-type]
+        for s in SOURCES
+    }
+    return EstimatorConfig(sources=sources, **top)  # type: ignore[arg-type]
+
+
+GAINS_SECTIONS = ("gains", "plant", "weights")
+
+
+def gains_from_overrides(overrides: dict[str, Any]) -> DigitalGains | None:
+    """Gains from parameter overrides ``gains.*``, ``plant.*``, ``weights.*`` (the gains file given with
+    ``--params-file``), or None if there are none. Raises UserError naming a missing or bad entry."""
+    if not any(k.split(".", 1)[0] == "gains" for k in overrides):
+        return None
+    sections: dict[str, dict[str, Any]] = {k: {} for k in GAINS_SECTIONS}
+    for key, value in overrides.items():
+        head, _, tail = key.partition(".")
+        if head in sections and tail:
+            sections[head][tail] = list(value) if isinstance(value, (list, tuple)) else value
+    return gains_from_dict({"/**": {"ros__parameters": sections}})
+
+
+def load_gains(
+    gains_file: str, plant_file: str, rate_hz: float, overrides: dict[str, Any] | None = None
+) -> DigitalGains:
+    """The flown gains: ``gains_file``, else a gains file passed with --params-file, else a start-up design."""
+    gains = load_gains_file(gains_file) if gains_file else gains_from_overrides(overrides or {})
+    if gains is None:
+        return design(load_plant(plant_file or None).nominal, DesignWeights(), rate_hz)
+    if abs(gains.rate_hz - rate_hz) > 1e-6 * rate_hz:
+        where = gains_file or "the --params-file gains"
+        raise UserError(f"{where} are for {gains.rate_hz:g} Hz but rate_hz is {rate_hz:g}")
+    return gains
