@@ -274,3 +274,23 @@ def test_spec_covers_every_core_field_the_nodes_set():
             if p.field.startswith(("SensorSpec.", "SourceSettings.")):
                 assert p.source in SOURCES, p.name
     assert not math.isnan(params.by_name("controller")["gate_sigma"].default)
+
+
+def test_help_comes_from_the_spec_without_importing_rclpy_or_scipy():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from altitude_lqg.nodes import controller_node, simulator_node\n"
+        "assert controller_node.main(['--help']) == 0 and simulator_node.main(['--help']) == 0\n"
+        "heavy = sorted(m for m in ('rclpy', 'scipy') if m in sys.modules)\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "HEAVY []" in out.stdout
+    for p in params.node_params("controller") + params.node_params("simulator"):
+        if "." not in p.name or not p.source:
+            assert f"  {p.name}:" in out.stdout, p.name
+    assert "  <s>.timeout_s:" in out.stdout and "  <s>.latency_s:" in out.stdout
