@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg.model import load_plant
-from altitude_lqg.synthetic_bags import interval_coverage
+from altitude_lqg.testing.synthetic_bags import interval_coverage
 
 PLANTS = 24
 # source -> parameter -> (at least this many of PLANTS intervals hold the truth, median half-width at most)
