@@ -16,6 +16,7 @@ COMMANDS = {
     "demo": "altitude_lqg.demo:main",
     "identify": "altitude_lqg.identification_cli:main",
     "evaluate": "altitude_lqg.evaluation_cli:main",
+    "report": "altitude_lqg.report_cli:main",
 }
 
 setup(

@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("altitude_lqg.demo", "closed-loop demo: both nodes, a flight scenario, a bag, plots"),
     "identify": ("altitude_lqg.identification_cli", "identify plant parameters from rosbag2 bags"),
     "evaluate": ("altitude_lqg.evaluation_cli", "Monte Carlo, gusts and PX4-style baseline evaluation"),
+    "report": ("altitude_lqg.report_cli", "the README's results: run them, write the JSON, regenerate the tables"),
 }
 
 

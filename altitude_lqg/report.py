@@ -1,0 +1,509 @@
+"""The README's results: one computation (:func:`compute`), one JSON object, Markdown tables rendered from it.
+
+``altitude-lqg report`` (:mod:`altitude_lqg.report_cli`) runs :func:`compute` and writes
+``results.json``; the README's results tables are the blocks between ``<!-- results:NAME -->`` and
+``<!-- /results:NAME -->`` and are replaced by :func:`render` of that JSON, so a number in those
+tables is a number this module measured. ``test/test_report.py`` checks that the README equals the
+render of the committed JSON and that a CI-sized run reproduces its deterministic figures.
+
+Sections (all seeds fixed, so every figure is deterministic for a given code version):
+
+* design: the paper's weights (gains, bounds (14a, 14b, 15, 19) on the continuous and the sampled
+  loop, margins, corner stability, the noise-free 1 m step) and ``design --search`` (its weights,
+  margins and prefilter), through :mod:`altitude_lqg.design_cli`'s own functions;
+* closed loop: the Monte Carlo of :func:`altitude_lqg.evaluation.monte_carlo` (16 corners + 1000
+  draws, both controllers, barometer), run whole in every size;
+* steps: figures that depend on one noise realisation as mean, standard deviation, min and max over
+  ``step_seeds`` seeds (the design's noisy 1 m step, the evaluation's 1 m and 5 m steps);
+* identification: flights of plants drawn from the Table 1 box (closed loop on the barometer, as
+  ``benchmarks/bench_identify.py``), written as rosbag2 bags and identified from each source as
+  ``identify`` does (``load_flight`` + ``fit_flight``);
+* gusts: all 9 gust cases of :func:`altitude_lqg.evaluation.gust_rejection` for both controllers,
+  and the Dryden turbulence rows.
+
+No rclpy here; the ROS-over-DDS figures (nodes, demo) are asserted by their own tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from altitude_lqg import design_cli
+from altitude_lqg.design import DesignWeights, design, design_continuous, digital_gains
+from altitude_lqg.evaluation import (
+    CONTROLLERS,
+    StepScenario,
+    gust_rejection,
+    monte_carlo,
+    nominal_steps,
+    turbulence_rejection,
+)
+from altitude_lqg.identification import fit_flight, load_flight
+from altitude_lqg.model import PlantBox, load_plant
+from altitude_lqg.robustness import BOUND_NAMES, analyse
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+
+SCHEMA = 1
+SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts")
+
+
+@dataclass(frozen=True)
+class ReportSize:
+    """How much to run; ``full`` is what the README shows, ``ci`` what the test suite re-runs."""
+
+    name: str
+    draws: int = 1000  # random Monte Carlo draws besides the 16 corners
+    step_seeds: int = 10
+    id_flights: int = 10
+    id_duration_s: float = 60.0
+    search_points: int = 3
+    turbulence_realisations: int = 20
+    seed: int = 0
+
+
+SIZES = {
+    "full": ReportSize("full"),
+    # the Monte Carlo, the design and the gusts are the README's own runs; fewer noise seeds and flights
+    "ci": ReportSize("ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5),
+}
+
+
+def _clean(obj: object) -> object:
+    """JSON-safe copy with floats rounded to 6 significant digits (the JSON is committed and diffed)."""
+    cleaned = design_cli._clean(obj)
+    return _round(cleaned)
+
+
+def _round(obj: object) -> object:
+    if isinstance(obj, dict):
+        return {k: _round(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_round(v) for v in obj]
+    if isinstance(obj, float):
+        return float(f"{obj:.6g}")
+    return obj
+
+
+def spread(values: Sequence[float]) -> dict[str, float | int]:
+    """Mean, sample standard deviation, min and max of one figure over noise seeds."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return {"n": 0, "mean": math.nan, "std": math.nan, "min": math.nan, "max": math.nan}
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "min": float(v.min()),
+        "max": float(v.max()),
+    }
+
+
+# --- computation ------------------------------------------------------------------------------------
+
+
+def design_section(box: PlantBox, size: ReportSize) -> dict:
+    """The paper's design (as ``design``) and the searched one (as ``design --search``)."""
+    gains = design(box.nominal)
+    robust = analyse(gains, box)
+    rep = design_cli.build_report(gains, box, robust)
+    keep = ("weights", "K", "Kf", "Kd", "bounds", "all_bounds_met", "worst_margin_db", "margins", "corners_stable")
+    out = {k: rep[k] for k in keep}
+    out["multirate_corners_stable"] = {k: v.get("corners_stable") for k, v in rep["multirate"].items()}
+    out["nominal_step"] = rep["time_domain"]["nominal_step"]
+    found = design_cli.search(box, gains.rate_hz, DesignWeights(), size.search_points)
+    sgains = digital_gains(design_continuous(box.nominal, found.weights), gains.rate_hz)
+    tc, _rows = design_cli.choose_prefilter(sgains, box)
+    sgains = dataclasses.replace(sgains, ref_time_constant_s=tc)
+    srobust = analyse(sgains, box)
+    nominal, corners = design_cli.tracking(sgains, box, tc)
+    raw_nominal, raw_corners = design_cli.tracking(sgains, box, 0.0)
+    out["search"] = {
+        "points": size.search_points,
+        "weights": dataclasses.asdict(found.weights),
+        "all_met": found.all_met,
+        "worst_margin_db": srobust.sampled.worst_margin_db,
+        "margins_db": {k: srobust.sampled.bounds[k].margin_db for k in BOUND_NAMES},
+        "dc_cap_19_db": found.dc_cap_19_db,
+        "at_range_edge": found.at_range_edge,
+        "ref_time_constant_s": tc,
+        "nominal_overshoot_pct": nominal.overshoot_pct,
+        "corners_overshoot_pct": corners.overshoot_pct,
+        "no_prefilter_nominal_overshoot_pct": raw_nominal.overshoot_pct,
+        "no_prefilter_corners_overshoot_pct": raw_corners.overshoot_pct,
+    }
+    return out
+
+
+def closed_loop_section(box: PlantBox, size: ReportSize) -> dict:
+    gains = design(box.nominal)
+    sensor = DEFAULT_SENSORS["pressure"]
+    out: dict = {"sensor": "pressure", "seed": size.seed}
+    for kind in CONTROLLERS:
+        mc = monte_carlo(box, gains, kind, sensor, size.draws, size.seed, StepScenario(), keep_trajectories=0)
+        out[kind] = mc.summary
+    return out
+
+
+def steps_section(box: PlantBox, size: ReportSize) -> dict:
+    """Noise-dependent step figures over seeds 1..step_seeds (seed 0 is the Monte Carlo's)."""
+    gains = design(box.nominal)
+    seeds = list(range(1, size.step_seeds + 1))
+    design_step = [design_cli.noisy_step(gains, seed=s) for s in seeds]
+    evaluated = [nominal_steps(box.nominal, gains, DEFAULT_SENSORS["pressure"], s)[0] for s in seeds]
+    out: dict = {
+        "seeds": seeds,
+        "design_1m": {
+            "overshoot_pct": spread([m.overshoot_pct for m in design_step]),
+            "steady_error_m": spread([m.steady_error_m for m in design_step]),
+        },
+    }
+    for name in ("step_1m", "step_5m"):
+        out[name] = {
+            kind: {
+                key: spread([row[name][kind][key] for row in evaluated])
+                for key in ("overshoot", "rise_time_s", "settling_time_s", "hover_rms_m")
+            }
+            for kind in CONTROLLERS
+        }
+    return out
+
+
+def identification_section(box: PlantBox, size: ReportSize) -> dict:
+    """Errors of ``identify`` against the truth on flights of plants drawn from the box."""
+    from altitude_lqg.synthetic_bags import simulate_flights, write_flight_bag
+
+    plants = box.sample(np.random.default_rng(size.seed), size.id_flights)
+    flights = simulate_flights(plants, size.id_duration_s, "pressure", seed=size.seed)
+    out: dict = {"flights": size.id_flights, "duration_s": size.id_duration_s, "flown_on": "pressure"}
+    with tempfile.TemporaryDirectory() as tmp:
+        bags = []
+        for i, f in enumerate(flights):
+            path = Path(tmp) / f"flight_{i:02d}"
+            write_flight_bag(path, f, "sqlite3")
+            bags.append(path)
+        for source in SOURCES:
+            rows = []
+            for bag, p in zip(bags, plants, strict=True):
+                fit = fit_flight(load_flight(bag, source), box.nominal.m, prior=box.nominal)
+                lo, hi = fit.tau.ci95
+                rows.append(
+                    {
+                        "tau": abs(fit.tau.value / p.tau - 1),
+                        "tmax_over_m": abs(fit.tmax_over_m.value / (p.tmax / p.m) - 1),
+                        "zeta_over_m": abs(fit.zeta_over_m.value / (p.zeta / p.m) - 1),
+                        "tau_ci_holds": bool(lo <= p.tau <= hi),
+                        "tau_flagged": bool(fit.tau_poorly_determined),
+                        "zeta_flagged": bool(fit.zeta_poorly_determined),
+                    }
+                )
+            out[source] = {
+                "tmax_over_m_error_max": max(r["tmax_over_m"] for r in rows),
+                "zeta_over_m_error_max": max(r["zeta_over_m"] for r in rows),
+                "tau_error_median": float(np.median([r["tau"] for r in rows])),
+                "tau_error_max": max(r["tau"] for r in rows),
+                "tau_ci_holds": sum(r["tau_ci_holds"] for r in rows),
+                "tau_flagged": sum(r["tau_flagged"] for r in rows),
+                "zeta_flagged": sum(r["zeta_flagged"] for r in rows),
+            }
+    return out
+
+
+def gusts_section(box: PlantBox, size: ReportSize) -> dict:
+    gains = design(box.nominal)
+    sensor = DEFAULT_SENSORS["pressure"]
+    rows, _traces = gust_rejection(box, gains, sensor, size.seed)
+    turbulence = turbulence_rejection(box.nominal, gains, sensor, size.seed, realisations=size.turbulence_realisations)
+    return {"gusts": rows, "turbulence": turbulence, "turbulence_realisations": size.turbulence_realisations}
+
+
+SECTION_FUNCTIONS: dict[str, Callable[[PlantBox, ReportSize], dict]] = {
+    "design": design_section,
+    "closed-loop": closed_loop_section,
+    "steps": steps_section,
+    "identification": identification_section,
+    "gusts": gusts_section,
+}
+
+
+def compute(
+    size: ReportSize | str = "full",
+    sections: Sequence[str] = SECTIONS,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run the chosen sections; returns the JSON-ready object (floats rounded to 6 digits)."""
+    sz = SIZES[size] if isinstance(size, str) else size
+    box = load_plant()
+    data: dict = {"schema": SCHEMA, "size": dataclasses.asdict(sz)}
+    for name in sections:
+        if progress:
+            progress(name)
+        data[name] = SECTION_FUNCTIONS[name](box, sz)
+    return _clean(data)  # type: ignore[return-value]
+
+
+# --- rendering --------------------------------------------------------------------------------------
+
+
+def _v(x: float | None, fmt: str, scale: float = 1.0) -> str:
+    return "n/a" if x is None else format(x * scale, fmt)
+
+
+def _g(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.4g}"
+
+
+def _vec(v: Sequence[float]) -> str:
+    return "[" + ", ".join(_g(x) for x in v) + "]"
+
+
+def _db(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:+.2f} dB"
+
+
+def _ms(s: dict, scale: float, unit: str, digits: int = 1) -> str:
+    """mean +- std (min-max) of a spread."""
+    if not s["n"]:
+        return "n/a"
+    f = f".{digits}f"
+    return (
+        f"{s['mean'] * scale:{f}} +- {s['std'] * scale:{f}}{unit} "
+        f"({s['min'] * scale:{f}} to {s['max'] * scale:{f}})"
+    )
+
+
+BOUND_LABELS = {
+    "14a": "(14a) \\|L\\| > 10/w, w <= 1 rad/s",
+    "14b": "(14b) \\|L\\| < 20/w, w >= 200 rad/s",
+    "15": "(15) \\|1 + L\\| > -3 dB",
+    "19": "(19) \\|T\\| < 1/m(w), 16 corners",
+}
+
+
+def render_design(d: dict) -> str:
+    w = d["weights"]
+    lines = [
+        f"The paper's weights (q_I = {_g(w['q_i'])}, mu = {_g(w['mu'])}, R = {_g(w['r'])}) give K = {_vec(d['K'])}",
+        f"(u = -K [z, z', T - m g, x_I], T in N), Kf = {_vec(d['Kf'])}, and flown at 1 kHz",
+        f"Kd = {_vec(d['Kd'])}. The paper states they meet every bound:",
+        "",
+        "| bound | paper | continuous loop | 1 kHz sampled-data loop |",
+        "|---|---|---|---|",
+    ]
+    for name in BOUND_NAMES:
+        cells = []
+        for kind in ("continuous", "sampled"):
+            b = d["bounds"][name][kind]
+            cell = f"met, {_db(b['margin_db'])}" if b["passed"] else f"**fails, {_db(b['margin_db'])}**"
+            if not b["passed"] and b["worst_w_rad_s"] is not None:
+                cell += f" (at {b['worst_w_rad_s']:.0f} rad/s)"
+            cells.append(cell)
+        lines.append(f"| {BOUND_LABELS[name]} | met | {cells[0]} | {cells[1]} |")
+    m = d["margins"]["sampled"]
+    cs = d["corners_stable"]
+    mr = d["multirate_corners_stable"]
+    lines += [
+        "",
+        f"Margins of that design (sampled loop): gain +{_v(m['gain_margin_upper_db'], '.1f')} / "
+        f"{_v(m['gain_margin_lower_db'], '.0f')} dB, phase {_v(m['phase_margin_deg'], '.1f')} deg, disk margin "
+        f"{_v(m['disk_margin'], '.2f')} (+-{_v(m['disk_gain_margin_db'], '.1f')} dB, "
+        f"{_v(m['disk_phase_margin_deg'], '.0f')} deg); closed loop stable at all 16 Table 1 corners: "
+        f"continuous {'yes' if cs['continuous'] else '**no**'}, sampled {'yes' if cs['sampled'] else '**no**'}, "
+        "multirate loops flown with "
+        + ", ".join(f"{k} {'yes' if v else '**no**'}" for k, v in mr.items())
+        + f". Noise-free 1 m step: {d['nominal_step']['overshoot_pct']:.1f} % overshoot.",
+    ]
+    s = d["search"]
+    sw = s["weights"]
+    verdict = "meets all four bounds" if s["all_met"] else "**meets not all bounds**"
+    lines += [
+        "",
+        f"`design --search` {verdict} on the sampled loop with a worst-case margin of "
+        f"**{_db(s['worst_margin_db'])}** ((19) at DC caps any integrating design at {_db(s['dc_cap_19_db'])}): "
+        f"q = [{_g(sw['q_z'])}, {_g(sw['q_v'])}, {_g(sw['q_t'])}, {_g(sw['q_i'])}], R = {_g(sw['r'])}, "
+        f"mu = {_g(sw['mu'])}, with a {_g(s['ref_time_constant_s'])} s reference prefilter "
+        f"({s['nominal_overshoot_pct']:.1f} % nominal overshoot, {s['corners_overshoot_pct']:.1f} % at the "
+        f"corners; {s['no_prefilter_nominal_overshoot_pct']:.1f} % / {s['no_prefilter_corners_overshoot_pct']:.1f} % "
+        "without the prefilter)"
+        + (f"; on the edge of the searched range: {', '.join(s['at_range_edge'])}." if s["at_range_edge"] else "."),
+    ]
+    return "\n".join(lines)
+
+
+def _pct(x: float | None, digits: int = 1) -> str:
+    return "n/a" if x is None else f"{100 * x:.{digits}f} %"
+
+
+def _cm(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} cm"
+
+
+def render_closed_loop(d: dict) -> str:
+    lq, bl = d["lqg_ltr"], d["baseline"]
+    n = lq["draws"]
+
+    def row(claim: str, key: str, fmt: Callable[[float | None], str], key_p95: str | None = None) -> str:
+        cells = []
+        for s in (lq, bl):
+            text = fmt(s[key])
+            if key_p95:
+                text += f" (p95 {fmt(s[key_p95])})"
+            cells.append(text)
+        return f"| {claim} | {cells[0]} | {cells[1]} |"
+
+    return "\n".join(
+        [
+            f"Monte Carlo over Table 1 ({lq['corners']} corners + {lq['random_draws']} random draws, barometer, "
+            f"seed {d['seed']}; `evaluate`), both controllers on the same plants and noise:",
+            "",
+            "| claim (paper, section 5) | LQG/LTR | PX4-style cascade |",
+            "|---|---|---|",
+            f"| random parameters (Fig. 10): stable in all cases | {_pct(lq['stable_fraction'])} of {n} "
+            f"| {_pct(bl['stable_fraction'])} of {bl['draws']} |",
+            row("overshoot at most 20 %", "overshoot_max", _pct, "overshoot_p95"),
+            f"| steady hover after at most 6 s (self-trim): max | {_v(lq['trim_time_max_trimmed_s'], '.2f')} s "
+            f"(p95 {_v(lq['trim_time_p95_s'], '.1f')} s), {_pct(lq['trimmed_fraction'])} trimmed "
+            f"| {_v(bl['trim_time_max_trimmed_s'], '.2f')} s (p95 {_v(bl['trim_time_p95_s'], '.1f')} s), "
+            f"{_pct(bl['trimmed_fraction'])} trimmed |",
+            row("hover about +-20 cm in flight: RMS mean over 6-10 s", "hover_rms_m", _cm, "hover_rms_p95_m"),
+            row("hover peak error max", "hover_peak_max_m", _cm, "hover_peak_p95_m"),
+            row("no steady error: max over the last 2 s", "steady_error_max_m", _cm),
+        ]
+    )
+
+
+def render_steps(d: dict) -> str:
+    n = len(d["seeds"])
+    lines = [
+        f"Figures of one noise realisation, as mean +- standard deviation (min to max) over {n} noise seeds "
+        f"({d['seeds'][0]}-{d['seeds'][-1]}); nominal plant, hover at 1 m, barometer noise + 1 N process noise:",
+        "",
+        "| claim | measured |",
+        "|---|---|",
+        f"| nominal 1 m step: about 5 % overshoot (`design`'s noisy step) | "
+        f"{_ms(d['design_1m']['overshoot_pct'], 1, ' %')} |",
+        f"| no steady error (`design`, mean \\|error\\| over the last second) | "
+        f"{_ms(d['design_1m']['steady_error_m'], 100, ' cm')} |",
+    ]
+    for name, label in (("step_1m", "1 m step (`evaluate`)"), ("step_5m", "5 m step, Fig. 12 (`evaluate`)")):
+        for kind, ctl in (("lqg_ltr", "LQG/LTR"), ("baseline", "PX4-style")):
+            s = d[name][kind]
+            lines.append(
+                f"| {label}, {ctl}: overshoot; settling to 5 % | {_ms(s['overshoot'], 100, ' %')}; "
+                f"{_ms(s['settling_time_s'], 1, ' s')} |"
+            )
+    return "\n".join(lines)
+
+
+def render_identification(d: dict) -> str:
+    n = d["flights"]
+    lines = [
+        f"{n} random plants from the Table 1 box, {d['duration_s']:.0f} s climb/descent flights flown on the "
+        "barometer, eq. (10) with the paper's alpha1 = 1, alpha2 = 0.5:",
+        "",
+        "| source | Tmax/m error (max) | zeta/m error (max) | tau error median / max "
+        "| 95 % interval holds tau | tau / zeta/m flagged poorly determined |",
+        "|---|---|---|---|---|---|",
+    ]
+    for source in SOURCES:
+        s = d[source]
+        lines.append(
+            f"| {source} | {_pct(s['tmax_over_m_error_max'], 3)} | {_pct(s['zeta_over_m_error_max'], 2)} "
+            f"| {_pct(s['tau_error_median'])} / {_pct(s['tau_error_max'])} | {s['tau_ci_holds']} of {n} "
+            f"| {s['tau_flagged']} / {s['zeta_flagged']} of {n} |"
+        )
+    return "\n".join(lines)
+
+
+def render_gusts(d: dict) -> str:
+    lines = [
+        "1-cosine vertical gusts at 12 s on the nominal plant hovering at 10 m (deviation from the mean of "
+        "the 2 s before the gust), and the worst of the 16 corners; all cases, barometer:",
+        "",
+        "| gust A [m/s], d [s] | LQG peak / RMS | baseline peak / RMS | corners peak max LQG / baseline | better |",
+        "|---|---|---|---|---|",
+    ]
+    for g in d["gusts"]:
+        a, b = g["lqg_ltr"], g["baseline"]
+        better = "LQG/LTR" if a["peak_m"] < b["peak_m"] else "baseline" if b["peak_m"] < a["peak_m"] else "equal"
+        lines.append(
+            f"| {g['amplitude_mps']:g}, {g['duration_s']:g} | {_cm(a['peak_m'])} / {_cm(a['rms_m'])} "
+            f"| {_cm(b['peak_m'])} / {_cm(b['rms_m'])} | {_cm(a['corners_peak_max_m'])} / "
+            f"{_cm(b['corners_peak_max_m'])} | {better} |"
+        )
+    lines += [
+        "",
+        f"Dryden vertical turbulence (L = 10 m, V = 5 m/s, {d['turbulence_realisations']} realisations of 30 s; "
+        "peak = largest \\|z - r\\| of one realisation):",
+        "",
+        "| sigma [m/s] | LQG RMS mean / peak mean / peak max | baseline RMS mean / peak mean / peak max |",
+        "|---|---|---|",
+    ]
+    for row in d["turbulence"]:
+        a, b = row["lqg_ltr"], row["baseline"]
+        lines.append(
+            f"| {row['sigma_mps']:g} | {_cm(a['rms_mean_m'])} / {_cm(a['peak_mean_m'])} / {_cm(a['peak_max_m'])} "
+            f"| {_cm(b['rms_mean_m'])} / {_cm(b['peak_mean_m'])} / {_cm(b['peak_max_m'])} |"
+        )
+    return "\n".join(lines)
+
+
+RENDERERS: dict[str, Callable[[dict], str]] = {
+    "design": render_design,
+    "closed-loop": render_closed_loop,
+    "steps": render_steps,
+    "identification": render_identification,
+    "gusts": render_gusts,
+}
+
+
+def render(data: dict) -> dict[str, str]:
+    """Markdown of every section present in ``data``."""
+    return {name: RENDERERS[name](data[name]) for name in SECTIONS if name in data}
+
+
+def render_markdown(data: dict) -> str:
+    """All sections as one Markdown page (``results.md``)."""
+    parts = ["# Results (generated by `altitude-lqg report`; do not edit)", ""]
+    for name, text in render(data).items():
+        parts += [f"## {name}", "", text, ""]
+    return "\n".join(parts)
+
+
+# --- README blocks ----------------------------------------------------------------------------------
+
+_BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z-]+) -->\n)(?P<body>.*?)\n?(<!-- /results:(?P=name) -->)", re.S)
+
+
+def readme_blocks(text: str) -> dict[str, str]:
+    """Name -> body of every generated block of a README."""
+    return {m["name"]: m["body"] for m in _BLOCK.finditer(text)}
+
+
+def update_readme(text: str, rendered: dict[str, str]) -> str:
+    """``text`` with the body of every block whose section was rendered replaced by the render."""
+
+    def sub(m: re.Match[str]) -> str:
+        body = rendered.get(m["name"], m["body"])
+        return m.group(1) + body + "\n" + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def readme_differences(text: str, rendered: dict[str, str]) -> list[str]:
+    """One line per block that is missing from the README or differs from its render."""
+    blocks = readme_blocks(text)
+    out = []
+    for name, body in rendered.items():
+        if name not in blocks:
+            out.append(f"block <!-- results:{name} --> is missing")
+        elif blocks[name] != body:
+            out.append(f"block <!-- results:{name} --> differs from the render of the JSON")
+    return out

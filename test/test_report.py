@@ -1,0 +1,171 @@
+"""`altitude-lqg report`: the README's results tables are the render of docs/results.json, and a
+CI-sized run of the same command reproduces that JSON's deterministic figures and the paper's claims.
+
+When the code changes a figure on purpose, re-run `altitude-lqg report` (it rewrites the JSON and the
+README's tables) instead of editing a number here: the bounds below are claims, not measurements,
+except where a comment says "measured" (re-measure those with the report's output).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from altitude_lqg import report, report_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results.json"
+README = ROOT / "README.md"
+REL = 1e-4  # same seeds, same code: the CI run reproduces the committed figures up to BLAS rounding
+
+# the paper's claims (section 5) that the Monte Carlo must meet
+PAPER_OVERSHOOT_MAX = 0.20
+PAPER_TRIM_TIME_MAX_S = 6.0
+# identification of CI-sized runs (3 flights flown on the barometer), measured 0.016 %, 1.07 %, 0.49 %, 0.6 %
+ID_TMAX_OVER_M_ERROR_MAX = 0.001  # pressure and SLAM, 0.1 %
+ID_ZETA_OVER_M_ERROR_MAX = {"pressure": 0.015, "slam": 0.007}
+ID_SLAM_TAU_ERROR_MAX = 0.01
+# the ceiling any integrating design reaches on (19) (T(0) = 1), measured +1.34 dB: the search must reach it
+SEARCH_MARGIN_BELOW_CAP_DB = 0.02
+
+
+def flat(obj: object, prefix: str = "") -> dict[str, object]:
+    """Path -> leaf of a JSON object, so that pytest.approx compares nested results."""
+    if isinstance(obj, dict):
+        return {k: v for key, val in obj.items() for k, v in flat(val, f"{prefix}/{key}").items()}
+    if isinstance(obj, list):
+        return {k: v for i, val in enumerate(obj) for k, v in flat(val, f"{prefix}[{i}]").items()}
+    return {prefix: obj}
+
+
+def assert_reproduces(got: object, want: object) -> None:
+    g, w = flat(got), flat(want)
+    assert g.keys() == w.keys()
+    numbers = {k for k, v in w.items() if isinstance(v, float)}
+    assert {k: g[k] for k in numbers} == pytest.approx({k: w[k] for k in numbers}, rel=REL, abs=1e-9)
+    assert {k: g[k] for k in w.keys() - numbers} == {k: w[k] for k in w.keys() - numbers}
+
+
+@pytest.fixture(scope="module")
+def committed() -> dict:
+    return json.loads(RESULTS.read_text())
+
+
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """`altitude-lqg report --size ci` as CI runs it: a process of its own, so that single-threaded BLAS
+    applies (in-process, pytest has loaded numpy with OpenBLAS threads: far slower on tiny matrices)."""
+    out = tmp_path_factory.mktemp("report") / "results"
+    argv = [sys.executable, "-m", "altitude_lqg.cli", "report", "--size", "ci", "--out", str(out), "--no-readme"]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    assert (out.with_name("results.md")).read_text().startswith("# Results")
+    return json.loads(out.with_name("results.json").read_text())
+
+
+def test_readme_equals_the_render_of_the_committed_results() -> None:
+    assert report_cli.check(RESULTS, README) == []
+    assert set(report.readme_blocks(README.read_text())) == set(report.SECTIONS)
+
+
+def test_check_fails_when_a_readme_figure_or_block_differs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    text = README.read_text()
+    body = report.readme_blocks(text)["closed-loop"]
+    changed = body.replace("100.0 % of 1016", "99.0 % of 1016", 1)
+    assert changed != body
+    bad = tmp_path / "README.md"
+    bad.write_text(text.replace(body, changed))
+    assert report_cli.main(["--check", "--out", str(RESULTS.with_suffix("")), "--readme", str(bad)]) == 1
+    assert "results:closed-loop --> differs" in capsys.readouterr().err
+    bad.write_text(text.replace("<!-- results:gusts -->", "<!-- gusts -->"))
+    assert any("results:gusts --> is missing" in p for p in report_cli.check(RESULTS, bad))
+
+
+def test_check_rejects_a_ci_sized_results_file(tmp_path: Path, committed: dict) -> None:
+    small = tmp_path / "results.json"
+    small.write_text(json.dumps({**committed, "size": {**committed["size"], "name": "ci"}}))
+    problems = report_cli.check(small, README)
+    assert problems and "'ci' run" in problems[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--size", "huge"], "--size must be one of full, ci"),
+        (["--sections", "design,bogus"], "--sections: unknown bogus"),
+        (["--check", "--out", "/nonexistent/results"], "cannot read results /nonexistent/results.json"),
+        (["--readme", "/nonexistent/README.md"], "cannot read README /nonexistent/README.md"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
+    assert report_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_committed_results_are_the_full_run_with_every_gust_case(committed: dict) -> None:
+    assert committed["size"] == {**report.dataclasses.asdict(report.SIZES["full"])}
+    cases = {(g["amplitude_mps"], g["duration_s"]) for g in committed["gusts"]["gusts"]}
+    assert cases == {(a, d) for a in (1.0, 2.0, 4.0) for d in (0.5, 2.0, 5.0)}
+    rows = [ln for ln in report.render_gusts(committed["gusts"]).splitlines() if ln[:3] in ("| 0", "| 1", "| 2", "| 4")]
+    assert len(rows) == 9 + 3  # every gust case and the three turbulence intensities
+
+
+def test_ci_run_reproduces_the_closed_loop_monte_carlo(ci_run: dict, committed: dict) -> None:
+    got, want = ci_run["closed-loop"], committed["closed-loop"]
+    assert_reproduces(got, want)
+    lq = got["lqg_ltr"]
+    assert lq["draws"] == 1016 and lq["stable_fraction"] == 1.0 and lq["trimmed_fraction"] == 1.0
+    assert lq["overshoot_max"] <= PAPER_OVERSHOOT_MAX
+    assert lq["trim_time_max_s"] <= PAPER_TRIM_TIME_MAX_S
+    assert got["baseline"]["stable_fraction"] == 1.0
+
+
+def test_ci_run_reproduces_the_design_and_the_search(ci_run: dict, committed: dict) -> None:
+    got, want = dict(ci_run["design"]), dict(committed["design"])
+    got_search, want_search = got.pop("search"), want.pop("search")
+    assert_reproduces(got, want)
+    # the paper's design meets (14a) and (14b) and fails (15) and (19) on both loops
+    for kind in ("continuous", "sampled"):
+        assert [got["bounds"][b][kind]["passed"] for b in ("14a", "14b", "15", "19")] == [True, True, False, False]
+    assert got["corners_stable"]["continuous"] and got["corners_stable"]["sampled"]
+    assert all(got["multirate_corners_stable"].values())
+    # a coarser search grid in CI: it must still meet every bound up to the DC ceiling of (19)
+    for s in (got_search, want_search):
+        assert s["all_met"]
+        assert s["dc_cap_19_db"] - SEARCH_MARGIN_BELOW_CAP_DB <= s["worst_margin_db"] <= s["dc_cap_19_db"] + 1e-6
+        assert s["corners_overshoot_pct"] <= 20.0 and s["nominal_overshoot_pct"] <= 5.0
+
+
+def test_ci_run_reproduces_the_gusts(ci_run: dict, committed: dict) -> None:
+    assert_reproduces(ci_run["gusts"]["gusts"], committed["gusts"]["gusts"])
+
+
+def test_ci_step_seeds_lie_inside_the_committed_spread(ci_run: dict, committed: dict) -> None:
+    """Seeds 1..4 of the CI run are seeds 1..4 of the full run's 1..10: their range lies inside it."""
+    got, want = ci_run["steps"], committed["steps"]
+    assert set(got["seeds"]) < set(want["seeds"])
+    pairs = [(got["design_1m"][k], want["design_1m"][k]) for k in got["design_1m"]]
+    pairs += [(got[s][c][k], want[s][c][k]) for s in ("step_1m", "step_5m") for c in got[s] for k in got[s][c]]
+    for g, w in pairs:
+        assert w["min"] * (1 - REL) <= g["min"] and g["max"] <= w["max"] * (1 + REL)
+    # no steady error beyond the barometer drift, and the 5 m step settles without overshooting 1 %
+    assert want["design_1m"]["steady_error_m"]["max"] < 0.05
+    assert want["step_5m"]["lqg_ltr"]["overshoot"]["max"] < 0.01
+
+
+def test_ci_identification_meets_the_targets(ci_run: dict) -> None:
+    d = ci_run["identification"]
+    for source in ("pressure", "slam"):
+        assert d[source]["tmax_over_m_error_max"] <= ID_TMAX_OVER_M_ERROR_MAX
+        assert d[source]["zeta_over_m_error_max"] <= ID_ZETA_OVER_M_ERROR_MAX[source]
+    assert d["slam"]["tau_error_max"] <= ID_SLAM_TAU_ERROR_MAX
+    assert d["slam"]["tau_ci_holds"] == d["flights"]
+    # 1 m of GPS noise at 5 Hz cannot resolve tau or zeta/m in a minute: every flight says so
+    assert d["gps"]["tau_flagged"] == d["gps"]["zeta_flagged"] == d["flights"]
