@@ -15,6 +15,10 @@ from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.robustness import analyse
 
+# measured: the (19) ceiling at DC of any integrating design on Table 1 (T(0) = 1), which the search reaches
+DC_CAP_19_DB = 1.34
+SEARCH_BELOW_CAP_DB = 0.02  # the search's worst margin is within this of the ceiling
+
 GOOD_PLANT = """plant:
   g: 9.81
   nominal: {m: 1.7, tau: 0.0487, zeta: 0.4286, tmax: 43.5417}
@@ -75,13 +79,15 @@ def test_gains_file_loads_back_with_the_reported_gains(paper_run):
 
 def test_text_report_names_every_bound(paper_run):
     _, stdout, out = paper_run
-    args = design_cli.build_parser().parse_args(["--no-figures", "--out", str(out)])
     rep = json.loads(stdout)
     robust = analyse(load_gains_file(out / "gains.yaml"), load_plant())
     text = design_cli.text_report(rep, robust)
     for label in ("(14a)", "(14b)", "(15)", "(19)", "overshoot", "pressure", "gps", "slam"):
         assert label in text
-    assert args.out == str(out)
+    # the paper's design meets (14a) and (14b), fails (15) and (19): the text says which
+    rows = {ln.split()[0]: ln for ln in text.splitlines() if ln.startswith("  (1")}
+    assert [rows[b].count("met ") for b in ("(14a)", "(14b)", "(15)", "(19)")] == [2, 2, 0, 0]
+    assert [rows[b].count("FAILS") for b in ("(14a)", "(14b)", "(15)", "(19)")] == [0, 0, 2, 2]
 
 
 def test_figures_are_written(paper_run, tmp_path):
@@ -139,7 +145,7 @@ def _command() -> list[str]:
     return [exe] if os.path.exists(exe) else [sys.executable, "-m", "altitude_lqg.cli"]
 
 
-def test_search_finds_a_design_meeting_every_bound_or_says_so(tmp_path):
+def test_search_finds_a_design_meeting_every_bound(tmp_path):
     """Coarse grid (2 points per weight) and the Nelder-Mead refinement; the gains file is the found design.
 
     A subprocess, so that single-threaded BLAS applies (set before numpy loads; in-process, pytest has
@@ -155,9 +161,10 @@ def test_search_finds_a_design_meeting_every_bound_or_says_so(tmp_path):
     met = all(rep["bounds"][b]["sampled"]["passed"] for b in ("14a", "14b", "15", "19"))
     assert s["all_met"] == met == (s["worst_margin_db"] > 0)
     assert s["worst_margin_db"] == pytest.approx(rep["worst_margin_db"]["sampled"], abs=0.2)  # 200 vs 600 points
-    # the search beats the paper's weights on the sampled loop (worst margin about -4.3 dB) and cannot
-    # beat the cap that the plant uncertainty puts on (19) at DC for any integrating loop
-    assert -4.0 < s["worst_margin_db"] <= s["dc_cap_19_db"] + 1e-6
+    # every bound met, up to the cap that the plant uncertainty puts on (19) at DC for any integrating loop
+    assert s["all_met"] and all(v > 0 for v in s["margins_db"].values())
+    assert s["dc_cap_19_db"] == pytest.approx(DC_CAP_19_DB, abs=0.005)
+    assert s["dc_cap_19_db"] - SEARCH_BELOW_CAP_DB <= s["worst_margin_db"] <= s["dc_cap_19_db"] + 1e-6
     g = load_gains_file(tmp_path / "gains.yaml")
     np.testing.assert_allclose(g.kd, rep["Kd"], rtol=1e-12)
     assert g.weights.mu == pytest.approx(s["weights"]["mu"])

@@ -5,6 +5,8 @@ import math
 import control
 import numpy as np
 import pytest
+import scipy.linalg
+import scipy.signal
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import design, design_continuous, sensor_observer_gain
@@ -24,6 +26,12 @@ from altitude_lqg.robustness import (
     zoh_plant_ss,
 )
 from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+
+# measured (README, `altitude-lqg report`): the paper's design, continuous loop, worst margin per bound [dB]
+PAPER_BOUNDS_DB = {"14a": 16.80, "14b": 31.41, "15": -3.42, "19": -4.31}
+PAPER_GAIN_MARGIN_DB = 6.7  # upper gain margin of the continuous loop
+PAPER_PHASE_MARGIN_DEG = 41.4
+BOUND_TOL_DB = 0.01  # README's two decimals
 
 
 @pytest.fixture(scope="module")
@@ -123,11 +131,61 @@ def test_eigenvalue_margins_agree_with_python_control(gains):
 
 
 def test_paper_design_figures_are_reported_honestly(report):
-    """The paper's weights: low- and high-frequency bounds met, (15) and (19) missed (by about 3-4 dB)."""
+    """The paper's weights: low- and high-frequency bounds met, (15) and (19) missed, by the README's margins."""
     for loop in (report.continuous, report.sampled):
         assert loop.bounds["14a"].passed and loop.bounds["14b"].passed
         assert not loop.bounds["15"].passed and not loop.bounds["19"].passed
-        assert -6.0 < loop.worst_margin_db < 0.0
+    for name, want in PAPER_BOUNDS_DB.items():
+        assert report.continuous.bounds[name].margin_db == pytest.approx(want, abs=BOUND_TOL_DB), name
+    assert report.continuous.margins.gain_margin_upper_db == pytest.approx(PAPER_GAIN_MARGIN_DB, abs=0.05)
+    assert report.continuous.margins.phase_margin_deg == pytest.approx(PAPER_PHASE_MARGIN_DEG, abs=0.05)
+
+
+def _independent_loop(p: PlantParams, weights) -> tuple[np.ndarray, ...]:
+    """L(s) = K(s) G(s) of the paper's LQG/LTR, from scratch with scipy: Riccati solutions, controller
+    [x_hat, x_I] with x_I' = r - y, loop broken at the plant input; returns (A, B, C, D) of L."""
+    a, b, c = _plant_matrices(p)
+    aa = np.block([[a, np.zeros((3, 1))], [-c, np.zeros((1, 1))]])
+    ba = np.vstack([b, [[0.0]]])
+    x = scipy.linalg.solve_continuous_are(aa, ba, np.diag([weights.q_z, weights.q_v, weights.q_t, weights.q_i]),
+                                          np.array([[weights.r]]))
+    k = (ba.T @ x) / weights.r  # (1, 4)
+    qn = weights.mu**2 * np.eye(3) + b @ b.T
+    rn = weights.mu**2 * weights.rn0
+    pf = scipy.linalg.solve_continuous_are(a.T, c.T, qn, np.array([[rn]]))
+    kf = pf @ c.T / rn  # (3, 1)
+    ak = np.block([[a - b @ k[:, :3] - kf @ c, -b * k[0, 3]], [np.zeros((1, 4))]])
+    bk = np.vstack([kf, [[-1.0]]])
+    ck = k
+    # series: G then K (u -> y -> K y); L = K G
+    al = np.block([[a, np.zeros((3, 4))], [bk @ c, ak]])
+    bl = np.vstack([b, np.zeros((4, 1))])
+    cl = np.hstack([np.zeros((1, 3)), ck])
+    return al, bl, cl, np.zeros((1, 1))
+
+
+def test_bounds_agree_with_an_independent_scipy_computation(gains, box):
+    """The continuous bounds from scipy's freqresp on a separately built loop, corners included, on a grid
+    of its own (dense, so its worst cases are the true ones to the README's two decimals)."""
+    w = np.unique(np.concatenate([np.logspace(-3, 4, 20000), [1.0, 200.0]]))
+    _, loop = scipy.signal.freqresp(scipy.signal.StateSpace(*_independent_loop(box.nominal, gains.weights)), w)
+    g = lambda p: scipy.signal.freqresp(scipy.signal.StateSpace(*_plant_matrices(p), 0.0), w)[1]  # noqa: E731
+    g0 = g(box.nominal)
+    inv_m = np.min([np.abs(g0) / np.abs(g(p) - g0) for p in box.corners()], axis=0)
+    db = lambda x: 20 * np.log10(np.abs(x))  # noqa: E731
+    t = loop / (1 + loop)
+    got = {
+        "14a": np.min(db(loop[w <= 1]) - db(10 / w[w <= 1])),
+        "14b": np.min(db(20 / w[w >= 200]) - db(loop[w >= 200])),
+        "15": np.min(db(1 + loop)) + 3.0,
+        "19": np.min(db(inv_m) - db(t)),
+    }
+    for name, want in PAPER_BOUNDS_DB.items():
+        assert got[name] == pytest.approx(want, abs=BOUND_TOL_DB), name
+    # the phase margin at the gain crossover of the independent loop
+    i = np.flatnonzero(np.diff(np.sign(np.abs(loop) - 1)))[-1]
+    pm = 180.0 - abs(np.degrees(np.angle(loop[i])))
+    assert pm == pytest.approx(PAPER_PHASE_MARGIN_DEG, abs=0.1)
 
 
 def test_lifted_loop_with_every_tick_correction_equals_the_lti_analysis(gains, box, report):
