@@ -1,6 +1,6 @@
 """LQG/LTR synthesis (sections 3, 4.3, 4.4) and its 1 kHz digital form (section 4.5).
 
-Continuous design, with the corrections of paper-notes.md:
+Continuous design (docs/derivation.md sections 2 and 3, the paper's slips corrected):
     LQR on the integrator-augmented plant, u = -K x, K = R^-1 B' X,
         0 = A'X + XA - X B R^-1 B' X + Q,  Q = diag(1, 0.1, 0, q_I)
     Kalman observer on the plant without the integrator, LTR at the plant input:

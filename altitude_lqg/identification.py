@@ -1,7 +1,7 @@
 """Identification of the plant (section 4.1, eq. 10) from recorded thrust command and altitude.
 
 Model (eqs 7-8 divided by m; only these three parameters follow from altitude and thrust, see
-paper-notes.md "Identifiability")::
+docs/derivation.md section 5, "Identification and identifiability")::
 
     z'' = a f - g - b z',   f' = (Tc - f) / tau,   a = Tmax / m,  b = zeta / m
 

@@ -11,7 +11,7 @@ Two loops are analysed:
   flies (:class:`~altitude_lqg.controller.DigitalController` in its linear range, observer corrected
   every tick with ``gains.observer_every_tick``), on z = exp(j w dt) up to the Nyquist frequency.
 
-Bounds (paper-notes.md): (14a) |L| > 10/w for w <= 1 rad/s; (14b) |L| < 20/w for w >= 200 rad/s;
+Bounds (docs/derivation.md section 4): (14a) |L| > 10/w for w <= 1 rad/s; (14b) |L| < 20/w for w >= 200 rad/s;
 (15) |1 + L| > -3 dB; (19) |T| < 1/m(w), m(w) = |dG/G| with the minimum of 1/m over the 16 Table 1
 corners (their ZOH plants for the sampled loop). ``margin_db`` is the worst-case distance to a bound
 over the frequency grid, positive when the bound is met.
