@@ -22,7 +22,8 @@ from altitude_lqg.sensors import SOURCES
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
+# rclpy is a hard dependency (requirements.txt): a broken install fails here, it is not skipped
+import rclpy  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
