@@ -8,8 +8,9 @@ Contract shown here:
       of the estimator layer (estimator.py); its properties are tested there: thrust finite and in
       [0, 1], estimate finite, every rejection counted.
 
-Example counts: ``ALTITUDE_LQG_EXAMPLES`` (default 50, derandomized so CI is deterministic);
-``scripts/fuzz.py`` runs the same properties with >= 10,000 examples and random seeds.
+Example counts: ``ALTITUDE_LQG_EXAMPLES`` (default 50, derandomized so CI is deterministic) times
+each property's ``profile(scale)``; ``scripts/fuzz.py`` runs the same properties with a base of
+10,000 examples and random seeds. The README states both sets of counts (a test checks them).
 """
 
 from __future__ import annotations
@@ -36,14 +37,23 @@ from altitude_lqg.simulation import simulate, step_reference
 EXAMPLES = int(os.environ.get("ALTITUDE_LQG_EXAMPLES", "50"))
 DERANDOMIZE = os.environ.get("ALTITUDE_LQG_FUZZ_RANDOM", "0") != "1"
 
+CI_EXAMPLES, FUZZ_EXAMPLES = 50, 10_000  # the base counts the README states
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 # What the properties saw, for scripts/fuzz.py to print (examples, rejections, saturations, ...).
 COUNTS: collections.Counter[str] = collections.Counter()
+PROFILE_SCALES: list[float] = []  # one per property, in definition order
+
+
+def examples(base: int, scale: float) -> int:
+    return max(5, int(base * scale))
 
 
 def profile(scale: float = 1.0) -> settings:
     """Settings for one property; ``scale`` < 1 for properties whose examples are expensive."""
+    PROFILE_SCALES.append(scale)
     return settings(
-        max_examples=max(5, int(EXAMPLES * scale)),
+        max_examples=examples(EXAMPLES, scale),
         deadline=None,
         derandomize=DERANDOMIZE,
         database=None,
@@ -434,3 +444,20 @@ def test_rejected_messages_do_not_change_the_flight(garbage, seed):
     assert rej_dirty == len(garbage)
     COUNTS["garbage messages rejected"] += rej_dirty
     COUNTS["garbage flights"] += 1
+
+
+def test_readme_states_the_example_counts_that_run():
+    """The README's example counts are those of CI (base 50) and of scripts/fuzz.py (base 10,000)."""
+    assert len(PROFILE_SCALES) == len([f for f in globals().values() if hasattr(f, "hypothesis")])
+    ci = [examples(CI_EXAMPLES, s) for s in PROFILE_SCALES]
+    fuzz = [examples(FUZZ_EXAMPLES, s) for s in PROFILE_SCALES]
+    few_ci = [n for n in ci if n != CI_EXAMPLES]
+    few_fuzz = [n for n in fuzz if n != FUZZ_EXAMPLES]
+    assert len(few_ci) == len(few_fuzz) == 3
+    text = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
+    assert (
+        f"{CI_EXAMPLES} examples per property in CI ({few_ci[0]}, {few_ci[1]} and {few_ci[2]} for the three "
+        f"expensive ones" in text
+    )
+    fuzz_text = f"runs {FUZZ_EXAMPLES:,} each ({few_fuzz[0]:,}, {few_fuzz[1]:,} and {few_fuzz[2]:,} for those"
+    assert f"{fuzz_text}; {sum(fuzz):,} examples" in text
