@@ -1,8 +1,9 @@
 """Bad bags against the `identify` command: truncated, corrupt, wrong types, huge gaps, empty, odd values.
 
 Invariant for every case: exit status 0 or 2, never a traceback; 2 comes with exactly one stderr
-line ``identify: error: ...``; 0 comes with JSON whose figures are all finite. Cases that cannot
-be identified must give 2 (checked per case). test_bags.py (H3) covers the named error classes;
+line ``identify: error: ...``; 0 comes with JSON whose figures are all finite. Which of the two each
+case gives is stated (TRUNCATED, CORRUPTED, REWRITTEN below) and asserted, as the README says it.
+test_bags.py (H3) covers the named error classes;
 this file sweeps the damage (truncation points, corruption offsets, metadata damage) and rewrites
 a good bag's messages (gaps, time going backwards, duplicates, NaN values, wrong types).
 """
@@ -30,12 +31,28 @@ from altitude_lqg.synthetic_bags import climb_descent_reference, simulate_flight
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
+# What identify does with each damaged bag (README "Reliability" and docs/reliability.md say the same):
+# "error" = exit 2 with one line, "fit" = exit 0 with finite figures. Seeded damage, so deterministic.
+FLIGHT_S = 24.0  # long enough that each half, and the flight less every 7th sample, can be fitted
+DAMAGE_AT_S = 12.0  # where the gap and the clock reset go
+TRUNCATED = {"sqlite3": {}, "mcap": {}}  # cut point -> outcome where it is not "error"
+CORRUPTED = {"sqlite3": ["error", "fit", "error", "error"], "mcap": ["fit", "error", "fit", "fit"]}
+REWRITTEN = {
+    "1 h gap": "fit",
+    "time backwards": "fit",
+    "duplicates": "fit",
+    "pressure nan": "fit",
+    "pressure inf": "fit",
+    "pressure -5000.0": "fit",
+    "pressure 0.0": "fit",
+}
+
 
 @pytest.fixture(scope="module")
 def good(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("bad_bags")
-    ref = climb_descent_reference(16.0, levels_m=(2.0, 4.0, 2.5), hold_s=4.0, land_s=0.0)
-    (flight,) = simulate_flights([PlantParams(m=1.8, tau=0.06, zeta=0.45, tmax=44.0)], 16.0, "pressure", 5, ref)
+    ref = climb_descent_reference(FLIGHT_S, levels_m=(2.0, 4.0, 2.5), hold_s=4.0, land_s=0.0)
+    (flight,) = simulate_flights([PlantParams(m=1.8, tau=0.06, zeta=0.45, tmax=44.0)], FLIGHT_S, "pressure", 5, ref)
     return {
         "sqlite3": write_flight_bag(root / "good_sqlite3", flight, "sqlite3"),
         "mcap": write_flight_bag(root / "good_mcap", flight, "mcap"),
@@ -108,7 +125,7 @@ def test_truncated_at_any_point(good, tmp_path, storage):
         f.write_bytes(f.read_bytes()[:n])
         # sqlite may still read a file cut after its last used page; everything else must be an error
         outcome[keep] = check_clean(*identify(str(bag)), f"{storage} cut to {n} bytes", must_fail=keep != 0.999)
-    print(f"\n{storage} truncation: {outcome}")
+    assert outcome == {k: TRUNCATED[storage].get(k, "error") for k in outcome}
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
@@ -124,7 +141,7 @@ def test_corrupted_at_random_offsets(good, tmp_path, storage):
         buf[at : at + 200] = rng.integers(0, 256, 200, dtype=np.uint8).tobytes()
         _storage(bag).write_bytes(bytes(buf))
         outcome.append((at, check_clean(*identify(str(bag)), f"{storage} corrupt at {at}", must_fail=False)))
-    print(f"\n{storage} corruption (offset, outcome): {outcome}")
+    assert [o for _, o in outcome] == CORRUPTED[storage], outcome
 
 
 def test_metadata_damage(good, tmp_path):
@@ -183,32 +200,40 @@ def _start_ns(src: Path) -> int:
 
 
 def test_huge_gap_in_the_middle(good, tmp_path):
-    """All messages after 8 s moved one hour later: a clean error (too little gap-free flight) or a
-    fit of the stretches; never the gap integrated as flight."""
-    t8 = _start_ns(good["sqlite3"]) + 8 * 10**9
+    """All messages after DAMAGE_AT_S moved one hour later: a fit of the two stretches, never the gap
+    integrated as flight."""
+    t8 = _start_ns(good["sqlite3"]) + int(DAMAGE_AT_S * 1e9)
 
     def gap(topic, msgtype, t, raw):
         return [(topic, msgtype, t + 3600 * 10**9 if t >= t8 else t, raw)]
 
     bag = rewrite(good["sqlite3"], tmp_path / "gap", gap)
-    check_clean(*identify(str(bag)), "1 h gap", must_fail=False)
+    rc, out, err = identify(str(bag))
+    print(err)
+    assert check_clean(rc, out, err, "1 h gap", must_fail=False) == REWRITTEN["1 h gap"]
+    (fit,) = json.loads(out)["flights"]
+    assert fit["airborne_s"] < FLIGHT_S  # the stretches either side, not the hour between them
 
 
 def test_time_going_backwards(good, tmp_path):
-    """Log times after 8 s moved one hour back (a clock reset while recording)."""
-    t8 = _start_ns(good["sqlite3"]) + 8 * 10**9
+    """Log times after DAMAGE_AT_S moved one hour back (a clock reset while recording)."""
+    t8 = _start_ns(good["sqlite3"]) + int(DAMAGE_AT_S * 1e9)
 
     def back(topic, msgtype, t, raw):
         return [(topic, msgtype, t - 3600 * 10**9 if t >= t8 else t, raw)]
 
     bag = rewrite(good["sqlite3"], tmp_path / "backwards", back)
-    check_clean(*identify(str(bag)), "time backwards", must_fail=False)
+    rc, out, err = identify(str(bag))
+    print(err)
+    assert check_clean(rc, out, err, "time backwards", must_fail=False) == REWRITTEN["time backwards"]
 
 
 def test_duplicated_messages(good, tmp_path):
     """Every message recorded twice (two recorders on one topic): a clean error or a finite fit."""
     bag = rewrite(good["sqlite3"], tmp_path / "dup", lambda *m: [m, m])
-    check_clean(*identify(str(bag)), "duplicates", must_fail=False)
+    rc, out, err = identify(str(bag))
+    print(err)
+    assert check_clean(rc, out, err, "duplicates", must_fail=False) == REWRITTEN["duplicates"]
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -5000.0, 0.0])
@@ -226,7 +251,9 @@ def test_bad_pressure_values(good, tmp_path, bad):
         return [(topic, msgtype, t, raw)]
 
     bag = rewrite(good["sqlite3"], tmp_path / "poison", poison, StoragePlugin.MCAP)
-    check_clean(*identify(str(bag)), f"pressure {bad}", must_fail=False)
+    rc, out, err = identify(str(bag))
+    print(err)
+    assert check_clean(rc, out, err, f"pressure {bad}", must_fail=False) == REWRITTEN[f"pressure {bad}"]
 
 
 def test_wrong_types_on_the_default_topics(good, tmp_path):
