@@ -35,7 +35,7 @@ setup(
     maintainer_email="maintainers@altitude-lqg.org",
     description="Robust LQG/LTR altitude controller for a quadrocopter, with ROS 2 nodes",
     license="Apache-2.0",
-    python_requires=">=3.10",
+    python_requires=">=3.11",
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [f"{name} = {target}" for name, target in COMMANDS.items()]

@@ -11,3 +11,5 @@ fi
 . scripts/env.sh
 .venv/bin/ruff check altitude_lqg test scripts benchmarks launch
 .venv/bin/python -m pytest -q -p no:cacheprovider "$@"
+# set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13)
+./scripts/smoke_pythons.sh

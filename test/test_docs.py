@@ -3,7 +3,9 @@ skipped, the README names what was tested."""
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,3 +37,25 @@ def test_hard_dependencies_are_imported_not_skipped():
     tests = [p for p in ROOT.glob("test/*.py") if p.name != Path(__file__).name]
     skipping = [p.name for p in tests if "importorskip" in p.read_text()]
     assert skipping == []
+
+
+def test_setup_refuses_an_old_interpreter_in_one_line(tmp_path):
+    """scripts/setup.sh checks the interpreter before pip: a Python 3.10 gets one line naming the versions."""
+    fake = tmp_path / "python3.10"
+    fake.write_text('#!/bin/sh\ncase "$2" in *platform*) echo 3.10.13;; *) exit 1;; esac\n')
+    fake.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(fake), "VENV": str(tmp_path / "venv")}
+    proc = subprocess.run([str(ROOT / "scripts" / "setup.sh")], capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 2 and proc.stdout == ""
+    (line,) = proc.stderr.strip().splitlines()
+    assert "3.11 to 3.13" in line and "found 3.10.13" in line and "PYTHON=" in line
+    assert not (tmp_path / "venv").exists()
+
+
+def test_readme_names_the_interpreters_tested():
+    text = " ".join((ROOT / "README.md").read_text().split())
+    smoke = (ROOT / "scripts" / "smoke_pythons.sh").read_text()
+    assert "Python 3.11 to 3.13" in text and "3.10 to" not in text
+    assert re.search(r"versions=\(3\.12 3\.13\)", smoke)
+    assert "smoke run" in text and "3.12.1" in text and "3.13.0" in text
+    assert "./scripts/smoke_pythons.sh" in (ROOT / "scripts" / "test.sh").read_text()
