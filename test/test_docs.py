@@ -59,3 +59,9 @@ def test_readme_names_the_interpreters_tested():
     assert re.search(r"versions=\(3\.12 3\.13\)", smoke)
     assert "smoke run" in text and "3.12.1" in text and "3.13.0" in text
     assert "./scripts/smoke_pythons.sh" in (ROOT / "scripts" / "test.sh").read_text()
+
+
+def test_reliability_page_does_not_contradict_its_soak_result():
+    text = " ".join((ROOT / "docs" / "reliability.md").read_text().split())
+    assert "Last result (30.1 min" in text and "passed (exit 0)" in text
+    assert not re.search(r"30 min run[^.]*has not been made", text)

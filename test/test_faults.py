@@ -30,6 +30,23 @@ from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
 HOME_M = 350.0
 DT = 1e-3
 
+# measured deviations [m] (deterministic: same seeds); docs/reliability.md's fault table states them.
+# Re-measure with `pytest -s test/test_faults.py` when the estimator changes, here and in the table.
+MEASURED_DEVIATION_M = {
+    "barometer step +2 m": 0.0257,
+    "SLAM jump +1 m": 0.0231,
+    "SLAM dropout 3 s": 0.0218,
+    "GPS jump +20 m": 0.2002,
+    "GPS jump +5 m (inside the gate)": 1.5907,
+    "GPS freeze + 1 m setpoint step": 0.1536,
+}
+DEVIATION_TOL = 0.15  # relative: a change of the estimator that moves a figure by more must re-measure it
+
+
+def assert_deviation(fig: dict, name: str) -> None:
+    want = MEASURED_DEVIATION_M[name]
+    assert fig["deviation_m"] == pytest.approx(want, rel=DEVIATION_TOL), name
+
 
 @functools.cache
 def gains() -> DigitalGains:
@@ -178,8 +195,8 @@ def test_barometer_step_is_gated_and_falls_back():
     fig = report("barometer step +2 m", clean, faulty, 5.0)
     assert fig["gated"]["pressure"] >= EstimatorConfig().gate_max_consecutive
     assert fig["faults"]["pressure"] == 1 and fig["fallbacks"] >= 1
-    assert fig["sources"][0] == "pressure" and len(fig["sources"]) >= 2 and fig["sources"][-1] == "pressure"
-    assert fig["deviation_m"] <= 0.10
+    assert fig["sources"] == ["pressure", "slam", "pressure"]
+    assert_deviation(fig, "barometer step +2 m")
 
 
 def test_slam_jump_is_gated_and_falls_back():
@@ -188,8 +205,8 @@ def test_slam_jump_is_gated_and_falls_back():
     clean, faulty = clean_flight("slam", 10.0), fly("slam", faults, 10.0)
     fig = report("SLAM jump +1 m", clean, faulty, 5.0)
     assert fig["gated"]["slam"] >= 1
-    assert fig["fallbacks"] >= 1 and "pressure" in fig["sources"]
-    assert fig["deviation_m"] <= 0.05
+    assert fig["fallbacks"] == 1 and fig["sources"] == ["slam", "pressure", "slam"]
+    assert_deviation(fig, "SLAM jump +1 m")
 
 
 def test_slam_dropout_falls_back_and_returns():
@@ -199,7 +216,7 @@ def test_slam_dropout_falls_back_and_returns():
     fig = report("SLAM dropout 3 s", clean, faulty, 5.0)
     assert fig["sources"] == ["slam", "pressure", "slam"]
     assert fig["fallbacks"] == 1
-    assert fig["deviation_m"] <= 0.05
+    assert_deviation(fig, "SLAM dropout 3 s")
 
 
 GPS_SWITCH = (6.0, "gps")  # hover on the barometer first, so the GPS offset is learnt, then fly on GPS
@@ -216,7 +233,7 @@ def test_gps_jump_beyond_the_gate_falls_back():
     # the fallback source is not blamed for the GPS-quality estimate it takes over (found faulted
     # right after the switch: its 6 cm gate against an estimate that wandered with GPS; fixed in c5399e8)
     assert fig["faults"]["slam"] == 0 and fig["sources"] == ["gps", "slam", "gps"]
-    assert fig["deviation_m"] <= 0.5  # GPS noise (1 m) moves the clean flight itself by tens of cm
+    assert_deviation(fig, "GPS jump +20 m")  # GPS noise (1 m) moves the clean flight itself by tens of cm
 
 
 def test_gps_jump_inside_the_gate_is_flown_measured():
@@ -227,8 +244,8 @@ def test_gps_jump_inside_the_gate_is_flown_measured():
     clean = clean_flight("pressure", 16.0, GPS_SWITCH)
     faulty = fly("pressure", faults, 16.0, GPS_SWITCH)
     fig = report("GPS jump +5 m (inside the gate)", clean, faulty, 10.0)
-    assert fig["faults"]["gps"] == 0  # documents the limitation: a jump inside the gate is flown
-    assert fig["deviation_m"] < 5.0
+    assert fig["faults"]["gps"] == 0 and fig["sources"] == ["gps"]  # the limitation: a jump inside the gate is flown
+    assert_deviation(fig, "GPS jump +5 m (inside the gate)")
 
 
 def test_gps_freeze_is_detected():
@@ -239,8 +256,24 @@ def test_gps_freeze_is_detected():
     clean = clean_flight("pressure", 16.0, GPS_SWITCH, sp)
     faulty = fly("pressure", faults, 16.0, GPS_SWITCH, sp)
     fig = report("GPS freeze + 1 m setpoint step", clean, faulty, 10.0)
-    assert fig["fallbacks"] > 0 and fig["sources"][0] == "gps" and "gps" not in fig["sources"][1:]
-    assert fig["deviation_m"] <= 1.0
+    assert fig["fallbacks"] == 1 and fig["sources"] == ["gps", "slam"]
+    assert_deviation(fig, "GPS freeze + 1 m setpoint step")
+
+
+def test_reliability_page_states_the_measured_fault_figures():
+    """docs/reliability.md's fault table shows the deviations this file measures (they went stale once)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "reliability.md").read_text()
+    for name, value in MEASURED_DEVIATION_M.items():
+        row = next((ln for ln in text.splitlines() if ln.startswith(f"| {name} ")), None)
+        assert row is not None, name
+        assert f"| {value:.3f} m" in row, (name, row)
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text().split())
+    cm = [100 * MEASURED_DEVIATION_M[k] for k in ("barometer step +2 m", "SLAM jump +1 m", "SLAM dropout 3 s")]
+    assert f"deviations {min(cm):.1f}-{max(cm):.1f} cm (barometer step, SLAM jump and dropout)" in readme
+    assert f"{MEASURED_DEVIATION_M['GPS jump +20 m']:.2f} m (GPS 20 m jump)" in readme
+    assert f"{MEASURED_DEVIATION_M['GPS freeze + 1 m setpoint step']:.2f} m (GPS freeze, gps -> slam)" in readme
 
 
 @pytest.mark.xfail(
