@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import astuple
 
 import numpy as np
 import pytest
 import yaml
-from nodes_harness import CTL_MODULE, SIM_MODULE, Observer, log_dir, logs, node_argv, start_pair, window
+from nodes_harness import CTL_MODULE, SIM_MODULE, log_dir, logs, node_argv, start_pair, window
 
+from altitude_lqg.client import LoopClient
 from altitude_lqg.nodes import controller_node, simulator_node
 from altitude_lqg.paths import config_file
 from altitude_lqg.procs import ProcessSet, ros_env
@@ -34,11 +36,11 @@ def procs(tmp_path):
 
 
 @pytest.fixture
-def observers():
-    made: list[Observer] = []
+def observers(procs):
+    made: list[LoopClient] = []
 
-    def make(ns: str = "", clock_topic: str = "/clock") -> Observer:
-        obs = Observer(ns, clock_topic)
+    def make(ns: str = "", clock_topic: str = "/clock") -> LoopClient:
+        obs = LoopClient(ns, name="test_observer", clock_topic=clock_topic, procs=procs)
         made.append(obs)
         return obs
 
@@ -90,6 +92,18 @@ def test_config_yaml_lists_every_parameter_with_its_default(module, name):
 
 # GPS: a fallback flies while GPS averages its home, then the slow GPS loop settles (about 10 s)
 STEP_AT = {"pressure": 3.0, "slam": 3.0, "gps": 20.0}
+START_M = 2.0  # initial_altitude_m of start_pair: the commanded hover before the step
+
+# Measured in lockstep (seed 1, deterministic): re-measure with `pytest -s -k step_from_hover` when the
+# controller, the estimator or the default design changes, here and in the README's ROS table.
+# source: (hover error before the step vs the commanded 2 m [m], overshoot of the 1 m step over the
+#          altitude flown before it, max |error| from 5 s after the step [m], time to half the step [s])
+STEP_FIGURES = {
+    "pressure": (0.011, 0.050, 0.050, 0.390),
+    "slam": (0.014, 0.009, 0.015, 0.360),
+    "gps": (-0.460, 0.066, 0.093, 0.390),
+}
+FIGURE_TOL = 0.005  # [m], [fraction of the step] and [s]: lockstep runs are reproducible sample for sample
 
 
 @pytest.mark.parametrize("source", ["pressure", "slam", "gps"])
@@ -100,30 +114,30 @@ def test_step_from_hover(procs, observers, source):
     start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": source})
     t_step = STEP_AT[source]
     end = t_step + (15.0 if source == "gps" else 12.0)
-    obs.run_to(t_step, procs)
+    obs.run_until(t_step)
     obs.publish_setpoint(1.0)
-    obs.run_to(end, procs)
+    obs.run_until(end)
     t, z = obs.truth()
-    ts, st = obs.states()
-    applied = ts[st[:, 6] == 1.0]
-    assert applied.size and applied[0] <= t_step + 0.05, f"setpoint applied at {applied[:1]} s, expected {t_step}"
     hover = window(t, z, t_step - 2.0, t_step).mean()
     target = hover + 1.0
     after = window(t, z, t_step, end)
     overshoot = (after.max() - target) / 1.0
     late = window(t, z, t_step + 5.0, end) - target
+    half = float(t[(t >= t_step) & (z >= hover + 0.5)][0] - t_step)  # the setpoint acts at t_step exactly
+    figures = (hover - START_M, overshoot, float(np.abs(late).max()), half)
     print(
-        f"\n{source}: hover {hover:.3f} m, overshoot {100 * overshoot:.1f} %, error from 5 s after the step: "
-        f"max {np.abs(late).max():.3f} m, mean {late.mean():+.3f} m, RMS {np.sqrt(np.mean(late**2)):.3f} m"
+        f"\n{source}: hover {hover:.3f} m ({hover - START_M:+.3f} m off the commanded {START_M:g} m), overshoot "
+        f"{100 * overshoot:.1f} %, half the step after {half:.3f} s, error from 5 s after the step: max "
+        f"{np.abs(late).max():.3f} m, mean {late.mean():+.3f} m, RMS {np.sqrt(np.mean(late**2)):.3f} m"
     )
     # the requested source flew the whole step (GPS starts on a fallback while it averages its home)
-    flown = {d["active_source"] for t_d, _, _, d in obs.rec.diag if t_d >= t_step - 2.0}
+    flown = {d.values["active_source"] for d in obs.diag if d.stamp_s >= t_step - 2.0}
     assert flown == {source}, flown
-    if source == "gps":
-        assert abs(late.mean()) <= 0.3
-    else:
-        assert overshoot <= 0.10
-        assert np.abs(late).max() <= 0.10
+    assert figures == pytest.approx(STEP_FIGURES[source], abs=FIGURE_TOL), figures
+
+
+# measured (lockstep, seed 1): mean altitude shift [m], mean thrust shift, max deviation after [m]
+SWITCH_FIGURES = {"slam": (-0.002, 0.0035, 0.011), "gps": (-0.022, 0.0020, 0.092)}
 
 
 def test_bumpless_switch_pressure_slam_gps(procs, observers):
@@ -132,12 +146,12 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
     start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": "pressure"})
     t_slam, t_gps, end = 15.0, 50.0, 62.0
     figures = {}
-    obs.run_to(t_slam, procs)
+    obs.run_until(t_slam)
     assert obs.set_params("altitude_controller", {"sensor_source": "slam"}) == [(True, "")]
-    obs.run_to(t_gps, procs)
-    gps_samples = int(obs.rec.diag[-1][3]["gps.offset_samples"])
+    obs.run_until(t_gps)
+    gps_samples = int(obs.diag[-1].values["gps.offset_samples"])
     assert obs.set_params("altitude_controller", {"sensor_source": "gps"}) == [(True, "")]
-    obs.run_to(end, procs)
+    obs.run_until(end)
     t, z = obs.truth()
     ts, st = obs.states()
     for name, ts_sw, w_after in (("slam", t_slam, 10.0), ("gps", t_gps, 10.0)):
@@ -159,7 +173,7 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
         )
         + f"\ngps offset averaged over {gps_samples} samples (1 m noise: std {100 / np.sqrt(gps_samples):.1f} cm)"
     )
-    d = obs.rec.diag[-1][3]
+    d = obs.diag[-1].values
     assert d["active_source"] == "gps" and d["switches"] == "2" and d["fallbacks"] == "0", d
     dz, du, dev = figures["slam"]
     assert abs(dz) <= 0.05 and abs(du) <= 0.02 and dev <= 0.05
@@ -168,40 +182,43 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
     # GPS: the offset is a mean of n samples of 1 m noise; 5 cm needs n >= 400 (1 sigma). The bound is
     # the 5 cm target or 3 sigma of that mean, whichever is larger.
     assert abs(dz) <= max(0.05, 3.0 / np.sqrt(gps_samples)), figures["gps"]
+    # and what the README's ROS table states (measured; re-measure with -s)
+    for name, want in SWITCH_FIGURES.items():
+        assert figures[name] == pytest.approx(want, abs=FIGURE_TOL / 5), (name, figures[name])
 
 
 def test_dropout_fallback_failsafe_and_invalid_source(procs, observers):
     obs = observers()
     start_pair(procs, ctl_params={"sensor_source": "slam"})
-    obs.run_to(3.0, procs)
+    obs.run_until(3.0)
     res = obs.set_params("altitude_controller", {"sensor_source": "sonar"})
     assert not res[0][0] and "sonar" in res[0][1], res
     # SLAM drops out: fallback along source_priority (slam, pressure, gps) -> pressure
     assert obs.set_params("plant_simulator", {"slam.enabled": False})[0][0]
-    obs.run_to(5.0, procs)
-    _, level, msg, d = obs.wait_diag(lambda x: x[0] >= 4.0, procs)
+    obs.run_until(5.0)
+    _, level, msg, d = astuple(obs.wait_for_diagnostic(lambda x: x.stamp_s >= 4.0))
     print(f"\nafter SLAM dropout: level {level}, '{msg}', fallbacks {d['fallbacks']}, slam age {d['slam.age_s']} s")
     assert d["requested_source"] == "slam", "an invalid sensor_source must leave the node unchanged"
     assert d["active_source"] == "pressure" and d["fallback"] == "True" and int(d["fallbacks"]) >= 1, d
     assert level == 1  # WARN
     # SLAM back: after recovery_s it takes over again
     assert obs.set_params("plant_simulator", {"slam.enabled": True})[0][0]
-    obs.run_to(8.0, procs)
-    _, level, _, d = obs.wait_diag(lambda x: x[0] >= 7.5, procs)
+    obs.run_until(8.0)
+    _, level, _, d = astuple(obs.wait_for_diagnostic(lambda x: x.stamp_s >= 7.5))
     assert d["active_source"] == "slam" and level == 0, d
     # every source gone: failsafe descent, thrust finite and in range
     assert obs.set_params("plant_simulator", {"slam.enabled": False, "pressure.enabled": False, "gps.enabled": False})[
         0
     ][0]
-    obs.run_to(12.0, procs)
-    _, level, msg, d = obs.wait_diag(lambda x: x[0] >= 11.5, procs)
+    obs.run_until(12.0)
+    _, level, msg, d = astuple(obs.wait_for_diagnostic(lambda x: x.stamp_s >= 11.5))
     ts, st = obs.states()
     u = window(ts, st[:, 4], 8.0, 12.0)
     _, z = obs.truth()
-    print(f"no source: '{msg}', thrust {d['thrust_cmd']}, truth z {z[-1]:.2f} m, v {obs.rec.gt[-1][2]:.2f} m/s")
+    print(f"no source: '{msg}', thrust {d['thrust_cmd']}, truth z {z[-1]:.2f} m, v {obs.gt[-1][2]:.2f} m/s")
     assert level == 2 and d["failsafe"] == "True" and d["active_source"] == "none", d
     assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
-    assert -2.0 < obs.rec.gt[-1][2] < 0.0  # sinking, slowly
+    assert -2.0 < obs.gt[-1][2] < 0.0  # sinking, slowly
 
 
 def test_two_vehicles_side_by_side(procs, observers):
@@ -211,11 +228,11 @@ def test_two_vehicles_side_by_side(procs, observers):
     start_pair(procs, ns="/uav2", remap=remap, tag="2", config_files=True)
     o1 = observers("/uav1", "/uav1/clock")
     o2 = observers("/uav2", "/uav2/clock")
-    o1.run_to(1.0, procs)
-    o2.run_to(1.0, procs)
+    o1.run_until(1.0)
+    o2.run_until(1.0)
     o1.publish_setpoint(1.0)
-    o1.run_to(5.0, procs)
-    o2.run_to(5.0, procs)
+    o1.run_until(5.0)
+    o2.run_until(5.0)
     t1, z1 = o1.truth()
     t2, z2 = o2.truth()
     rise1 = window(t1, z1, 4.0, 5.0).mean() - window(t1, z1, 0.5, 1.0).mean()
@@ -232,13 +249,13 @@ def test_lockstep_runs_are_reproducible(tmp_path):
     runs = []
     for i in range(2):
         procs = ProcessSet(log_dir(tmp_path / f"run{i}"), env=ros_env())
-        obs = Observer()
+        obs = LoopClient(name="test_observer", procs=procs)
         try:
             start_pair(procs, ctl_params={"sensor_source": "slam"})
-            obs.run_to(1.0, procs)
+            obs.run_until(1.0)
             obs.publish_setpoint(0.5)
-            obs.run_to(4.0, procs)
-            runs.append(np.array(obs.rec.gt))
+            obs.run_until(4.0)
+            runs.append(np.array(obs.gt))
         finally:
             obs.close()
             procs.stop_all(grace_s=5.0)
@@ -249,3 +266,20 @@ def test_lockstep_runs_are_reproducible(tmp_path):
     dz = max(abs(a[t][0] - b[t][0]) for t in common)
     print(f"\ntwo lockstep runs: {len(common)} common ground-truth samples, max |dz| {dz:.3g} m")
     assert all(a[t] == b[t] for t in common)
+
+
+def test_readme_ros_table_states_the_measured_figures():
+    """The README's ROS rows are these files' measured figures (no ROS run: the figures are the constants)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    rows = {src: next(ln for ln in text.splitlines() if ln.startswith(label)) for src, label in (
+        ("pressure", "| 1 m step from hover at 2 m, barometer"), ("slam", "| same on SLAM"), ("gps", "| same on GPS"))}
+    for src, (hover, overshoot, late, _half) in STEP_FIGURES.items():
+        hover_text = f"{abs(hover):.2f} m below" if src == "gps" else f"{100 * hover:+.1f} cm"
+        assert hover_text in rows[src] and f"{100 * overshoot:.1f} %" in rows[src], (src, rows[src])
+        assert f"{100 * late:.1f} cm" in rows[src], (src, rows[src])
+    switch = next(ln for ln in text.splitlines() if ln.startswith("| bumpless source switch"))
+    (dz_s, du_s, dev_s), (dz_g, du_g, _) = SWITCH_FIGURES["slam"], SWITCH_FIGURES["gps"]
+    assert f"mean shift {100 * dz_s:+.1f} cm, thrust {du_s:+.4f}, max deviation {100 * dev_s:.1f} cm" in switch
+    assert f"SLAM -> GPS: {100 * dz_g:+.1f} cm, {du_g:+.3f}" in switch
