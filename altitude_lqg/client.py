@@ -62,7 +62,9 @@ class LoopClient:
     the simulator's diagnostics, at their 1 Hz). ``record``: keep every ground-truth sample and
     controller_state (tests); False keeps only the latest (long runs). ``procs``: a
     :class:`~altitude_lqg.procs.ProcessSet` whose processes must stay alive while waiting.
-    ``lockstep``: the simulator runs on ``pause_at_s``; False: real time.
+    ``lockstep``: the simulator runs on ``pause_at_s``; False: real time. ``latched_setpoint``: the
+    setpoint publisher is transient-local (a recorder that subscribes later still gets the last one).
+    ``signal_handlers``: let rclpy install its SIGINT handler (False: the caller handles signals).
     """
 
     def __init__(
@@ -75,12 +77,15 @@ class LoopClient:
         lockstep: bool = True,
         procs: Any = None,
         depth: int = 1000,
+        latched_setpoint: bool = False,
+        signal_handlers: bool = True,
     ) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64, Float64MultiArray
 
@@ -89,7 +94,7 @@ class LoopClient:
         self.procs = procs
         self.record = record
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, signal_handler_options=None if signal_handlers else SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, namespace=self.ns or "/", context=self.ctx)
         self._cond = threading.Condition()
         self.lock = self._cond  # hold it to read the records below consistently
@@ -108,7 +113,11 @@ class LoopClient:
             clock_q = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
             self.node.create_subscription(Clock, clock_topic, self._on_clock, clock_q)
         self._has_clock = bool(clock_topic)
-        self.setpoint_pub = self.node.create_publisher(Float64, p + "altitude_setpoint", qos)
+        setpoint_qos = qos
+        if latched_setpoint:
+            setpoint_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.setpoint_pub = self.node.create_publisher(Float64, p + "altitude_setpoint", setpoint_qos)
         self._float64 = Float64
         self._services: dict[tuple[str, str], Any] = {}
         self.executor = SingleThreadedExecutor(context=self.ctx)
@@ -187,7 +196,7 @@ class LoopClient:
                 self._check_alive()
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise LoopError(f"{what} (waited {timeout_s:.0f} s)")
+                    raise LoopError(f"{what} after {timeout_s:.0f} s")
                 self._cond.wait(timeout=min(left, 0.2))  # wakes on every callback; 0.2 s for dead processes
 
     def _future(self, future: Any, what: str, timeout_s: float) -> Any:
@@ -212,7 +221,7 @@ class LoopClient:
             while not client.wait_for_service(timeout_sec=0.2):  # graph event inside rclpy
                 self._check_alive()
                 if time.monotonic() > deadline:
-                    raise LoopError(f"no parameter service on {self.ns}/{node} (waited {timeout_s:.0f} s)")
+                    raise LoopError(f"no parameter service on {self.ns}/{node} after {timeout_s:.0f} s")
 
     # -- actions ------------------------------------------------------------------------------
 
@@ -292,6 +301,10 @@ class LoopClient:
             last = self.diag[-1] if self.diag else None
             raise LoopError(f"{exc}; last: {last}") from None
         return found[0]
+
+    def truth_publishers(self) -> int:
+        """Publishers matched to the ground-truth subscription (the simulator is up)."""
+        return self._truth_sub.get_publisher_count()
 
     # -- data ---------------------------------------------------------------------------------
 

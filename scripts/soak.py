@@ -24,7 +24,6 @@ import re
 import signal
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from altitude_lqg.client import CONTROLLER_NODE, LoopClient, LoopError  # noqa: E402
 from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env  # noqa: E402
 
 ERROR_PATTERN = re.compile(r"\[(ERROR|FATAL)\]|Traceback|Exception")
@@ -50,95 +50,13 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-class Watcher:
-    """rclpy node in the soak process: diagnostics and ground truth in, setpoints and parameters out."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Odometry
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.parameter_client import AsyncParameterClient
-        from std_msgs.msg import Float64
-
-        from altitude_lqg.nodes.common import reliable_qos
-
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("soak_watcher", context=self.ctx)
-        self.lock = threading.Lock()
-        self.ctl_diag: dict[str, str] = {}
-        self.ctl_level = 0
-        self.ctl_message = ""
-        self.sim_diag: dict[str, str] = {}
-        self.gt: list[tuple[float, float]] = []
-        self.trace: list[tuple[float, float, float, float]] = []  # wall s, truth z, z_hat, thrust cmd
-        self.setpoint_m = 0.0
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
-        self.node.create_subscription(Odometry, "ground_truth", self._on_gt, reliable_qos(1000))
-        from std_msgs.msg import Float64MultiArray
-
-        self.node.create_subscription(Float64MultiArray, "controller_state", self._on_state, reliable_qos(1000))
-        self.pub = self.node.create_publisher(Float64, "altitude_setpoint", reliable_qos())
-        self._Float64 = Float64
-        self.params = AsyncParameterClient(self.node, "altitude_controller")
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while self.ctx.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:
-                break
-
-    def _on_diag(self, m) -> None:
-        for s in m.status:
-            kv = {k.key: k.value for k in s.values}
-            with self.lock:
-                if "altitude_controller" in s.name:
-                    self.ctl_diag = kv
-                    self.ctl_level = s.level if isinstance(s.level, int) else ord(s.level)
-                    self.ctl_message = s.message
-                elif "plant_simulator" in s.name:
-                    self.sim_diag = kv
-
-    def _on_gt(self, m) -> None:
-        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-        with self.lock:
-            self.gt.append((t, m.pose.pose.position.z))
-            if len(self.gt) > 200_000:  # keep the watcher's own memory bounded
-                del self.gt[:100_000]
-
-    def _on_state(self, m) -> None:
-        # controller_state: z_hat, v_hat, thrust_hat, integrator, thrust_cmd, ... (50 Hz); kept for the post-mortem
-        with self.lock:
-            z = self.gt[-1][1] if self.gt else float("nan")
-            if len(self.trace) < 2_000_000:
-                self.trace.append((time.time(), z, float(m.data[0]), float(m.data[4])))
-
-    def set_setpoint(self, value: float) -> None:
-        self.setpoint_m = value
-        self.pub.publish(self._Float64(data=float(value)))
-
-    def set_source(self, name: str) -> tuple[bool, str]:
-        from rclpy.parameter import Parameter
-
-        fut = self.params.set_parameters([Parameter("sensor_source", value=name)])
-        deadline = time.monotonic() + 10.0
-        while not fut.done() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        if not fut.done():
-            return False, "no answer in 10 s"
-        r = fut.result().results[0]
-        return r.successful, r.reason
-
-    def close(self) -> None:
-        self.ctx.try_shutdown()
-        self.thread.join(timeout=5)
+def _trace(watcher: LoopClient) -> np.ndarray:
+    """Rows (ground-truth time [s], true z, z_hat, thrust command) at the controller_state rate."""
+    if not watcher.state or not watcher.gt:
+        return np.zeros((0, 4))
+    t_gt, z_gt = watcher.truth()
+    t_st, st = watcher.states()
+    return np.column_stack([t_st, np.interp(t_st, t_gt, z_gt), st[:, 0], st[:, 4]])
 
 
 def _slope_mb_per_h(samples: list[tuple[float, float]]) -> float:
@@ -178,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ctl = NodeProcess("controller", command("controller"), log_dir / "controller.log", env=env)
     procs = {"controller": ctl, "plant_simulator": sim}
-    watcher = Watcher()
+    # the package's one ROS client, in real time: diagnostics and ground truth in, setpoints and parameters out
+    watcher = LoopClient(name="soak_watcher", clock_topic=None, lockstep=False)
+    setpoint_m = 0.0
     print(f"soak: {args.minutes:g} min, domain {args.domain}, logs in {log_dir}", flush=True)
     events: list[str] = []
     memory: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
@@ -186,13 +106,18 @@ def main(argv: list[str] | None = None) -> int:
     hover_err: list[float] = []
     t_start = time.monotonic()
     try:
-        deadline = time.monotonic() + 120.0
-        while not watcher.ctl_diag or not watcher.gt:
-            if time.monotonic() > deadline or not all(p.alive() for p in procs.values()):
-                print("soak: the nodes did not come up:", {n: p.last_line() for n, p in procs.items()})
-                return 1
-            time.sleep(0.2)
-        watcher.set_setpoint(0.0)
+        try:
+            watcher.wait_until(
+                lambda: (bool(watcher.diag and watcher.gt) or not all(p.alive() for p in procs.values())),
+                "no diagnostics and ground truth",
+                120.0,
+            )
+            if not all(p.alive() for p in procs.values()):
+                raise LoopError("a node exited")
+            watcher.publish_setpoint(0.0)
+        except LoopError as exc:
+            print(f"soak: the nodes did not come up ({exc}):", {n: p.last_line() for n, p in procs.items()})
+            return 1
         t0 = time.monotonic()
         next_sample, next_step, next_switch, k_switch, high = t0, t0 + args.step_s, t0 + args.switch_s, 0, False
         while (now := time.monotonic()) - t0 < duration:
@@ -204,11 +129,15 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if args.step_s > 0 and now >= next_step:
                 high = not high
-                watcher.set_setpoint(1.0 if high else 0.0)
+                setpoint_m = 1.0 if high else 0.0
+                watcher.publish_setpoint(setpoint_m)
                 next_step += args.step_s
             if args.switch_s > 0 and now >= next_switch:
                 src = SOURCE_CYCLE[k_switch % len(SOURCE_CYCLE)]
-                ok, reason = watcher.set_source(src)
+                try:
+                    ((ok, reason),) = watcher.set_params(CONTROLLER_NODE, {"sensor_source": src}, timeout_s=10.0)
+                except LoopError as exc:
+                    ok, reason = False, str(exc)
                 if not ok:
                     events.append(f"switch to {src} rejected: {reason}")
                 k_switch += 1
@@ -218,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
                 for n, p in procs.items():
                     memory[n].append((el, rss_mb(p.pid)))
                 with watcher.lock:
-                    d = dict(watcher.ctl_diag)
+                    last = watcher.diag[-1]
+                    d, message = dict(last.values), last.message
                     gt = watcher.gt[-500:]
                 z_now = gt[-1][1] if gt else float("nan")
                 if gt:
@@ -226,14 +156,14 @@ def main(argv: list[str] | None = None) -> int:
                     # error against the commanded altitude, in the hover part of each step (> 8 s after it)
                     since_step = (now - (next_step - args.step_s)) if args.step_s > 0 else 1e9
                     if since_step > 8.0:
-                        hover_err.append(float(np.sqrt(np.mean((z - 2.0 - watcher.setpoint_m) ** 2))))
+                        hover_err.append(float(np.sqrt(np.mean((z - 2.0 - setpoint_m) ** 2))))
                 print(
                     f"  t={el:7.0f} s  rss ctl {memory['controller'][-1][1]:6.1f} MB  sim "
                     f"{memory['plant_simulator'][-1][1]:6.1f} MB  rate {d.get('tick.rate_hz', '?')} Hz  "
                     f"missed {d.get('tick.missed_deadlines', '?')}  p99 {d.get('tick.period_p99_ms', '?')} ms  "
-                    f"z {z_now:6.2f} m (cmd {2.0 + watcher.setpoint_m:.1f}, z_hat+2 "
+                    f"z {z_now:6.2f} m (cmd {2.0 + setpoint_m:.1f}, z_hat+2 "
                     f"{float(d.get('z_hat_m', 'nan')) + 2.0:6.2f})  active {d.get('active_source', '?')}  "
-                    f"{watcher.ctl_message}",
+                    f"{message}",
                     flush=True,
                 )
                 next_sample += args.sample_s
@@ -244,11 +174,11 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         codes = {n: p.stop(grace_s=10.0) for n, p in procs.items()}
         with watcher.lock:
-            final = dict(watcher.ctl_diag)
+            final = dict(watcher.diag[-1].values) if watcher.diag else {}
             sim_final = dict(watcher.sim_diag)
-            trace = np.array(watcher.trace) if watcher.trace else np.zeros((0, 4))
         # post-mortem: truth, estimate (+ start altitude 2 m) and thrust at 50 Hz, with the controller log
-        np.savetxt(log_dir / "trace.csv", trace, delimiter=",", header="wall_s,z_true_m,z_hat_m,thrust_cmd", fmt="%.4f")
+        np.savetxt(log_dir / "trace.csv", _trace(watcher), delimiter=",", header="t_s,z_true_m,z_hat_m,thrust_cmd",
+                   fmt="%.4f")
         watcher.close()
     errors = []
     for n, p in procs.items():

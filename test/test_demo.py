@@ -16,18 +16,9 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from altitude_lqg.demo import (
-    MARKER,
-    FlightData,
-    FlightLog,
-    Series,
-    analyse,
-    main,
-    make_scenario,
-    prepare_out,
-    step_figures,
-)
+from altitude_lqg.demo import MARKER, main, make_scenario, prepare_out
 from altitude_lqg.errors import UserError
+from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, step_figures
 
 
 def _second_order(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:
@@ -49,7 +40,7 @@ def test_step_figures_of_a_known_response() -> None:
 
 
 def test_setpoint_held_between_messages() -> None:
-    from altitude_lqg.demo import _held
+    from altitude_lqg.flight_log import _held
 
     held = _held(Series(np.array([1.0, 5.0]), np.array([0.0, 2.0])), 2.0, 8.0)
     assert list(held.t) == [2.0, 5.0, 8.0] and list(held.y) == [0.0, 2.0, 2.0]
