@@ -20,6 +20,11 @@ from altitude_lqg.demo import MARKER, main, make_scenario, prepare_out
 from altitude_lqg.errors import UserError
 from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, step_figures
 
+# measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
+# demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
+DEMO_STEP = {"overshoot_pct": 0.0, "rise_time_s": 1.84, "settling_time_s": 2.02, "peak_m": 1.957}
+DEMO_TOL = {"overshoot_pct": 0.1, "rise_time_s": 0.02, "settling_time_s": 0.02, "peak_m": 0.005}
+
 
 def _second_order(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:
     wd = wn * math.sqrt(1 - zeta**2)
@@ -123,6 +128,8 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     # the scenario happened: took off and climbed the step, both switches accepted and active
     assert fig["takeoff"]["peak_m"] > 0.9 * sc.hover_m
     assert fig["step"]["peak_m"] > 0.9 * sc.step_to_m
+    for key, want in DEMO_STEP.items():
+        assert fig["step"][key] == pytest.approx(want, abs=DEMO_TOL[key]), (key, fig["step"])
     assert [s["source"] for s in fig["switches"]] == ["slam", "gps"]
     assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
     for h in fig["hover"]:
@@ -186,3 +193,9 @@ def test_failures_are_one_line_and_nonzero(
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and expect in err, err
     assert started and all(not p.alive() for p in started)
+
+
+def test_readme_states_the_demo_step_figures() -> None:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    row = next(ln for ln in text.splitlines() if ln.startswith("| 1 m step in the short demo"))
+    assert f"{DEMO_STEP['overshoot_pct']:.0f} % overshoot" in row and f"{DEMO_STEP['settling_time_s']:.2f} s" in row
