@@ -63,9 +63,14 @@ PINGPONG = textwrap.dedent(
                 pub.publish(Float64MultiArray(data=[float(seq[0]), time.monotonic()]))
 
         node.create_timer(0.01, tick)
-        end = stop_sending + 1.0  # late echoes (retransmissions) still count
+        end = stop_sending + 5.0  # late echoes (retransmissions) still count, up to 5 s after the last ping
+
+    def all_echoed():  # the ping side is done when every ping sent has come back (end - 5 s: sending stopped)
+        return role == "ping" and time.monotonic() >= end - 5.0 and len(rtts) >= seq[0] > 0
+
     try:
-        while time.monotonic() < end:
+        # until every ping is echoed (an event), or the cap for what a lossy link never delivers
+        while time.monotonic() < end and not all_echoed():
             rclpy.spin_once(node, timeout_sec=0.05)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass  # terminated by the test: the pong side is not needed any more
@@ -138,7 +143,7 @@ def test_ros_messages_cross_the_veth_link_over_udp(link, tmp_path):
     _only_lo_and_veth(link)  # nothing was added: the namespaces never had another way out
     print(f"\nclean link: {fig}")
     assert fig["discovered"] == 1
-    assert fig["echoes"] >= 0.8 * fig["sent"] > 0
+    assert fig["echoes"] == fig["sent"] > 0  # reliable QoS on a clean link: every ping comes back
     # every echo crossed the veth twice (ping out, pong in): shared memory did not carry it
     assert after["tx_packets"] - before["tx_packets"] >= fig["echoes"]
     assert after["rx_packets"] - before["rx_packets"] >= fig["echoes"]
