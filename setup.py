@@ -17,6 +17,7 @@ COMMANDS = {
     "identify": "altitude_lqg.identification_cli:main",
     "evaluate": "altitude_lqg.evaluation_cli:main",
     "px4_bridge": "altitude_lqg.nodes.px4_bridge_node:main",
+    "report": "altitude_lqg.report_cli:main",
 }
 
 setup(
@@ -35,7 +36,7 @@ setup(
     maintainer_email="maintainers@altitude-lqg.org",
     description="Robust LQG/LTR altitude controller for a quadrocopter, with ROS 2 nodes",
     license="Apache-2.0",
-    python_requires=">=3.10",
+    python_requires=">=3.11",
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [f"{name} = {target}" for name, target in COMMANDS.items()]

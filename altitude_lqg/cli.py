@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "identify": ("altitude_lqg.identification_cli", "identify plant parameters from rosbag2 bags"),
     "evaluate": ("altitude_lqg.evaluation_cli", "Monte Carlo, gusts and PX4-style baseline evaluation"),
     "px4_bridge": ("altitude_lqg.nodes.px4_bridge_node", "fly thrust_cmd on a PX4 vehicle (uXRCE-DDS, px4_msgs)"),
+    "report": ("altitude_lqg.report_cli", "the README's results: run them, write the JSON, regenerate the tables"),
 }
 
 
