@@ -840,5 +840,18 @@ class AltitudeEstimator:
                 out[f"{name}.rejected.{reason}"] = n
         return out
 
+    kind = "ltr"
+
+    def state_vector(self) -> tuple[float, float, float, float]:
+        """(altitude [m], climb rate [m/s], thrust [N], integrator [m s]) for ``controller_state``."""
+        ctl = self.ctl
+        return float(ctl.z), float(ctl.v), float(ctl.dt_n + self.gains.hover_thrust_n), float(ctl.x_i)
+
+    @property
+    def phase_index(self) -> int:
+        """The flight phase as the fused estimator numbers it: this estimator has none, so 2 (flight) once
+        it is initialised, else 0 (on the ground)."""
+        return 2 if self.initialised else 0
+
     def rejected_total(self) -> int:
         return sum(sum(s.rejected.values()) for s in self.sources.values())

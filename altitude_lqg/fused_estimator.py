@@ -140,6 +140,35 @@ class FusedEstimator:
         self.requested = check_source(name)
         self.config = self.config.with_(sensor_source=self.requested)
 
+    def reconfigure(self, config: EstimatorConfig) -> list[str]:
+        """Apply a new configuration in flight, only what changed; returns the changed names.
+
+        A new ``sensor_source`` moves the height reference (bumpless); timeouts and freeze detection take
+        effect at once; a source's noise or rate rebuilds the filter's model, keeping its state.
+        ``u_min`` / ``u_max`` shape the controller built at start-up and cannot change (UserError)."""
+        old = self.config
+        fixed = [k for k in ("u_min", "u_max") if getattr(config, k) != getattr(old, k)]
+        if fixed:
+            raise UserError(f"{', '.join(fixed)} cannot change in flight")
+        changed = [f for f in config.__dataclass_fields__ if f != "sources" and getattr(config, f) != getattr(old, f)]
+        model_changed = False
+        for name in SOURCES:
+            new, before = config.sources[name], old.sources[name]
+            if new == before:
+                continue
+            changed.append(name)
+            self.valid[name].timeout_s = new.timeout_s
+            self.valid[name].freeze_samples = new.freeze_samples
+            model_changed |= (new.spec.noise_std_m, new.spec.rate_hz) != (before.spec.noise_std_m, before.spec.rate_hz)
+        self.config = config
+        if model_changed:
+            self.model = FusionModel(self.gains.plant, self.gains.dt, self.fused.noise(config))
+            self.filter.replace_model(self.model)
+        if config.sensor_source != old.sensor_source:
+            self.requested = check_source(config.sensor_source)
+        self._setpoint_m = min(max(self._setpoint_m, config.min_altitude_m), config.max_altitude_m)
+        return changed
+
     # -- inputs ----------------------------------------------------------------------------------
 
     def set_setpoint(self, altitude_m: float) -> str | None:
@@ -322,6 +351,10 @@ class FusedEstimator:
     @property
     def phase(self) -> str:
         return PHASES[int(self.flight.phase)]
+
+    @property
+    def phase_index(self) -> int:
+        return int(self.flight.phase)
 
     def status(self, now_s: float) -> dict[str, object]:
         """Everything the diagnostics report, as plain values (keys as the LTR estimator's where they carry over)."""

@@ -190,6 +190,13 @@ class FusedFilter:
 
     # -- frame and phase -----------------------------------------------------------------------
 
+    def replace_model(self, model: FusionModel) -> None:
+        """A new model (a source's noise or rate changed in flight): the state and covariance are kept."""
+        self.model = model
+        gps_only, self.gps_only = self.gps_only, not self.gps_only
+        self.set_gps_only(gps_only)  # rebuilds qd from the new model
+        self._set_reference_noise(self.reference)
+
     def set_gps_only(self, gps_only: bool) -> None:
         """Slow the disturbance's random walk while GPS is the only source (see FusionNoise)."""
         if gps_only == self.gps_only:

@@ -225,6 +225,49 @@ CONTROLLER: tuple[Param, ...] = (
     ),
     _p("diagnostics_rate_hz", "/diagnostics rate", default=2.0, unit="Hz", lo=0.1, hi=100.0, read_only=True),
     _p("frame_id", "frame_id of altitude_estimate", default="odom", read_only=True),
+    # -- the fused estimator and the flight controller (estimator: fused); read-only: set at start-up
+    _p(
+        "estimator",
+        "fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's"
+        " observer on the active source)",
+        default="ltr",
+        choices=("ltr", "fused"),
+        read_only=True,
+    ),
+    _p("force_noise_n", "fused: white force noise on the vertical motion", unit="N s^0.5", lo=0.0, hi=1e3,
+       read_only=True, field="FusedSettings.force_noise_n"),
+    _p("disturbance_rw_n", "fused: random walk of the disturbance (trim) state", unit="N/s^0.5", lo=0.0, hi=1e3,
+       read_only=True, field="FusedSettings.disturbance_rw_n"),
+    _p("thrust_noise_n", "fused: white noise on the thrust lag", unit="N s^0.5", lo=0.0, hi=1e4, read_only=True,
+       field="FusedSettings.thrust_noise_n"),
+    _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source", unit="N/s^0.5",
+       lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_disturbance_rw_n"),
+    _p("frame_samples", "fused: reference samples averaged on the ground before take-off (frame zero)", lo=1,
+       hi=100000, read_only=True, field="FusedSettings.frame_samples"),
+    _p("initial_altitude_m", "fused: start in the air at this altitude (0 = on the ground)", unit="m", lo=0.0,
+       hi=1e4, read_only=True, field="FusedSettings.initial_altitude_m"),
+    _p("max_descent_rate_mps", "fused: trajectory descent rate", unit="m/s", lo=0.01, hi=50.0, read_only=True,
+       field="TrajectoryLimits.descent_rate_mps"),
+    _p("max_accel_mps2", "fused: trajectory acceleration limit", unit="m/s^2", lo=0.01, hi=50.0, read_only=True,
+       field="TrajectoryLimits.accel_mps2"),
+    _p("max_jerk_mps3", "fused: trajectory jerk limit", unit="m/s^3", lo=0.01, hi=1000.0, read_only=True,
+       field="TrajectoryLimits.jerk_mps3"),
+    _p("idle_thrust", "fused: command on the ground (spool-up idle)", lo=0.0, hi=1.0, read_only=True,
+       field="FlightLimits.idle_thrust"),
+    _p("min_flight_thrust", "fused: lowest command in flight (attitude authority)", lo=0.0, hi=1.0, read_only=True,
+       field="FlightLimits.min_flight_thrust"),
+    _p("max_flight_thrust", "fused: highest command in flight (attitude headroom)", lo=0.0, hi=1.0, read_only=True,
+       field="FlightLimits.max_flight_thrust"),
+    _p("takeoff_altitude_m", "fused: a setpoint above this takes off, at or below it lands", unit="m", lo=0.0,
+       hi=100.0, read_only=True, field="FlightLimits.takeoff_altitude_m"),
+    _p("spool_time_s", "fused: spool-up ramp before the take-off climb", unit="s", lo=0.01, hi=60.0, read_only=True,
+       field="FlightLimits.spool_time_s"),
+    _p("landing_rate_mps", "fused: descent rate of a landing", unit="m/s", lo=0.01, hi=10.0, read_only=True,
+       field="FlightLimits.landing_rate_mps"),
+    _p("touchdown_s", "fused: time the touchdown conditions must hold", unit="s", lo=0.01, hi=10.0, read_only=True,
+       field="FlightLimits.touchdown_s"),
+    _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
+       hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
     _p(
         "{s}.rate_hz",
         "{s} sample rate the observer assumes",
@@ -255,6 +298,10 @@ CONTROLLER: tuple[Param, ...] = (
         "{s}: integrator on r - z_hat instead of r - y (for a noisy source)",
         field="SourceSettings.integrate_estimate",
     ),
+    _p("{s}.bias_rw_m_per_sqrt_s", "fused: {s} bias random walk", unit="m/s^0.5", lo=0.0, hi=100.0,
+       read_only=True, field="FusedSettings.bias_rw_m_per_sqrt_s"),
+    _p("{s}.latency_s", "fused: {s} latency assumed for unstamped samples", unit="s", lo=0.0, hi=1.0,
+       read_only=True, field="FusedSettings.latency_s"),
     _p(
         "{s}.freeze_samples",
         "{s}: identical values in a row that mean a stuck sensor (0 = off, else >= 2)",
@@ -447,6 +494,14 @@ def _core_default(field_name: str, source: str) -> Any:
         value = getattr(default_sources()[source], attr)
     elif cls == "SensorSpec":
         value = getattr(DEFAULT_SENSORS[source], attr)
+    elif cls in ("FusedSettings", "TrajectoryLimits", "FlightLimits"):
+        from altitude_lqg.fused_estimator import FusedSettings
+
+        settings = FusedSettings()
+        holder = {"FusedSettings": settings, "TrajectoryLimits": settings.trajectory, "FlightLimits": settings.flight}
+        value = getattr(holder[cls], attr)
+        if isinstance(value, dict):
+            value = value[source]
     else:
         raise KeyError(f"no core defaults for {field_name}")
     return list(value) if isinstance(value, tuple) else value

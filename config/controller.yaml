@@ -35,6 +35,24 @@
     estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]
     diagnostics_rate_hz: 2.0  # /diagnostics rate [Hz] [read-only]
     frame_id: "odom"  # frame_id of altitude_estimate [read-only]
+    estimator: "ltr"  # fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's observer on the active source) (ltr, fused) [read-only]
+    force_noise_n: 0.1  # fused: white force noise on the vertical motion [N s^0.5] [read-only]
+    disturbance_rw_n: 0.06  # fused: random walk of the disturbance (trim) state [N/s^0.5] [read-only]
+    thrust_noise_n: 0.3  # fused: white noise on the thrust lag [N s^0.5] [read-only]
+    gps_only_disturbance_rw_n: 0.003  # fused: disturbance random walk while GPS is the only source [N/s^0.5] [read-only]
+    frame_samples: 10  # fused: reference samples averaged on the ground before take-off (frame zero) [read-only]
+    initial_altitude_m: 0.0  # fused: start in the air at this altitude (0 = on the ground) [m] [read-only]
+    max_descent_rate_mps: 1.0  # fused: trajectory descent rate [m/s] [read-only]
+    max_accel_mps2: 3.0  # fused: trajectory acceleration limit [m/s^2] [read-only]
+    max_jerk_mps3: 15.0  # fused: trajectory jerk limit [m/s^3] [read-only]
+    idle_thrust: 0.1  # fused: command on the ground (spool-up idle) [read-only]
+    min_flight_thrust: 0.12  # fused: lowest command in flight (attitude authority) [read-only]
+    max_flight_thrust: 0.9  # fused: highest command in flight (attitude headroom) [read-only]
+    takeoff_altitude_m: 0.1  # fused: a setpoint above this takes off, at or below it lands [m] [read-only]
+    spool_time_s: 0.5  # fused: spool-up ramp before the take-off climb [s] [read-only]
+    landing_rate_mps: 0.7  # fused: descent rate of a landing [m/s] [read-only]
+    touchdown_s: 0.3  # fused: time the touchdown conditions must hold [s] [read-only]
+    rolloff_hz: 10.0  # fused: corner of the command roll-off inside the loop (0 = none) [Hz] [read-only]
     pressure:
       rate_hz: 50.0  # pressure sample rate the observer assumes [Hz]
       noise_std_m: 0.05  # pressure altitude noise std [m]
@@ -42,6 +60,8 @@
       timeout_s: 0.2  # pressure timeout -> fallback [s]
       offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
       integrate_estimate: false  # pressure: integrator on r - z_hat instead of r - y (for a noisy source)
+      bias_rw_m_per_sqrt_s: 0.002  # fused: pressure bias random walk [m/s^0.5] [read-only]
+      latency_s: 0.0  # fused: pressure latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     gps:
       rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
@@ -50,6 +70,8 @@
       timeout_s: 1.0  # gps timeout -> fallback [s]
       offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
       integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)
+      bias_rw_m_per_sqrt_s: 0.005  # fused: gps bias random walk [m/s^0.5] [read-only]
+      latency_s: 0.1  # fused: gps latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     slam:
       rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
@@ -58,4 +80,6 @@
       timeout_s: 0.3  # slam timeout -> fallback [s]
       offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
       integrate_estimate: false  # slam: integrator on r - z_hat instead of r - y (for a noisy source)
+      bias_rw_m_per_sqrt_s: 0.0001  # fused: slam bias random walk [m/s^0.5] [read-only]
+      latency_s: 0.03  # fused: slam latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)

@@ -12,6 +12,7 @@ fi
 ./scripts/build_px4_msgs.sh
 . scripts/env.sh
 .venv/bin/ruff check altitude_lqg test scripts benchmarks launch
-.venv/bin/python -m pytest -q -p no:cacheprovider "$@"
-# set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13)
+# set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13); before the
+# suite, so that pytest's summary line is the last line of the run
 ./scripts/smoke_pythons.sh
+.venv/bin/python -m pytest -q -p no:cacheprovider "$@"

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fake_px4 import NAVIGATION_STATE_POSCTL, STATE_LABELS
-from nodes_harness import CTL_MODULE, Observer, log_dir, logs, node_argv
+from nodes_harness import CTL_MODULE, log_dir, logs, node_argv
 
+from altitude_lqg.client import LoopClient
 from altitude_lqg.procs import ProcessSet, ros_env
 from altitude_lqg.px4 import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAVIGATION_STATE_AUTO_LAND
 from altitude_lqg.px4_env import px4_env, px4_msgs_built
@@ -47,11 +48,11 @@ def px4_environment() -> dict[str, str]:
     return px4_env(ros_env())
 
 
-class Px4Observer(Observer):
-    """The harness observer plus fake_px4/state and the bridge's services."""
+class Px4Observer(LoopClient):
+    """The package's loop client plus fake_px4/state and the bridge's services."""
 
     def __init__(self) -> None:
-        super().__init__()
+        super().__init__(name="px4_observer")
         from std_msgs.msg import Float64MultiArray
 
         from altitude_lqg.nodes.common import reliable_qos
@@ -104,7 +105,11 @@ class Px4Observer(Observer):
 
     def run_px4_to(self, t_s: float, procs: ProcessSet) -> None:
         """Run the fake PX4 to t_s and wait until its state report of that time has arrived."""
-        self.run_to(t_s, procs, sim="fake_px4")
+        self.procs = procs
+        self.sync()  # what the controller was sent is taken before the clock goes on
+        res = self.set_params("fake_px4", {"pause_at_s": float(t_s)})
+        assert res[0][0], res
+        self.wait_until(lambda: self.paused_at(t_s), f"fake_px4 did not reach {t_s:g} s", 60.0 + 5.0 * t_s)
         deadline = time.monotonic() + 30.0
         while not self.px4_rows or self.px4_rows[-1][0] < t_s - 1e-6:
             assert time.monotonic() < deadline, f"no fake_px4/state at {t_s} s\n{logs(procs)}"
@@ -256,7 +261,7 @@ def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4
 
     from altitude_lqg.nodes.common import reliable_qos
 
-    obs = Observer()
+    obs = LoopClient(name="px4_param_client")
     diags: list[dict[str, str]] = []
     obs.node.create_subscription(
         DiagnosticArray,

@@ -14,9 +14,12 @@ from altitude_lqg import params
 from altitude_lqg.design import DesignWeights, DigitalGains, design
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import EstimatorConfig, SourceSettings
+from altitude_lqg.flight import FlightLimits
+from altitude_lqg.fused_estimator import FusedSettings
 from altitude_lqg.gains_io import gains_from_dict, load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+from altitude_lqg.trajectory import TrajectoryLimits
 
 
 def config_from(values: dict[str, object]) -> EstimatorConfig:
@@ -30,6 +33,8 @@ def config_from(values: dict[str, object]) -> EstimatorConfig:
         if not p.field:
             continue
         cls, attr = p.field.split(".", 1)
+        if cls in FUSED_CLASSES:
+            continue  # fused_from
         value = values[p.name]
         if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
             value = tuple(value)  # type: ignore[arg-type]
@@ -42,6 +47,32 @@ def config_from(values: dict[str, object]) -> EstimatorConfig:
         for s in SOURCES
     }
     return EstimatorConfig(sources=sources, **top)  # type: ignore[arg-type]
+
+
+FUSED_CLASSES = ("FusedSettings", "TrajectoryLimits", "FlightLimits")
+
+
+def fused_from(values: dict[str, object]) -> FusedSettings:
+    """FusedSettings (with its trajectory and flight limits) from parameter values (``estimator: fused``).
+
+    ``max_climb_rate_mps`` is the trajectory's climb limit (0, the LTR's "no limit", takes the default)."""
+    parts: dict[str, dict[str, object]] = {c: {} for c in FUSED_CLASSES}
+    for p in params.node_params("controller"):
+        if not p.field or p.field.split(".", 1)[0] not in FUSED_CLASSES:
+            continue
+        cls, attr = p.field.split(".", 1)
+        if p.source:
+            parts[cls].setdefault(attr, {})[p.source] = values[p.name]  # type: ignore[index]
+        else:
+            parts[cls][attr] = values[p.name]
+    climb = float(values["max_climb_rate_mps"])  # type: ignore[arg-type]
+    if climb > 0:
+        parts["TrajectoryLimits"]["climb_rate_mps"] = climb
+    return FusedSettings(
+        trajectory=TrajectoryLimits(**parts["TrajectoryLimits"]),  # type: ignore[arg-type]
+        flight=FlightLimits(**parts["FlightLimits"]),  # type: ignore[arg-type]
+        **parts["FusedSettings"],  # type: ignore[arg-type]
+    )
 
 
 GAINS_SECTIONS = ("gains", "plant", "weights")
@@ -61,12 +92,17 @@ def gains_from_overrides(overrides: dict[str, Any]) -> DigitalGains | None:
 
 
 def load_gains(
-    gains_file: str, plant_file: str, rate_hz: float, overrides: dict[str, Any] | None = None
+    gains_file: str,
+    plant_file: str,
+    rate_hz: float,
+    overrides: dict[str, Any] | None = None,
+    weights: DesignWeights | None = None,
 ) -> DigitalGains:
-    """The flown gains: ``gains_file``, else a gains file passed with --params-file, else a start-up design."""
+    """The flown gains: ``gains_file``, else a gains file passed with --params-file, else a start-up design
+    with ``weights`` (the paper's by default; the node passes FUSED_WEIGHTS for ``estimator: fused``)."""
     gains = load_gains_file(gains_file) if gains_file else gains_from_overrides(overrides or {})
     if gains is None:
-        return design(load_plant(plant_file or None).nominal, DesignWeights(), rate_hz)
+        return design(load_plant(plant_file or None).nominal, weights or DesignWeights(), rate_hz)
     if abs(gains.rate_hz - rate_hz) > 1e-6 * rate_hz:
         where = gains_file or "the --params-file gains"
         raise UserError(f"{where} are for {gains.rate_hz:g} Hz but rate_hz is {rate_hz:g}")

@@ -36,6 +36,7 @@ STATE_LABELS = (
     "reference_m",
     "setpoint_m",
     "failsafe",
+    "phase",  # 0 landed, 1 takeoff, 2 flight, 3 landing (flight.PHASES); the LTR estimator: 2 once initialised
 )
 
 USAGE = "\n".join(

@@ -29,9 +29,10 @@ from sensor_msgs.msg import FluidPressure, NavSatFix
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from altitude_lqg import params
-from altitude_lqg.design import sensor_observer_gain
+from altitude_lqg.design import FUSED_WEIGHTS, sensor_observer_gain
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
+from altitude_lqg.fused_estimator import FusedEstimator
 from altitude_lqg.nodes.common import (
     TickTiming,
     clock_qos,
@@ -44,7 +45,7 @@ from altitude_lqg.nodes.common import (
     stream_qos,
     stream_subscription_qos,
 )
-from altitude_lqg.nodes.controller_config import config_from, load_gains
+from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
 from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS
 
 
@@ -55,7 +56,7 @@ class AltitudeControllerNode(Node):
         super().__init__(NODE_NAME)
         self._spec = params.node_params("controller")
         self._values: dict[str, Any] = params.defaults("controller")
-        self.estimator: AltitudeEstimator | None = None
+        self.estimator: AltitudeEstimator | FusedEstimator | None = None
         # validate before declaring, so -p and --params-file overrides are validated too
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -65,7 +66,9 @@ class AltitudeControllerNode(Node):
         self.rate_hz = float(v["rate_hz"])
         self.lockstep = bool(v["lockstep"])
         overrides = {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
-        self.gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz, overrides)
+        self.fused = v["estimator"] == "fused"
+        weights = FUSED_WEIGHTS if self.fused else None
+        self.gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz, overrides, weights)
         origin = (
             f"from {v['gains_file']}"
             if v["gains_file"]
@@ -74,7 +77,10 @@ class AltitudeControllerNode(Node):
             else "designed at start-up"
         )
         try:
-            self.estimator = AltitudeEstimator(self.gains, config_from(v))
+            if self.fused:
+                self.estimator = FusedEstimator(self.gains, config_from(v), fused_from(v))
+            else:
+                self.estimator = AltitudeEstimator(self.gains, config_from(v))
         except UserError:
             raise
         except Exception as err:  # e.g. a Riccati solver failing for extreme noise settings
@@ -96,7 +102,8 @@ class AltitudeControllerNode(Node):
         c = self.estimator.config
         self.get_logger().info(
             f"altitude controller at {self.rate_hz:g} Hz ({'lockstep on /clock' if self.lockstep else 'timer'}),"
-            f" source {c.sensor_source}, fallback order {list(c.source_priority)}, gains {origin} "
+            f" estimator {v['estimator']}, source {c.sensor_source}, fallback order {list(c.source_priority)},"
+            f" gains {origin} "
             f"(kd={[round(float(k), 3) for k in self.gains.kd]})"
         )
 
@@ -140,8 +147,10 @@ class AltitudeControllerNode(Node):
             cfg = config_from(merged)
             if float(merged["reference_pressure_pa"]) != 0.0:
                 PressureConverter(float(merged["reference_pressure_pa"]))
-            if self.estimator is not None:
+            if self.estimator is not None and not self.fused:
                 self._check_observers(cfg)
+            if self.fused:
+                fused_from(merged)
         except UserError as err:
             return SetParametersResult(successful=False, reason=str(err))
         except (TypeError, ValueError) as err:
@@ -265,24 +274,25 @@ class AltitudeControllerNode(Node):
     def _publish_estimate(self, now: float) -> None:
         e = self.estimator
         assert e is not None
-        ctl = e.ctl
+        z, v, thrust_n, x_i = e.state_vector()
         m = Odometry()
         s_to_stamp(now, m.header.stamp)
         m.header.frame_id = self.frame_id
         m.child_frame_id = "base_link"
-        m.pose.pose.position.z = float(ctl.z)
+        m.pose.pose.position.z = z
         m.pose.pose.orientation.w = 1.0
-        m.twist.twist.linear.z = float(ctl.v)
+        m.twist.twist.linear.z = v
         self.estimate_pub.publish(m)
         self._state_msg.data = [
-            float(ctl.z),
-            float(ctl.v),
-            float(ctl.dt_n + self.gains.hover_thrust_n),
-            float(ctl.x_i),
+            z,
+            v,
+            thrust_n,
+            x_i,
             float(e.u),
             float(e.info.r_m),
             float(e.setpoint_m),
             1.0 if e.info.failsafe else 0.0,
+            float(e.phase_index),
         ]
         self.state_pub.publish(self._state_msg)
 
