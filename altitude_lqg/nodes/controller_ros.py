@@ -147,9 +147,10 @@ class AltitudeControllerNode(Node):
             cfg = config_from(merged)
             if float(merged["reference_pressure_pa"]) != 0.0:
                 PressureConverter(float(merged["reference_pressure_pa"]))
-            if self.estimator is not None and not self.fused:
+            fused = merged["estimator"] == "fused"
+            if self.estimator is not None and not fused:
                 self._check_observers(cfg)
-            if self.fused:
+            if fused:
                 fused_from(merged)
         except UserError as err:
             return SetParametersResult(successful=False, reason=str(err))

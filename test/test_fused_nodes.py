@@ -1,0 +1,62 @@
+"""The fused estimator in the controller node over real ROS 2 (lockstep, Fast DDS): issue 9's failure case.
+
+Heavy/slow and light/fast Table 1 corners, barometer, GPS and SLAM all present: take off on the barometer
+as the height reference, hover at 2 m, switch the reference to GPS with a parameter call, 20 s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nodes_harness import log_dir, start_pair, window
+
+from altitude_lqg.client import LoopClient
+from altitude_lqg.procs import ProcessSet, ros_env
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+HEAVY = {"m": 2.45, "tau": 0.1192, "zeta": 0.6176, "tmax": 41.9049}
+LIGHT = {"m": 1.65, "tau": 0.01, "zeta": 0.2395, "tmax": 45.1786}
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = ProcessSet(log_dir(tmp_path), env=ros_env())
+    try:
+        yield ps
+    finally:
+        ps.stop_all(grace_s=5.0)
+
+
+@pytest.mark.parametrize("plant", [HEAVY, LIGHT], ids=["heavy", "light"])
+def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
+    obs = LoopClient(name="test_observer", procs=procs)
+    try:
+        start_pair(
+            procs,
+            sim_params={"initial_altitude_m": 0.0, "slam.dropout_rate_hz": 0.0, **plant},
+            ctl_params={"estimator": "fused", "sensor_source": "pressure"},
+        )
+        obs.run_until(1.0)
+        obs.publish_setpoint(2.0)
+        t_switch, end = 16.0, 36.0
+        obs.run_until(t_switch)
+        assert obs.set_params("altitude_controller", {"sensor_source": "gps"}) == [(True, "")]
+        obs.run_until(end)
+        t, z = obs.truth()
+        after = window(t, z, t_switch, end)
+        err = after - 2.0
+        print(
+            f"\n{plant}: after the switch to GPS |z - 2| max {np.abs(err).max():.3f} m, RMS "
+            f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m"
+        )
+        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.008 / 0.004 m,
+        # light 0.012 / 0.005 m (the LTR estimator lands the heavy corner and flies the light one away here)
+        assert np.abs(err).max() <= 0.03
+        assert np.sqrt(np.mean(err**2)) <= 0.015
+        last = obs.diag[-1].values
+        assert last["estimator"] == "fused" and last["active_source"] == "gps" and last["phase"] == "flight"
+        ts, st = obs.states()
+        assert st.shape[1] == 9 and st[-1, 8] == 2.0  # controller_state ends with the phase (2 = flight)
+    finally:
+        obs.close()
