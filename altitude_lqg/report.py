@@ -19,7 +19,11 @@ Sections (all seeds fixed, so every figure is deterministic for a given code ver
   ``benchmarks/bench_identify.py``), written as rosbag2 bags and identified from each source as
   ``identify`` does (``load_flight`` + ``fit_flight``);
 * gusts: all 9 gust cases of :func:`altitude_lqg.evaluation.gust_rejection` for both controllers,
-  and the Dryden turbulence rows.
+  and the Dryden turbulence rows;
+* fused: the fused estimator with the flight controller and its default design (``FUSED_WEIGHTS``):
+  the design loop's bounds, every flown loop's margins on the corners, and the Monte Carlo of
+  :mod:`altitude_lqg.fused_evaluation` on the 16 corners (take-off, hover, 1 m step, landing) for each
+  reference and source set, against the targets of the fused-estimator and command-quality issues.
 
 No rclpy here; the ROS-over-DDS figures (nodes, demo) are asserted by their own tests.
 """
@@ -52,7 +56,7 @@ from altitude_lqg.robustness import BOUND_NAMES, analyse
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
 
 SCHEMA = 1
-SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts")
+SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused")
 
 
 @dataclass(frozen=True)
@@ -224,12 +228,49 @@ def gusts_section(box: PlantBox, size: ReportSize) -> dict:
     return {"gusts": rows, "turbulence": turbulence, "turbulence_realisations": size.turbulence_realisations}
 
 
+# (label, sources present, height reference) of the fused Monte Carlo rows
+FUSED_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("GPS reference, barometer and SLAM fused", ("pressure", "gps", "slam"), "gps"),
+    ("barometer reference, all fused", ("pressure", "gps", "slam"), "pressure"),
+    ("SLAM reference, all fused", ("pressure", "gps", "slam"), "slam"),
+    ("barometer alone", ("pressure",), "pressure"),
+    ("SLAM alone", ("slam",), "slam"),
+    ("GPS alone", ("gps",), "gps"),
+)
+
+
+def fused_section(box: PlantBox, size: ReportSize) -> dict:
+    """The fused default design and its flights on the corners (corners only: the same in every size)."""
+    from altitude_lqg.design import FUSED_WEIGHTS
+    from altitude_lqg.fused_design import analyse_flown
+    from altitude_lqg.fused_evaluation import monte_carlo as fused_monte_carlo
+
+    gains = design(box.nominal, FUSED_WEIGHTS)
+    robust = analyse(gains, box)
+    out: dict = {
+        "weights": dataclasses.asdict(FUSED_WEIGHTS),
+        "kd": [float(k) for k in gains.kd],
+        "bounds_db": {
+            kind: {n: getattr(robust, kind).bounds[n].margin_db for n in BOUND_NAMES}
+            for kind in ("continuous", "sampled")
+        },
+        "flown": [f.as_dict() for f in analyse_flown(gains, box)],
+        "monte_carlo": [],
+        "seed": size.seed,
+    }
+    for label, sources, reference in FUSED_CASES:
+        r = fused_monte_carlo(box, gains, sources, reference, 0, size.seed)
+        out["monte_carlo"].append({"case": label, "sources": list(sources), "reference": reference, **r["corners"]})
+    return out
+
+
 SECTION_FUNCTIONS: dict[str, Callable[[PlantBox, ReportSize], dict]] = {
     "design": design_section,
     "closed-loop": closed_loop_section,
     "steps": steps_section,
     "identification": identification_section,
     "gusts": gusts_section,
+    "fused": fused_section,
 }
 
 
@@ -379,6 +420,47 @@ def render_closed_loop(d: dict) -> str:
     )
 
 
+def render_fused(d: dict) -> str:
+    w = d["weights"]
+    worst = {kind: min(v.values()) for kind, v in d["bounds_db"].items()}
+    lines = [
+        f"Default design with the fused estimator: q = [{w['q_z']:g}, {w['q_v']:g}, {w['q_t']:g}, {w['q_i']:g}], "
+        f"R = {w['r']:g} (`design --fused`), Kd = {_vec(d['kd'])}; the four bounds on the paper's design loop: "
+        f"worst {_db(worst['continuous'])} continuous, {_db(worst['sampled'])} sampled (all met: > 0).",
+        "",
+        "Flown loops (fused filter linearised at hover, nominal + 16 corners; targets PM >= 30 deg, GM >= 6 dB):",
+        "",
+        "| loop | phase margin (worst) | gain margin (worst) | command std (linear, nominal) | meets |",
+        "|---|---|---|---|---|",
+    ]
+    for f in d["flown"]:
+        lines.append(
+            f"| {f['name']} | {_v(f['phase_margin_deg'], '.1f')} deg | +{_v(f['gain_margin_upper_db'], '.1f')} / "
+            f"{_v(f['gain_margin_lower_db'], '.1f')} dB | {_v(f['command_std'], '.4f')} | "
+            f"{'yes' if f['meets_margins'] else 'NO'} |"
+        )
+    lines += [
+        "",
+        f"Flights on the 16 corners (`evaluate --estimator fused --draws 0`, seed {d['seed']}; take-off to 2 m, "
+        "1 m step, landing; hover window 10 s from 5 s after the take-off trajectory):",
+        "",
+        "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
+        "| step overshoot (max) | trim after take-off (max) | landing (max) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in d["monte_carlo"]:
+        trim = "never within 5 cm" if m["not_trimmed"] == m["draws"] else _v(m["trim_s_max"], ".1f") + " s"
+        if 0 < m["not_trimmed"] < m["draws"]:
+            trim += f" ({m['not_trimmed']} not within 5 cm)"
+        lines.append(
+            f"| {m['case']} | {_pct(m['stable_fraction'], 0)} | {_cm(m['hover_rms_m_max'])} / "
+            f"{_cm(m['hover_own_rms_m_max'])} | {_v(m['u_std_max'], '.4f')} / {_v(m['u_step_max_max'], '.4f')} / "
+            f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | {trim} | "
+            f"{_v(m['landing_s_max'], '.1f')} s |"
+        )
+    return "\n".join(lines)
+
+
 def render_steps(d: dict) -> str:
     n = len(d["seeds"])
     lines = [
@@ -461,6 +543,7 @@ RENDERERS: dict[str, Callable[[dict], str]] = {
     "steps": render_steps,
     "identification": render_identification,
     "gusts": render_gusts,
+    "fused": render_fused,
 }
 
 

@@ -91,6 +91,11 @@ def run(argv: list[str] | None) -> int:
     t0, c0 = time.perf_counter(), time.process_time()
     data = compute(args.size, sections, progress=lambda name: print(f"{PROG}: {name} ...", file=sys.stderr, flush=True))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if set(sections) != set(SECTIONS) and json_path.exists():
+        # a subset: the other sections stay as the results file has them (same size only)
+        old = _load_json(json_path)
+        if old.get("size") == data["size"]:
+            data = {**old, **data}
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
