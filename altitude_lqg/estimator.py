@@ -1,4 +1,9 @@
-"""Altitude-source manager: the ROS-free heart of the controller node.
+"""Altitude-source manager with the paper's LTR observer (``estimator: ltr``): the ROS-free core of the node.
+
+The class is split by concern over three modules: this one (configuration, arrival, the tick, status),
+:mod:`altitude_lqg.estimator_sources` (per-source offsets, gating, cross-checks, selection and fallback)
+and :mod:`altitude_lqg.estimator_failsafe` (held-command prediction, failsafe); arrival checks are
+:class:`altitude_lqg.validation.SampleValidator`'s, shared with the fused estimator.
 
 Wraps one :class:`~altitude_lqg.controller.DigitalController` and feeds it measurements from three
 altitude sources (``pressure``, ``gps``, ``slam``), each with an observer gain matched to its own
@@ -53,14 +58,17 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
+from altitude_lqg.design import DigitalGains, sensor_observer_gain
 from altitude_lqg.errors import UserError
+from altitude_lqg.estimator_failsafe import FAILSAFE_BRAKE_TIME_S, FailsafeMixin
+from altitude_lqg.estimator_sources import OFFSET_LEARN_NOISE_RATIO as OFFSET_LEARN_NOISE_RATIO
+from altitude_lqg.estimator_sources import OFFSET_SLEW_S as OFFSET_SLEW_S
+from altitude_lqg.estimator_sources import SourceSelection, _Source
 from altitude_lqg.params import check_fields
 
 # The conversions and their limits are defined once, in sensors.py; re-exported for the node and tests.
 from altitude_lqg.sensors import (
     DEFAULT_SENSORS,
-    MAX_ABS_ALTITUDE_M,
     SOURCES,
     SensorSpec,
 )
@@ -69,30 +77,7 @@ from altitude_lqg.sensors import MIN_PRESSURE_PA as MIN_PRESSURE_PA
 from altitude_lqg.sensors import GpsConverter as GpsConverter
 from altitude_lqg.sensors import PressureConverter as PressureConverter
 from altitude_lqg.sensors import SlamConverter as SlamConverter
-
-# A source's offset is learnt only against an active source at most this many times noisier: an
-# estimate flown on GPS (1 m) wanders by tens of centimetres, and barometer or SLAM offsets learnt
-# against it would carry that error into the frame for good after switching back (0.4-1 m in soaks).
-OFFSET_LEARN_NOISE_RATIO = 10.0
-# Switching from such a noisy source to a precise one takes the frame error over (bumpless) and
-# returns it to the precise source's own offset with this time constant [s].
-OFFSET_SLEW_S = 10.0
-
-# Rejection reasons (diagnostics keys). 'gated' is counted at the tick, the others at arrival.
-REASONS = (
-    "non_finite",
-    "out_of_range",
-    "no_fix",
-    "future_stamp",
-    "stale",
-    "out_of_order",
-    "duplicate",
-    "frozen",
-    "gated",
-)
-
-FAILSAFE_BRAKE_TIME_S = 0.5  # failsafe: time constant of the velocity loop on the dead-reckoned velocity
-HOVER_CORRECTION_MAX = 0.25  # failsafe: largest deviation of the learnt hover command from trim believed
+from altitude_lqg.validation import REASONS as REASONS
 
 DEFAULT_TIMEOUT_S = {"pressure": 0.2, "gps": 1.0, "slam": 0.3}
 DEFAULT_OFFSET_TIME_CONSTANT_S = {"pressure": 2.0, "gps": 60.0, "slam": 2.0}
@@ -109,8 +94,8 @@ class SourceSettings:
     ``integrate_estimate``: the integrator (eq. 9) integrates r - z_hat (held from this source's
     corrections) instead of r - y. The controller integrates the raw measurement y, which keeps the
     integrator a true one (no leak through the observer, so off-nominal plants hover at the
-    setpoint); with 1 m of GPS noise that injects the raw noise into the thrust (hover wander
-    0.2-0.45 m RMS after a 1 m step in the offline loop, 4 seeds), while z_hat gives 0.04-0.2 m;
+    setpoint); with 1 m of GPS noise that injects the raw noise into the thrust, so GPS integrates z_hat
+    by default (the GPS step figures of ``test/test_nodes.py`` measure the result);
     ``freeze_samples``: this many bit-identical values in a row mean a stuck sensor (a noisy sensor
     never repeats itself); the repeats are rejected as 'frozen' until the value changes (0 = off; off
     for the barometer by default, whose quantisation can repeat values in a steady hover).
@@ -206,43 +191,6 @@ def check_source(name: object) -> str:
     return str(name)
 
 
-class _Source:
-    """Run-time state of one source."""
-
-    def __init__(self, name: str, settings: SourceSettings, gain: ObserverGain) -> None:
-        self.name = name
-        self.settings = settings
-        self.gain = gain
-        self.alpha_min = 1.0 - math.exp(-settings.spec.period_s / settings.offset_time_constant_s)
-        self.last_stamp = -math.inf
-        self.last_arrival = -math.inf
-        self.fresh_since = -math.inf
-        self.offset_m = 0.0
-        self.offset_n = 0
-        self.gate_streak = 0
-        self.faulted = False
-        self.accepted = 0
-        self.applied = 0
-        self.last_value_m = math.nan
-        self.repeats = 0
-        self.rejected = dict.fromkeys(REASONS, 0)
-        self.offset_resets = 0
-        self.faults = 0
-        # latest (y - b) - z_hat of this source at arrival, for cross-checking the sources
-        self.residual_m = math.nan
-        self.residual_t = -math.inf
-        self.slew_m = 0.0  # part of offset_m taken over from a noisier source at a switch, decaying
-
-    def fresh(self, now: float) -> bool:
-        return now - self.last_arrival <= self.settings.timeout_s
-
-    def reset_offset(self) -> None:
-        self.offset_m = 0.0
-        self.offset_n = 0
-        self.gate_streak = 0
-        self.residual_t = -math.inf
-        self.slew_m = 0.0
-
 
 @dataclass
 class TickInfo:
@@ -254,7 +202,7 @@ class TickInfo:
     saturated: bool = False
 
 
-class AltitudeEstimator:
+class AltitudeEstimator(SourceSelection, FailsafeMixin):
     """Source selection, validation, gating, bumpless offsets and the digital controller, no ROS.
 
     ``now`` arguments are seconds on the node's clock (simulated time in lockstep).
@@ -352,8 +300,7 @@ class AltitudeEstimator:
             before = old.sources[name]
             changed += [f"{name}.{k}" for k, v in _source_values(st).items() if _source_values(before)[k] != v]
             s = self.sources[name]
-            s.settings = st
-            s.alpha_min = 1.0 - math.exp(-st.spec.period_s / st.offset_time_constant_s)
+            s.set_settings(st)
             if name in gains:
                 s.gain = gains[name]
         self.config = config
@@ -389,43 +336,12 @@ class AltitudeEstimator:
         ``stamp_s`` is the message's header stamp (0 = not stamped: the stamp checks are skipped).
         Returns None if accepted (queued for the next tick), else the rejection reason (counted).
         """
-        s = self.sources[source]
-        if isinstance(value, str):
-            if value == "initialising":
-                return value
-            return self._reject(s, value)
-        if not math.isfinite(value):
-            return self._reject(s, "non_finite")
-        if abs(value) > MAX_ABS_ALTITUDE_M:
-            return self._reject(s, "out_of_range")
-        if stamp_s != 0.0:
-            if not math.isfinite(stamp_s):
-                return self._reject(s, "non_finite")
-            if stamp_s > now_s + self.config.future_tolerance_s:
-                return self._reject(s, "future_stamp")
-            if now_s - stamp_s > self.config.max_measurement_age_s:
-                return self._reject(s, "stale")
-            if stamp_s < s.last_stamp:
-                return self._reject(s, "out_of_order")
-            if stamp_s == s.last_stamp:
-                return self._reject(s, "duplicate")
-            s.last_stamp = stamp_s
-        n_freeze = s.settings.freeze_samples
-        if n_freeze:
-            # a stuck sensor: the same value (bit for bit) n_freeze times in a row, with fresh stamps
-            s.repeats = s.repeats + 1 if value == s.last_value_m else 0
-            if s.repeats >= n_freeze - 1:
-                return self._reject(s, "frozen")
-        if not s.fresh(now_s):
-            s.fresh_since = now_s
-        s.last_arrival = now_s
-        s.accepted += 1
-        s.last_value_m = float(value)
-        self._pending.append((source, float(value), float(stamp_s)))
-        return None
-
-    def _reject(self, s: _Source, reason: str) -> str:
-        s.rejected[reason] = s.rejected.get(reason, 0) + 1
+        cfg = self.config
+        reason = self.sources[source].valid.check(
+            value, stamp_s, now_s, cfg.max_measurement_age_s, cfg.future_tolerance_s
+        )
+        if reason is None:
+            self._pending.append((source, float(value), float(stamp_s)))
         return reason
 
     # -- the tick --------------------------------------------------------------------------------
@@ -516,283 +432,6 @@ class AltitudeEstimator:
             self.multi_period_ticks += 1
         return n
 
-    def _hold_previous(self, periods: int) -> None:
-        """Advance over ``periods`` design periods in which the plant held the last command."""
-        if self.info.failsafe:
-            self._hold(self.u, periods, integrate=False, u_ref=self._fs_u_ref)
-        else:
-            self._hold(self.u, periods, integrate=True)
-
-    def _hold(self, u: float, periods: int, integrate: bool, u_ref: float | None = None) -> None:
-        """Observer prediction over ``periods`` design periods with the applied command u held;
-        with ``integrate`` also the integrator of eq. (9) (as DigitalController.update does).
-        ``u_ref``: the command the model takes as hover (default the design trim)."""
-        ctl = self.ctl
-        p = self._phi
-        g0, g1, g2 = self._gam
-        du = u - (self.gains.u_trim if u_ref is None else u_ref)
-        z, v, d = ctl.z, ctl.v, ctl.dt_n
-        for _ in range(periods):
-            z, v, d = (
-                p[0] * z + p[1] * v + p[2] * d + g0 * du,
-                p[3] * z + p[4] * v + p[5] * d + g1 * du,
-                p[6] * z + p[7] * v + p[8] * d + g2 * du,
-            )
-        ctl.z, ctl.v, ctl.dt_n = z, v, d
-        if integrate:
-            rf = ctl.r_filtered if ctl.r_filtered is not None else self._r_m
-            ctl.x_i = ctl.x_i + self.gains.dt * periods * (
-                (rf - ctl.y_last) + self.gains.anti_windup_gain * (u - ctl.u_cmd)
-            )
-
-    def _failsafe(self, now_s: float, periods: int) -> float:
-        """No usable source. In flight: brake to a slow descent on the dead-reckoned velocity for
-        ``failsafe_dead_reckoning_s``, then ramp to the hover command minus ``failsafe_margin``; the
-        observer keeps predicting with the applied command, so the estimate stays continuous.
-        Before the first measurement: ramp from trim to ``u_trim - failsafe_margin``."""
-        cfg = self.config
-        if self._fs_since is None:
-            self._fs_since = now_s
-            self._fs_ramp_start = now_s
-            self._fs_from_u = self._clip(self.u if math.isfinite(self.u) else self.gains.u_trim)
-        self.failsafe_ticks += 1
-        if not self.initialised:
-            frac = min(1.0, (now_s - self._fs_since) / cfg.failsafe_ramp_s)
-            return self._clip(self._fs_from_u + frac * (self._u_failsafe - self._fs_from_u))
-        ctl = self.ctl
-        # the learnt hover command, bounded (Table 1's heaviest corner needs about +0.19 over trim); the
-        # model dead-reckons around it, so its velocity is consistent with the real vehicle's trim
-        u_trim = self.gains.u_trim
-        u_hover = min(max(self.u_hover, u_trim - HOVER_CORRECTION_MAX), u_trim + HOVER_CORRECTION_MAX)
-        elapsed = now_s - self._fs_since
-        if elapsed < cfg.failsafe_dead_reckoning_s:
-            u = self._clip(u_hover - self._k_brake * (ctl.v + cfg.failsafe_descent_mps))
-            self._fs_from_u = u
-            self._fs_ramp_start = now_s
-        else:
-            frac = min(1.0, (now_s - self._fs_ramp_start) / cfg.failsafe_ramp_s)
-            target = u_hover - cfg.failsafe_margin
-            u = self._clip(self._fs_from_u + frac * (target - self._fs_from_u))
-        if not (math.isfinite(u)):
-            u = self._u_failsafe
-        self._fs_u_ref = u_hover
-        self._hold(u, periods, integrate=False, u_ref=u_hover)
-        return u
-
-    def _advance_reference(self, dt: float) -> None:
-        target = self._setpoint_m
-        rate = self.config.max_climb_rate_mps
-        if rate <= 0 or not self.initialised:
-            self._r_m = target
-            return
-        step = rate * dt
-        self._r_m += min(max(target - self._r_m, -step), step)
-
-    def _apply(self, s: _Source, y: float, now_s: float) -> None:
-        ctl = self.ctl
-        if not self.initialised:
-            if self.active is not None and s.name == self.active:
-                self._initialise(s, y)
-            return
-        cfg = self.config
-        if s.name == self.active:
-            e = (y - s.offset_m) - ctl.z
-            if self._resync:
-                self._resync = False
-                if s.offset_n == 0:
-                    s.offset_n = 1
-                if abs(e) > cfg.gate_sigma * s.gain.innovation_std_m:
-                    ctl.shift(e)  # the dead-reckoned altitude drifted: take the measurement's
-                    self.resyncs += 1
-                    self.events.append(f"estimate re-synchronised to {s.name} by {e:+.3f} m")
-                self._gate_open_at = now_s + cfg.gate_settle_s
-                e = (y - s.offset_m) - ctl.z
-            s.residual_m, s.residual_t = e, now_s
-            if (
-                now_s >= self._gate_open_at
-                and abs(e) > cfg.gate_sigma * s.gain.innovation_std_m
-                and not self._corroborated(s, e, now_s)
-            ):
-                s.rejected["gated"] += 1
-                s.gate_streak += 1
-                if s.gate_streak >= cfg.gate_max_consecutive:
-                    self._fault(s, now_s)
-                return
-            s.gate_streak = 0
-            self.active_residual_m = e
-            ctl.correct(y - s.offset_m, s.gain)
-            if s.slew_m:
-                step = s.slew_m * min(1.0, s.settings.spec.period_s / OFFSET_SLEW_S)
-                if abs(s.slew_m - step) < 1e-4:
-                    step = s.slew_m
-                s.offset_m -= step
-                s.slew_m -= step
-            if s.settings.integrate_estimate:
-                ctl.y_last = ctl.z
-            s.applied += 1
-            return
-        # inactive source: learn its offset against the current estimate (not against a dead-reckoned one)
-        if self.active is None:
-            return
-        if s.offset_n > 0:
-            s.residual_m, s.residual_t = y - s.offset_m - ctl.z, now_s
-        # offsets are learnt against the active sensor (the estimate plus its latest accepted
-        # innovation), so an estimate error (model error, a stalled controller) that moves the
-        # estimate off every sensor alike does not leak into the offsets, and the sources stay
-        # comparable with each other; against a much noisier active source they are not learnt
-        d = y - ctl.z - self.active_residual_m
-        noisier = self.sources[self.active].settings.spec.noise_std_m
-        if s.offset_n >= cfg.min_switch_samples and noisier > OFFSET_LEARN_NOISE_RATIO * s.settings.spec.noise_std_m:
-            return  # keep the offset learnt against a precise reference (see OFFSET_LEARN_NOISE_RATIO)
-        if s.offset_n >= 10 and self.active is not None:
-            active_std = self.sources[self.active].gain.innovation_std_m
-            gate = cfg.gate_sigma * math.hypot(s.settings.spec.noise_std_m, active_std)
-            if abs(d - s.offset_m) > gate:
-                s.rejected["gated"] += 1
-                s.gate_streak += 1
-                if s.gate_streak >= cfg.gate_max_consecutive:
-                    s.offset_resets += 1
-                    s.reset_offset()
-                    self.events.append(f"{s.name}: {cfg.gate_max_consecutive} samples off its offset, re-learning it")
-                return
-        s.gate_streak = 0
-        s.faulted = False
-        s.offset_n += 1
-        alpha = max(1.0 / s.offset_n, s.alpha_min)
-        s.offset_m += alpha * (d - s.offset_m)
-        s.applied += 1
-
-    def _corroborated(self, s: _Source, e: float, now_s: float) -> bool:
-        """Whether the other sources see the active one's large innovation too.
-
-        A sensor fault is one sensor's; a model error (a Table 1 corner far from the design plant, at
-        full thrust 8 m/s^2 off) moves the estimate away from every sensor alike. So a gated sample is
-        accepted when every other recent, aligned, healthy source has a residual within its gate of e.
-        """
-        cfg = self.config
-        others = [
-            o
-            for o in self.sources.values()
-            if o is not s
-            and not o.faulted
-            and o.offset_n >= cfg.min_switch_samples
-            and now_s - o.residual_t <= max(3.0 * o.settings.spec.period_s, 0.5)
-        ]
-        if not others:
-            return False
-        for o in others:
-            tol = cfg.gate_sigma * math.hypot(s.gain.innovation_std_m, o.settings.spec.noise_std_m)
-            if abs(e - o.residual_m) > tol:
-                return False
-        self.model_accepts += 1
-        return True
-
-    def _initialise(self, s: _Source, y: float) -> None:
-        """First estimate (or re-initialisation after failsafe) from source s: z = y - b_s."""
-        ctl = self.ctl
-        # after a failsafe keep the integrator (it holds the trim correction) and start from the thrust
-        # being commanded; at the very first initialisation start at hover trim (the paper's guess)
-        x_i = ctl.x_i if self._ever_initialised else 0.0
-        thrust_n = self.u * self.gains.thrust_max_n if self._ever_initialised else None
-        ctl.reset(z=y - s.offset_m, v=0.0, thrust_n=thrust_n, x_i=x_i)
-        if s.offset_n == 0:
-            s.offset_n = self.config.min_switch_samples  # defines the frame: as good as a learnt offset
-        self.initialised = True
-        self._ever_initialised = True
-        self._gate_open_at = -math.inf
-        self.events.append(f"estimate initialised from {s.name} at {y - s.offset_m:.3f} m")
-
-    def _fault(self, s: _Source, now_s: float) -> None:
-        others = [n for n in self.config.source_priority if n != s.name and self._healthy(self.sources[n], now_s)]
-        if not others:
-            # nothing to fall back to: the model is more likely wrong than the only sensor; accept it
-            self.forced_accepts += 1
-            s.gate_streak = 0
-            self.events.append(f"{s.name}: innovation gate exceeded with no other source; accepting it again")
-            return
-        s.faults += 1
-        s.faulted = True
-        s.fresh_since = now_s  # if it was requested, it takes over again only after recovery_s
-        s.reset_offset()
-        self.events.append(f"{s.name}: {self.config.gate_max_consecutive} gated samples in a row, source faulted")
-
-    def _healthy(self, s: _Source, now_s: float) -> bool:
-        if s.faulted or not s.fresh(now_s):
-            return False
-        # a source without a learnt offset can only serve to initialise the estimate
-        return s.offset_n > 0 or not self.initialised or s.name == self.active or self.active is None
-
-    def _select(self, now_s: float) -> None:
-        req = self.sources[self.requested]
-        active = self.sources.get(self.active) if self.active else None
-        target: str | None
-        # a planned switch (user request, recovery) waits until the source's offset is averaged over
-        # min_switch_samples samples; a fallback takes any source with a learnt offset
-        ready = not self.initialised or self.active == req.name or req.offset_n >= self.config.min_switch_samples
-        if (
-            self._healthy(req, now_s)
-            and ready
-            and (
-                self.active == req.name
-                or self._user_switch
-                or not self.initialised
-                or now_s - req.fresh_since >= self.config.recovery_s
-            )
-        ):
-            target = req.name
-        elif active is not None and self._healthy(active, now_s):
-            target = active.name
-        else:
-            target = next((n for n in self.config.source_priority if self._healthy(self.sources[n], now_s)), None)
-        if self._user_switch and target == self.requested:
-            self._user_switch = False
-        if target == self.active:
-            return
-        old = self.active
-        self.active = target
-        self.active_residual_m = 0.0  # the new source's offset was learnt against the old one's residual
-        if target is None:
-            if self.initialised:
-                self.failsafe_entries += 1
-                self._fs_since = None
-                self.events.append(f"no altitude source left (last: {old}): failsafe, braking to a slow descent")
-            return
-        new = self.sources[target]
-        new.gate_streak = 0
-        if (
-            old is not None
-            and self.initialised
-            and new.offset_n > 0
-            and self.sources[old].settings.spec.noise_std_m > OFFSET_LEARN_NOISE_RATIO * new.settings.spec.noise_std_m
-            and now_s - new.residual_t <= max(3.0 * new.settings.spec.period_s, 0.5)
-        ):
-            # the estimate carries the noisy source's frame error: take it over, then return it
-            new.offset_m += new.residual_m
-            new.slew_m += new.residual_m
-            self.events.append(
-                f"{target}: {new.residual_m:+.3f} m of {old}'s frame error taken over, returned in {OFFSET_SLEW_S:g} s"
-            )
-        if old is None and self.initialised:
-            # back from failsafe: the estimate was dead-reckoned; re-synchronise it to this source
-            self._resync = True
-            if target != self.requested:
-                self.fallbacks += 1
-            self.events.append(f"altitude source {target} available again: control resumes")
-        elif old is not None and self.initialised:
-            self.switches += 1
-            if target != self.requested:
-                self.fallbacks += 1
-                # the old source failed: the estimate may have followed it for a while, so align to
-                # the new one if it is outside the gate instead of blaming it
-                self._resync = True
-            self.events.append(
-                f"altitude source {old} -> {target}"
-                + ("" if target == self.requested else f" (fallback; {self.requested} unavailable)")
-            )
-        elif not self.initialised and (old is not None or self._ever_initialised):
-            if target != self.requested:
-                self.fallbacks += 1
-            self.events.append(f"altitude source {target} selected")
 
     # -- output ----------------------------------------------------------------------------------
 

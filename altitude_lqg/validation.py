@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+from altitude_lqg.sensors import MAX_ABS_ALTITUDE_M
+
 REASONS = (
     "non_finite",
     "out_of_range",
@@ -29,7 +31,6 @@ REASONS = (
     "frozen",
     "gated",
 )
-MAX_ABS_ALTITUDE_M = 1.0e4  # altitude relative to the source's origin
 
 
 class SampleValidator:

@@ -56,7 +56,7 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
         assert np.sqrt(np.mean(err**2)) <= 0.015
         last = obs.diag[-1].values
         assert last["estimator"] == "fused" and last["active_source"] == "gps" and last["phase"] == "flight"
-        ts, st = obs.states()
+        _ts, st = obs.states()
         assert st.shape[1] == 9 and st[-1, 8] == 2.0  # controller_state ends with the phase (2 = flight)
     finally:
         obs.close()

@@ -65,7 +65,18 @@ def test_parameters_that_set_one_core_field_have_one_rule():
     assert by_field, "no parameter names a core field"
     assert {f: r for f, r in by_field.items() if len(r) > 1} == {}
     # every named field exists on its class
-    classes = {"EstimatorConfig": EstimatorConfig, "SourceSettings": SourceSettings, "SensorSpec": SensorSpec}
+    from altitude_lqg.flight import FlightLimits
+    from altitude_lqg.fused_estimator import FusedSettings
+    from altitude_lqg.trajectory import TrajectoryLimits
+
+    classes = {
+        "EstimatorConfig": EstimatorConfig,
+        "SourceSettings": SourceSettings,
+        "SensorSpec": SensorSpec,
+        "FusedSettings": FusedSettings,
+        "TrajectoryLimits": TrajectoryLimits,
+        "FlightLimits": FlightLimits,
+    }
     for f in by_field:
         cls, attr = f.split(".")
         assert attr in classes[cls].__dataclass_fields__, f
