@@ -182,7 +182,7 @@ def steps_section(box: PlantBox, size: ReportSize) -> dict:
 
 def identification_section(box: PlantBox, size: ReportSize) -> dict:
     """Errors of ``identify`` against the truth on flights of plants drawn from the box."""
-    from altitude_lqg.synthetic_bags import simulate_flights, write_flight_bag
+    from altitude_lqg.testing.synthetic_bags import simulate_flights, write_flight_bag
 
     plants = box.sample(np.random.default_rng(size.seed), size.id_flights)
     flights = simulate_flights(plants, size.id_duration_s, "pressure", seed=size.seed)

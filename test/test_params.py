@@ -140,7 +140,7 @@ def test_request_source_is_reflected_in_the_config():
 
 # -- live nodes --------------------------------------------------------------------------------------
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402  (a hard dependency: a broken install must fail, not skip)
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
