@@ -19,8 +19,10 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from altitude_lqg.errors import UserError
+from altitude_lqg.params import Param
 
 # PX4 constants used on the wire (px4_msgs VehicleCommand / VehicleStatus)
 VEHICLE_CMD_DO_SET_MODE = 176
@@ -318,28 +320,27 @@ class OffboardLink:
 
 # -- bridge parameters --------------------------------------------------------------------------------
 
-# (name, default, descriptor keywords as altitude_lqg.nodes.common.descriptor takes them): the one
-# table of the px4_bridge's parameters; BridgeConfig.from_values validates a set of values.
-Param = tuple[str, object, dict[str, object]]
+# The one table of the px4_bridge's parameters, in the spec form of the other nodes (params.Param: the
+# node declares them with nodes.common.declare_spec); BridgeConfig.from_values validates a set of values.
 
 
-def _p(name: str, default: object, description: str, **kw: object) -> Param:
-    return (name, default, {"description": description, **kw})
+def _p(name: str, default: object, description: str, **kw: Any) -> Param:
+    return Param(name, description, default=default, **kw)
 
 
 RO = {"read_only": True}
-BRIDGE_PARAMETERS: list[Param] = [
+BRIDGE_PARAMETERS: tuple[Param, ...] = (
     _p("rate_hz", 100.0, "attitude setpoint rate [Hz]", lo=20.0, hi=250.0, **RO),
     _p("thrust_timeout_s", 0.2, "no thrust_cmd this long: stop the setpoints (PX4 failsafe) [s]", lo=0.01, hi=10.0),
     _p("thrust_model_factor", 0.0, "PX4 THR_MDL_FAC of the vehicle: thrust ~ (1-f) c + f c^2", lo=0.0, hi=1.0),
     _p("engage_on_start", False, "switch PX4 to offboard and arm once the setpoint stream has warmed up", **RO),
     _p("engage_warmup_s", 1.0, "setpoint stream time before the offboard switch [s]", lo=0.1, hi=30.0),
     _p("command_retry_s", 0.5, "resend offboard/arm commands after [s]", lo=0.05, hi=10.0),
-    _p("command_retries", 10, "tries before an offboard/arm request gives up", lo=1, hi=1000, integer=True),
-    _p("target_system", 1, "MAVLink system id of the PX4 vehicle", lo=0, hi=255, integer=True),
-    _p("target_component", 1, "MAVLink component id of PX4", lo=0, hi=255, integer=True),
-    _p("source_system", 1, "our MAVLink system id in commands", lo=0, hi=255, integer=True),
-    _p("source_component", 1, "our MAVLink component id in commands", lo=0, hi=65535, integer=True),
+    _p("command_retries", 10, "tries before an offboard/arm request gives up", lo=1, hi=1000),
+    _p("target_system", 1, "MAVLink system id of the PX4 vehicle", lo=0, hi=255),
+    _p("target_component", 1, "MAVLink component id of PX4", lo=0, hi=255),
+    _p("source_system", 1, "our MAVLink system id in commands", lo=0, hi=255),
+    _p("source_component", 1, "our MAVLink component id in commands", lo=0, hi=65535),
     _p("horizontal_hold", False, "hold the horizontal position with roll/pitch (off: level attitude, position drifts)"),
     _p("hold_kp", 0.5, "horizontal hold position gain [1/s^2]", lo=0.0, hi=10.0),
     _p("hold_kd", 1.2, "horizontal hold velocity gain [1/s]", lo=0.0, hi=20.0),
@@ -370,7 +371,7 @@ BRIDGE_PARAMETERS: list[Param] = [
     _p("lockstep_ack_topic", "/px4_bridge/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
     _p("lockstep_thrust_wait_s", 3.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
     _p("diagnostics_rate_hz", 1.0, "/diagnostics rate [Hz]", lo=0.1, hi=50.0, **RO),
-]
+)
 
 
 @dataclass(frozen=True)
@@ -383,7 +384,8 @@ class BridgeConfig:
     def from_values(cls, values: dict[str, object]) -> BridgeConfig:
         """Check ranges and types (raises UserError with the reason), as the node does before declaring."""
         out = dict(values)
-        for name, default, kw in BRIDGE_PARAMETERS:
+        for p in BRIDGE_PARAMETERS:
+            name, default = p.name, p.default
             v = out.get(name, default)
             if isinstance(default, bool):
                 if not isinstance(v, bool):
@@ -391,19 +393,19 @@ class BridgeConfig:
             elif isinstance(default, (int, float)):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
                     raise UserError(f"{name} must be a finite number, got {v!r}")
-                if kw.get("integer") and int(v) != v:
+                if p.integer and int(v) != v:
                     raise UserError(f"{name} must be an integer, got {v!r}")
-                lo, hi = kw.get("lo"), kw.get("hi")
-                if lo is not None and hi is not None and not float(lo) <= float(v) <= float(hi):  # type: ignore[arg-type]
+                lo, hi = p.lo, p.hi
+                if lo is not None and hi is not None and not lo <= float(v) <= hi:
                     raise UserError(f"{name} must be in [{lo}, {hi}], got {v!r}")
-                v = int(v) if kw.get("integer") else float(v)
+                v = int(v) if p.integer else float(v)
             elif isinstance(default, str):
                 if not isinstance(v, str):
                     raise UserError(f"{name} must be a string, got {v!r}")
                 if name.endswith("_topic") and not v and name not in ("altitude_topic", "altitude_pose_topic"):
                     raise UserError(f"{name} must not be empty")
             out[name] = v
-        unknown = set(out) - {n for n, _, _ in BRIDGE_PARAMETERS}
+        unknown = set(out) - {p.name for p in BRIDGE_PARAMETERS}
         if unknown:
             raise UserError(f"unknown px4_bridge parameter(s): {', '.join(sorted(unknown))}")
         return cls(out)

@@ -194,7 +194,7 @@ def test_link_disarms_on_request() -> None:
 
 
 def test_bridge_config_validates_every_parameter() -> None:
-    defaults = {n: v for n, v, _ in BRIDGE_PARAMETERS}
+    defaults = {p.name: p.default for p in BRIDGE_PARAMETERS}
     cfg = BridgeConfig.from_values(defaults)
     assert cfg["rate_hz"] == 100.0 and cfg.link.thrust_timeout_s == 0.2
     assert cfg["attitude_setpoint_topic"] == "/fmu/in/vehicle_attitude_setpoint_v1"
@@ -220,7 +220,7 @@ def test_docs_list_every_bridge_parameter_with_its_default() -> None:
     from pathlib import Path
 
     doc = (Path(__file__).resolve().parent.parent / "docs" / "px4.md").read_text()
-    for name, default, _ in BRIDGE_PARAMETERS:
+    for name, default in ((p.name, p.default) for p in BRIDGE_PARAMETERS):
         if isinstance(default, str):
             text = repr(default)
         else:

@@ -106,7 +106,8 @@ class Px4Observer(LoopClient):
     def run_px4_to(self, t_s: float, procs: ProcessSet) -> None:
         """Run the fake PX4 to t_s and wait until its state report of that time has arrived."""
         self.procs = procs
-        self.sync()  # what the controller was sent is taken before the clock goes on
+        if any(p.name == "ctl" for p in procs.procs):  # not once the test has stopped the controller
+            self.sync()  # what the controller was sent is taken before the clock goes on
         res = self.set_params("fake_px4", {"pause_at_s": float(t_s)})
         assert res[0][0], res
         self.wait_until(lambda: self.paused_at(t_s), f"fake_px4 did not reach {t_s:g} s", 60.0 + 5.0 * t_s)

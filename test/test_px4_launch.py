@@ -37,7 +37,7 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     assert set(nodes) == {"px4_bridge", "controller"} and all(exe in COMMANDS for exe in nodes)
     _, bridge = _node_params(nodes["px4_bridge"], args, mods)
     _, ctl = _node_params(nodes["controller"], args, mods)
-    assert set(bridge) <= {n for n, _, _ in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
+    assert set(bridge) <= {p.name for p in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
     assert set(ctl) <= {n for n, _, _ in parameter_table()}
-    bridge_out = dict((n, v) for n, v, _ in BRIDGE_PARAMETERS)["altitude_pose_topic"]
+    bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_pose_topic"]
     assert ctl["slam_topic"] == bridge_out and ctl["sensor_source"] == "slam"

@@ -64,7 +64,7 @@ usage: px4_bridge [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Parameters (docs/px4.md documents each):
   """
-    + ", ".join(name for name, _, _ in BRIDGE_PARAMETERS)
+    + ", ".join(p.name for p in BRIDGE_PARAMETERS)
     + """
 Topics: sub thrust_cmd, /fmu/out/vehicle_attitude, /fmu/out/vehicle_local_position_v1,
   /fmu/out/vehicle_status_v4; pub /fmu/in/offboard_control_mode, /fmu/in/vehicle_attitude_setpoint_v1,
@@ -146,16 +146,16 @@ class Px4BridgeNode(Node):
         from std_msgs.msg import Float64, UInt64MultiArray
         from std_srvs.srv import Trigger
 
-        from altitude_lqg.nodes.common import descriptor, reliable_qos, shutdown_safe, stream_qos
+        from altitude_lqg.nodes.common import declare_spec, reliable_qos, shutdown_safe, stream_qos
 
         self.px4 = px4 if px4 is not None else import_px4_msgs()
         super().__init__(NODE_NAME)
-        defaults = {n: v for n, v, _ in BRIDGE_PARAMETERS}
+        defaults = {p.name: p.default for p in BRIDGE_PARAMETERS}
         self._values: dict[str, Any] = dict(defaults)
         # validate before declaring, so that -p and --params-file overrides are validated too
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
-        self.declare_parameters("", [(n, v, descriptor(**kw)) for n, v, kw in BRIDGE_PARAMETERS])  # type: ignore[arg-type]
+        declare_spec(self, BRIDGE_PARAMETERS)
         self._values = {n: self.get_parameter(n).value for n in defaults}
         self.cfg = BridgeConfig.from_values(self._values)
         c = self.cfg
