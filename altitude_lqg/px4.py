@@ -7,6 +7,9 @@
 - PX4 stamps are microseconds since PX4's boot; :class:`Px4ClockMapper` maps them to ROS time with
   the smallest offset between reception time and stamp seen in a sliding window (the transport only
   ever adds delay, so the smallest offset is the closest to the true one).
+- :class:`LocalPositionInput` turns PX4's local position into the altitude sample the bridge publishes
+  (stamped at PX4's sample time, resets undone); :func:`attitude_setpoint` is the attitude and
+  normalised thrust sent for a thrust command (level, or tilted by :class:`HorizontalHold`).
 - :data:`BRIDGE_PARAMETERS` is the one table of the bridge's parameters (:class:`BridgeConfig` validates).
 - :class:`OffboardLink` is the offboard state machine: stream setpoints while ``thrust_cmd`` is fresh,
   switch to offboard and arm only on request, after the stream has run for a warm-up time, and stop
@@ -167,6 +170,47 @@ class AltitudeTracker:
         return -(z_m - self.shift_m)
 
 
+@dataclass(frozen=True)
+class AltitudeSample:
+    """One altitude for the controller: altitude up [m], its stamp [s, ROS time], variance [m^2] (0: unknown)."""
+
+    altitude_m: float
+    stamp_s: float
+    variance_m2: float
+
+
+class LocalPositionInput:
+    """PX4 VehicleLocalPosition (any object with its fields) -> the horizontal state and the altitude sample.
+
+    Holds the clock map (PX4 ``timestamp`` against the reception time) and the reset tracker, so that
+    the sample is stamped at PX4's ``timestamp_sample`` in ROS time and stays continuous across resets.
+    """
+
+    def __init__(self) -> None:
+        self.clock_map = Px4ClockMapper()
+        self.altitude = AltitudeTracker()
+
+    @staticmethod
+    def horizontal(msg: Any) -> tuple[float, float, float, float] | None:
+        """x, y, vx, vy (NED) when PX4 says position and velocity are valid, else None."""
+        if msg.xy_valid and msg.v_xy_valid:
+            return (float(msg.x), float(msg.y), float(msg.vx), float(msg.vy))
+        return None
+
+    def sample(self, msg: Any, now_s: float) -> AltitudeSample | None:
+        """The altitude of ``msg`` received at ``now_s`` [s, ROS time]; None when z is not valid."""
+        z = float(msg.z)
+        if not (msg.z_valid and math.isfinite(z)):
+            return None
+        if msg.timestamp > 0:
+            self.clock_map.observe(int(msg.timestamp), now_s)
+        altitude = self.altitude(z, int(msg.z_reset_counter), float(msg.delta_z))
+        sample_us = int(msg.timestamp_sample) or int(msg.timestamp)
+        stamp_s = self.clock_map.to_ros(sample_us) if self.clock_map.ready and sample_us > 0 else now_s
+        epv = float(msg.epv)
+        return AltitudeSample(altitude, stamp_s, epv * epv if math.isfinite(epv) and epv > 0 else 0.0)
+
+
 # -- horizontal hold ---------------------------------------------------------------------------------
 
 
@@ -198,6 +242,27 @@ class HorizontalHold:
         roll = math.atan2(a_right * math.cos(pitch), GRAVITY)
         lim = self.max_tilt_rad
         return min(max(roll, -lim), lim), min(max(pitch, -lim), lim)
+
+
+def attitude_setpoint(
+    u: float,
+    yaw: float,
+    pos: tuple[float, float, float, float] | None,
+    hold: HorizontalHold | None,
+    thrust_model_factor: float,
+) -> tuple[tuple[float, float, float, float], float]:
+    """The attitude setpoint of thrust fraction ``u`` at ``yaw``: quaternion [w, x, y, z] and PX4 normalised thrust.
+
+    Level, unless ``hold`` is given and the horizontal state ``pos`` (x, y, vx, vy) is known: then the
+    hold's roll/pitch, with the thrust divided by their cosines so that its vertical share stays ``u``.
+    """
+    if hold is not None and pos is not None:
+        roll, pitch = hold.attitude(*pos, yaw)
+        q = quaternion_from_euler(roll, pitch, yaw)
+        u = u / max(math.cos(roll) * math.cos(pitch), 0.5)  # keep the vertical share of the thrust
+    else:
+        q = level_quaternion(yaw)
+    return q, inverse_thrust_curve(u, thrust_model_factor)
 
 
 # -- offboard state machine --------------------------------------------------------------------------
@@ -257,6 +322,14 @@ class OffboardLink:
     @property
     def engaged(self) -> bool:
         return self.nav_state == NAVIGATION_STATE_OFFBOARD and self.arming_state == ARMING_STATE_ARMED
+
+    def status(self) -> tuple[bool, str]:
+        """(healthy, one line) for the diagnostics: not healthy while no fresh thrust_cmd is streamed."""
+        if self.stream_since_s is None:
+            return False, "no fresh thrust_cmd: not streaming setpoints"
+        if self.engaged:
+            return True, "offboard, armed: flying thrust_cmd"
+        return True, "streaming setpoints, not engaged"
 
     def request_engage(self) -> str:
         self.engage_requested = True

@@ -1,8 +1,10 @@
-"""altitude_lqg.px4 without ROS: thrust curve, attitude, PX4 clock mapping, resets, hold, offboard handshake."""
+"""altitude_lqg.px4 and px4_lockstep without ROS: thrust curve, attitude, PX4 clock mapping, resets, local
+position input, hold, offboard handshake, lockstep relay."""
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,8 +21,10 @@ from altitude_lqg.px4 import (
     BridgeConfig,
     HorizontalHold,
     LinkConfig,
+    LocalPositionInput,
     OffboardLink,
     Px4ClockMapper,
+    attitude_setpoint,
     body_z_in_ned,
     check_thrust_model_factor,
     inverse_thrust_curve,
@@ -30,6 +34,7 @@ from altitude_lqg.px4 import (
     tilt_cosine,
     yaw_of,
 )
+from altitude_lqg.px4_lockstep import LockstepRelay, Watchdog
 
 
 @pytest.mark.parametrize("f", [0.0, 1e-12, 0.3, 0.7, 1.0])
@@ -102,6 +107,70 @@ def test_altitude_tracker_undoes_vertical_resets() -> None:
     assert track(-2.5 + 0.7, 1, 0.7) == pytest.approx(2.5)  # the same counter: no second shift
     assert track(-2.5 + 0.7 - 0.2, 2, -0.2) == pytest.approx(2.5)
     assert track.resets == 2
+
+
+def _local_position(**kw: object) -> SimpleNamespace:
+    fields = dict(x=1.0, y=2.0, vx=0.1, vy=0.2, z=-3.0, xy_valid=True, v_xy_valid=True, z_valid=True,
+                  timestamp=2_000_000, timestamp_sample=1_990_000, z_reset_counter=0, delta_z=0.0, epv=0.2)
+    return SimpleNamespace(**{**fields, **kw})
+
+
+def test_local_position_gives_altitude_up_stamped_at_the_sample_in_ros_time() -> None:
+    pos = LocalPositionInput()
+    assert pos.horizontal(_local_position()) == (1.0, 2.0, 0.1, 0.2)
+    assert pos.horizontal(_local_position(v_xy_valid=False)) is None
+    s = pos.sample(_local_position(), now_s=100.005)  # received 5 ms after PX4's timestamp 2.0 s
+    assert s is not None and s.altitude_m == 3.0 and math.isclose(s.variance_m2, 0.04)
+    assert math.isclose(s.stamp_s, 100.005 - 0.01, abs_tol=1e-9)  # the sample is 10 ms older than the stamp
+    # a height reset of +0.5 m: the altitude stays continuous
+    s = pos.sample(_local_position(z=-3.5, z_reset_counter=1, delta_z=-0.5, epv=math.nan), now_s=100.015)
+    assert s is not None and s.altitude_m == 3.0 and s.variance_m2 == 0.0 and pos.altitude.resets == 1
+    assert pos.sample(_local_position(z_valid=False), now_s=100.02) is None
+    assert pos.sample(_local_position(z=math.nan), now_s=100.02) is None
+
+
+def test_attitude_setpoint_is_level_without_hold_and_keeps_the_vertical_thrust_with_it() -> None:
+    q, c = attitude_setpoint(0.5, 0.3, (1.0, 0.0, 0.0, 0.0), None, 0.3)
+    assert q == level_quaternion(0.3) and math.isclose(thrust_curve(c, 0.3), 0.5)
+    hold = HorizontalHold(kp=0.5, kd=1.2)
+    hold.ref = (0.0, 0.0)
+    q, c = attitude_setpoint(0.5, 0.3, (1.0, 0.0, 0.0, 0.0), hold, 0.3)
+    assert tilt_cosine(q) < 1.0 and math.isclose(yaw_of(q), 0.3, abs_tol=1e-9)
+    np.testing.assert_allclose(thrust_curve(c, 0.3) * tilt_cosine(q), 0.5, rtol=1e-12)
+    assert attitude_setpoint(0.5, 0.3, None, hold, 0.3)[0] == level_quaternion(0.3)  # no position: level
+
+
+def test_lockstep_relay_waits_for_the_controller_and_for_each_answer() -> None:
+    relay = LockstepRelay(wait_s=3.0)
+    ready = [False]
+    assert not relay.on_clock(lambda: ready[0])  # no controller: the clock waits
+    assert relay.watchdog(0.0, lambda: ready[0]) is Watchdog.NOTHING
+    ready[0] = True
+    assert relay.watchdog(0.1, lambda: ready[0]) is Watchdog.RELAY
+    assert not relay.relayed(0.1) and relay.tick_open
+    assert relay.on_thrust(0.2)  # its answer finishes the tick
+    relay.close()
+    # after a stall two clocks are unanswered: the tick waits for both answers, with a fresh deadline
+    relay.relayed(1.0)
+    relay.close()  # the simulator's next clock finished the tick early
+    assert relay.on_clock(lambda: False)  # started: no longer asks for the controller
+    relay.relayed(1.1)
+    assert relay.outstanding == 2
+    assert not relay.on_thrust(1.5) and relay.awaiting_until_s == 4.5
+    assert relay.on_thrust(1.6)
+
+
+def test_lockstep_relay_ticks_on_without_an_absent_controller_until_it_answers() -> None:
+    relay = LockstepRelay(wait_s=3.0)
+    relay.on_clock(lambda: True)
+    relay.relayed(0.0)
+    assert relay.watchdog(2.9, lambda: True) is Watchdog.NOTHING
+    assert relay.watchdog(3.1, lambda: True) is Watchdog.TIMEOUT and relay.outstanding == 0
+    relay.close()
+    assert relay.relayed(3.2)  # the controller is absent: the next tick finishes at once
+    relay.close()
+    assert not relay.on_thrust(4.0) and not relay.thrust_absent  # it is back: ticks wait for it again
+    assert not relay.relayed(4.1)
 
 
 def test_horizontal_hold_tilts_against_the_offset_at_any_yaw() -> None:

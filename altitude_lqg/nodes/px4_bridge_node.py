@@ -35,16 +35,15 @@ from rclpy.node import Node
 from altitude_lqg.errors import UserError
 from altitude_lqg.px4 import (
     BRIDGE_PARAMETERS,
-    AltitudeTracker,
+    AltitudeSample,
     BridgeConfig,
     Command,
+    LocalPositionInput,
     OffboardLink,
-    Px4ClockMapper,
-    inverse_thrust_curve,
-    level_quaternion,
-    quaternion_from_euler,
+    attitude_setpoint,
     yaw_of,
 )
+from altitude_lqg.px4_lockstep import LockstepRelay, Watchdog
 
 NODE_NAME = "px4_bridge"
 # parameters that may change in flight; the rest are read-only
@@ -136,17 +135,111 @@ def px4_out_qos() -> Any:
     )
 
 
+# -- node set-up (module level, so that the class holds only the behaviour) ---------------------------
+
+
+def altitude_publishers(node: Node, c: BridgeConfig) -> tuple[Any, Any]:
+    """Publishers of px4/altitude and px4/altitude_pose (None where the topic is '')."""
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+
+    from altitude_lqg.nodes.common import reliable_qos
+
+    alt = str(c["altitude_topic"])
+    pose = str(c["altitude_pose_topic"])
+    return (
+        node.create_publisher(PoseWithCovarianceStamped, alt, reliable_qos()) if alt else None,
+        node.create_publisher(PoseStamped, pose, reliable_qos()) if pose else None,
+    )
+
+
+def altitude_messages(sample: AltitudeSample, frame_id: str) -> tuple[Any, Any]:
+    """px4/altitude (z up, covariance[14] = variance) and px4/altitude_pose of one sample."""
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+
+    from altitude_lqg.nodes.common import s_to_stamp
+
+    m = PoseWithCovarianceStamped()
+    s_to_stamp(sample.stamp_s, m.header.stamp)
+    m.header.frame_id = frame_id
+    m.pose.pose.position.z = sample.altitude_m
+    m.pose.pose.orientation.w = 1.0
+    cov = [0.0] * 36
+    cov[14] = sample.variance_m2
+    m.pose.covariance = cov
+    p = PoseStamped()
+    s_to_stamp(sample.stamp_s, p.header.stamp)
+    p.header.frame_id = frame_id
+    p.pose.position.z = sample.altitude_m
+    p.pose.orientation.w = 1.0
+    return m, p
+
+
+def vehicle_command(px4: SimpleNamespace, cmd: Command, c: BridgeConfig, stamp_us: int) -> Any:
+    """The px4_msgs VehicleCommand of ``cmd``, addressed with the configured MAVLink ids."""
+    return px4.VehicleCommand(
+        timestamp=stamp_us,
+        command=int(cmd.command),
+        param1=float(cmd.param1),
+        param2=float(cmd.param2),
+        target_system=int(c["target_system"]),  # type: ignore[call-overload]
+        target_component=int(c["target_component"]),  # type: ignore[call-overload]
+        source_system=int(c["source_system"]),  # type: ignore[call-overload]
+        source_component=int(c["source_component"]),  # type: ignore[call-overload]
+        from_external=True,
+    )
+
+
+def validation_result(values: dict[str, Any], params: list[Any]) -> Any:
+    """The on-set answer for ``params`` applied to ``values``: rejected with BridgeConfig's reason."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    merged = dict(values)
+    for p in params:
+        if p.name in merged:
+            merged[p.name] = p.value
+    try:
+        BridgeConfig.from_values(merged)
+    except UserError as err:
+        return SetParametersResult(successful=False, reason=str(err))
+    return SetParametersResult(successful=True)
+
+
+def startup_line(c: BridgeConfig) -> str:
+    lockstep, hold = bool(c["lockstep"]), bool(c["horizontal_hold"])
+    return (
+        f"px4_bridge at {float(c['rate_hz']):g} Hz ({'lockstep' if lockstep else 'timer'}), "  # type: ignore[arg-type]
+        f"setpoints on {c['attitude_setpoint_topic']}, THR_MDL_FAC {float(c['thrust_model_factor']):g}, "  # type: ignore[arg-type]
+        f"horizontal hold {'on' if hold else 'OFF (a level attitude holds no position)'}, "
+        f"engage {'on start' if c['engage_on_start'] else 'on request (~/engage)'}"
+    )
+
+
+def diagnostic_array(node: Node, link: OffboardLink, values: dict[str, str]) -> Any:
+    """The bridge's /diagnostics message: the link's status line and ``values``."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    healthy, text = link.status()
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.OK if healthy else DiagnosticStatus.WARN,
+        name=f"{node.get_fully_qualified_name()}: PX4 bridge",
+        message=text,
+        hardware_id="px4",
+        values=[KeyValue(key=k, value=v) for k, v in values.items()],
+    )
+    arr = DiagnosticArray(status=[status])
+    arr.header.stamp = node.get_clock().now().to_msg()
+    return arr
+
+
 class Px4BridgeNode(Node):
     """thrust_cmd -> PX4 attitude setpoints; PX4 local position -> px4/altitude; offboard handshake."""
 
     def __init__(self, px4: SimpleNamespace | None = None) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Float64, UInt64MultiArray
+        from std_msgs.msg import Float64
         from std_srvs.srv import Trigger
 
-        from altitude_lqg.nodes.common import declare_spec, reliable_qos, shutdown_safe, stream_qos
+        from altitude_lqg.nodes.common import declare_spec, shutdown_safe, stream_qos
 
         self.px4 = px4 if px4 is not None else import_px4_msgs()
         super().__init__(NODE_NAME)
@@ -163,8 +256,7 @@ class Px4BridgeNode(Node):
         self.hold = c.hold()
         self.hold_on = bool(c["horizontal_hold"])
         self.thrust_model_factor = float(c["thrust_model_factor"])  # type: ignore[arg-type]
-        self.clock_map = Px4ClockMapper()
-        self.altitude = AltitudeTracker()
+        self.position = LocalPositionInput()
         self.lockstep = bool(c["lockstep"])
         self.period_s = 1.0 / float(c["rate_hz"])  # type: ignore[arg-type]
         self.u = math.nan
@@ -179,17 +271,7 @@ class Px4BridgeNode(Node):
         self.ocm_pub = self.create_publisher(px4.OffboardControlMode, str(c["offboard_control_mode_topic"]), qin)
         self.sp_pub = self.create_publisher(px4.VehicleAttitudeSetpoint, str(c["attitude_setpoint_topic"]), qin)
         self.cmd_pub = self.create_publisher(px4.VehicleCommand, str(c["vehicle_command_topic"]), qin)
-        self.alt_pub = (
-            self.create_publisher(PoseWithCovarianceStamped, str(c["altitude_topic"]), reliable_qos())
-            if c["altitude_topic"]
-            else None
-        )
-        self.pose_pub = (
-            self.create_publisher(PoseStamped, str(c["altitude_pose_topic"]), reliable_qos())
-            if c["altitude_pose_topic"]
-            else None
-        )
-        self._PoseWithCovarianceStamped, self._PoseStamped = PoseWithCovarianceStamped, PoseStamped
+        self.alt_pub, self.pose_pub = altitude_publishers(self, c)
         self.create_subscription(px4.VehicleAttitude, str(c["attitude_topic"]), self._on_attitude, qout)
         self.create_subscription(px4.VehicleLocalPosition, str(c["local_position_topic"]), self._on_position, qout)
         self.create_subscription(px4.VehicleStatus, str(c["status_topic"]), self._on_status, qout)
@@ -201,44 +283,35 @@ class Px4BridgeNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0 / float(c["diagnostics_rate_hz"]), shutdown_safe(self._publish_diagnostics))  # type: ignore[arg-type]
 
-        # lockstep state: the tick being served, samples waiting for it, and whether thrust_cmd is awaited
+        # lockstep: the tick being served, the samples waiting for it, the handshake's counting
         self._t = 0.0
         self._pending_positions: list[Any] = []
-        self._awaiting: float | None = None  # wall deadline of the thrust_cmd of the current tick
-        self._outstanding = 0  # relayed clocks the controller has not answered yet
-        self._thrust_absent = False  # a tick timed out: tick on without waiting until a thrust_cmd arrives
-        self._started = False
+        self._pending_clock: Any = None
+        self.relay = LockstepRelay(float(c["lockstep_thrust_wait_s"]))  # type: ignore[arg-type]
         if self.lockstep:
-            self._ack_msg = UInt64MultiArray()
-            self.relay_pub = self.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
-            self.ack_pub = self.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
-            self.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
-            self.create_timer(0.02, shutdown_safe(self._lockstep_watchdog))
+            self._create_lockstep(c)
         else:
             self.create_timer(self.period_s, shutdown_safe(self._on_timer))
         if c["engage_on_start"]:
             self.get_logger().info(self.link.request_engage())
-        self.get_logger().info(
-            f"px4_bridge at {1.0 / self.period_s:g} Hz ({'lockstep' if self.lockstep else 'timer'}), "
-            f"setpoints on {c['attitude_setpoint_topic']}, THR_MDL_FAC {self.thrust_model_factor:g}, "
-            f"horizontal hold {'on' if self.hold_on else 'OFF (a level attitude holds no position)'}, "
-            f"engage {'on start' if c['engage_on_start'] else 'on request (~/engage)'}"
-        )
+        self.get_logger().info(startup_line(c))
+
+    def _create_lockstep(self, c: BridgeConfig) -> None:
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import UInt64MultiArray
+
+        from altitude_lqg.nodes.common import reliable_qos, shutdown_safe
+
+        self._ack_msg = UInt64MultiArray()
+        self.relay_pub = self.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
+        self.ack_pub = self.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
+        self.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
+        self.create_timer(0.02, shutdown_safe(self._lockstep_watchdog))
 
     # -- parameters --------------------------------------------------------------------------------
 
     def _validate(self, params: list[Any]) -> Any:
-        from rcl_interfaces.msg import SetParametersResult
-
-        merged = dict(self._values)
-        for p in params:
-            if p.name in merged:
-                merged[p.name] = p.value
-        try:
-            BridgeConfig.from_values(merged)
-        except UserError as err:
-            return SetParametersResult(successful=False, reason=str(err))
-        return SetParametersResult(successful=True)
+        return validation_result(self._values, params)
 
     def _apply(self, params: list[Any]) -> None:
         for p in params:
@@ -284,17 +357,8 @@ class Px4BridgeNode(Node):
         else:
             self.u = min(max(u, 0.0), 1.0)
             self.link.on_thrust(self._now())
-        if self.lockstep:
-            # one thrust_cmd answers each relayed clock. A live controller is waited for until it has
-            # answered every clock relayed so far (after a stall it catches up while the simulator waits),
-            # so that each tick flies the command computed for it.
-            self._outstanding = max(0, self._outstanding - 1)
-            self._thrust_absent = False
-            if self._awaiting is not None:
-                if self._outstanding == 0:
-                    self._finish_tick()
-                else:
-                    self._awaiting = time.monotonic() + float(self.cfg["lockstep_thrust_wait_s"])  # type: ignore[arg-type]
+        if self.lockstep and self.relay.on_thrust(time.monotonic()):
+            self._finish_tick()
 
     def _on_attitude(self, msg: Any) -> None:
         q = [float(v) for v in msg.q]
@@ -312,42 +376,17 @@ class Px4BridgeNode(Node):
             self._handle_position(msg, self._now())
 
     def _handle_position(self, msg: Any, now: float) -> None:
-        self.pos = (
-            (float(msg.x), float(msg.y), float(msg.vx), float(msg.vy))
-            if msg.xy_valid and msg.v_xy_valid
-            else None
-        )
-        z = float(msg.z)
-        if not (msg.z_valid and math.isfinite(z)):
+        self.pos = self.position.horizontal(msg)
+        sample = self.position.sample(msg, now)
+        if sample is None:
             self.counts["z_invalid"] += 1
             self.get_logger().warning("PX4 local position: z not valid, no altitude sent", throttle_duration_sec=2.0)
             return
-        if msg.timestamp > 0:
-            self.clock_map.observe(int(msg.timestamp), now)
-        altitude = self.altitude(z, int(msg.z_reset_counter), float(msg.delta_z))
-        sample_us = int(msg.timestamp_sample) or int(msg.timestamp)
-        stamp_s = self.clock_map.to_ros(sample_us) if self.clock_map.ready and sample_us > 0 else now
-        from altitude_lqg.nodes.common import s_to_stamp
-
-        epv = float(msg.epv)
-        var = epv * epv if math.isfinite(epv) and epv > 0 else 0.0
+        alt_msg, pose_msg = altitude_messages(sample, self.frame_id)
         if self.alt_pub is not None:
-            m = self._PoseWithCovarianceStamped()
-            s_to_stamp(stamp_s, m.header.stamp)
-            m.header.frame_id = self.frame_id
-            m.pose.pose.position.z = altitude
-            m.pose.pose.orientation.w = 1.0
-            cov = [0.0] * 36
-            cov[14] = var
-            m.pose.covariance = cov
-            self.alt_pub.publish(m)
+            self.alt_pub.publish(alt_msg)
         if self.pose_pub is not None:
-            p = self._PoseStamped()
-            s_to_stamp(stamp_s, p.header.stamp)
-            p.header.frame_id = self.frame_id
-            p.pose.position.z = altitude
-            p.pose.orientation.w = 1.0
-            self.pose_pub.publish(p)
+            self.pose_pub.publish(pose_msg)
         self.counts["altitude"] += 1
 
     # -- output ------------------------------------------------------------------------------------
@@ -370,46 +409,26 @@ class Px4BridgeNode(Node):
         for cmd in commands:
             self._send_command(cmd, stamp_us)
         if stream and math.isfinite(self.u):
-            self._send_setpoint(now, stamp_us)
+            self._send_setpoint(stamp_us)
         else:
             self.hold.reset()  # PX4 flies meanwhile: hold where the vehicle is when the stream resumes
         self._log_events()
 
-    def _send_setpoint(self, now: float, stamp_us: int) -> None:
+    def _send_setpoint(self, stamp_us: int) -> None:
         px4 = self.px4
-        ocm = px4.OffboardControlMode(timestamp=stamp_us, attitude=True)
-        yaw = self.yaw
-        u = self.u
-        if self.hold_on and self.pos is not None:
-            roll, pitch = self.hold.attitude(*self.pos, yaw)
-            q = quaternion_from_euler(roll, pitch, yaw)
-            u = u / max(math.cos(roll) * math.cos(pitch), 0.5)  # keep the vertical share of the thrust
-        else:
-            q = level_quaternion(yaw)
-        c = inverse_thrust_curve(u, self.thrust_model_factor)
+        hold = self.hold if self.hold_on else None
+        q, c = attitude_setpoint(self.u, self.yaw, self.pos, hold, self.thrust_model_factor)
         sp = px4.VehicleAttitudeSetpoint(timestamp=stamp_us)
         sp.q_d = [float(v) for v in q]
         sp.thrust_body = [0.0, 0.0, -float(c)]
         sp.yaw_sp_move_rate = math.nan
-        self.ocm_pub.publish(ocm)
+        self.ocm_pub.publish(px4.OffboardControlMode(timestamp=stamp_us, attitude=True))
         self.sp_pub.publish(sp)
         self.counts["control_modes"] += 1
         self.counts["setpoints"] += 1
 
     def _send_command(self, cmd: Command, stamp_us: int) -> None:
-        c = self.cfg
-        m = self.px4.VehicleCommand(
-            timestamp=stamp_us,
-            command=int(cmd.command),
-            param1=float(cmd.param1),
-            param2=float(cmd.param2),
-            target_system=int(c["target_system"]),  # type: ignore[call-overload]
-            target_component=int(c["target_component"]),  # type: ignore[call-overload]
-            source_system=int(c["source_system"]),  # type: ignore[call-overload]
-            source_component=int(c["source_component"]),  # type: ignore[call-overload]
-            from_external=True,
-        )
-        self.cmd_pub.publish(m)
+        self.cmd_pub.publish(vehicle_command(self.px4, cmd, self.cfg, stamp_us))
         self.counts["commands"] += 1
         self.get_logger().info(f"VehicleCommand {cmd.command} ({cmd.param1:g}, {cmd.param2:g}) sent")
 
@@ -418,13 +437,13 @@ class Px4BridgeNode(Node):
             self.get_logger().info(line)
         self.link.events.clear()
 
-    # -- lockstep ----------------------------------------------------------------------------------
+    # -- lockstep (the counting is px4_lockstep.LockstepRelay's) -------------------------------------
 
     def _on_clock(self, msg: Any) -> None:
         from altitude_lqg.nodes.common import stamp_to_s
 
         t = stamp_to_s(msg.clock)
-        if self._awaiting is not None:
+        if self.relay.tick_open:
             self.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
             self._finish_tick()
         self._t = t
@@ -432,30 +451,25 @@ class Px4BridgeNode(Node):
             self._handle_position(m, t)
         self._pending_positions.clear()
         self._pending_clock = msg
-        if not self._started and not self._controller_ready():
-            return  # the watchdog relays it once the controller is there
-        self._relay()
+        if self.relay.on_clock(self._controller_ready):
+            self._relay()
+        # else: the watchdog relays it once the controller is there
 
     def _controller_ready(self) -> bool:
         return self.relay_pub.get_subscription_count() > 0 and self.thrust_sub.get_publisher_count() > 0
 
     def _relay(self) -> None:
-        self._started = True
-        self._awaiting = time.monotonic() + float(self.cfg["lockstep_thrust_wait_s"])  # type: ignore[arg-type]
-        self._outstanding += 1
+        finish_now = self.relay.relayed(time.monotonic())
         self.relay_pub.publish(self._pending_clock)
-        if self._thrust_absent:
+        if finish_now:
             self._finish_tick()
 
     def _lockstep_watchdog(self) -> None:
-        if not self._started:
-            if getattr(self, "_pending_clock", None) is not None and self._controller_ready():
-                self.get_logger().info("lockstep: controller found, relaying the clock")
-                self._relay()
-            return
-        if self._awaiting is not None and time.monotonic() > self._awaiting:
-            self._thrust_absent = True
-            self._outstanding = 0  # a stopped controller's clocks may be dropped: count afresh when it is back
+        action = self.relay.watchdog(time.monotonic(), self._controller_ready)
+        if action is Watchdog.RELAY:
+            self.get_logger().info("lockstep: controller found, relaying the clock")
+            self._relay()
+        elif action is Watchdog.TIMEOUT:
             self.get_logger().warning(
                 f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
                 "ticking on without waiting until it answers again"
@@ -463,7 +477,7 @@ class Px4BridgeNode(Node):
             self._finish_tick()
 
     def _finish_tick(self) -> None:
-        self._awaiting = None
+        self.relay.close()
         self._tick(self._t)
         k = self.counts
         self._ack_msg.data = [round(self._t * 1e9), k["setpoints"], k["control_modes"], k["commands"]]
@@ -480,31 +494,13 @@ class Px4BridgeNode(Node):
             "nav_state": str(link.nav_state),
             "arming_state": str(link.arming_state),
             "thrust_timeouts": str(link.timeouts),
-            "px4_clock_offset_s": f"{self.clock_map.offset_s:.6f}",
-            "z_resets": str(self.altitude.resets),
+            "px4_clock_offset_s": f"{self.position.clock_map.offset_s:.6f}",
+            "z_resets": str(self.position.altitude.resets),
             "horizontal_hold": str(self.hold_on),
         }
 
     def _publish_diagnostics(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
-        link = self.link
-        if link.stream_since_s is None:
-            level, text = DiagnosticStatus.WARN, "no fresh thrust_cmd: not streaming setpoints"
-        elif link.engaged:
-            level, text = DiagnosticStatus.OK, "offboard, armed: flying thrust_cmd"
-        else:
-            level, text = DiagnosticStatus.OK, "streaming setpoints, not engaged"
-        status = DiagnosticStatus(
-            level=level,
-            name=f"{self.get_fully_qualified_name()}: PX4 bridge",
-            message=text,
-            hardware_id="px4",
-            values=[KeyValue(key=k, value=v) for k, v in self.diagnostics_values().items()],
-        )
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(arr)
+        self.diag_pub.publish(diagnostic_array(self, self.link, self.diagnostics_values()))
 
 
 def make_node() -> Px4BridgeNode:
