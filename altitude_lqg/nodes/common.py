@@ -46,7 +46,8 @@ def stream_qos(lockstep: bool) -> Any:
 
     Reliable, so that reliable and best-effort subscribers both match (a best-effort subscriber gets
     best-effort delivery from it). In real time not deeper than the default: over a lossy link a deep
-    reliable history delays every message to a reliable subscriber (docs/reliability.md, finding 12).
+    reliable history delays every message to a reliable subscriber (docs/reliability.md, finding 12,
+    figures from the two-host flight of test/test_two_hosts.py and benchmarks/bench_two_hosts.py).
     In lockstep nothing waits on the wire, and a deep history keeps a recorder that falls behind on a
     loaded machine from losing messages.
     """
@@ -54,7 +55,9 @@ def stream_qos(lockstep: bool) -> Any:
 
 
 # Real-time subscriptions of sensor and command streams: what ROS 2 uses for sensor data (the
-# qos_profile_sensor_data depth). A lost sample is a gap, not a 50-150 ms stall of in-order delivery.
+# qos_profile_sensor_data depth). A lost sample is a gap, not a stall of reliable in-order delivery
+# (how long a stall lasts: the round trips test_two_hosts.py's 20 % loss ping/pong prints, and
+# benchmarks/bench_two_hosts.py; docs/reliability.md, findings 9 and 12).
 STREAM_DEPTH = 5
 
 
