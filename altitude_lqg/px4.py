@@ -7,6 +7,9 @@
 - PX4 stamps are microseconds since PX4's boot; :class:`Px4ClockMapper` maps them to ROS time with
   the smallest offset between reception time and stamp seen in a sliding window (the transport only
   ever adds delay, so the smallest offset is the closest to the true one).
+- :class:`LocalPositionInput` turns PX4's local position into the altitude sample the bridge publishes
+  (stamped at PX4's sample time, resets undone); :func:`attitude_setpoint` is the attitude and
+  normalised thrust sent for a thrust command (level, or tilted by :class:`HorizontalHold`).
 - :data:`BRIDGE_PARAMETERS` is the one table of the bridge's parameters (:class:`BridgeConfig` validates).
 - :class:`OffboardLink` is the offboard state machine: stream setpoints while ``thrust_cmd`` is fresh,
   switch to offboard and arm only on request, after the stream has run for a warm-up time, and stop
@@ -19,8 +22,10 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from altitude_lqg.errors import UserError
+from altitude_lqg.params import Param
 
 # PX4 constants used on the wire (px4_msgs VehicleCommand / VehicleStatus)
 VEHICLE_CMD_DO_SET_MODE = 176
@@ -165,6 +170,47 @@ class AltitudeTracker:
         return -(z_m - self.shift_m)
 
 
+@dataclass(frozen=True)
+class AltitudeSample:
+    """One altitude for the controller: altitude up [m], its stamp [s, ROS time], variance [m^2] (0: unknown)."""
+
+    altitude_m: float
+    stamp_s: float
+    variance_m2: float
+
+
+class LocalPositionInput:
+    """PX4 VehicleLocalPosition (any object with its fields) -> the horizontal state and the altitude sample.
+
+    Holds the clock map (PX4 ``timestamp`` against the reception time) and the reset tracker, so that
+    the sample is stamped at PX4's ``timestamp_sample`` in ROS time and stays continuous across resets.
+    """
+
+    def __init__(self) -> None:
+        self.clock_map = Px4ClockMapper()
+        self.altitude = AltitudeTracker()
+
+    @staticmethod
+    def horizontal(msg: Any) -> tuple[float, float, float, float] | None:
+        """x, y, vx, vy (NED) when PX4 says position and velocity are valid, else None."""
+        if msg.xy_valid and msg.v_xy_valid:
+            return (float(msg.x), float(msg.y), float(msg.vx), float(msg.vy))
+        return None
+
+    def sample(self, msg: Any, now_s: float) -> AltitudeSample | None:
+        """The altitude of ``msg`` received at ``now_s`` [s, ROS time]; None when z is not valid."""
+        z = float(msg.z)
+        if not (msg.z_valid and math.isfinite(z)):
+            return None
+        if msg.timestamp > 0:
+            self.clock_map.observe(int(msg.timestamp), now_s)
+        altitude = self.altitude(z, int(msg.z_reset_counter), float(msg.delta_z))
+        sample_us = int(msg.timestamp_sample) or int(msg.timestamp)
+        stamp_s = self.clock_map.to_ros(sample_us) if self.clock_map.ready and sample_us > 0 else now_s
+        epv = float(msg.epv)
+        return AltitudeSample(altitude, stamp_s, epv * epv if math.isfinite(epv) and epv > 0 else 0.0)
+
+
 # -- horizontal hold ---------------------------------------------------------------------------------
 
 
@@ -196,6 +242,27 @@ class HorizontalHold:
         roll = math.atan2(a_right * math.cos(pitch), GRAVITY)
         lim = self.max_tilt_rad
         return min(max(roll, -lim), lim), min(max(pitch, -lim), lim)
+
+
+def attitude_setpoint(
+    u: float,
+    yaw: float,
+    pos: tuple[float, float, float, float] | None,
+    hold: HorizontalHold | None,
+    thrust_model_factor: float,
+) -> tuple[tuple[float, float, float, float], float]:
+    """The attitude setpoint of thrust fraction ``u`` at ``yaw``: quaternion [w, x, y, z] and PX4 normalised thrust.
+
+    Level, unless ``hold`` is given and the horizontal state ``pos`` (x, y, vx, vy) is known: then the
+    hold's roll/pitch, with the thrust divided by their cosines so that its vertical share stays ``u``.
+    """
+    if hold is not None and pos is not None:
+        roll, pitch = hold.attitude(*pos, yaw)
+        q = quaternion_from_euler(roll, pitch, yaw)
+        u = u / max(math.cos(roll) * math.cos(pitch), 0.5)  # keep the vertical share of the thrust
+    else:
+        q = level_quaternion(yaw)
+    return q, inverse_thrust_curve(u, thrust_model_factor)
 
 
 # -- offboard state machine --------------------------------------------------------------------------
@@ -255,6 +322,14 @@ class OffboardLink:
     @property
     def engaged(self) -> bool:
         return self.nav_state == NAVIGATION_STATE_OFFBOARD and self.arming_state == ARMING_STATE_ARMED
+
+    def status(self) -> tuple[bool, str]:
+        """(healthy, one line) for the diagnostics: not healthy while no fresh thrust_cmd is streamed."""
+        if self.stream_since_s is None:
+            return False, "no fresh thrust_cmd: not streaming setpoints"
+        if self.engaged:
+            return True, "offboard, armed: flying thrust_cmd"
+        return True, "streaming setpoints, not engaged"
 
     def request_engage(self) -> str:
         self.engage_requested = True
@@ -318,28 +393,27 @@ class OffboardLink:
 
 # -- bridge parameters --------------------------------------------------------------------------------
 
-# (name, default, descriptor keywords as altitude_lqg.nodes.common.descriptor takes them): the one
-# table of the px4_bridge's parameters; BridgeConfig.from_values validates a set of values.
-Param = tuple[str, object, dict[str, object]]
+# The one table of the px4_bridge's parameters, in the spec form of the other nodes (params.Param: the
+# node declares them with nodes.common.declare_spec); BridgeConfig.from_values validates a set of values.
 
 
-def _p(name: str, default: object, description: str, **kw: object) -> Param:
-    return (name, default, {"description": description, **kw})
+def _p(name: str, default: object, description: str, **kw: Any) -> Param:
+    return Param(name, description, default=default, **kw)
 
 
 RO = {"read_only": True}
-BRIDGE_PARAMETERS: list[Param] = [
+BRIDGE_PARAMETERS: tuple[Param, ...] = (
     _p("rate_hz", 100.0, "attitude setpoint rate [Hz]", lo=20.0, hi=250.0, **RO),
     _p("thrust_timeout_s", 0.2, "no thrust_cmd this long: stop the setpoints (PX4 failsafe) [s]", lo=0.01, hi=10.0),
     _p("thrust_model_factor", 0.0, "PX4 THR_MDL_FAC of the vehicle: thrust ~ (1-f) c + f c^2", lo=0.0, hi=1.0),
     _p("engage_on_start", False, "switch PX4 to offboard and arm once the setpoint stream has warmed up", **RO),
     _p("engage_warmup_s", 1.0, "setpoint stream time before the offboard switch [s]", lo=0.1, hi=30.0),
     _p("command_retry_s", 0.5, "resend offboard/arm commands after [s]", lo=0.05, hi=10.0),
-    _p("command_retries", 10, "tries before an offboard/arm request gives up", lo=1, hi=1000, integer=True),
-    _p("target_system", 1, "MAVLink system id of the PX4 vehicle", lo=0, hi=255, integer=True),
-    _p("target_component", 1, "MAVLink component id of PX4", lo=0, hi=255, integer=True),
-    _p("source_system", 1, "our MAVLink system id in commands", lo=0, hi=255, integer=True),
-    _p("source_component", 1, "our MAVLink component id in commands", lo=0, hi=65535, integer=True),
+    _p("command_retries", 10, "tries before an offboard/arm request gives up", lo=1, hi=1000),
+    _p("target_system", 1, "MAVLink system id of the PX4 vehicle", lo=0, hi=255),
+    _p("target_component", 1, "MAVLink component id of PX4", lo=0, hi=255),
+    _p("source_system", 1, "our MAVLink system id in commands", lo=0, hi=255),
+    _p("source_component", 1, "our MAVLink component id in commands", lo=0, hi=65535),
     _p("horizontal_hold", False, "hold the horizontal position with roll/pitch (off: level attitude, position drifts)"),
     _p("hold_kp", 0.5, "horizontal hold position gain [1/s^2]", lo=0.0, hi=10.0),
     _p("hold_kd", 1.2, "horizontal hold velocity gain [1/s]", lo=0.0, hi=20.0),
@@ -370,7 +444,7 @@ BRIDGE_PARAMETERS: list[Param] = [
     _p("lockstep_ack_topic", "/px4_bridge/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
     _p("lockstep_thrust_wait_s", 3.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
     _p("diagnostics_rate_hz", 1.0, "/diagnostics rate [Hz]", lo=0.1, hi=50.0, **RO),
-]
+)
 
 
 @dataclass(frozen=True)
@@ -383,7 +457,8 @@ class BridgeConfig:
     def from_values(cls, values: dict[str, object]) -> BridgeConfig:
         """Check ranges and types (raises UserError with the reason), as the node does before declaring."""
         out = dict(values)
-        for name, default, kw in BRIDGE_PARAMETERS:
+        for p in BRIDGE_PARAMETERS:
+            name, default = p.name, p.default
             v = out.get(name, default)
             if isinstance(default, bool):
                 if not isinstance(v, bool):
@@ -391,19 +466,19 @@ class BridgeConfig:
             elif isinstance(default, (int, float)):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
                     raise UserError(f"{name} must be a finite number, got {v!r}")
-                if kw.get("integer") and int(v) != v:
+                if p.integer and int(v) != v:
                     raise UserError(f"{name} must be an integer, got {v!r}")
-                lo, hi = kw.get("lo"), kw.get("hi")
-                if lo is not None and hi is not None and not float(lo) <= float(v) <= float(hi):  # type: ignore[arg-type]
+                lo, hi = p.lo, p.hi
+                if lo is not None and hi is not None and not lo <= float(v) <= hi:
                     raise UserError(f"{name} must be in [{lo}, {hi}], got {v!r}")
-                v = int(v) if kw.get("integer") else float(v)
+                v = int(v) if p.integer else float(v)
             elif isinstance(default, str):
                 if not isinstance(v, str):
                     raise UserError(f"{name} must be a string, got {v!r}")
                 if name.endswith("_topic") and not v and name not in ("altitude_topic", "altitude_pose_topic"):
                     raise UserError(f"{name} must not be empty")
             out[name] = v
-        unknown = set(out) - {n for n, _, _ in BRIDGE_PARAMETERS}
+        unknown = set(out) - {p.name for p in BRIDGE_PARAMETERS}
         if unknown:
             raise UserError(f"unknown px4_bridge parameter(s): {', '.join(sorted(unknown))}")
         return cls(out)
