@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
+MAX_START_RESENDS = 10  # the first clock is sent at most this many more times before ticking on without
+
 
 class Watchdog(Enum):
     """What the periodic watchdog asks the node to do."""
@@ -28,6 +30,7 @@ class Watchdog(Enum):
     NOTHING = 0
     RELAY = 1  # the controller appeared: relay the clock that waits
     TIMEOUT = 2  # no thrust_cmd in time: finish the tick without it
+    RESEND = 3  # no answer yet since the start: send the same clock again (the controller answers a repeat)
 
 
 @dataclass
@@ -40,6 +43,8 @@ class LockstepRelay:
     thrust_absent: bool = False  # a tick timed out: tick on without waiting until a thrust_cmd arrives
     started: bool = False  # a clock has been relayed
     clock_waiting: bool = False  # a clock has arrived (the watchdog may relay it before the start)
+    answered: bool = False  # the controller has answered a clock at least once
+    resends: int = 0  # clocks sent again before the first answer
 
     @property
     def tick_open(self) -> bool:
@@ -65,6 +70,7 @@ class LockstepRelay:
         """A thrust_cmd arrived: True if the open tick is to finish now."""
         self.outstanding = max(0, self.outstanding - 1)
         self.thrust_absent = False
+        self.answered = True
         if self.awaiting_until_s is None:
             return False
         if self.outstanding == 0:
@@ -76,6 +82,12 @@ class LockstepRelay:
         if not self.started:
             return Watchdog.RELAY if self.clock_waiting and controller_ready() else Watchdog.NOTHING
         if self.awaiting_until_s is not None and wall_s > self.awaiting_until_s:
+            if not self.answered and self.resends < MAX_START_RESENDS:
+                # discovery is not symmetric: the controller's thrust_cmd writer may not have matched the
+                # bridge's reader when it answered the first clock, and that answer is lost for good
+                self.resends += 1
+                self.awaiting_until_s = wall_s + self.wait_s
+                return Watchdog.RESEND
             self.thrust_absent = True
             self.outstanding = 0
             return Watchdog.TIMEOUT

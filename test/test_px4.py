@@ -34,7 +34,7 @@ from altitude_lqg.px4 import (
     tilt_cosine,
     yaw_of,
 )
-from altitude_lqg.px4_lockstep import LockstepRelay, Watchdog
+from altitude_lqg.px4_lockstep import MAX_START_RESENDS, LockstepRelay, Watchdog
 
 
 @pytest.mark.parametrize("f", [0.0, 1e-12, 0.3, 0.7, 1.0])
@@ -160,14 +160,30 @@ def test_lockstep_relay_waits_for_the_controller_and_for_each_answer() -> None:
     assert relay.on_thrust(1.6)
 
 
+def test_lockstep_relay_resends_the_first_clock_until_the_controller_answers() -> None:
+    relay = LockstepRelay(wait_s=3.0)
+    relay.on_clock(lambda: True)
+    relay.relayed(0.0)
+    assert relay.watchdog(3.1, lambda: True) is Watchdog.RESEND
+    assert relay.on_thrust(3.2)  # the answer to the repeated clock finishes the tick
+    relay.close()
+    relay.relayed(4.0)
+    assert relay.watchdog(7.1, lambda: True) is Watchdog.TIMEOUT  # answered once: a later silence ticks on
+
+
 def test_lockstep_relay_ticks_on_without_an_absent_controller_until_it_answers() -> None:
     relay = LockstepRelay(wait_s=3.0)
     relay.on_clock(lambda: True)
     relay.relayed(0.0)
     assert relay.watchdog(2.9, lambda: True) is Watchdog.NOTHING
-    assert relay.watchdog(3.1, lambda: True) is Watchdog.TIMEOUT and relay.outstanding == 0
+    # never answered yet: the first clock is sent again (an answer lost to a half-matched writer)
+    t = 3.1
+    for _ in range(MAX_START_RESENDS):
+        assert relay.watchdog(t, lambda: True) is Watchdog.RESEND and relay.outstanding == 1
+        t += 3.1
+    assert relay.watchdog(t, lambda: True) is Watchdog.TIMEOUT and relay.outstanding == 0
     relay.close()
-    assert relay.relayed(3.2)  # the controller is absent: the next tick finishes at once
+    assert relay.relayed(t + 0.1)  # the controller is absent: the next tick finishes at once
     relay.close()
     assert not relay.on_thrust(4.0) and not relay.thrust_absent  # it is back: ticks wait for it again
     assert not relay.relayed(4.1)

@@ -39,14 +39,27 @@ PINGPONG = textwrap.dedent(
     else:
         pub = node.create_publisher(Float64MultiArray, "ping", qos)
 
+        warm = [False]
+
         def echo(m):
-            rtts.append(time.monotonic() - m.data[1])
+            if m.data[0] < 0:
+                warm[0] = True  # the warm-up ping came back
+            else:
+                rtts.append(time.monotonic() - m.data[1])
 
         node.create_subscription(Float64MultiArray, "ping_back", echo, qos)
         # discovery first (slow on a lossy link), so that the figures are the link's, not discovery's
         give_up = time.monotonic() + 90.0
         while not (pub.get_subscription_count() and node.count_publishers("ping_back")):
             rclpy.spin_once(node, timeout_sec=0.05)
+            if time.monotonic() > give_up:
+                print("sent=0 echoes=0 p50_ms=nan p99_ms=nan discovered=0", flush=True)
+                sys.exit(0)
+        # matching is not symmetric in time: the pong's publisher may not know this subscriber yet, and
+        # a reliable writer delivers only to matched readers; warm-up pings until one is echoed
+        while not warm[0]:
+            pub.publish(Float64MultiArray(data=[-1.0, time.monotonic()]))
+            rclpy.spin_once(node, timeout_sec=0.02)
             if time.monotonic() > give_up:
                 print("sent=0 echoes=0 p50_ms=nan p99_ms=nan discovered=0", flush=True)
                 sys.exit(0)

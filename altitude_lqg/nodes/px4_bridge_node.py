@@ -469,6 +469,9 @@ class Px4BridgeNode(Node):
         if action is Watchdog.RELAY:
             self.get_logger().info("lockstep: controller found, relaying the clock")
             self._relay()
+        elif action is Watchdog.RESEND:
+            self.get_logger().info("lockstep: no answer to the first clock yet; sending it again")
+            self.relay_pub.publish(self._pending_clock)
         elif action is Watchdog.TIMEOUT:
             self.get_logger().warning(
                 f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
