@@ -60,6 +60,7 @@ import numpy as np
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, sensor_observer_gain
 from altitude_lqg.errors import UserError
+from altitude_lqg.estimator_common import SetpointMixin, TickClock
 from altitude_lqg.estimator_failsafe import FAILSAFE_BRAKE_TIME_S, FailsafeMixin
 from altitude_lqg.estimator_sources import OFFSET_LEARN_NOISE_RATIO as OFFSET_LEARN_NOISE_RATIO
 from altitude_lqg.estimator_sources import OFFSET_SLEW_S as OFFSET_SLEW_S
@@ -202,7 +203,7 @@ class TickInfo:
     saturated: bool = False
 
 
-class AltitudeEstimator(SourceSelection, FailsafeMixin):
+class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
     """Source selection, validation, gating, bumpless offsets and the digital controller, no ROS.
 
     ``now`` arguments are seconds on the node's clock (simulated time in lockstep).
@@ -229,7 +230,6 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
         self._ever_initialised = False
         self._resync = False
         self._gate_open_at = -math.inf
-        self._model_t: float | None = None
         p = gains.phi
         self._phi = tuple(float(v) for v in np.asarray(p).ravel())
         self._gam = tuple(float(v) for v in gains.gamma)
@@ -263,10 +263,9 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
         self.model_accepts = 0
         self.active_residual_m = 0.0  # latest accepted innovation of the active source
         self.nonfinite_guard = 0
-        self.multi_period_ticks = 0  # ticks that covered more than one design period (late timer)
-        self.clock_jumps = 0
         self.resyncs = 0
         self.events: list[str] = []  # human-readable log lines for the node to emit, drained by it
+        self.clock = TickClock(gains.dt, self.events)
 
     # -- configuration changes (the node's post-set callback) ---------------------------------
 
@@ -313,23 +312,6 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
 
     # -- inputs ----------------------------------------------------------------------------------
 
-    def set_setpoint(self, altitude_m: float) -> str | None:
-        """New altitude setpoint [m]; returns a reason if rejected ('non_finite') or 'clamped'."""
-        if not math.isfinite(altitude_m):
-            self.setpoints_rejected += 1
-            return "non_finite"
-        lo, hi = self.config.min_altitude_m, self.config.max_altitude_m
-        if altitude_m < lo or altitude_m > hi:
-            self.setpoints_clamped += 1
-            self._setpoint_m = min(max(altitude_m, lo), hi)
-            return "clamped"
-        self._setpoint_m = float(altitude_m)
-        return None
-
-    @property
-    def setpoint_m(self) -> float:
-        return self._setpoint_m
-
     def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
         """A converted measurement (altitude [m] or a converter's reason) arriving at ``now_s``.
 
@@ -361,7 +343,7 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
                 req.last_arrival = now_s
         dt = 0.0 if self._last_now is None else min(max(now_s - self._last_now, 0.0), 0.1)
         self._last_now = now_s
-        periods = self._periods(now_s)
+        periods = self.clock.periods(now_s)
         self.ticks += 1
         if self.active is None:
             self._select(now_s)  # so that the first sample can initialise the estimate at this tick
@@ -413,28 +395,6 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
     def _clip(self, u: float) -> float:
         return min(max(u, self.config.u_min), self.config.u_max)
 
-    def _periods(self, now_s: float) -> int:
-        """Design periods covered by this tick, from the tick times (1 in lockstep and on time)."""
-        dt = self.gains.dt
-        if self._model_t is None:
-            self._model_t = now_s
-            return 1
-        n = round((now_s - self._model_t) / dt)
-        if n > 1000 or n < -5:
-            # a clock jump (or a stall over 1 s): do not extrapolate the model that far
-            self.clock_jumps += 1
-            self.events.append(f"tick clock jumped by {now_s - self._model_t:+.3f} s; model time re-synchronised")
-            self._model_t = now_s
-            return 1
-        n = max(n, 1)
-        self._model_t += n * dt
-        if n > 1:
-            self.multi_period_ticks += 1
-        return n
-
-
-    # -- output ----------------------------------------------------------------------------------
-
     def status(self, now_s: float) -> dict[str, object]:
         """Everything the diagnostics report, as plain values."""
         out: dict[str, object] = {
@@ -461,8 +421,8 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
             "model_accepts": self.model_accepts,
             "resyncs": self.resyncs,
             "u_hover": self.u_hover,
-            "multi_period_ticks": self.multi_period_ticks,
-            "clock_jumps": self.clock_jumps,
+            "multi_period_ticks": self.clock.multi_period_ticks,
+            "clock_jumps": self.clock.clock_jumps,
         }
         for name, s in self.sources.items():
             age = now_s - s.last_arrival
@@ -480,6 +440,14 @@ class AltitudeEstimator(SourceSelection, FailsafeMixin):
         return out
 
     kind = "ltr"
+
+    @property
+    def clock_jumps(self) -> int:
+        return self.clock.clock_jumps
+
+    @property
+    def multi_period_ticks(self) -> int:
+        return self.clock.multi_period_ticks
 
     def state_vector(self) -> tuple[float, float, float, float]:
         """(altitude [m], climb rate [m/s], thrust [N], integrator [m s]) for ``controller_state``."""

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import EstimatorConfig, TickInfo, check_source
+from altitude_lqg.estimator_common import SetpointMixin, TickClock
 from altitude_lqg.flight import FLIGHT, LANDED, PHASES, FlightController, FlightLimits
 from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusedFilter, FusionModel, FusionNoise, SourceNoise
 from altitude_lqg.sensors import SOURCES
@@ -94,7 +95,7 @@ class _Health:
         self.applied = 0
 
 
-class FusedEstimator:
+class FusedEstimator(SetpointMixin):
     """Same interface as :class:`~altitude_lqg.estimator.AltitudeEstimator` (the node drives either)."""
 
     kind = "fused"
@@ -115,7 +116,6 @@ class FusedEstimator:
         self.active: str | None = self.requested
         self._pending: list[tuple[str, float, float]] = []  # source, altitude, stamp
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
-        self._last_now: float | None = None
         self._start: float | None = None
         self._frame_std_m = math.nan
         self._fs_since: float | None = None
@@ -124,13 +124,13 @@ class FusedEstimator:
         self.u = self.flight.u
         self.info = TickInfo(u=self.u, r_m=0.0, failsafe=False)
         self.events: list[str] = []
+        self.clock = TickClock(gains.dt, self.events)
         self.ticks = 0
         self.fallbacks = 0
         self.switches = 0
         self.failsafe_entries = 0
         self.setpoints_rejected = 0
         self.setpoints_clamped = 0
-        self.clock_jumps = 0
         if self.fused.initial_altitude_m > 0:
             self.flight.start_airborne(self.fused.initial_altitude_m)
 
@@ -171,23 +171,6 @@ class FusedEstimator:
 
     # -- inputs ----------------------------------------------------------------------------------
 
-    def set_setpoint(self, altitude_m: float) -> str | None:
-        """New altitude setpoint [m]; a reason if rejected ('non_finite') or 'clamped'."""
-        if not math.isfinite(altitude_m):
-            self.setpoints_rejected += 1
-            return "non_finite"
-        lo, hi = self.config.min_altitude_m, self.config.max_altitude_m
-        clamped = min(max(float(altitude_m), lo), hi)
-        self._setpoint_m = clamped
-        if clamped != altitude_m:
-            self.setpoints_clamped += 1
-            return "clamped"
-        return None
-
-    @property
-    def setpoint_m(self) -> float:
-        return self._setpoint_m
-
     def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
         """A converted sample arriving at ``now_s`` (stamp 0: unstamped). None if queued, else the reason."""
         cfg = self.config
@@ -205,7 +188,7 @@ class FusedEstimator:
             req = self.valid[self.requested]
             if req.last_arrival == -math.inf:
                 req.last_arrival = now_s  # start-up grace: the requested source's timeout counts from here
-        periods = self._periods(now_s)
+        periods = self.clock.periods(now_s)
         for _ in range(periods - 1):  # a late tick: the plant held the last command meanwhile
             self.filter.predict(self.u - self.gains.u_trim)
         self.ticks += 1
@@ -228,20 +211,6 @@ class FusedEstimator:
             u=u, r_m=float(self.flight.traj.r), failsafe=self.active is None, saturated=self.flight.u_cmd != u
         )
         return u
-
-    def _periods(self, now_s: float) -> int:
-        if self._last_now is None:
-            self._last_now = now_s
-            return 1
-        n = round((now_s - self._last_now) / self.gains.dt)
-        if n > 1000 or n < -5:
-            self.clock_jumps += 1
-            self.events.append(f"tick clock jumped by {now_s - self._last_now:+.3f} s; model time re-synchronised")
-            self._last_now = now_s
-            return 1
-        n = max(n, 1)
-        self._last_now += n * self.gains.dt
-        return n
 
     def _can_take_off(self) -> bool:
         ref = self.active
@@ -381,7 +350,7 @@ class FusedEstimator:
             "setpoints_rejected": self.setpoints_rejected,
             "setpoints_clamped": self.setpoints_clamped,
             "u_hover": float(self.flight.hover_command()),
-            "clock_jumps": self.clock_jumps,
+            "clock_jumps": self.clock.clock_jumps,
             "phase": self.phase,
             "disturbance_n": float(f.disturbance_n),
             "frame_std_m": self._frame_std_m if self.flight.phase != LANDED else f.frame_std_m(),
