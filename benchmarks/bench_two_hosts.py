@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 
 from netns import NetnsPair, loss_unavailable, why_unavailable
-from two_hosts_flight import PHASES, clean_latency_ms, fly, non_log_lines, phase_figures
+from two_hosts_flight import PHASES, clean_latency_ms, fly, frame_offset_m, non_log_lines, phase_figures
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,7 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         if "error" in rec:
             print(f"run {run + 1}: {rec['error']}")
             continue
-        figs = {name: phase_figures(rec, name) for name, *_ in PHASES[1:]}
+        frame = frame_offset_m(rec)
+        figs = {name: phase_figures(rec, name, frame) for name, *_ in PHASES[1:]}
+        figs["frame_offset"] = {"m": round(frame, 3)}
         figs["latency_ms"] = clean_latency_ms(rec)
         rows.append(figs)
         print(f"run {run + 1} (load {os.getloadavg()[0]:.1f}), dropped packets {rec['dropped_packets']}:")

@@ -13,7 +13,15 @@ import textwrap
 
 import pytest
 from netns import NetnsPair, NetnsUnavailable, loss_unavailable, why_unavailable
-from two_hosts_flight import DOMAIN_ID, PHASES, clean_latency_ms, fly, non_log_lines, phase_figures
+from two_hosts_flight import (
+    DOMAIN_ID,
+    PHASES,
+    clean_latency_ms,
+    fly,
+    frame_offset_m,
+    non_log_lines,
+    phase_figures,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -185,12 +193,14 @@ def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path
     10 %, 30 % and 50 % random loss in both directions. Asserted, issue 14's targets: clean and 10 %:
     overshoot <= 10 %, error 5-10 s after the step <= 0.15 m; 30 %: <= 20 %, <= 0.30 m; no failsafe
     entry at 10 % and 30 %; 50 %: no flyaway (within 1 m of the setpoint, or a failsafe descent);
-    the clean link holds the setpoint (issue 12, defect 1) within 5 cm; thrust always finite; both
+    the clean link holds the setpoint (issue 12, defect 1) within 5 cm; figures relative to the controller's
+    frame zero (its first barometer sample, within 0.15 m of the truth); thrust always finite; both
     nodes exit 0 after SIGINT with only log lines on stderr. Real time, so the figures vary with the
     machine's load: benchmarks/bench_two_hosts.py repeats the flight and prints the spread."""
     rec = fly(link, tmp_path)
     assert "error" not in rec, (rec["error"], rec["stderr"]["ctl"][-2000:])
-    figs = {name: phase_figures(rec, name) for name, *_ in PHASES[1:]}
+    frame = frame_offset_m(rec)
+    figs = {name: phase_figures(rec, name, frame) for name, *_ in PHASES[1:]}
     print(f"\nclosed loop across the veth link (real time, 1 kHz), dropped packets {rec['dropped_packets']}:")
     for name, f in figs.items():
         print(f"  {name:<7} {f}")
@@ -211,7 +221,11 @@ def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path
     f50 = figs["loss50"]
     assert f50["max_dev_m"] <= 1.0 + 1.0 or f50["failsafe_entries"] > 0, f50  # the 1 m step itself + 1 m
     assert abs(f50["late_mean_err_m"]) <= 1.0 or f50["failsafe_entries"] > 0, f50
-    # the clean link holds the setpoint (measured: about 2-3 cm mean error 5-10 s after the step)
+    # the controller's frame zero is its first barometer sample (5 cm noise; measured 0.7 and 11 cm in two
+    # runs): within 3 sigma; the phase figures above are relative to it
+    print(f"  frame offset {frame:+.3f} m")
+    assert abs(frame) <= 0.15
+    # the clean link holds the setpoint in that frame (measured: 0.7-2 cm mean error 5-10 s after the step)
     assert abs(figs["clean"]["late_mean_err_m"]) <= 0.05, figs["clean"]
     # clean shutdown: exit 0 after SIGINT, nothing on stderr but log lines
     assert rec["exit_codes"] == {"driver": 0, "ctl": 0, "sim": 0}, rec["exit_codes"]

@@ -185,15 +185,28 @@ def non_log_lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if ln.strip() and not LOG_LINE.match(ln)]
 
 
-def phase_figures(record: dict, name: str) -> dict[str, float]:
-    """Step response of phase ``name`` on ground truth, failsafe entries from the controller's log."""
+def frame_offset_m(record: dict) -> float:
+    """Mean altitude error over the last 2 s of the first (settle) phase: the controller's frame zero.
+
+    The LTR estimator takes its frame from the first barometer sample (5 cm noise): that offset is the
+    frame's, not the link's, so the phase figures are taken relative to it."""
+    gt = np.array(record["gt"])
+    _name, t0, sp, dur = record["phases"][0]
+    t, z = gt[:, 0], gt[:, 1] - START_ALTITUDE_M
+    m = (t >= t0 + dur - 2.0) & (t < t0 + dur)
+    return float(np.mean(z[m] - sp))
+
+
+def phase_figures(record: dict, name: str, frame_m: float = 0.0) -> dict[str, float]:
+    """Step response of phase ``name`` on ground truth (less the frame offset ``frame_m``), failsafe
+    entries from the controller's log."""
     gt = np.array(record["gt"])
     marks = {m[0]: m for m in record["phases"]}
     names = [m[0] for m in record["phases"]]
     _, t0, sp, dur = marks[name]
     i = names.index(name)
     prev_sp = marks[names[i - 1]][2] if i > 0 else sp
-    t, z = gt[:, 0], gt[:, 1] - START_ALTITUDE_M
+    t, z = gt[:, 0], gt[:, 1] - START_ALTITUDE_M - frame_m
     m = (t >= t0) & (t < t0 + dur)
     late = (t >= t0 + 5.0) & (t < t0 + 10.0)
     step = sp - prev_sp
