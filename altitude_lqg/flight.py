@@ -125,9 +125,7 @@ class FlightController:
         self._dt = float(gains.dt)
         self._u_trim = float(gains.u_trim)
         self.x_i = zero + 0.0
-        self.phase = zero + LANDED if self.n is not None else LANDED
-        if self.n is not None:
-            self.phase = np.full(self.n, LANDED)
+        self.phase = LANDED if self.n is None else np.full(self.n, LANDED)
         self.u = zero + self.limits.idle_thrust
         self.u_cmd = self.u + 0.0
         self.u_roll = self.u + 0.0

@@ -33,7 +33,7 @@ from altitude_lqg.design import DigitalGains
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import EstimatorConfig, TickInfo, check_source
 from altitude_lqg.estimator_common import SetpointMixin, TickClock
-from altitude_lqg.flight import FLIGHT, LANDED, PHASES, FlightController, FlightLimits
+from altitude_lqg.flight import LANDED, PHASES, FlightController, FlightLimits
 from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusedFilter, FusionModel, FusionNoise, SourceNoise
 from altitude_lqg.sensors import SOURCES
 from altitude_lqg.trajectory import TrajectoryLimits
@@ -119,7 +119,6 @@ class FusedEstimator(SetpointMixin):
         self._start: float | None = None
         self._frame_std_m = math.nan
         self._fs_since: float | None = None
-        self._fs_u = float(gains.u_trim)
         self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
         self.u = self.flight.u
         self.info = TickInfo(u=self.u, r_m=0.0, failsafe=False)
@@ -372,7 +371,3 @@ class FusedEstimator(SetpointMixin):
 
     def rejected_total(self) -> int:
         return sum(sum(v.rejected.values()) for v in self.valid.values())
-
-    @property
-    def flying(self) -> bool:
-        return self.flight.phase == FLIGHT

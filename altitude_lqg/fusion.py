@@ -48,7 +48,6 @@ from altitude_lqg.sensors import SOURCES
 Z, V, T, D = 0, 1, 2, 3
 BIAS = {name: 4 + i for i, name in enumerate(SOURCES)}
 N_STATES = 4 + len(SOURCES)
-STATE_NAMES = ("z", "v", "thrust_dev", "disturbance", *(f"bias.{s}" for s in SOURCES))
 MAX_AGE_TICKS = 250  # oldest sample fused with its latency (0.25 s at 1 kHz); older ones are stale anyway
 
 Value = float | np.ndarray
@@ -154,15 +153,6 @@ class FusionModel:
         self.z_row_back = rows  # [Phi^-k]_z
         self.z_var_back = q_back  # variance of z_(now-k) given x_now from the process noise
         self.w_back = w_back  # [Phi^-k Gamma]_z
-
-
-@dataclass
-class Correction:
-    """Outcome of one sample: innovation [m], its predicted std [m], whether it was applied."""
-
-    innovation_m: Value
-    innovation_std_m: float
-    applied: bool
 
 
 class FusedFilter:
@@ -390,11 +380,6 @@ class FusedFilter:
 
     def z_std_m(self) -> float:
         return math.sqrt(max(self.p[Z, Z], 0.0))
-
-
-def steady_state_check(model: FusionModel) -> bool:
-    """Whether the discrete model is finite (a guard for absurd parameters)."""
-    return bool(np.all(np.isfinite(model.phi)) and np.all(np.isfinite(model.qd)))
 
 
 def continuous_equivalent_gain(model: FusionModel, sources: tuple[str, ...], reference: str) -> np.ndarray:

@@ -256,9 +256,12 @@ def simulate_fused(
             out["r"][:, j] = ctl.reference_m
             out["phase"][:, j] = ctl.phase
             out["d_hat"][:, j] = filt.disturbance_n
-    res = SimResult(t=t_rec, r=sp_rec, **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")})
-    res.extra = {"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"]}
-    return res
+    return SimResult(
+        t=t_rec,
+        r=sp_rec,
+        **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")},
+        extra={"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"]},
+    )
 
 
 def default_fusion_noise(sensors: dict[str, SensorSpec] | None = None) -> FusionNoise:
