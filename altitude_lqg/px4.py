@@ -442,7 +442,9 @@ BRIDGE_PARAMETERS: tuple[Param, ...] = (
     _p("clock_topic", "/clock", "lockstep: the simulator's clock", **RO),
     _p("lockstep_clock_topic", "/px4_bridge/clock", "lockstep: the clock relayed to the controller", **RO),
     _p("lockstep_ack_topic", "/px4_bridge/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
-    _p("lockstep_thrust_wait_s", 3.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
+    # longer than Fast DDS's 3 s heartbeat period: a sample a stopped (or starved) controller missed is
+    # repaired within one period, and a wait shorter than that turns a stall into a lost controller
+    _p("lockstep_thrust_wait_s", 10.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
     _p("diagnostics_rate_hz", 1.0, "/diagnostics rate [Hz]", lo=0.1, hi=50.0, **RO),
 )
 
