@@ -45,6 +45,7 @@ def _navsat_altitude(msg: object) -> float:
 # message type -> (value extractor, has a header stamp)
 EXTRACTORS: dict[str, tuple[Callable[[object], float], bool]] = {
     "std_msgs/msg/Float64": (lambda m: float(m.data), False),  # type: ignore[attr-defined]
+    "geometry_msgs/msg/Vector3Stamped": (lambda m: float(m.vector.z), True),  # type: ignore[attr-defined]
     "sensor_msgs/msg/FluidPressure": (lambda m: float(m.fluid_pressure), True),  # type: ignore[attr-defined]
     "sensor_msgs/msg/NavSatFix": (_navsat_altitude, True),
     "geometry_msgs/msg/PoseStamped": (lambda m: float(m.pose.position.z), True),  # type: ignore[attr-defined]

@@ -47,6 +47,7 @@ PRODUCTS = ("flight.png", "step.png", "switches.png", "summary.md", "summary.jso
 FIRST_TICK_S = 0.001  # lockstep: the simulator holds here until the recorder is ready (pause_at_s)
 BAG_TOPICS = (
     "thrust_cmd",
+    "thrust_setpoint",  # the command with its tick's stamp: identify takes its times from it
     "altitude_setpoint",
     "ground_truth",
     "altitude_estimate",

@@ -69,19 +69,20 @@ import scipy.signal
 import scipy.special
 from numpy.lib.stride_tricks import sliding_window_view
 
-from altitude_lqg.bags import TopicSeries, read_topics
+from altitude_lqg.bags import TopicSeries, bag_topics, read_topics, resolve_topic
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import GRAVITY, PlantBox, PlantParams
 from altitude_lqg.sensors import SOURCES, altitude_series
 
 THRUST_TOPIC = "thrust_cmd"
+STAMPED_THRUST_TOPIC = "thrust_setpoint"  # the same command with the tick's stamp: preferred when recorded
 SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose"}
 SOURCE_TYPES = {
     "pressure": ("sensor_msgs/msg/FluidPressure",),
     "gps": ("sensor_msgs/msg/NavSatFix",),
     "slam": ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"),
 }
-THRUST_TYPES = ("std_msgs/msg/Float64",)
+THRUST_TYPES = ("std_msgs/msg/Float64", "geometry_msgs/msg/Vector3Stamped")
 
 ACC_NOISE_TARGET = 0.3  # [m/s^2] std of the smoothed z'' the Savitzky-Golay window is chosen for
 SG_POLYORDER = 3
@@ -159,12 +160,17 @@ def _source_of(msgtype: str) -> str | None:
 def load_flight(
     bag: str | Path,
     source: str | None = None,
-    thrust_topic: str = THRUST_TOPIC,
+    thrust_topic: str | None = None,
     altitude_topic: str | None = None,
 ) -> FlightData:
-    """Read thrust command and altitude of one bag; UserError on every bad input."""
+    """Read thrust command and altitude of one bag; UserError on every bad input.
+
+    Without ``thrust_topic`` the stamped command (thrust_setpoint) is read when the bag has it, else
+    thrust_cmd: stamps are the ticks' times, where receive times are the recorder's (bursty under load).
+    """
     if source is not None and source not in SOURCES:
         raise UserError(f"unknown altitude source '{source}' (one of: {', '.join(SOURCES)})")
+    thrust_topic = thrust_topic or _default_thrust_topic(bag)
     topic = altitude_topic or SOURCE_TOPICS[source or "pressure"]
     allowed = SOURCE_TYPES[source] if source else tuple(t for ts in SOURCE_TYPES.values() for t in ts)
     # the types as a list per requested name: the same topic given for both must fail the thrust check
@@ -182,8 +188,9 @@ def load_flight(
     u = np.clip(u, 0.0, 1.0)
     z, rejected = _altitude(alt, source)
     warnings: list[str] = []
-    t_u, bursty = regularise_command_times(thrust.log_time_s)
-    if bursty:
+    t_u, command_times = _command_times(thrust)
+    if command_times == "rebuilt":
+        bursty = float(np.mean(np.diff(thrust.log_time_s) <= 0))
         warnings.append(
             f"log times of {thrust.topic} are bursty ({100 * bursty:.0f} % repeat the previous one, as a recorder "
             "that takes queued messages in batches writes them); command times rebuilt from the message order"
@@ -218,7 +225,26 @@ def load_flight(
         time_base=time_base,
         rejected_samples=rejected,
         warnings=warnings,
+        # command times: "header" (the ticks' stamps), "log" (receive times) or "rebuilt" (bursty log)
+        info={"thrust_topic": thrust.topic, "command_times": command_times},
     )
+
+
+def _default_thrust_topic(bag: str | Path) -> str:
+    try:
+        resolve_topic(STAMPED_THRUST_TOPIC, bag_topics(bag), Path(bag))
+    except UserError:  # not recorded (or the bag is unreadable: read_topics says why)
+        return THRUST_TOPIC
+    return STAMPED_THRUST_TOPIC
+
+
+def _command_times(thrust: TopicSeries) -> tuple[np.ndarray, str]:
+    """Command times [s from the bag's origin] and where they come from (see FlightData.command_times)."""
+    stamp = thrust.stamp_s
+    if stamp is not None and np.all(np.diff(stamp) > 0) and -0.05 <= np.median(thrust.log_time_s - stamp) <= 1.0:
+        return stamp, "header"
+    t_u, bursty = regularise_command_times(thrust.log_time_s)
+    return t_u, "rebuilt" if bursty else "log"
 
 
 @dataclass(frozen=True)

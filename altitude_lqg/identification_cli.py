@@ -25,6 +25,7 @@ from altitude_lqg.cli_common import OneLineArgumentParser, json_safe
 from altitude_lqg.errors import UserError
 from altitude_lqg.identification import (
     SOURCE_TOPICS,
+    STAMPED_THRUST_TOPIC,
     THRUST_TOPIC,
     FlightFit,
     fit_flight,
@@ -81,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", help="plant file for the default mass and g (default: config/plant.yaml)")
     p.add_argument(
         "--thrust-topic",
-        help=f"thrust command topic (default {THRUST_TOPIC}; PX4: the VehicleThrustSetpoint topic, else the "
+        help=f"thrust command topic (default {STAMPED_THRUST_TOPIC} when recorded, its stamps are the ticks' "
+        f"times, else {THRUST_TOPIC}; PX4: the VehicleThrustSetpoint topic, else the "
         "VehicleAttitudeSetpoint one)",
     )
     p.add_argument(
@@ -129,12 +131,14 @@ def _report(fits: list[FlightFit], summary: dict) -> str:
     lines = []
     for f in fits:
         lines.append(f"{f.bag} ({f.source}, {f.windows} windows of {f.window_s:.1f} s, {f.airborne_s:.0f} s airborne)")
-        if f.info:
+        if "format" in f.info:
             lines.append(
                 f"  {f.info['format']}: thrust {f.info['thrust_topic']}, altitude {f.info['altitude_topic']}, tilt "
                 f"{f.info['attitude_topic'] or 'none'}; {THRUST_MODEL_PARAM} = {f.info['thrust_model_factor']:g} "
                 f"({f.info['thrust_model_from']})"
             )
+        elif f.info:
+            lines.append(f"  thrust {f.info['thrust_topic']} (command times: {f.info['command_times']})")
         if f.short_flight:
             lines.append("  SHORT FLIGHT: one window; intervals from that window alone")
         lines.append(f"  tau      {_fmt(f, 'tau', 4)} s{'   POORLY DETERMINED' if f.tau_poorly_determined else ''}")
@@ -201,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
                     f"{bag} is not a PX4 log; --source {'/'.join(PX4_SOURCES)}, --attitude-topic and "
                     "--thrust-model-factor apply to PX4 logs only"
                 )
-            data = load_flight(bag, args.source, args.thrust_topic or THRUST_TOPIC, args.altitude_topic)
+            data = load_flight(bag, args.source, args.thrust_topic, args.altitude_topic)
         say(f"[{i}/{n}] {bag}: fitting {data.source} altitude")
         fit = fit_flight(
             data,

@@ -225,6 +225,26 @@ def test_thrust_gaps_drop_windows(bags: dict[str, str]) -> None:
     assert _rel(fit.zeta_over_m.value, p.zeta / p.m) < 0.05
 
 
+def test_stamped_commands_give_the_command_times_of_a_bursty_recording(tmp_path) -> None:
+    """thrust_setpoint's stamps are the ticks' times: a recorder that logs in batches of 40 ms changes
+    nothing; without it the times are rebuilt from the message order (and the warning says so)."""
+    p = PLANTS["inside"]
+    (flight,) = simulate_flights([p], 30.0, "slam", seed=2)
+    stamped = write_flight_bag(tmp_path / "stamped", flight, "mcap", stamped_commands=True, command_batch=40)
+    plain = write_flight_bag(tmp_path / "plain", flight, "mcap", command_batch=40)
+    exact, rebuilt = load_flight(stamped, "slam"), load_flight(plain, "slam")
+    assert exact.info == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}
+    assert rebuilt.info == {"thrust_topic": "/thrust_cmd", "command_times": "rebuilt"}
+    assert any("bursty" in w for w in rebuilt.warnings) and not any("bursty" in w for w in exact.warnings)
+    np.testing.assert_allclose(exact.t_u, flight.t_s - flight.t_s[0], atol=1e-9)
+    np.testing.assert_array_equal(exact.u, rebuilt.u)
+    fit = fit_flight(exact, p.m)  # measured: tau -0.09 %, zeta/m -0.02 %
+    assert _rel(fit.tau.value, p.tau) < 0.01 and _rel(fit.zeta_over_m.value, p.zeta / p.m) < 0.01
+    assert _rel(fit_flight(rebuilt, p.m).tau.value, p.tau) > 0.1  # rebuilt times: +27 %
+    # an explicit --thrust-topic is taken as given
+    assert load_flight(stamped, "slam", "thrust_cmd").info["thrust_topic"] == "/thrust_cmd"
+
+
 def test_bursty_command_log_times_are_rebuilt() -> None:
     """A recorder that drains its queue in batches stamps a batch with one (stale) time."""
     rng = np.random.default_rng(4)

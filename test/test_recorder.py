@@ -7,6 +7,7 @@ recorder started must be recorded too, and nothing published may be missing from
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -157,7 +158,7 @@ def test_live_session_recorded_completely(tmp_path: Path, storage: str, sim_time
     for key in ("version", "storage_identifier", "duration", "starting_time", "message_count", "files"):
         assert key in meta, key
     assert meta["storage_identifier"] == storage
-    assert meta["message_count"] == 2 * N_MESSAGES
+    assert meta["message_count"] == 2 * N_MESSAGES, (meta["message_count"], meta["custom_data"], log)
     assert json.loads(meta["custom_data"][LOST_KEY]) == {}  # no sequence gaps either
     with AnyReader([bag]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
@@ -178,10 +179,15 @@ def test_live_session_recorded_completely(tmp_path: Path, storage: str, sim_time
             conns = [c for c in reader.connections if c.topic == "/thrust_cmd"]
             thrust_stamps = [t for _, t, _ in reader.messages(connections=conns)]
         clocks = [_clock_ns(SIM_T0_S + 0.001 * i) for i in range(N_MESSAGES)]
-        # never a clock published after the message; if its own clock was still in transit when the
-        # message was taken, an earlier one (so: exact for most, and close for all)
+        # never a clock published after the message; exact unless its clock was lost on the recorder's
+        # best-effort /clock subscription (counted and logged), then an earlier one
         assert all(c - 50_000_000 <= t <= c for t, c in zip(thrust_stamps, clocks, strict=True))
-        assert sum(t == c for t, c in zip(thrust_stamps, clocks, strict=True)) > N_MESSAGES // 2
+        m = re.search(r"/clock: (\d+) received, (\d+) lost", log)
+        assert m, log
+        received, lost = int(m[1]), int(m[2])
+        assert received + lost >= N_MESSAGES + 1  # SIM_T0_S, then one per message
+        inexact = sum(t != c for t, c in zip(thrust_stamps, clocks, strict=True))
+        assert inexact <= lost, (inexact, lost)
         assert stamps[-1] == clocks[-1]  # the odometry, sent after the last clock
     else:
         assert abs(stamps[-1] / 1e9 - time.time()) < 3600

@@ -288,6 +288,8 @@ def _run(argv: list[str]) -> int:
             log.warning(f"topic {topic} never appeared; not in the bag")
         for topic, n in sorted(writer.lost.items()):
             log.warning(f"{topic}: {n} messages lost before they reached the recorder (publisher sequence gaps)")
+        if node.use_sim_time:
+            log.info(f"/clock: {node.clocks_received} received, {node.clocks_lost} lost (sequence gaps)")
         total = sum(writer.counts.values())
         log.info(f"stopped ({stop.reason}): {total} messages on {len(writer.counts)} topics")
     finally:

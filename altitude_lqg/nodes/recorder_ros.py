@@ -54,6 +54,11 @@ class RecorderNode(Node):
         # sim time: messages sent after the newest /clock seen wait here until a later /clock
         # arrives, since the clock current when they were sent may still be in transit
         self._pending: list[tuple[int, str, bytes, int | None]] = []
+        # /clock is best effort (to match every clock publisher): what it lost stamps messages with
+        # the clock before, so it is counted (publisher sequence gaps) and reported
+        self.clocks_received = 0
+        self.clocks_lost = 0
+        self._clock_seq: int | None = None
         if use_sim_time:
             # best effort matches a reliable /clock publisher too
             qos = QoSProfile(depth=CLOCK_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -121,6 +126,11 @@ class RecorderNode(Node):
         t = clock_ns_from_cdr(data)
         if t is None:
             return
+        self.clocks_received += 1
+        seq = info.get("publication_sequence_number")
+        if seq is not None and self._clock_seq is not None and seq > self._clock_seq + 1:
+            self.clocks_lost += seq - self._clock_seq - 1
+        self._clock_seq = seq  # a smaller number: another publisher, counting restarts
         src = int(info.get("source_timestamp") or 0)
         if self._clock_src and src < self._clock_src[-1]:
             src = self._clock_src[-1]  # keep the list sorted (several /clock publishers)

@@ -180,10 +180,15 @@ def write_flight_bag(
     start_time_s: float = WALL_CLOCK_START_S,
     truth_rate_hz: float = 100.0,
     stamp_offset_s: float = 0.0,
+    stamped_commands: bool = False,
+    command_batch: int = 1,
 ) -> Path:
     """Write ``flight`` as a rosbag2 bag at ``path`` (must not exist); times offset by ``start_time_s``
     (0 for a sim-time recording, a wall-clock epoch otherwise). ``stamp_offset_s`` moves the header
-    stamps of the sensors against the log times (a sensor on another clock). Returns the path."""
+    stamps of the sensors against the log times (a sensor on another clock). ``stamped_commands`` adds
+    thrust_setpoint (Vector3Stamped, stamped with the tick's time) as the controller publishes it;
+    ``command_batch`` > 1 logs the commands in batches of that many with the first one's time, as a
+    recorder that drains its queue in batches does. Returns the path."""
     path = Path(path)
     ts = TYPESTORE
     t = ts.types
@@ -199,12 +204,13 @@ def write_flight_bag(
         t["geometry_msgs/msg/Point"],
         t["geometry_msgs/msg/Quaternion"],
     )
-    odom, pwc, twc, twist, vec = (
+    odom, pwc, twc, twist, vec, vec_st = (
         t["nav_msgs/msg/Odometry"],
         t["geometry_msgs/msg/PoseWithCovariance"],
         t["geometry_msgs/msg/TwistWithCovariance"],
         t["geometry_msgs/msg/Twist"],
         t["geometry_msgs/msg/Vector3"],
+        t["geometry_msgs/msg/Vector3Stamped"],
     )
     identity = quat(x=0.0, y=0.0, z=0.0, w=1.0)
     cov36 = np.zeros(36)
@@ -217,8 +223,12 @@ def write_flight_bag(
         return start_ns + round(float(x) * 1e9)
 
     messages: list[tuple[int, str, object]] = []
-    for ti, ui in zip(flight.t_s, flight.u, strict=True):
-        messages.append((ns(ti), "thrust_cmd", float64(data=float(ui))))
+    logged = flight.t_s[(np.arange(flight.t_s.shape[0]) // command_batch) * command_batch]
+    for ti, tl, ui in zip(flight.t_s, logged, flight.u, strict=True):
+        messages.append((ns(tl), "thrust_cmd", float64(data=float(ui))))
+        if stamped_commands:
+            cmd = vec_st(header=_header(ns(ti), "base_link"), vector=vec(x=0.0, y=0.0, z=float(ui)))
+            messages.append((ns(tl), "thrust_setpoint", cmd))
     tm, tr, ys = flight.samples["pressure"]
     pa = altitude_to_pressure_pa(ys, GROUND_PRESSURE_PA)
     for a, b, p in zip(tm, tr, pa, strict=True):
@@ -266,6 +276,7 @@ def write_flight_bag(
             ("slam/pose", pose_st),
             ("ground_truth", odom),
             ("altitude_setpoint", float64),
+            *((("thrust_setpoint", vec_st),) if stamped_commands else ()),
         ):
             conns[topic] = (writer.add_connection("/" + topic, typ.__msgtype__, typestore=ts), typ.__msgtype__)
         for stamp, topic, msg in messages:
