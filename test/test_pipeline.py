@@ -62,11 +62,13 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
         f"zeta/m {fit['zeta_over_m']:.4f} {fit['zeta_over_m_ci95']} ({fit['windows']} windows); "
         f"warnings: {fit['warnings']}"
     )
-    # Tmax/m is fixed by the trim and holds to 1 %; a flight this short (two or three fit windows, one
-    # climb, command log times rebuilt from a bursty recording) pins zeta/m and tau only roughly
+    # the command times are the stamps of thrust_setpoint, so the data do not depend on machine load;
+    # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: 0.02 %,
+    # +3.7 %, +2.7 %; two fit windows, so both intervals are wide and flagged)
+    assert fit["input"] == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}, report
     assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
-    assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.25, report
-    assert 0.5 < fit["tau"] / truth.tau < 2.0, report
+    assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.05, report
+    assert abs(fit["tau"] / truth.tau - 1) < 0.10, report
 
     design_out = tmp_path / "design"
     assert design_cli.main(["--plant", str(plant_file), "--out", str(design_out), "--no-figures", "--json"]) == 0
@@ -95,5 +97,5 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
             f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
             f"max |error| from 5 s after the step {settled:.3f} m"
         )
-    assert overshoot <= 0.10
-    assert settled <= 0.10
+    assert overshoot <= 0.05  # measured 4.0 % (the nodes issue's target: 10 %)
+    assert settled <= 0.03  # measured 1.6 cm (target: 10 cm)
