@@ -40,7 +40,7 @@ from altitude_lqg.demo_figures import plot, write_summary
 from altitude_lqg.errors import UserError
 from altitude_lqg.flight_log import FlightLog, analyse, read_flight
 from altitude_lqg.procs import OneLineArgumentParser, ProcessSet, command, ros_args, ros_env
-from altitude_lqg.sensors import SOURCES
+from altitude_lqg.sensors import ONBOARD_SOURCES
 
 MARKER = ".altitude_lqg_demo"  # marks DIR as a demo output that a new run may overwrite
 PRODUCTS = ("flight.png", "step.png", "switches.png", "summary.md", "summary.json")
@@ -305,7 +305,7 @@ class _Pilot:
 def parse_args(argv: list[str]):
     parser = OneLineArgumentParser(prog="demo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
-    parser.add_argument("--source", choices=SOURCES, default="pressure", help="altitude source at take-off")
+    parser.add_argument("--source", choices=ONBOARD_SOURCES, default="pressure", help="altitude source at take-off")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="simulated time, deterministic (default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time")

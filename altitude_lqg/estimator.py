@@ -80,8 +80,8 @@ from altitude_lqg.sensors import PressureConverter as PressureConverter
 from altitude_lqg.sensors import SlamConverter as SlamConverter
 from altitude_lqg.validation import REASONS as REASONS
 
-DEFAULT_TIMEOUT_S = {"pressure": 0.2, "gps": 1.0, "slam": 0.3}
-DEFAULT_OFFSET_TIME_CONSTANT_S = {"pressure": 2.0, "gps": 60.0, "slam": 2.0}
+DEFAULT_TIMEOUT_S = {"pressure": 0.2, "gps": 1.0, "slam": 0.3, "px4": 0.3}
+DEFAULT_OFFSET_TIME_CONSTANT_S = {"pressure": 2.0, "gps": 60.0, "slam": 2.0, "px4": 2.0}
 DEFAULT_PRIORITY = ("slam", "pressure", "gps")
 
 
@@ -114,8 +114,8 @@ class SourceSettings:
             raise UserError(f"{self.spec.name}.freeze_samples must be 0 (off) or >= 2, got {self.freeze_samples}")
 
 
-DEFAULT_INTEGRATE_ESTIMATE = {"pressure": False, "gps": True, "slam": False}
-DEFAULT_FREEZE_SAMPLES = {"pressure": 0, "gps": 5, "slam": 10}
+DEFAULT_INTEGRATE_ESTIMATE = {"pressure": False, "gps": True, "slam": False, "px4": False}
+DEFAULT_FREEZE_SAMPLES = {"pressure": 0, "gps": 5, "slam": 10, "px4": 10}
 
 
 def default_sources() -> dict[str, SourceSettings]:
@@ -312,10 +312,14 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
 
     # -- inputs ----------------------------------------------------------------------------------
 
-    def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
+    def submit(
+        self, source: str, value: float | str, stamp_s: float, now_s: float, std_m: float | None = None
+    ) -> str | None:
         """A converted measurement (altitude [m] or a converter's reason) arriving at ``now_s``.
 
         ``stamp_s`` is the message's header stamp (0 = not stamped: the stamp checks are skipped).
+        ``std_m``: the sample's own noise (px4's epv); the LTR observer's gains are fixed per source, so
+        it is not used here (the fused estimator weighs each sample with it).
         Returns None if accepted (queued for the next tick), else the rejection reason (counted).
         """
         cfg = self.config

@@ -28,7 +28,7 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.evaluation import evaluate, to_markdown
 from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES
 
 MAX_DRAWS = 100_000
 
@@ -52,8 +52,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _sources(text: str, reference: str) -> tuple[str, ...]:
-    if not text:
-        return tuple(DEFAULT_SENSORS)
+    if not text:  # the vehicle's sensors; PX4's estimate flies alone (it already contains them)
+        return (reference,) if reference not in ONBOARD_SOURCES else ONBOARD_SOURCES
     names = tuple(s.strip() for s in text.split(",") if s.strip())
     bad = [s for s in names if s not in DEFAULT_SENSORS]
     if bad or not names:

@@ -40,7 +40,7 @@ from altitude_lqg.trajectory import TrajectoryLimits
 from altitude_lqg.validation import REASONS, SampleValidator
 
 FAILSAFE_BRAKE_TIME_S = 0.5
-DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03}
+DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,7 @@ class FusedEstimator(SetpointMixin):
         self.valid = {s: SampleValidator(cfg.sources[s].timeout_s, cfg.sources[s].freeze_samples) for s in SOURCES}
         self.health = {s: _Health() for s in SOURCES}
         self.active: str | None = self.requested
-        self._pending: list[tuple[str, float, float]] = []  # source, altitude, stamp
+        self._pending: list[tuple[str, float, float, float | None]] = []  # source, altitude, stamp, std
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
         self._start: float | None = None
         self._frame_std_m = math.nan
@@ -170,12 +170,16 @@ class FusedEstimator(SetpointMixin):
 
     # -- inputs ----------------------------------------------------------------------------------
 
-    def submit(self, source: str, value: float | str, stamp_s: float, now_s: float) -> str | None:
-        """A converted sample arriving at ``now_s`` (stamp 0: unstamped). None if queued, else the reason."""
+    def submit(
+        self, source: str, value: float | str, stamp_s: float, now_s: float, std_m: float | None = None
+    ) -> str | None:
+        """A converted sample arriving at ``now_s`` (stamp 0: unstamped). None if queued, else the reason.
+
+        ``std_m``: this sample's noise std (px4: PX4's epv), else the source's ``noise_std_m``."""
         cfg = self.config
         reason = self.valid[source].check(value, stamp_s, now_s, cfg.max_measurement_age_s, cfg.future_tolerance_s)
         if reason is None:
-            self._pending.append((source, float(value), float(stamp_s)))
+            self._pending.append((source, float(value), float(stamp_s), std_m))
         return reason
 
     # -- the tick --------------------------------------------------------------------------------
@@ -192,8 +196,8 @@ class FusedEstimator(SetpointMixin):
             self.filter.predict(self.u - self.gains.u_trim)
         self.ticks += 1
         pending, self._pending = self._pending, []
-        for source, y, stamp in pending:
-            self._apply(source, y, stamp, now_s)
+        for source, y, stamp, std_m in pending:
+            self._apply(source, y, stamp, now_s, std_m)
         self._select(now_s)
         self.filter.set_gps_only(not any(self._healthy(s, now_s) for s in SOURCES if s != "gps"))
         if self.active is None and self.flight.phase != LANDED:
@@ -219,7 +223,7 @@ class FusedEstimator(SetpointMixin):
             return True
         return self.filter.bias_known[ref] and self.health[ref].ground_samples >= self.fused.frame_samples
 
-    def _apply(self, source: str, y: float, stamp_s: float, now_s: float) -> None:
+    def _apply(self, source: str, y: float, stamp_s: float, now_s: float, std_m: float | None = None) -> None:
         h = self.health[source]
         f = self.filter
         if now_s < h.faulted_until:
@@ -231,7 +235,7 @@ class FusedEstimator(SetpointMixin):
             f.initialise_bias(source, y, age)
             h.ground_samples = 1 if landed else 0
             return
-        e, std, row = f.innovation(source, y, age)
+        e, std, row = f.innovation(source, y, age, None if std_m is None else std_m * std_m)
         if abs(float(e)) > self.config.gate_sigma * std:
             self.valid[source].reject("gated")
             h.gate_streak += 1

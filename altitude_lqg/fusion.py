@@ -72,7 +72,7 @@ class SourceNoise:
 
 # Barometer: the simulator's drift (2 mm/sqrt(s)); GPS: a slow wander of its vertical solution; SLAM: an
 # offset (re-anchored when it jumps), a trace of random walk keeps its variance from collapsing to zero.
-DEFAULT_BIAS_RW = {"pressure": 0.002, "gps": 0.005, "slam": 1e-4}
+DEFAULT_BIAS_RW = {"pressure": 0.002, "gps": 0.005, "slam": 1e-4, "px4": 1e-4}
 
 
 @dataclass(frozen=True)
@@ -323,16 +323,20 @@ class FusedFilter:
             z = z - m.w_back[1 : age + 1] @ self._du[idx]
         return z
 
-    def innovation(self, source: str, y: Value, age_ticks: int = 0) -> tuple[Value, float, np.ndarray]:
-        """Innovation of a sample [m], its predicted std [m] and the extrapolated measurement row."""
+    def innovation(
+        self, source: str, y: Value, age_ticks: int = 0, r_m2: float | None = None
+    ) -> tuple[Value, float, np.ndarray]:
+        """Innovation of a sample [m], its predicted std [m] and the extrapolated measurement row;
+        ``r_m2``: this sample's noise variance (default: the source's)."""
         m = self.model
         j = BIAS[source]
         age = self._age(age_ticks)
         h = m.z_row_back[age].copy()
         h[j] += 1.0
         e = y - self._z_then(age) - self.x[..., j]
-        s = float(h @ self.p @ h) + m.r[source] + float(m.z_var_back[age])
-        return e, math.sqrt(max(s, m.r[source])), h
+        r = m.r[source] if r_m2 is None else r_m2
+        s = float(h @ self.p @ h) + r + float(m.z_var_back[age])
+        return e, math.sqrt(max(s, r)), h
 
     def update(self, e: Value, std_m: float, h: np.ndarray) -> None:
         """Apply a measurement with innovation e (from :meth:`innovation`)."""

@@ -76,11 +76,12 @@ from altitude_lqg.sensors import SOURCES, altitude_series
 
 THRUST_TOPIC = "thrust_cmd"
 STAMPED_THRUST_TOPIC = "thrust_setpoint"  # the same command with the tick's stamp: preferred when recorded
-SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose"}
+SOURCE_TOPICS = {"pressure": "sensors/pressure", "gps": "sensors/gps", "slam": "slam/pose", "px4": "px4/altitude"}
 SOURCE_TYPES = {
     "pressure": ("sensor_msgs/msg/FluidPressure",),
     "gps": ("sensor_msgs/msg/NavSatFix",),
     "slam": ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"),
+    "px4": ("geometry_msgs/msg/PoseWithCovarianceStamped",),  # the px4_bridge's px4/altitude
 }
 THRUST_TYPES = ("std_msgs/msg/Float64", "geometry_msgs/msg/Vector3Stamped")
 

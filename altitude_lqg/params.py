@@ -30,7 +30,7 @@ from typing import Any
 
 from altitude_lqg.errors import UserError
 
-SOURCE_NAMES = ("pressure", "gps", "slam")  # = sensors.SOURCES (not imported: sensors imports this module)
+SOURCE_NAMES = ("pressure", "gps", "slam", "px4")  # = sensors.SOURCES (not imported: sensors imports this module)
 CORE: Any = object()  # default: the core field's default
 
 
@@ -48,6 +48,7 @@ class Param:
     read_only: bool = False
     field: str = ""
     source: str = ""  # set when ``{s}`` is expanded
+    source_defaults: tuple[tuple[str, Any], ...] = ()  # per-source exceptions to ``default``
 
     @property
     def integer(self) -> bool:
@@ -84,6 +85,13 @@ CONTROLLER: tuple[Param, ...] = (
     _p("gps_topic", "NavSatFix topic", default="sensors/gps", read_only=True),
     _p("slam_topic", "SLAM pose topic", default="slam/pose", read_only=True),
     _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
+    _p(
+        "px4_topic",
+        "PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, "
+        "covariance[14] = epv^2, stamp = PX4's sample time)",
+        default="px4/altitude",
+        read_only=True,
+    ),
     _p(
         "reference_pressure_pa",
         "pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa)",
@@ -433,6 +441,8 @@ SIMULATOR: tuple[Param, ...] = (
     _p("pressure_topic", "barometer publication", default="sensors/pressure", read_only=True),
     _p("gps_topic", "GPS publication", default="sensors/gps", read_only=True),
     _p("slam_topic", "SLAM pose publication", default="slam/pose", read_only=True),
+    _p("px4_topic", "PX4-style altitude publication (PoseWithCovarianceStamped)", default="px4/altitude",
+       read_only=True),
     _p("wind.steady_mps", "steady vertical wind, positive up", default=0.0, unit="m/s", lo=-20.0, hi=20.0,
        read_only=True),
     _p(
@@ -457,7 +467,8 @@ SIMULATOR: tuple[Param, ...] = (
         hi=100.0,
         read_only=True,
     ),
-    _p("{s}.enabled", "publish the {s} sensor", default=True),
+    # px4 off: a simulated vehicle carries the three raw sensors; px4 stands in for PX4's estimate
+    _p("{s}.enabled", "publish the {s} sensor", default=True, source_defaults=(("px4", False),)),
     _p("{s}.rate_hz", "{s} sample rate", unit="Hz", lo=0.01, hi=10000.0, field="SensorSpec.rate_hz"),
     _p("{s}.noise_std_m", "{s} white altitude noise std", unit="m", lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
     _p("{s}.latency_s", "{s} delay of each sample", unit="s", lo=0.0, hi=5.0, field="SensorSpec.latency_s"),
@@ -519,6 +530,7 @@ def node_params(node: str) -> tuple[Param, ...]:
         q = replace(p, name=p.name.format(s=s), description=p.description.format(s=s), source=s)
         if q.default is CORE:
             q = replace(q, default=_core_default(q.field, s))
+        q = replace(q, default=dict(q.source_defaults).get(s, q.default))
         out.append(q)
     return tuple(out)
 

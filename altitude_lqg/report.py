@@ -53,7 +53,7 @@ from altitude_lqg.evaluation import (
 from altitude_lqg.identification import fit_flight, load_flight
 from altitude_lqg.model import PlantBox, load_plant
 from altitude_lqg.robustness import BOUND_NAMES, analyse
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
+from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES
 
 SCHEMA = 1
 SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused")
@@ -193,7 +193,7 @@ def identification_section(box: PlantBox, size: ReportSize) -> dict:
             path = Path(tmp) / f"flight_{i:02d}"
             write_flight_bag(path, f, "sqlite3")
             bags.append(path)
-        for source in SOURCES:
+        for source in ONBOARD_SOURCES:
             rows = []
             for bag, p in zip(bags, plants, strict=True):
                 fit = fit_flight(load_flight(bag, source), box.nominal.m, prior=box.nominal)
@@ -494,7 +494,7 @@ def render_identification(d: dict) -> str:
         "| 95 % interval holds tau | tau / zeta/m flagged poorly determined |",
         "|---|---|---|---|---|---|",
     ]
-    for source in SOURCES:
+    for source in ONBOARD_SOURCES:
         s = d[source]
         lines.append(
             f"| {source} | {_pct(s['tmax_over_m_error_max'], 3)} | {_pct(s['zeta_over_m_error_max'], 2)} "

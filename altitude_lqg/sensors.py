@@ -34,7 +34,11 @@ ISA_M_KG_PER_MOL = 0.0289644
 ISA_R_J_PER_MOL_K = 8.3144598
 _ISA_EXP = ISA_R_J_PER_MOL_K * ISA_LAPSE_K_PER_M / (ISA_G * ISA_M_KG_PER_MOL)  # about 0.1903
 
-SOURCES = ("pressure", "gps", "slam")
+SOURCES = ("pressure", "gps", "slam", "px4")
+# The sensors a vehicle carries, fused together. px4 is PX4's own fused estimate (the px4_bridge's
+# px4/altitude): flying through PX4 it is the only source, never fused again with the raw sensors it
+# already contains, so "every source present" means these three.
+ONBOARD_SOURCES = ("pressure", "gps", "slam")
 
 # Validation limits for "absurd" values
 MIN_PRESSURE_PA = 1.0e3  # far above any multicopter's ceiling
@@ -115,7 +119,8 @@ def slam_valid(z_m: np.ndarray) -> np.ndarray:
 
 def source_valid(source: str, values: np.ndarray) -> np.ndarray:
     """The validity rule of ``source`` on an array of its raw values (Pa, GPS altitude or pose z)."""
-    return {"pressure": pressure_valid, "gps": gps_valid, "slam": slam_valid}[source](values)
+    # px4: an altitude up [m] in PX4's local frame, checked as a pose z is
+    return {"pressure": pressure_valid, "gps": gps_valid, "slam": slam_valid, "px4": slam_valid}[source](values)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -229,8 +234,18 @@ class GpsConverter:
         return altitude_m - self.home_m
 
 
+def px4_std_reason(variance_m2: float) -> str | None:
+    """PX4's altitude variance (epv^2, covariance[14] of px4/altitude): NaN/Inf or negative is malformed."""
+    if not math.isfinite(variance_m2):
+        return "non_finite"
+    if variance_m2 < 0.0 or variance_m2 > MAX_ABS_ALTITUDE_M**2:
+        return "out_of_range"
+    return None
+
+
 class SlamConverter:
-    """SLAM pose z [m] -> altitude above the first valid pose (``origin_z_m`` if given)."""
+    """SLAM pose z [m] -> altitude above the first valid pose (``origin_z_m`` if given); the same for
+    PX4's altitude (px4 source: PX4's local position, -z, resets already undone by the px4_bridge)."""
 
     def __init__(self, origin_z_m: float = math.nan) -> None:
         self.origin_m = float(origin_z_m)
@@ -292,6 +307,9 @@ DEFAULT_SENSORS: dict[str, SensorSpec] = {
         dropout_s=0.5,
         input_noise_scale=1e-5,
     ),
+    # PX4's fused estimate as the px4_bridge publishes it (100 Hz, the sample time as stamp); the noise
+    # is what a sample without a variance is assumed to carry (the node takes epv^2 from each message)
+    "px4": SensorSpec("px4", rate_hz=100.0, noise_std_m=0.01, input_noise_scale=1e-5),
 }
 
 

@@ -16,7 +16,14 @@ import numpy as np
 
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import NonlinearPlant, PlantParams, load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel, SensorSpec, altitude_to_pressure_pa
+from altitude_lqg.sensors import (
+    DEFAULT_SENSORS,
+    ONBOARD_SOURCES,
+    SOURCES,
+    AltitudeSensorModel,
+    SensorSpec,
+    altitude_to_pressure_pa,
+)
 from altitude_lqg.wind import Gust, WindConfig, WindModel
 
 
@@ -78,12 +85,14 @@ class SimulatedVehicle:
             self.plant.reset(z=0.0, thrust_n=0.0)
         self.reference_pressure_pa = float(reference_pressure_pa)
         self.home_altitude_m = float(home_altitude_m)
-        seeds = np.random.SeedSequence(seed).spawn(len(SOURCES) + 1)
-        self._rngs = {name: np.random.default_rng(s) for name, s in zip(SOURCES, seeds, strict=False)}
+        # streams: pressure, gps, slam, wind, px4 (px4 last, so that adding it changed no other stream)
+        seeds = np.random.SeedSequence(seed).spawn(5)
+        order = ("pressure", "gps", "slam", "wind", "px4")
+        self._rngs = {name: np.random.default_rng(seeds[order.index(name)]) for name in SOURCES}
         specs = dict(DEFAULT_SENSORS)
         specs.update(sensors or {})
         self.sensors = {name: AltitudeSensorModel(specs[name], 1, self._rngs[name], self.dt) for name in SOURCES}
-        for name, on in (enabled or {}).items():
+        for name, on in {**{n: n in ONBOARD_SOURCES for n in SOURCES}, **(enabled or {})}.items():
             self.sensors[name].enabled = bool(on)
         self.faults = {name: SensorFault() for name in SOURCES}
         self._last_value: dict[str, float] = {}
@@ -91,7 +100,7 @@ class SimulatedVehicle:
         self.wind_model = (
             None
             if cfg.is_calm
-            else WindModel(cfg, self.dt / self.substeps, 1, seed=int(seeds[-1].generate_state(1)[0]))
+            else WindModel(cfg, self.dt / self.substeps, 1, seed=int(seeds[order.index("wind")].generate_state(1)[0]))
         )
         self.wind_mps = 0.0
         self.t = 0.0

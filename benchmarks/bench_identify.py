@@ -31,7 +31,7 @@ import numpy as np
 
 from altitude_lqg import identification_cli
 from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import SOURCES
+from altitude_lqg.sensors import ONBOARD_SOURCES as SOURCES
 from altitude_lqg.testing.synthetic_bags import STORAGES, simulate_flights, write_flight_bag
 
 TARGET_S = 10.0

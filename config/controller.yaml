@@ -7,12 +7,13 @@
     plant_file: ""  # plant file for the start-up design ('' = packaged) [read-only]
     rate_hz: 1000.0  # control rate [Hz] [read-only]
     lockstep: false  # tick once per /clock message (simulator lockstep) [read-only]
-    sensor_source: "pressure"  # altitude source (pressure, gps, slam)
-    source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out (names from sensor_source's choices, no repeats) (pressure, gps, slam)
+    sensor_source: "pressure"  # altitude source (pressure, gps, slam, px4)
+    source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out (names from sensor_source's choices, no repeats) (pressure, gps, slam, px4)
     pressure_topic: "sensors/pressure"  # FluidPressure topic [read-only]
     gps_topic: "sensors/gps"  # NavSatFix topic [read-only]
     slam_topic: "slam/pose"  # SLAM pose topic [read-only]
     slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
+    px4_topic: "px4/altitude"  # PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, covariance[14] = epv^2, stamp = PX4's sample time) [read-only]
     reference_pressure_pa: 0.0  # pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa) [Pa] [read-only]
     gps_home_samples: 10  # GPS fixes averaged for the home altitude [read-only]
     gate_sigma: 6.0  # innovation gate, multiples of the innovation std
@@ -83,3 +84,13 @@
       bias_rw_m_per_sqrt_s: 0.0001  # fused: slam bias random walk [m/s^0.5] [read-only]
       latency_s: 0.03  # fused: slam latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
+    px4:
+      rate_hz: 100.0  # px4 sample rate the observer assumes [Hz]
+      noise_std_m: 0.01  # px4 altitude noise std [m]
+      input_noise_scale: 1.0e-05  # px4 observer LTR input-noise weight (1 = full recovery)
+      timeout_s: 0.3  # px4 timeout -> fallback [s]
+      offset_time_constant_s: 2.0  # px4 offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # px4: integrator on r - z_hat instead of r - y (for a noisy source)
+      bias_rw_m_per_sqrt_s: 0.0001  # fused: px4 bias random walk [m/s^0.5] [read-only]
+      latency_s: 0.0  # fused: px4 latency assumed for unstamped samples [s] [read-only]
+      freeze_samples: 10  # px4: identical values in a row that mean a stuck sensor (0 = off, else >= 2)

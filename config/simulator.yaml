@@ -32,6 +32,7 @@
     pressure_topic: "sensors/pressure"  # barometer publication [read-only]
     gps_topic: "sensors/gps"  # GPS publication [read-only]
     slam_topic: "slam/pose"  # SLAM pose publication [read-only]
+    px4_topic: "px4/altitude"  # PX4-style altitude publication (PoseWithCovarianceStamped) [read-only]
     wind:
       steady_mps: 0.0  # steady vertical wind, positive up [m/s] [read-only]
       gust_start_s: [0.0]  # 1-cosine gust start times (empty list: [] is not typed in ROS, so gusts with amplitude 0 are none) [s] [read-only]
@@ -70,3 +71,13 @@
       dropout_s: 0.5  # slam dropout length [s]
       bias_m: 0.0  # fault injection: slam altitude offset [m]
       frozen: false  # fault injection: slam repeats its last value
+    px4:
+      enabled: false  # publish the px4 sensor
+      rate_hz: 100.0  # px4 sample rate [Hz]
+      noise_std_m: 0.01  # px4 white altitude noise std [m]
+      latency_s: 0.0  # px4 delay of each sample [s]
+      drift_std_m_per_sqrt_s: 0.0  # px4 random-walk bias [m/sqrt(s)]
+      dropout_rate_hz: 0.0  # px4 dropouts per second [1/s]
+      dropout_s: 0.0  # px4 dropout length [s]
+      bias_m: 0.0  # fault injection: px4 altitude offset [m]
+      frozen: false  # fault injection: px4 repeats its last value

@@ -9,7 +9,7 @@ Arguments: thrust_model_factor (PX4 THR_MDL_FAC as the vehicle flies it), engage
 offboard and arm by itself once the setpoint stream has warmed up; default false), horizontal_hold
 (a level attitude setpoint holds NO horizontal position; default false), rate_hz (setpoint rate),
 gains_file (controller gains from `design`, '' = designed at start-up), namespace.
-The controller flies PX4's own fused altitude (px4/altitude_pose) as its only source. Without
+The controller flies PX4's own fused altitude (px4/altitude, source px4) as its only source. Without
 ros2 launch (pip-only): the two `altitude-lqg` command lines in docs/px4.md.
 """
 
@@ -63,10 +63,9 @@ def generate_launch_description() -> LaunchDescription:
                     {
                         "gains_file": LaunchConfiguration("gains_file"),
                         # PX4's fused estimate is the only source: never fused again with raw sensors
-                        "sensor_source": "slam",
-                        "slam_topic": "px4/altitude_pose",
-                        "slam.rate_hz": 100.0,
-                        "slam.noise_std_m": 0.05,
+                        # (the fallback order names sources that never arrive here: px4 timing out
+                        # leaves none, and the controller descends in its failsafe)
+                        "sensor_source": "px4",
                     }
                 ],
             ),

@@ -64,7 +64,7 @@ def test_json_report_has_the_public_keys(paper_run):
     rep = json.loads(lines[0])
     _check_keys(rep)
     np.testing.assert_allclose(rep["K"], [12.29, 3.576, 0.04937, -7.071], rtol=1e-3)
-    assert set(rep["multirate"]) == {"pressure", "gps", "slam"}
+    assert set(rep["multirate"]) == {"pressure", "gps", "slam", "px4"}
     assert rep["files"]["gains"] == str(out / "gains.yaml")
 
 

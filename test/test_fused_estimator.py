@@ -127,3 +127,34 @@ def test_rejections_are_counted_and_never_reach_the_filter(gains):
         assert est.submit("pressure", value, stamp, 0.0) == reason
     assert est.rejected_total() == 5
     assert est.tick(0.0) == pytest.approx(0.10)
+
+
+
+def test_px4_samples_are_gated_with_their_own_variance(gains) -> None:
+    """px4 carries PX4's epv with each sample: 0.5 m off is gated at epv 1 cm, accepted at epv 1 m (the
+    LTR estimator takes the argument and ignores it: its observer gains are fixed per source)."""
+    gated = {}
+    for std in (0.01, 1.0):
+        est = FusedEstimator(gains, EstimatorConfig(sensor_source="px4", source_priority=("px4",)))
+        rng = np.random.default_rng(1)
+        for k in range(500):  # on the ground, px4 at 100 Hz with 1 cm noise: the frame zero
+            t = k * DT
+            if k % 10 == 0:
+                assert est.submit("px4", float(rng.normal(0.0, 0.01)), max(t, 1e-9), t, 0.01) is None
+            est.tick(t)
+        t = 500 * DT
+        assert est.submit("px4", 0.5, t, t, std) is None
+        est.tick(t)
+        gated[std] = est.valid["px4"].rejected["gated"]
+    assert gated == {0.01: 1, 1.0: 0}
+
+
+def test_a_malformed_px4_variance_is_a_counted_rejection(gains) -> None:
+    from altitude_lqg.sensors import px4_std_reason
+
+    assert [px4_std_reason(v) for v in (1e-4, 0.0, math.nan, math.inf, -1e-6, 1e9)] == [
+        None, None, "non_finite", "non_finite", "out_of_range", "out_of_range"
+    ]
+    est = FusedEstimator(gains, EstimatorConfig(sensor_source="px4", source_priority=("px4",)))
+    assert est.submit("px4", px4_std_reason(math.nan) or 0.0, 1e-3, 1e-3) == "non_finite"  # as the node submits it
+    assert est.valid["px4"].rejected["non_finite"] == 1 and est.valid["px4"].accepted == 0

@@ -60,3 +60,42 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
         assert st.shape[1] == 9 and st[-1, 8] == 2.0  # controller_state ends with the phase (2 = flight)
     finally:
         obs.close()
+
+
+@pytest.mark.parametrize("estimator", ["fused", "ltr"])
+def test_px4_source_alone_flies_the_nominal_plant(procs, estimator):
+    """The px4 source (PX4's estimate as px4_bridge publishes it: PoseWithCovarianceStamped with epv^2)
+    as the only source, simulated: the fused estimator takes each sample's variance from the message.
+    (The heavy corner from the ground with this 1 cm source alone is issue 9's open trim problem: the
+    fused estimator climbs to 1.3 m in 11 s, the LTR observer gates every sample on the ground.)"""
+    obs = LoopClient(name="test_observer", procs=procs)
+    try:
+        off = {f"{s}.enabled": False for s in ("pressure", "gps", "slam")}
+        start_pair(
+            procs,
+            sim_params={"initial_altitude_m": 0.0, "px4.enabled": True, **off},
+            ctl_params={"estimator": estimator, "sensor_source": "px4", "source_priority": ["px4"]},
+        )
+        obs.run_until(1.0)
+        obs.publish_setpoint(2.0)
+        step_t, end = 12.0, 20.0
+        obs.run_until(step_t)
+        obs.publish_setpoint(3.0)
+        obs.run_until(end)
+        t, z = obs.truth()
+        hover = window(t, z, step_t - 3.0, step_t)
+        overshoot = (window(t, z, step_t, end).max() - 3.0) / 1.0
+        late = np.abs(window(t, z, step_t + 5.0, end) - 3.0).max()
+        print(
+            f"\npx4 alone, {estimator}, nominal plant: hover max |z - 2| {np.abs(hover - 2.0).max():.3f} m; "
+            f"1 m step overshoot {100 * overshoot:.1f} %, max |e| from 5 s after {late:.3f} m"
+        )
+        last = obs.diag[-1].values
+        assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
+        # measured (lockstep): fused 0.3 cm, 0.3 %, 0.4 cm; ltr 1.8 cm, -0.8 %, 1.7 cm
+        hover_max, late_max = {"fused": (0.01, 0.01), "ltr": (0.03, 0.03)}[estimator]
+        assert np.abs(hover - 2.0).max() <= hover_max
+        assert overshoot <= 0.03
+        assert late <= late_max
+    finally:
+        obs.close()

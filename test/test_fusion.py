@@ -110,3 +110,23 @@ def test_nominal_take_off_hover_and_step_on_the_barometer() -> None:
     assert overshoot < 0.06  # measured 3.9 %
     airborne = phase == FLIGHT
     assert u[airborne].min() > 0.12 and u[airborne].max() < 0.9
+
+
+def test_a_sample_with_its_own_variance_gets_the_kalman_weight_of_that_variance(model: FusionModel) -> None:
+    """px4's samples carry PX4's epv: the update uses that variance instead of the source's."""
+    moves = {}
+    for r in (None, 0.3**2):
+        f = FusedFilter(model, "px4")
+        f.set_landed(False)
+        for k in range(500):
+            if k % 10 == 0:
+                f.correct("px4", 0.0)
+            f.predict(0.0)
+        e, std, h = f.innovation("px4", 0.05, 0, r)
+        assert std**2 == pytest.approx(float(h @ f.p @ h) + (model.r["px4"] if r is None else r), rel=1e-9)
+        expected = float((f.p @ h)[0]) * float(e) / std**2
+        z0 = float(f.z)
+        f.update(e, std, h)
+        moves[r] = float(f.z) - z0
+        assert moves[r] == pytest.approx(expected, rel=1e-12)
+    assert 0 < moves[0.3**2] < 0.2 * moves[None]

@@ -25,7 +25,7 @@ from altitude_lqg.identification import (
     regularise_command_times,
 )
 from altitude_lqg.model import PlantParams, load_plant
-from altitude_lqg.sensors import SOURCES
+from altitude_lqg.sensors import ONBOARD_SOURCES as SOURCES
 from altitude_lqg.testing.synthetic_bags import simulate_flights, write_flight_bag
 
 # inside the Table 1 box; outside it (every parameter); inside with a lag too short for 50 Hz baro

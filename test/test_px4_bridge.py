@@ -1,7 +1,7 @@
 """The px4_bridge over DDS with the fake PX4 (test/fake_px4.py) and the package's controller, in lockstep.
 
 Processes: fake_px4 (owns /clock), px4_bridge (relays the clock to the controller, acknowledges each
-tick) and the controller (sensor_source slam on px4/altitude_pose, clock remapped to the bridge's).
+tick) and the controller (sensor_source px4 on the bridge's px4/altitude, clock remapped to the bridge's).
 The fake PX4 is the test's eye on the PX4 side: fake_px4/state (what it received, its mode, the
 vehicle's state). px4_msgs comes from scripts/build_px4_msgs.sh (scripts/test.sh runs it).
 """
@@ -134,10 +134,8 @@ def start_flight(
     cp: dict[str, object] = {
         "lockstep": True,
         "use_sim_time": True,
-        "sensor_source": "slam",
-        "slam_topic": "px4/altitude_pose",
-        "slam.rate_hz": 100.0,
-        "slam.noise_std_m": 0.01,
+        "sensor_source": "px4",  # px4/altitude: PX4's estimate, its epv^2 and sample time, 100 Hz
+        "source_priority": ["px4"],  # flying through PX4 there is no other source to fall back to
     }
     procs.start("fake_px4", node_argv_path(FAKE, fp))
     procs.start("bridge", node_argv(BRIDGE_MODULE, bp))

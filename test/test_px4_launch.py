@@ -39,5 +39,9 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     _, ctl = _node_params(nodes["controller"], args, mods)
     assert set(bridge) <= {p.name for p in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
     assert set(ctl) <= {n for n, _, _ in parameter_table()}
-    bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_pose_topic"]
-    assert ctl["slam_topic"] == bridge_out and ctl["sensor_source"] == "slam"
+    # the controller's px4 source on the bridge's px4/altitude, flown alone
+    from altitude_lqg.params import defaults
+
+    bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_topic"]
+    assert defaults("controller")["px4_topic"] == bridge_out and "px4_topic" not in ctl
+    assert ctl["sensor_source"] == "px4", ctl

@@ -19,7 +19,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -47,6 +47,7 @@ from altitude_lqg.nodes.common import (
 )
 from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
 from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS
+from altitude_lqg.sensors import px4_std_reason
 
 
 class AltitudeControllerNode(Node):
@@ -88,6 +89,7 @@ class AltitudeControllerNode(Node):
         self.conv_pressure = PressureConverter(float(v["reference_pressure_pa"]))
         self.conv_gps = GpsConverter(home_samples=int(v["gps_home_samples"]))
         self.conv_slam = SlamConverter()
+        self.conv_px4 = SlamConverter()
         self._make_topics(v)
         self._next_estimate = -math.inf
         self._next_diag = -math.inf
@@ -117,6 +119,7 @@ class AltitudeControllerNode(Node):
             (FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos),
             (NavSatFix, v["gps_topic"], self._on_gps, sensor_qos),
             (slam_type, v["slam_topic"], self._on_slam, sensor_qos),
+            (PoseWithCovarianceStamped, v["px4_topic"], self._on_px4, sensor_qos),
             (Float64, "altitude_setpoint", self._on_setpoint, qos),
         ):
             self.create_subscription(msg_type, topic, shutdown_safe(callback), profile, qos_overriding_options=over)
@@ -194,10 +197,10 @@ class AltitudeControllerNode(Node):
             return 0.0 if self._last_tick_t is None else self._last_tick_t
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _submit(self, source: str, value: float | str, stamp: Any) -> None:
+    def _submit(self, source: str, value: float | str, stamp: Any, std_m: float | None = None) -> None:
         assert self.estimator is not None
         st = stamp_to_s(stamp)
-        reason = self.estimator.submit(source, value, st, self._now())
+        reason = self.estimator.submit(source, value, st, self._now(), std_m)
         if reason is None and not self.lockstep:
             self.timing.sample_arrived(source, st)
         elif reason is not None and reason != "initialising":
@@ -212,6 +215,16 @@ class AltitudeControllerNode(Node):
     def _on_slam(self, msg: Any) -> None:
         pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
         self._submit("slam", self.conv_slam(float(pose.position.z)), msg.header.stamp)
+
+    def _on_px4(self, msg: PoseWithCovarianceStamped) -> None:
+        variance = float(msg.pose.covariance[14])
+        bad = px4_std_reason(variance)
+        if bad is not None:
+            self._submit("px4", bad, msg.header.stamp)  # counted as the malformed sample it is
+            return
+        # epv^2 as each sample's noise; 0 (a publisher that leaves it empty): px4.noise_std_m
+        std = math.sqrt(variance) if variance > 0.0 else None
+        self._submit("px4", self.conv_px4(float(msg.pose.pose.position.z)), msg.header.stamp, std)
 
     def _on_setpoint(self, msg: Float64) -> None:
         assert self.estimator is not None

@@ -12,7 +12,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -198,6 +198,7 @@ class PlantSimulatorNode(Node):
             "pressure": self.create_publisher(FluidPressure, g("pressure_topic").value, qos),
             "gps": self.create_publisher(NavSatFix, g("gps_topic").value, qos),
             "slam": self.create_publisher(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos),
+            "px4": self.create_publisher(PoseWithCovarianceStamped, g("px4_topic").value, qos),
         }
         self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -426,6 +427,13 @@ def sample_message(s: Sample, stamp: float, node: PlantSimulatorNode) -> Any:
         sd = node.vehicle.sensors["gps"].spec.noise_std_m
         m.position_covariance = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, sd * sd]
         m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    elif s.source == "px4":
+        m = PoseWithCovarianceStamped()  # as the px4_bridge publishes PX4's altitude
+        m.header.frame_id = node.frame_id
+        m.pose.pose.position.z = s.value
+        m.pose.pose.orientation.w = 1.0
+        sd = node.vehicle.sensors["px4"].spec.noise_std_m
+        m.pose.covariance[14] = sd * sd
     elif node.slam_odometry:
         m = Odometry()
         m.header.frame_id = node.frame_id

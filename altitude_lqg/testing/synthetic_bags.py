@@ -32,7 +32,13 @@ from rosbags.typesys import Stores, get_typestore
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, design
 from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel, SensorSpec, altitude_to_pressure_pa
+from altitude_lqg.sensors import (
+    DEFAULT_SENSORS,
+    ONBOARD_SOURCES,
+    AltitudeSensorModel,
+    SensorSpec,
+    altitude_to_pressure_pa,
+)
 from altitude_lqg.simulation import simulate
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -116,8 +122,8 @@ def simulate_flights(
     designed for the nominal plant, ``source`` in the loop, all sensors at their default noise.
     ``z0_m`` > 0 starts in hover at that altitude (a recording started in flight). ``sensor``
     replaces the default spec of the source in the loop (recorded under ``source``)."""
-    if source not in SOURCES:
-        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    if source not in ONBOARD_SOURCES:
+        raise ValueError(f"source must be one of {ONBOARD_SOURCES}, got {source!r}")
     plist = list(plants)
     n = len(plist)
     gains = gains or design(PlantParams())
@@ -143,13 +149,13 @@ def simulate_flights(
     z = np.hstack([np.full((n, 1), max(z0_m, 0.0)), res.z[:, :-1]])
     v = np.hstack([np.zeros((n, 1)), res.v[:, :-1]])
     samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for s in SOURCES:
+    for s in ONBOARD_SOURCES:
         spec = (sensor or DEFAULT_SENSORS[s]) if s == source else DEFAULT_SENSORS[s]
         if s == source:
             ticks = np.array([i for i, _ in rec.samples], dtype=float)
             ys = np.array([y for _, y in rec.samples]).reshape(len(rec.samples), n)
         else:
-            model = AltitudeSensorModel(spec, n, np.random.default_rng([seed, SOURCES.index(s) + 1]), dt)
+            model = AltitudeSensorModel(spec, n, np.random.default_rng([seed, ONBOARD_SOURCES.index(s) + 1]), dt)
             tick_list, y_list = [], []
             for i in range(k):
                 y = model.step(i * dt, z[:, i])
