@@ -1,11 +1,18 @@
 """`altitude-lqg design`: LQG/LTR design, robustness report, gains file and figures.
 
-    altitude-lqg design [--plant FILE] [--q-i X] [--mu X] [--r X] [--rate HZ] [--search] [--out DIR] [--json]
+    altitude-lqg design [--plant FILE] [--q-i X] [--mu X] [--r X] [--rate HZ] [--command-rate-hz HZ] [--search]
+                        [--out DIR] [--json]
 
 Writes DIR/gains.yaml (the ROS 2 parameters file the controller node loads) and the PNG figures of
 :mod:`altitude_lqg.design_figures` into DIR (default ``design_out``). With --json prints one JSON
 object (non-finite numbers, e.g. an infinite gain margin, are printed as null); otherwise a readable
 report. Bad input -> one line on stderr, exit status 2.
+
+--command-rate-hz F analyses the flown multirate loops also with the command held at F Hz between the
+controller and the plant, as the PX4 bridge (its ``rate_hz``) passes the controller's thrust on: the JSON
+gets "command_rate_hz" and, per source, multirate[source]["at_command_rate"]
+(:class:`~altitude_lqg.robustness.CommandRateReport` plus "phase_margin_cost_deg", the phase margin lost
+against the loop without a hold); the figures are the worst over the bridge's phase against the sensor.
 
 --search looks for design weights (R, q_v, q_t, q_I, mu; q_z = 1 fixes the scale, since scaling Q and
 R together leaves K unchanged) whose 1 kHz sampled-data loop meets every bound with the largest
@@ -55,11 +62,13 @@ from altitude_lqg.robustness import (
     RobustnessReport,
     StepMetrics,
     analyse,
+    analyse_command_rate,
     analyse_multirate,
     evaluate_bounds,
     frequency_grid,
     ideal_step,
     inverse_uncertainty,
+    lifted_schedule,
     response,
     sampled_closed_loop_decay_rate,
     sampled_loop,
@@ -140,6 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
             help=f"{what} (default {getattr(d, name):g}; with --fused {getattr(f, name):g})",
         )
     p.add_argument("--rate", type=_positive("--rate"), default=DEFAULT_RATE_HZ, help="controller rate [Hz]")
+    p.add_argument(
+        "--command-rate-hz",
+        type=_positive("--command-rate-hz"),
+        default=None,
+        metavar="HZ",
+        help="also analyse the flown loops with the command held at this rate (the PX4 bridge's rate_hz), <= --rate",
+    )
     p.add_argument(
         "--ref-time-constant",
         type=_non_negative("--ref-time-constant"),
@@ -332,7 +348,9 @@ def search(box: PlantBox, rate_hz: float, base: DesignWeights, points: int = 3) 
 _clean = json_safe
 
 
-def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -> dict:
+def build_report(
+    gains: DigitalGains, box: PlantBox, robust: RobustnessReport, command_rate_hz: float | None = None
+) -> dict:
     """The --json object (before cleaning): gains, bounds, margins, multirate loops, time-domain figures."""
     multirate = {}
     observers = {}
@@ -348,18 +366,24 @@ def build_report(gains: DigitalGains, box: PlantBox, robust: RobustnessReport) -
             "noise_std_m": spec.noise_std_m,
             "input_noise_scale": spec.input_noise_scale,
         }
+        integrate = DEFAULT_INTEGRATE_ESTIMATE.get(name, False)
         try:
-            multirate[name] = analyse_multirate(
-                gains, box, name, spec.rate_hz, obs, spec.latency_s, DEFAULT_INTEGRATE_ESTIMATE.get(name, False)
-            ).as_dict()
+            flown = analyse_multirate(gains, box, name, spec.rate_hz, obs, spec.latency_s, integrate)
+            multirate[name] = flown.as_dict()
         except ValueError as exc:
             multirate[name] = {"error": str(exc)}
+            continue
+        if command_rate_hz is not None:
+            held = analyse_command_rate(gains, box, name, spec.rate_hz, obs, spec.latency_s, integrate, command_rate_hz)
+            cost = multirate[name]["phase_margin_deg"] - held.phase_margin_deg
+            multirate[name]["at_command_rate"] = {**held.as_dict(), "phase_margin_cost_deg": cost}
     nominal, corners = tracking(gains, box, gains.ref_time_constant_s)
     noisy = noisy_step(gains)
     return {
         "plant": {**gains.plant.as_dict(), "g": gains.plant.g},
         "weights": dataclasses.asdict(gains.weights),
         "rate_hz": gains.rate_hz,
+        "command_rate_hz": command_rate_hz,
         "K": list(gains.k_continuous),
         "Kf": list(gains.kf_continuous),
         "Kd": list(gains.kd),
@@ -404,6 +428,19 @@ def _fmt(v: float | None, unit: str = "") -> str:
     if v is None:
         return "n/a"
     return "inf" if v == math.inf else "-inf" if v == -math.inf else f"{v:.2f}{unit}"
+
+
+def _command_rate_line(held: dict, rate_hz: float) -> str:
+    """One source's loop with the bridge's hold: worst over the bridge's phase, and the phase margin it costs."""
+    cost = held["phase_margin_cost_deg"]
+    cost_text = "all of it" if cost is None or cost == math.inf else f"{_fmt(cost)} deg"
+    return (
+        f"    at {held['command_rate_hz']:g} Hz commands (held; worst of {held['offsets']} bridge phases): "
+        f"GM +{_fmt(held['gain_margin_upper_db'])}/{_fmt(held['gain_margin_lower_db'])} dB, "
+        f"PM {_fmt(held['phase_margin_deg'])} deg (best phase {_fmt(held['best_phase_margin_deg'])}), "
+        f"16 corners {'stable' if held['corners_stable'] else 'UNSTABLE'}; "
+        f"the hold costs {cost_text} of phase margin vs {rate_hz:g} Hz"
+    )
 
 
 def text_report(rep: dict, robust: RobustnessReport) -> str:
@@ -455,6 +492,8 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {label:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
             f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
         )
+        if "at_command_rate" in mr:
+            lines.append(_command_rate_line(mr["at_command_rate"], rep["rate_hz"]))
     lines.append("")
     lines.append(
         f"flown with the fused estimator (steady-state gains, nominal + 16 corners; need PM >= "
@@ -477,6 +516,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
     unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]
     if unstable:
         lines.append(f"  WARNING: with {', '.join(unstable)} some Table 1 corner plant is unstable with this design")
+    held = [n for n, mr in rep["multirate"].items() if not mr.get("at_command_rate", {}).get("corners_stable", True)]
+    if held:
+        lines.append(
+            f"  WARNING: with commands held at {rep['command_rate_hz']:g} Hz, the loop with {', '.join(held)} is "
+            "unstable on some corner plant (or nominally) at some bridge phase"
+        )
     td = rep["time_domain"]
     lines.append("")
     lines.append("1 m step from hover (5 % band):")
@@ -518,12 +563,26 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
 # ---------------------------------------------------------------------------------------------------
 
 
+def _check_command_rate(command_rate_hz: float | None, rate_hz: float) -> None:
+    """--command-rate-hz: at most the controller's rate, and a schedule the lifted analysis can hold."""
+    if command_rate_hz is None:
+        return
+    if command_rate_hz > rate_hz:
+        raise UserError(f"--command-rate-hz must be <= --rate ({rate_hz:g} Hz), got {command_rate_hz:g}")
+    for spec in DEFAULT_SENSORS.values():
+        try:
+            lifted_schedule(rate_hz, spec.rate_hz, command_rate_hz)
+        except ValueError as exc:
+            raise UserError(f"--command-rate-hz: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise UserError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {args.rate:g}")
+    _check_command_rate(args.command_rate_hz, args.rate)
     box = load_plant(args.plant)
     base = FUSED_WEIGHTS if (args.fused or args.fused_search) else DesignWeights()
     names = ("q_z", "q_v", "q_t", "q_i", "r", "mu", "rn0")
@@ -550,7 +609,7 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
         tc, prefilter_rows = choose_prefilter(gains, box)
         gains = dataclasses.replace(gains, ref_time_constant_s=tc)
     robust = analyse(gains, box)
-    rep = build_report(gains, box, robust)
+    rep = build_report(gains, box, robust, args.command_rate_hz)
     rep["flown_fused"] = [f.as_dict() for f in fused_design.analyse_flown(gains, box)]
     if fused_points is not None:
         rep["fused_search"] = {

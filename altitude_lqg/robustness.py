@@ -446,10 +446,17 @@ class MultirateReport:
     nominal_radius: float
     corners_stable: bool
     worst_corner_radius: float
+    # with a command hold (:func:`analyse_multirate` ``command_rate_hz``); left out of as_dict without one
+    command_rate_hz: float | None = None
+    commands_per_period: int = 0  # bridge samples of the command per lifted period
+    command_offset_ticks: int = 0
 
     def as_dict(self) -> dict:
         out = dict(self.__dict__)
         out["observer_l"] = list(self.observer_l)
+        if self.command_rate_hz is None:
+            for key in ("command_rate_hz", "commands_per_period", "command_offset_ticks"):
+                del out[key]
         return out
 
 
@@ -475,6 +482,7 @@ def _tick_matrices(
     sample: bool,
     latency: bool,
     integrate_estimate: bool = False,
+    command_hold: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One controller tick of the multirate loop as X' = (A0 + k A1) X, X = [x_plant 3, x_prior 3, x_I, hold, y_last].
 
@@ -482,6 +490,9 @@ def _tick_matrices(
     (the held sample when ``latency``, else the current altitude); ``sample``: the sensor samples now.
     y_last is the measurement the integrator integrates, held between corrections (the corrected
     estimate instead with ``integrate_estimate``, as the estimator does for GPS).
+    ``command_hold``: None, the plant receives every tick's command (9 states, as without a bridge);
+    True / False, a bridge between controller and plant samples the command this tick / holds the last
+    one (see :func:`_with_command_hold`; X gains the held command u_h).
     """
     a, b, c = linear_plant(plant)
     ag, bg, *_ = scipy.signal.cont2discrete((a, b, c, np.zeros((1, 1))), gains.dt, method="zoh")
@@ -521,7 +532,33 @@ def _tick_matrices(
     if latency:
         # hold register: the true altitude sampled now, else keep it (unused, hence 0, without latency)
         a0[ix_h, 0 if sample else ix_h] = 1.0
-    return a0, a1
+    if command_hold is None:
+        return a0, a1
+    return _with_command_hold(a0, a1, u_row, bg, command_hold)
+
+
+def _with_command_hold(
+    a0: np.ndarray, a1: np.ndarray, u_row: np.ndarray, bg: np.ndarray, sample_now: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The tick (a0, a1) over X (9) extended by the command a bridge holds, u_h (X[9]).
+
+    At the bridge's ticks u_h <- k u and the plant integrates k u (the tick's own command, scaled by
+    the margin gain k at the plant input); between them u_h is kept and the plant integrates it. The
+    observer's prediction (rows 3..5 of a0) keeps the unscaled u it computed: the controller does not
+    know about the hold.
+    """
+    n = a0.shape[0]
+    b0 = np.zeros((n + 1, n + 1))
+    b1 = np.zeros((n + 1, n + 1))
+    b0[:n, :n] = a0
+    b1[:n, :n] = a1
+    if sample_now:
+        b1[n, :n] = u_row[0]
+    else:
+        b1[0:3, :] = 0.0
+        b0[0:3, n] = bg[:, 0]
+        b0[n, n] = 1.0
+    return b0, b1
 
 
 def _monodromy(
@@ -532,11 +569,15 @@ def _monodromy(
     samples: list[int],
     latency_ticks: int,
     integrate_estimate: bool = False,
+    command_ticks: list[int] | None = None,
 ) -> Callable[[complex], np.ndarray]:
+    """k -> the lifted loop over ``period`` ticks; ``command_ticks``: the ticks at which a bridge samples
+    the command (None: the plant receives every tick's command, no hold state)."""
     released = {(s + latency_ticks) % period for s in samples}
     sampled = set(samples)
     latency = latency_ticks > 0
-    kinds = [(j in released, latency and j in sampled) for j in range(period)]
+    held = None if command_ticks is None else set(command_ticks)
+    kinds = [(j in released, latency and j in sampled, None if held is None else j in held) for j in range(period)]
     # runs of identical ticks (most ticks only predict) are raised to a power instead of multiplied out
     runs: list[tuple[np.ndarray, np.ndarray, int]] = []
     for j, kind in enumerate(kinds):
@@ -544,16 +585,49 @@ def _monodromy(
             a0, a1, count = runs[-1]
             runs[-1] = (a0, a1, count + 1)
         else:
-            runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency, integrate_estimate), 1))
+            runs.append((*_tick_matrices(gains, plant, obs, kind[0], kind[1], latency, integrate_estimate, kind[2]), 1))
+    n = runs[0][0].shape[0]
 
     def m(k: complex) -> np.ndarray:
-        out = np.eye(9)
+        out = np.eye(n)
         for a0, a1, count in runs:
             step = a0 + k * a1 if isinstance(k, complex) else a0 + float(k) * a1
             out = np.linalg.matrix_power(step, count) @ out
         return out
 
     return m
+
+
+MAX_LIFTED_TICKS = 2000  # a longer common period of sensor and bridge schedules is refused (cost)
+
+
+def lifted_schedule(
+    rate_hz: float, sensor_rate_hz: float, command_rate_hz: float | None = None, command_offset_ticks: int = 0
+) -> tuple[int, list[int], list[int] | None]:
+    """(period, sensor sample ticks, bridge command ticks or None) over the common period of both schedules.
+
+    The bridge samples the command at the first controller tick at or after each of its periods
+    (:func:`sample_schedule`, exact for a non-integer ratio rate / command rate), shifted by
+    ``command_offset_ticks`` against the sensor. None when there is no bridge or it runs at the
+    controller's rate (every command reaches the plant, the loop of today's analysis).
+    """
+    period, samples = sample_schedule(rate_hz, sensor_rate_hz)
+    if command_rate_hz is None:
+        return period, samples, None
+    if not (math.isfinite(command_rate_hz) and 0.0 < command_rate_hz <= rate_hz):
+        raise ValueError(f"command rate must be > 0 and <= the controller rate {rate_hz:g} Hz, got {command_rate_hz:g}")
+    q, holds = sample_schedule(rate_hz, command_rate_hz)
+    if q == 1:
+        return period, samples, None
+    lifted = math.lcm(period, q)
+    if lifted > MAX_LIFTED_TICKS:
+        raise ValueError(
+            f"command rate {command_rate_hz:g} Hz: its schedule and the sensor's repeat only every {lifted} ticks "
+            f"(> {MAX_LIFTED_TICKS}); choose a rate dividing {rate_hz:g} Hz more simply"
+        )
+    samples = [s + i * period for i in range(lifted // period) for s in samples]
+    commands = sorted((h + i * q + command_offset_ticks) % lifted for i in range(lifted // q) for h in holds)
+    return lifted, samples, commands
 
 
 def analyse_multirate(
@@ -564,23 +638,29 @@ def analyse_multirate(
     observer: ObserverGain,
     latency_s: float = 0.0,
     integrate_estimate: bool = False,
+    command_rate_hz: float | None = None,
+    command_offset_ticks: int = 0,
 ) -> MultirateReport:
     """Margins and corner stability of the loop corrected by one source (see :class:`MultirateReport`).
 
     ``integrate_estimate``: the integrator holds the corrected estimate instead of the measurement
-    (the estimator's per-source option, on for GPS by default).
+    (the estimator's per-source option, on for GPS by default). ``command_rate_hz``: a bridge (the PX4
+    bridge's ``rate_hz``) samples the command at this rate and the plant holds it in between; the
+    margin gain k then scales what the bridge passes on (:func:`_with_command_hold`). None, or the
+    controller's rate, analyses the loop without a hold (the same numbers as without the argument).
     """
-    period, samples = sample_schedule(gains.rate_hz, sensor_rate_hz)
+    period, samples, commands = lifted_schedule(gains.rate_hz, sensor_rate_hz, command_rate_hz, command_offset_ticks)
     latency_ticks = round(latency_s / gains.dt)
     spacing = min(np.diff([*samples, samples[0] + period]))
     if latency_ticks >= spacing:
         raise ValueError(f"{source}: latency {latency_s} s must be shorter than the sample spacing for this analysis")
-    nominal = _monodromy(gains, gains.plant, observer, period, samples, latency_ticks, integrate_estimate)
+
+    def lifted(plant: PlantParams) -> Callable[[complex], np.ndarray]:
+        return _monodromy(gains, plant, observer, period, samples, latency_ticks, integrate_estimate, commands)
+
+    nominal = lifted(gains.plant)
     up, low, pm = margins_from_closed_loop(nominal, discrete=True)
-    radii = [
-        _spectral_figure(_monodromy(gains, p, observer, period, samples, latency_ticks, integrate_estimate)(1.0), True)
-        for p in box.corners()
-    ]
+    radii = [_spectral_figure(lifted(p)(1.0), True) for p in box.corners()]
     worst = max(radii)
     return MultirateReport(
         source=source,
@@ -595,6 +675,68 @@ def analyse_multirate(
         nominal_radius=_spectral_figure(nominal(1.0), True),
         corners_stable=bool(worst < 1.0),
         worst_corner_radius=worst,
+        command_rate_hz=None if command_rate_hz is None else float(command_rate_hz),
+        commands_per_period=period if commands is None else len(commands),
+        command_offset_ticks=command_offset_ticks,
+    )
+
+
+@dataclass(frozen=True)
+class CommandRateReport:
+    """The multirate loop of one source with the command held by a bridge at ``command_rate_hz``.
+
+    The bridge's ticks keep a phase of their own against the sensor's samples (neither clock is tied to
+    the other), and the margins depend strongly on it: the figures are the worst over every phase
+    (``offsets`` ticks, the distinct ones: offsets differing by the gcd of both periods are the same loop),
+    the best phase margin beside them, and the offset of the worst phase margin.
+    """
+
+    source: str
+    command_rate_hz: float
+    offsets: int
+    gain_margin_upper_db: float
+    gain_margin_lower_db: float
+    phase_margin_deg: float
+    best_phase_margin_deg: float
+    worst_offset_ticks: int
+    corners_stable: bool  # at every phase
+    worst_corner_radius: float
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def analyse_command_rate(
+    gains: DigitalGains,
+    box: PlantBox,
+    source: str,
+    sensor_rate_hz: float,
+    observer: ObserverGain,
+    latency_s: float = 0.0,
+    integrate_estimate: bool = False,
+    command_rate_hz: float | None = None,
+) -> CommandRateReport:
+    """:func:`analyse_multirate` with the bridge's hold at every phase against the sensor (see
+    :class:`CommandRateReport`); at the controller's rate the single loop without a hold."""
+    rate = gains.rate_hz if command_rate_hz is None else command_rate_hz
+    q, _ = sample_schedule(gains.rate_hz, rate) if rate <= gains.rate_hz else (1, [0])
+    p, _ = sample_schedule(gains.rate_hz, sensor_rate_hz)
+    reports = [
+        analyse_multirate(gains, box, source, sensor_rate_hz, observer, latency_s, integrate_estimate, rate, off)
+        for off in range(math.gcd(p, q))
+    ]
+    worst = min(reports, key=lambda r: r.phase_margin_deg)
+    return CommandRateReport(
+        source=source,
+        command_rate_hz=float(rate),
+        offsets=len(reports),
+        gain_margin_upper_db=min(r.gain_margin_upper_db for r in reports),
+        gain_margin_lower_db=max(r.gain_margin_lower_db for r in reports),
+        phase_margin_deg=worst.phase_margin_deg,
+        best_phase_margin_deg=max(r.phase_margin_deg for r in reports),
+        worst_offset_ticks=worst.command_offset_ticks,
+        corners_stable=all(r.corners_stable for r in reports),
+        worst_corner_radius=max(r.worst_corner_radius for r in reports),
     )
 
 
