@@ -432,14 +432,15 @@ def _fmt(v: float | None, unit: str = "") -> str:
 
 def _command_rate_line(held: dict, rate_hz: float) -> str:
     """One source's loop with the bridge's hold: worst over the bridge's phase, and the phase margin it costs."""
-    cost = held["phase_margin_cost_deg"]
-    cost_text = "all of it" if cost is None or cost == math.inf else f"{_fmt(cost)} deg"
-    return (
-        f"    at {held['command_rate_hz']:g} Hz commands (held; worst of {held['offsets']} bridge phases): "
+    head = f"    at {held['command_rate_hz']:g} Hz commands (held; worst of {held['offsets']} bridge phases): "
+    best = f"best phase PM {_fmt(held['best_phase_margin_deg'])} deg"
+    if held["phase_margin_deg"] in (None, -math.inf):
+        return head + f"UNSTABLE at some phase, nominal plant ({best})"
+    return head + (
         f"GM +{_fmt(held['gain_margin_upper_db'])}/{_fmt(held['gain_margin_lower_db'])} dB, "
-        f"PM {_fmt(held['phase_margin_deg'])} deg (best phase {_fmt(held['best_phase_margin_deg'])}), "
+        f"PM {_fmt(held['phase_margin_deg'])} deg ({best}), "
         f"16 corners {'stable' if held['corners_stable'] else 'UNSTABLE'}; "
-        f"the hold costs {cost_text} of phase margin vs {rate_hz:g} Hz"
+        f"costs {_fmt(held['phase_margin_cost_deg'])} deg of phase margin vs {rate_hz:g} Hz"
     )
 
 

@@ -68,6 +68,56 @@ def test_json_report_has_the_public_keys(paper_run):
     assert rep["files"]["gains"] == str(out / "gains.yaml")
 
 
+def test_without_a_command_rate_there_is_no_hold_in_the_report(paper_run):
+    rep = json.loads(paper_run[1])
+    assert rep["command_rate_hz"] is None
+    assert not any("at_command_rate" in mr or "command_rate_hz" in mr for mr in rep["multirate"].values())
+
+
+@pytest.fixture(scope="module")
+def held_run(tmp_path_factory):
+    """The paper's weights with the commands held at 100 Hz (the PX4 bridge's default rate_hz)."""
+    out = tmp_path_factory.mktemp("design_held")
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        code = design_cli.main(["--json", "--no-figures", "--command-rate-hz", "100", "--out", str(out)])
+    assert code == 0
+    return json.loads(buf.getvalue()), out
+
+
+def test_command_rate_figures_stand_next_to_the_ones_without_a_hold(held_run, paper_run):
+    rep, _ = held_run
+    plain = json.loads(paper_run[1])
+    assert rep["command_rate_hz"] == 100.0
+    keys = {"source", "command_rate_hz", "offsets", "gain_margin_upper_db", "gain_margin_lower_db"}
+    keys |= {"phase_margin_deg", "best_phase_margin_deg", "worst_offset_ticks", "corners_stable"}
+    keys |= {"worst_corner_radius", "phase_margin_cost_deg"}
+    held = {}
+    for name, mr in rep["multirate"].items():
+        held[name] = h = mr["at_command_rate"]
+        assert {k: v for k, v in mr.items() if k != "at_command_rate"} == plain["multirate"][name]  # unchanged
+        assert set(h) == keys
+        assert h["command_rate_hz"] == 100.0 and h["offsets"] >= 1
+        if h["phase_margin_deg"] is None:  # -inf: unstable at some phase (JSON null)
+            assert not h["corners_stable"] and h["phase_margin_cost_deg"] is None
+        else:
+            assert h["phase_margin_cost_deg"] == pytest.approx(mr["phase_margin_deg"] - h["phase_margin_deg"])
+    # measured (docs/px4.md): the barometer loses 9.98 deg, SLAM 5.03 deg; with GPS unstable at some phase
+    assert held["pressure"]["phase_margin_cost_deg"] == pytest.approx(9.98, abs=0.01)
+    assert held["slam"]["phase_margin_cost_deg"] == pytest.approx(5.03, abs=0.01)
+    assert held["gps"]["phase_margin_deg"] is None and held["gps"]["best_phase_margin_deg"] > 90.0
+
+
+def test_text_report_says_what_the_hold_costs(held_run):
+    rep, out = held_run
+    robust = analyse(load_gains_file(out / "gains.yaml"), load_plant())
+    text = design_cli.text_report(rep, robust)
+    held_lines = [ln for ln in text.splitlines() if ln.startswith("    at 100 Hz commands")]
+    assert len(held_lines) == len(rep["multirate"])
+    assert any("costs 9.98 deg of phase margin vs 1000 Hz" in ln for ln in held_lines)
+    assert any("UNSTABLE at some phase" in ln for ln in held_lines)  # GPS
+
+
 def test_gains_file_loads_back_with_the_reported_gains(paper_run):
     _, stdout, out = paper_run
     rep = json.loads(stdout)
@@ -128,6 +178,13 @@ def _write(tmp_path, text: str):
         lambda t: ["--no-such-flag"],
         lambda t: ["--search", "--search-points", "1"],
         lambda t: ["--out", _write(t, "a file, not a directory")],
+        lambda t: ["--command-rate-hz", "0"],
+        lambda t: ["--command-rate-hz", "-100"],
+        lambda t: ["--command-rate-hz", "nan"],
+        lambda t: ["--command-rate-hz", "fast"],
+        lambda t: ["--command-rate-hz", "1500"],  # above the controller's 1 kHz
+        lambda t: ["--rate", "500", "--command-rate-hz", "600"],
+        lambda t: ["--command-rate-hz", "0.001"],  # a lifted period of 10^6 ticks
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv_maker):
