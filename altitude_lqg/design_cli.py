@@ -13,6 +13,8 @@ controller and the plant, as the PX4 bridge (its ``rate_hz``) passes the control
 gets "command_rate_hz" and, per source, multirate[source]["at_command_rate"]
 (:class:`~altitude_lqg.robustness.CommandRateReport` plus "phase_margin_cost_deg", the phase margin lost
 against the loop without a hold); the figures are the worst over the bridge's phase against the sensor.
+The fused loops get "flown_fused_at_command_rate" (worst margins over nominal + 16 corners, one entry
+per loop of "flown_fused"), from the steady-state filter, which has no phase against the bridge.
 
 --search looks for design weights (R, q_v, q_t, q_I, mu; q_z = 1 fixes the scale, since scaling Q and
 R together leaves K unchanged) whose 1 kHz sampled-data loop meets every bound with the largest
@@ -444,6 +446,22 @@ def _command_rate_line(held: dict, rate_hz: float) -> str:
     )
 
 
+def _multirate_lines(rep: dict) -> list[str]:
+    lines = ["flown multirate loops (observer corrected at the sensor rate, with latency; * integrates z_hat):"]
+    for name, mr in rep["multirate"].items():
+        if "error" in mr:
+            lines.append(f"  {name}: {mr['error']}")
+            continue
+        label = name + ("*" if mr["integrate_estimate"] else "")
+        lines.append(
+            f"  {label:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
+            f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
+        )
+        if "at_command_rate" in mr:
+            lines.append(_command_rate_line(mr["at_command_rate"], rep["rate_hz"]))
+    return lines
+
+
 def text_report(rep: dict, robust: RobustnessReport) -> str:
     w = rep["weights"]
     lines = [
@@ -483,18 +501,7 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"16 corners {'stable' if getattr(robust, kind).corners_stable else 'UNSTABLE'}"
         )
     lines.append("")
-    lines.append("flown multirate loops (observer corrected at the sensor rate, with latency; * integrates z_hat):")
-    for name, mr in rep["multirate"].items():
-        if "error" in mr:
-            lines.append(f"  {name}: {mr['error']}")
-            continue
-        label = name + ("*" if mr["integrate_estimate"] else "")
-        lines.append(
-            f"  {label:<9} GM +{_fmt(mr['gain_margin_upper_db'])}/{_fmt(mr['gain_margin_lower_db'])} dB, "
-            f"PM {_fmt(mr['phase_margin_deg'])} deg, 16 corners {'stable' if mr['corners_stable'] else 'UNSTABLE'}"
-        )
-        if "at_command_rate" in mr:
-            lines.append(_command_rate_line(mr["at_command_rate"], rep["rate_hz"]))
+    lines += _multirate_lines(rep)
     lines.append("")
     lines.append(
         f"flown with the fused estimator (steady-state gains, nominal + 16 corners; need PM >= "
@@ -505,6 +512,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {fl['name']:<24} PM {_fmt(fl['phase_margin_deg'])} deg, GM +{_fmt(fl['gain_margin_upper_db'])}/"
             f"{_fmt(fl['gain_margin_lower_db'])} dB, command std {fl['command_std']:.4f}, slowest mode "
             f"{_fmt(fl['decay_rate_per_s'])}/s: {'meets' if fl['meets_margins'] else 'FAILS'}"
+        )
+    for fl in rep.get("flown_fused_at_command_rate", []):
+        lines.append(
+            f"    {fl['name']:<22} at {fl['command_rate_hz']:g} Hz commands (held): PM {_fmt(fl['phase_margin_deg'])} "
+            f"deg, GM +{_fmt(fl['gain_margin_upper_db'])}/{_fmt(fl['gain_margin_lower_db'])} dB"
+            f"{'' if fl['stable'] else ', UNSTABLE'}"
         )
     if "fused_search" in rep:
         fs = rep["fused_search"]
@@ -612,6 +625,9 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     robust = analyse(gains, box)
     rep = build_report(gains, box, robust, args.command_rate_hz)
     rep["flown_fused"] = [f.as_dict() for f in fused_design.analyse_flown(gains, box)]
+    if args.command_rate_hz is not None:
+        held = fused_design.flown_margins_at_command_rate(gains, box, args.command_rate_hz)
+        rep["flown_fused_at_command_rate"] = held
     if fused_points is not None:
         rep["fused_search"] = {
             "chosen": dataclasses.asdict(weights),

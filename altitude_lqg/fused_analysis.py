@@ -26,7 +26,13 @@ import scipy.linalg
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.fusion import BIAS, N_STATES, D, FusionModel, T, V, Z, continuous_equivalent_gain
 from altitude_lqg.model import PlantParams
-from altitude_lqg.robustness import loop_closed_matrix, margins_from_closed_loop, zoh_plant_ss
+from altitude_lqg.robustness import (
+    held_loop_monodromy,
+    loop_closed_matrix,
+    margins_from_closed_loop,
+    sample_schedule,
+    zoh_plant_ss,
+)
 from altitude_lqg.sensors import SensorSpec
 
 
@@ -79,11 +85,31 @@ def fused_loop(
 
 
 def corner_margins(
-    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plants: Sequence[PlantParams]
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plants: Sequence[PlantParams],
+    command_rate_hz: float | None = None,
 ) -> list[tuple[float, float, float]]:
-    """(upper gain margin dB, lower gain margin dB, phase margin deg) of the fused loop on each plant."""
+    """(upper gain margin dB, lower gain margin dB, phase margin deg) of the fused loop on each plant.
+
+    ``command_rate_hz``: the plant input held by a bridge at this rate (the PX4 bridge's ``rate_hz``),
+    the loop lifted over the bridge's period (:func:`~altitude_lqg.robustness.held_loop_monodromy`); the
+    steady-state filter spreads every source over every tick, so the bridge's phase plays no part here.
+    """
+    if command_rate_hz is None or sample_schedule(gains.rate_hz, command_rate_hz)[0] == 1:
+        return [
+            margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
+            for p in plants
+        ]
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
+    ones = np.ones((len(sources), 1))
+    siso = (a, b @ ones, c, d @ ones)
     return [
-        margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
+        margins_from_closed_loop(
+            held_loop_monodromy(siso, zoh_plant_ss(p, gains.dt), gains.rate_hz, command_rate_hz), True
+        )
         for p in plants
     ]
 

@@ -121,6 +121,32 @@ def analyse_flown(
     return out
 
 
+def flown_margins_at_command_rate(
+    gains: DigitalGains,
+    box: PlantBox,
+    command_rate_hz: float,
+    loops: Sequence[tuple[str, tuple[str, ...], str]] = FLOWN_LOOPS,
+) -> list[dict]:
+    """Worst margins over nominal + 16 corners of each flown loop with the command held at
+    ``command_rate_hz`` (``design --command-rate-hz``); the keys of :class:`FlownLoop`'s margins."""
+    model = fused_model(gains)
+    plants = [box.nominal, *box.corners()]
+    out = []
+    for name, sources, reference in loops:
+        m = corner_margins(gains, model, sources, reference, plants, command_rate_hz)
+        out.append(
+            {
+                "name": name,
+                "command_rate_hz": float(command_rate_hz),
+                "stable": all(pm > 0 for _, _, pm in m),
+                "phase_margin_deg": float(min(pm for _, _, pm in m)),
+                "gain_margin_upper_db": float(min(up for up, _, _ in m)),
+                "gain_margin_lower_db": float(max(low for _, low, _ in m)),
+            }
+        )
+    return out
+
+
 @dataclass(frozen=True)
 class SearchPoint:
     weights: DesignWeights

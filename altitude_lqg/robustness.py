@@ -740,6 +740,50 @@ def analyse_command_rate(
     )
 
 
+def held_loop_monodromy(
+    controller: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    plant: control.StateSpace,
+    rate_hz: float,
+    command_rate_hz: float,
+) -> Callable[[complex], np.ndarray]:
+    """k -> the lifted closed loop of an LTI controller and plant with the command held by a bridge.
+
+    ``controller``: (Ak, Bk, Ck, Dk) of a SISO controller from y to -u at ``rate_hz``, ``plant`` its
+    discrete plant (D = 0) at the same rate. X = [x_plant, x_controller, u_h]; the bridge samples at the
+    ticks of ``sample_schedule(rate_hz, command_rate_hz)``: there u_h <- k u and the plant integrates
+    k u, between them the plant integrates u_h. The controller's state sees only y (its own u inside Ak).
+    """
+    ak, bk, ck, dk = (np.asarray(m, dtype=float) for m in controller)
+    ap, bp, cp = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C))
+    n_p, n_k = ap.shape[0], ak.shape[0]
+    n = n_p + n_k + 1
+    xp, xk, ih = slice(0, n_p), slice(n_p, n_p + n_k), n_p + n_k
+    u_row = np.zeros((1, n))  # u = -(Ck xk + Dk Cp xp)
+    u_row[0, xp] = -(dk @ cp)[0]
+    u_row[0, xk] = -ck[0]
+    base = np.zeros((n, n))
+    base[xp, xp] = ap
+    base[xk, xp] = bk @ cp
+    base[xk, xk] = ak
+    hold0, hold1 = base.copy(), np.zeros((n, n))  # the bridge's tick
+    hold1[xp, :] = bp @ u_row
+    hold1[ih, :] = u_row[0]
+    keep0 = base.copy()  # between the bridge's ticks
+    keep0[xp, ih] = bp[:, 0]
+    keep0[ih, ih] = 1.0
+    period, ticks = sample_schedule(rate_hz, command_rate_hz)
+    gaps = np.diff([*ticks, ticks[0] + period])  # the bridge's tick, then gap - 1 held ticks
+
+    def m(k: complex) -> np.ndarray:
+        sample = hold0 + k * hold1
+        out = np.eye(n, dtype=complex if isinstance(k, complex) else float)
+        for gap in gaps:
+            out = np.linalg.matrix_power(keep0, int(gap) - 1) @ sample @ out
+        return out
+
+    return m
+
+
 # ---------------------------------------------------------------------------------------------------
 # Time-domain figures reported next to the bounds (the bounds do not see the command path)
 # ---------------------------------------------------------------------------------------------------

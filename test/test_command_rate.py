@@ -15,13 +15,20 @@ import pytest
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import design, sensor_observer_gain
 from altitude_lqg.estimator import DEFAULT_INTEGRATE_ESTIMATE
+from altitude_lqg.fused_analysis import corner_margins, fused_controller_matrices, fused_loop
+from altitude_lqg.fused_design import fused_model
 from altitude_lqg.model import NonlinearPlant, PlantBox, load_plant
 from altitude_lqg.robustness import (
     _monodromy,
     analyse,
     analyse_command_rate,
     analyse_multirate,
+    digital_controller_matrices,
+    frequency_grid,
+    held_loop_monodromy,
     lifted_schedule,
+    margins,
+    margins_from_closed_loop,
     zoh_plant_ss,
 )
 from altitude_lqg.sensors import DEFAULT_SENSORS
@@ -206,3 +213,61 @@ def test_the_bridge_phase_matters_and_the_worst_is_reported(gains, box):
 def test_bad_command_rates_are_refused(gains, rate):
     with pytest.raises(ValueError, match="command rate"):
         lifted_schedule(gains.rate_hz, 50.0, rate)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The hold on an LTI controller (the fused loops' steady-state filter)
+# ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rate", [100.0, 60.0])
+def test_held_lti_loop_agrees_with_the_lifted_multirate_loop(gains, box, rate):
+    """Two constructions of the same loop: the every-tick controller's (Ak, Bk, Ck, Dk) through
+    held_loop_monodromy and the multirate lifting with a sensor sample every tick."""
+    lti = held_loop_monodromy(digital_controller_matrices(gains), zoh_plant_ss(gains.plant, gains.dt), 1e3, rate)
+    up, low, pm = margins_from_closed_loop(lti, True)
+    lifted = analyse_command_rate(gains, box, "tick", gains.rate_hz, gains.observer_every_tick, 0.0, False, rate)
+    assert up == pytest.approx(lifted.gain_margin_upper_db, abs=1e-6)
+    assert low == pytest.approx(lifted.gain_margin_lower_db, abs=1e-6)
+    assert pm == pytest.approx(lifted.phase_margin_deg, abs=1e-6)
+
+
+def test_fused_held_loop_matches_a_tick_by_tick_simulation(gains):
+    """The fused pressure controller (steady-state gain) and the ZOH plant, stepped tick by tick with a
+    60 Hz hold (gaps of 16 and 17 ticks) and k = 0.8 at the plant input, against the monodromy matrix."""
+    model = fused_model(gains)
+    a, b, c, d = fused_controller_matrices(gains, model, ("pressure",), "pressure")
+    b, d = b.sum(axis=1, keepdims=True), d.sum(axis=1, keepdims=True)
+    gd = zoh_plant_ss(gains.plant, gains.dt)
+    k, rate = 0.8, 60.0
+    mono = held_loop_monodromy((a, b, c, d), gd, gains.rate_hz, rate)(k)
+    rng = np.random.default_rng(5)
+    xp = rng.normal(0, 1e-2, 3)
+    xk = rng.normal(0, 1e-2, a.shape[0])
+    u_held = 1e-2
+    x0 = np.array([*xp, *xk, u_held])
+    bridge = {math.ceil(n * 50 / 3 - 1e-9) for n in range(3)}  # 1000/60 = 50/3 ticks
+    for j in range(50):
+        y = float(np.asarray(gd.C)[0] @ xp)
+        u = -float(c[0] @ xk + d[0, 0] * y)
+        xk = a @ xk + b[:, 0] * y
+        if j in bridge:
+            u_held = k * u
+        xp = np.asarray(gd.A) @ xp + np.asarray(gd.B)[:, 0] * u_held
+    np.testing.assert_allclose(mono @ x0, [*xp, *xk, u_held], rtol=1e-9, atol=1e-14)
+
+
+@pytest.mark.parametrize("source", ["pressure", "slam"])
+def test_fused_loop_hold_costs_the_zero_order_hold_lag(gains, box, source):
+    """The fused loop is LTI (no sensor schedule): the hold's phase cost is w_c (N - 1) dt / 2 at its
+    crossover (measured within 0.6 %, 1 % allowed); at the controller's rate nothing changes."""
+    model = fused_model(gains)
+    src = (source,)
+    m = margins(fused_loop(gains, model, src, source, box.nominal), frequency_grid("sampled", gains.dt))
+    assert corner_margins(gains, model, src, source, [box.nominal], gains.rate_hz) == corner_margins(
+        gains, model, src, source, [box.nominal]
+    )
+    for rate in (250.0, 100.0, 50.0):
+        ((_, _, pm),) = corner_margins(gains, model, src, source, [box.nominal], rate)
+        lag = math.degrees(m.gain_crossover_rad_s * (gains.rate_hz / rate - 1) * gains.dt / 2)
+        assert m.phase_margin_deg - pm == pytest.approx(lag, rel=0.01), rate

@@ -106,6 +106,15 @@ def test_command_rate_figures_stand_next_to_the_ones_without_a_hold(held_run, pa
     assert held["pressure"]["phase_margin_cost_deg"] == pytest.approx(9.98, abs=0.01)
     assert held["slam"]["phase_margin_cost_deg"] == pytest.approx(5.03, abs=0.01)
     assert held["gps"]["phase_margin_deg"] is None and held["gps"]["best_phase_margin_deg"] > 90.0
+    fused = rep["flown_fused_at_command_rate"]
+    assert [f["name"] for f in fused] == [f["name"] for f in rep["flown_fused"]]
+    for f, f0 in zip(fused, rep["flown_fused"], strict=True):
+        assert set(f) == {"name", "command_rate_hz", "stable", "phase_margin_deg"} | {
+            "gain_margin_upper_db",
+            "gain_margin_lower_db",
+        }
+        assert 0.0 < f0["phase_margin_deg"] - f["phase_margin_deg"] < 2.0  # measured 0.09-1.24 deg
+    assert "flown_fused_at_command_rate" not in json.loads(paper_run[1])
 
 
 def test_text_report_says_what_the_hold_costs(held_run):
