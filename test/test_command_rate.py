@@ -137,7 +137,7 @@ def test_nonlinear_flight_through_a_hold_diverges_as_the_analysis_predicts(gains
     """GPS only, 100 Hz bridge: the analysis finds the loop stable when the bridge passes the command on
     within 4 ticks of the correction, unstable from 5 (a real mode outside the unit circle). The package's
     nonlinear plant flown by DigitalController through such holds: the first settles, the second drifts
-    off at the predicted rate ln(radius) / period (measured 0.190/s vs 0.187/s predicted)."""
+    off at the predicted rate ln(radius) / period (measured 0.1871/s over 10-15 s, 0.1869/s predicted)."""
     spec, obs, integrate = _source(gains, "gps")
     assert integrate
     lat = round(spec.latency_s / gains.dt)
@@ -170,9 +170,9 @@ def test_nonlinear_flight_through_a_hold_diverges_as_the_analysis_predicts(gains
         z = plant.step(held)[:, 0]
         if (k + 1) % 5000 == 0:
             err[(k + 1) // 1000] = np.abs(z - 2.0)
-    assert err[15][0] < 2e-3  # settled (measured 0.3 mm)
+    assert err[15][0] < 1e-3  # settled (measured 0.56 mm)
     growth = math.log(err[15][1] / err[10][1]) / 5.0
-    assert growth == pytest.approx(predicted, rel=0.05)
+    assert growth == pytest.approx(predicted, rel=0.01)
     assert err[15][1] > 0.05  # and it is large by then, not a numerical artefact
 
 
