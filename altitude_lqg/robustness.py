@@ -719,7 +719,8 @@ def analyse_command_rate(
     """:func:`analyse_multirate` with the bridge's hold at every phase against the sensor (see
     :class:`CommandRateReport`); at the controller's rate the single loop without a hold."""
     rate = gains.rate_hz if command_rate_hz is None else command_rate_hz
-    q, _ = sample_schedule(gains.rate_hz, rate) if rate <= gains.rate_hz else (1, [0])
+    lifted_schedule(gains.rate_hz, sensor_rate_hz, rate)  # refuses a bad rate before the loop below
+    q, _ = sample_schedule(gains.rate_hz, rate)
     p, _ = sample_schedule(gains.rate_hz, sensor_rate_hz)
     reports = [
         analyse_multirate(gains, box, source, sensor_rate_hz, observer, latency_s, integrate_estimate, rate, off)
