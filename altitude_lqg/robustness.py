@@ -19,6 +19,9 @@ over the frequency grid, positive when the bound is met.
 :func:`analyse_multirate` evaluates the loop actually flown with one altitude source (observer
 corrected only at the sensor's sample ticks, optionally with its latency): a periodic system, so it is
 lifted over one period of the sensor schedule and judged by the eigenvalues of the lifted closed loop.
+:func:`analyse_command_rate` adds a bridge that passes the command on at its own rate and holds it in
+between (the PX4 bridge's setpoint rate), at every phase against the sensor; :func:`held_loop_monodromy`
+does the same for an LTI controller (the fused estimator's steady-state loop).
 """
 
 from __future__ import annotations
@@ -685,8 +688,8 @@ def analyse_multirate(
 class CommandRateReport:
     """The multirate loop of one source with the command held by a bridge at ``command_rate_hz``.
 
-    The bridge's ticks keep a phase of their own against the sensor's samples (neither clock is tied to
-    the other), and the margins depend strongly on it: the figures are the worst over every phase
+    The bridge's ticks keep a phase of their own against the sensor's samples (fixed when both run on
+    one clock, drifting when not), and the margins depend strongly on it: the figures are the worst over every phase
     (``offsets`` ticks, the distinct ones: offsets differing by the gcd of both periods are the same loop),
     the best phase margin beside them, and the offset of the worst phase margin.
     """
