@@ -17,9 +17,13 @@ source's configured latency), so latency is compensated in the filter. A source 
 delivers within its timeout, is not faulted and its bias is known; a sample whose innovation exceeds
 ``gate_sigma`` predicted standard deviations is rejected ('gated'), ``gate_max_consecutive`` in a row
 fault the source: its bias is re-anchored at its next sample and it serves again after ``recovery_s``
-(a SLAM jump re-anchors SLAM; a barometer step does the same for the barometer). A large innovation
-that every source shares is not a sensor fault: the filter's disturbance state d absorbs model error,
-so gating needs no cross-check here.
+(a SLAM jump re-anchors SLAM; a barometer step does the same for the barometer). The cross-check, for
+the height reference (whose bias is the frame): a sample beyond the gate that no other healthy source
+contradicts (with its latest frame-corrected
+altitude beyond the pair's gate), or that no other source can check, is model error, not a sensor fault
+(a vehicle heavier than the design, before d has learnt it: the estimate runs ahead of a vehicle still
+on the ground, and re-anchoring the height reference there would move the frame by that error). Such a
+sample is applied with the filter's z, z' and d uncertainty opened up (``model_resets``).
 
 Take-off needs the reference's frame zero: ``frame_samples`` samples of it averaged on the ground.
 """
@@ -40,6 +44,7 @@ from altitude_lqg.trajectory import TrajectoryLimits
 from altitude_lqg.validation import REASONS, SampleValidator
 
 FAILSAFE_BRAKE_TIME_S = 0.5
+CROSS_CHECK_S = 0.5  # another source's altitude this recent confirms or contradicts a gated sample
 DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
 
 
@@ -93,6 +98,8 @@ class _Health:
         self.faults = 0
         self.ground_samples = 0
         self.applied = 0
+        self.z_meas = math.nan  # latest frame-corrected altitude (y - bias) [m], gated or not
+        self.z_meas_t = -math.inf
 
 
 class FusedEstimator(SetpointMixin):
@@ -127,6 +134,7 @@ class FusedEstimator(SetpointMixin):
         self.ticks = 0
         self.fallbacks = 0
         self.switches = 0
+        self.model_resets = 0  # gated samples taken as model error (see the module docstring)
         self.failsafe_entries = 0
         self.setpoints_rejected = 0
         self.setpoints_clamped = 0
@@ -235,8 +243,19 @@ class FusedEstimator(SetpointMixin):
             f.initialise_bias(source, y, age)
             h.ground_samples = 1 if landed else 0
             return
-        e, std, row = f.innovation(source, y, age, None if std_m is None else std_m * std_m)
-        if abs(float(e)) > self.config.gate_sigma * std:
+        r_m2 = None if std_m is None else std_m * std_m
+        e, std, row = f.innovation(source, y, age, r_m2)
+        z_meas = y - float(f.bias_m(source))
+        beyond = abs(float(e)) > self.config.gate_sigma * std
+        # only the reference: re-anchoring another source on a gate streak is harmless (the frame is the
+        # reference's), re-anchoring the reference moves the frame by the model's error
+        confirmed = beyond and not landed and source == f.reference and not self._contradicted(source, z_meas, now_s)
+        h.z_meas, h.z_meas_t = z_meas, now_s
+        if confirmed:
+            self.model_resets += 1
+            f.open_motion_uncertainty(float(e))
+            e, std, row = f.innovation(source, y, age, r_m2)
+        elif beyond:
             self.valid[source].reject("gated")
             h.gate_streak += 1
             if h.gate_streak >= self.config.gate_max_consecutive:
@@ -249,6 +268,16 @@ class FusedEstimator(SetpointMixin):
             h.ground_samples += 1
             if source == f.reference:
                 self._frame_std_m = f.frame_std_m()
+
+    def _contradicted(self, source: str, z_meas: float, now_s: float) -> bool:
+        """Another healthy source's recent altitude disagrees beyond the pair's gate: a sensor fault.
+        (Otherwise a sample beyond the gate is model error: every source that can check sees it too.)"""
+        r = self.filter.model.r
+        return any(
+            abs(self.health[s].z_meas - z_meas) > self.config.gate_sigma * math.sqrt(r[s] + r[source])
+            for s in SOURCES
+            if s != source and self._healthy(s, now_s) and now_s - self.health[s].z_meas_t <= CROSS_CHECK_S
+        )
 
     def _fault(self, source: str, now_s: float) -> None:
         h = self.health[source]
@@ -356,6 +385,7 @@ class FusedEstimator(SetpointMixin):
             "clock_jumps": self.clock.clock_jumps,
             "phase": self.phase,
             "disturbance_n": float(f.disturbance_n),
+            "model_resets": self.model_resets,
             "frame_std_m": self._frame_std_m if self.flight.phase != LANDED else f.frame_std_m(),
             "z_std_m": f.z_std_m(),
         }

@@ -305,6 +305,14 @@ class FusedFilter:
         if source == self.reference and not self.landed:
             self._pin(j)
 
+    def open_motion_uncertainty(self, error_m: float) -> None:
+        """Model error of ``error_m`` in z (the estimate ran away from what every source sees): z and z'
+        as uncertain as that error, so the next samples pull them back at once. d keeps its own
+        uncertainty: opened too, it overshoots and the vehicle oscillates (tried: +-6 N swings on the
+        heavy corner); it learns the trim at its own rate from the corrected motion."""
+        p = self.p
+        p[Z, Z] += error_m * error_m
+        p[V, V] += error_m * error_m  # [m/s]^2: the error built up over about a second
     def forget_bias(self, source: str) -> None:
         """Re-anchor a source (a jump was detected): its next sample initialises its bias afresh."""
         self.bias_known[source] = False

@@ -158,3 +158,23 @@ def test_a_malformed_px4_variance_is_a_counted_rejection(gains) -> None:
     est = FusedEstimator(gains, EstimatorConfig(sensor_source="px4", source_priority=("px4",)))
     assert est.submit("px4", px4_std_reason(math.nan) or 0.0, 1e-3, 1e-3) == "non_finite"  # as the node submits it
     assert est.valid["px4"].rejected["non_finite"] == 1 and est.valid["px4"].accepted == 0
+
+
+@pytest.mark.parametrize("source", ["slam", "px4"])
+def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) -> None:
+    """Table 1's heaviest corner from the ground on a 1 cm source alone: before d has learnt the weight,
+    the model flies ahead of the vehicle on the ground and the innovations leave the gate. With no other
+    source to contradict them that is model error: the samples are applied (model_resets), the source is
+    not faulted and re-anchored (which moved the frame by the 1.5 m the estimate had run ahead)."""
+    cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
+    f = Flight(HEAVY, FusedEstimator(gains, cfg), seed=2, sources=(source,))
+    f.run(1.0, 0.0)
+    f.run(14.0, 2.0)
+    st = f.est.status(f.t)
+    err = f.window("z_hat", 1.0, 14.0) - f.window("z", 1.0, 14.0)
+    print(f"\n{source}: |z_hat - z| max {np.abs(err).max():.3f} m, z at 14 s {f.log['z'][-1]:.3f} m, "
+          f"{st['model_resets']} model resets")
+    assert st[f"{source}.faults"] == 0
+    assert st["model_resets"] == {"slam": 2, "px4": 0}[source]  # px4: 100 Hz without latency stays in the gate
+    assert np.abs(err).max() < 0.13  # measured: slam 0.10 m, px4 0.05 m (at lift-off)
+    assert abs(f.log["z"][-1] - 2.0) < 0.06  # measured: slam +4.0 cm, px4 +0.5 cm (still converging: issue 9)

@@ -48,7 +48,8 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
         err = after - 2.0
         print(
             f"\n{plant}: after the switch to GPS |z - 2| max {np.abs(err).max():.3f} m, RMS "
-            f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m"
+            f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m; "
+            f"{obs.diag[-1].values['model_resets']} model resets"
         )
         # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.008 / 0.004 m,
         # light 0.012 / 0.005 m (the LTR estimator lands the heavy corner and flies the light one away here)
@@ -62,18 +63,19 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
         obs.close()
 
 
-@pytest.mark.parametrize("estimator", ["fused", "ltr"])
-def test_px4_source_alone_flies_the_nominal_plant(procs, estimator):
+@pytest.mark.parametrize("estimator,plant", [("fused", HEAVY), ("ltr", {})], ids=["fused-heavy", "ltr-nominal"])
+def test_px4_source_alone(procs, estimator, plant):
     """The px4 source (PX4's estimate as px4_bridge publishes it: PoseWithCovarianceStamped with epv^2)
     as the only source, simulated: the fused estimator takes each sample's variance from the message.
-    (The heavy corner from the ground with this 1 cm source alone is issue 9's open trim problem: the
-    fused estimator climbs to 1.3 m in 11 s, the LTR observer gates every sample on the ground.)"""
+    The heavy corner from the ground: before the gate cross-check it hovered 0.76 m low with the estimate
+    at 2 m (the reference re-anchored on a gate streak); the LTR observer on it gates every sample on
+    the ground and never takes off (issue 9), so it flies the nominal plant here."""
     obs = LoopClient(name="test_observer", procs=procs)
     try:
         off = {f"{s}.enabled": False for s in ("pressure", "gps", "slam")}
         start_pair(
             procs,
-            sim_params={"initial_altitude_m": 0.0, "px4.enabled": True, **off},
+            sim_params={"initial_altitude_m": 0.0, "px4.enabled": True, **off, **plant},
             ctl_params={"estimator": estimator, "sensor_source": "px4", "source_priority": ["px4"]},
         )
         obs.run_until(1.0)
@@ -87,15 +89,16 @@ def test_px4_source_alone_flies_the_nominal_plant(procs, estimator):
         overshoot = (window(t, z, step_t, end).max() - 3.0) / 1.0
         late = np.abs(window(t, z, step_t + 5.0, end) - 3.0).max()
         print(
-            f"\npx4 alone, {estimator}, nominal plant: hover max |z - 2| {np.abs(hover - 2.0).max():.3f} m; "
+            f"\npx4 alone, {estimator}, {plant or 'nominal'}: hover max |z - 2| {np.abs(hover - 2.0).max():.3f} m; "
             f"1 m step overshoot {100 * overshoot:.1f} %, max |e| from 5 s after {late:.3f} m"
         )
         last = obs.diag[-1].values
         assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
-        # measured (lockstep): fused 0.3 cm, 0.3 %, 0.4 cm; ltr 1.8 cm, -0.8 %, 1.7 cm
-        hover_max, late_max = {"fused": (0.01, 0.01), "ltr": (0.03, 0.03)}[estimator]
+        # measured (lockstep): fused on the heavy corner 7.5 cm (still converging 8-11 s after take-off:
+        # issue 9's trim time), 4.5 %, 3.6 cm; ltr on the nominal plant 1.8 cm, -0.8 %, 1.7 cm
+        hover_max, over_max, late_max = {"fused": (0.09, 0.06, 0.05), "ltr": (0.03, 0.03, 0.03)}[estimator]
         assert np.abs(hover - 2.0).max() <= hover_max
-        assert overshoot <= 0.03
+        assert overshoot <= over_max
         assert late <= late_max
     finally:
         obs.close()
