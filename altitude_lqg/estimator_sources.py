@@ -210,10 +210,16 @@ class SourceSelection:
     def _fault(self, s: _Source, now_s: float) -> None:
         others = [n for n in self.config.source_priority if n != s.name and self._healthy(self.sources[n], now_s)]
         if not others:
-            # nothing to fall back to: the model is more likely wrong than the only sensor; accept it
+            # nothing to fall back to: the model is more likely wrong than the only sensor (a vehicle heavier
+            # than the design on the ground: the estimate climbs away from it). Accepting one sample does not
+            # pull the slow observer back; take the measurement's altitude, as after a failsafe, and let the
+            # observer settle without the gate
             self.forced_accepts += 1
             s.gate_streak = 0
-            self.events.append(f"{s.name}: innovation gate exceeded with no other source; accepting it again")
+            self._resync = True
+            self.events.append(
+                f"{s.name}: innovation gate exceeded with no other source; taking its altitude again"
+            )
             return
         s.faults += 1
         s.faulted = True

@@ -331,3 +331,34 @@ def test_frame_returns_after_flying_on_gps(gains):
     )
     assert est.active == "pressure" and est.switches == 2
     assert abs(back.mean()) < 0.1
+
+
+def test_a_heavy_vehicle_on_one_precise_source_takes_off_and_keeps_its_estimate(gains) -> None:
+    """Table 1's heaviest corner from the ground on SLAM alone, the paper's observer: the model climbs
+    away from the vehicle still on the ground and every sample leaves the gate. With no other source the
+    estimate is re-synchronised to the measurement (accepting one sample again left it 8.6 m up while
+    the vehicle sat on the ground). The paper's slow observer still lets it drift: measured, each
+    resync moves it by 0.3-0.7 m, which is issue 9's case for the fused estimator."""
+    from altitude_lqg.model import NonlinearPlant, load_plant
+    from altitude_lqg.sensors import AltitudeSensorModel
+
+    heavy = load_plant().corners()[12]
+    est = make(gains, sensor_source="slam", source_priority=("slam",))
+    plant = NonlinearPlant([heavy], DT)
+    sensor = AltitudeSensorModel(DEFAULT_SENSORS["slam"], 1, np.random.default_rng(1), DT)
+    z, z_hat = [], []
+    for k in range(8000):
+        t = k * DT
+        y = sensor.step(t, plant.state[:, 0])
+        if y is not None:
+            est.submit("slam", float(y[0]), max(t - 0.03, 1e-9), t)
+        est.set_setpoint(0.0 if t < 1.0 else 2.0)
+        plant.step(np.array([est.tick(t)]))
+        z.append(float(plant.state[0, 0]))
+        z_hat.append(est.state_vector()[0])
+    z, z_hat = np.array(z), np.array(z_hat)
+    print(f"\nLTR heavy, SLAM alone: {est.forced_accepts} resyncs, |z_hat - z| max {np.abs(z_hat - z).max():.2f} m, "
+          f"z 4-8 s {z[4000:].min():.2f}..{z[4000:].max():.2f} m")
+    assert est.forced_accepts >= 1
+    assert z[4000:].min() > 1.0  # airborne near the setpoint (measured 1.5-2.0 m)
+    assert np.abs(z_hat - z).max() < 0.8  # measured 0.74 m
