@@ -178,3 +178,28 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
     assert st["model_resets"] == {"slam": 2, "px4": 0}[source]  # px4: 100 Hz without latency stays in the gate
     assert np.abs(err).max() < 0.13  # measured: slam 0.10 m, px4 0.05 m (at lift-off)
     assert abs(f.log["z"][-1] - 2.0) < 0.06  # measured: slam +4.0 cm, px4 +0.5 cm (still converging: issue 9)
+
+
+# measured on the 16 corners, 10 s from the ground (seed = corner index): max |z_hat - z|; the true
+# altitude's mean over the last 2 s, lowest and highest (the trim is still converging: issue 9)
+ONE_SOURCE_CORNERS = {"slam": (0.110, 1.865, 2.038), "pressure": (0.225, 1.830, 2.068), "px4": (0.053, 1.918, 2.077)}
+
+
+@pytest.mark.parametrize("source", list(ONE_SOURCE_CORNERS))
+def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
+    """The node's estimator class (gating, cross-check, phases) on every Table 1 corner with one source:
+    the frame is kept and every vehicle hovers near the setpoint. (GPS alone is issue 9's open case: it
+    leaves 8 of 16 corners on the ground or climbing, so it is not asserted here.)"""
+    err_max, lo, hi = ONE_SOURCE_CORNERS[source]
+    cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
+    worst, means = 0.0, []
+    for i, plant in enumerate(BOX.corners()):
+        f = Flight(plant, FusedEstimator(gains, cfg), seed=i, sources=(source,))
+        f.run(0.5, 0.0)
+        f.run(10.0, 2.0)
+        worst = max(worst, float(np.abs(np.array(f.log["z_hat"]) - np.array(f.log["z"])).max()))
+        means.append(float(f.window("z", 8.0, 10.0).mean()))
+        assert f.est.status(f.t)[f"{source}.faults"] == 0, i
+    print(f"\n{source} alone, 16 corners: |z_hat - z| max {worst:.3f} m, hover {min(means):.3f}..{max(means):.3f} m")
+    assert worst <= err_max + 0.02
+    assert lo - 0.02 <= min(means) and max(means) <= hi + 0.02

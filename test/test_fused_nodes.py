@@ -63,13 +63,13 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
         obs.close()
 
 
-@pytest.mark.parametrize("estimator,plant", [("fused", HEAVY), ("ltr", {})], ids=["fused-heavy", "ltr-nominal"])
-def test_px4_source_alone(procs, estimator, plant):
+def test_px4_source_alone_on_the_heavy_corner(procs):
     """The px4 source (PX4's estimate as px4_bridge publishes it: PoseWithCovarianceStamped with epv^2)
     as the only source, simulated: the fused estimator takes each sample's variance from the message.
     The heavy corner from the ground: before the gate cross-check it hovered 0.76 m low with the estimate
-    at 2 m (the reference re-anchored on a gate streak); the LTR observer on it gates every sample on
-    the ground and never takes off (issue 9), so it flies the nominal plant here."""
+    at 2 m (the reference re-anchored on a gate streak). The LTR estimator flies px4 in
+    test_px4_bridge.py (through the bridge and the fake PX4)."""
+    estimator, plant = "fused", HEAVY
     obs = LoopClient(name="test_observer", procs=procs)
     try:
         off = {f"{s}.enabled": False for s in ("pressure", "gps", "slam")}
@@ -94,11 +94,10 @@ def test_px4_source_alone(procs, estimator, plant):
         )
         last = obs.diag[-1].values
         assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
-        # measured (lockstep): fused on the heavy corner 7.5 cm (still converging 8-11 s after take-off:
-        # issue 9's trim time), 4.5 %, 3.6 cm; ltr on the nominal plant 1.8 cm, -0.8 %, 1.7 cm
-        hover_max, over_max, late_max = {"fused": (0.09, 0.06, 0.05), "ltr": (0.03, 0.03, 0.03)}[estimator]
-        assert np.abs(hover - 2.0).max() <= hover_max
-        assert overshoot <= over_max
-        assert late <= late_max
+        # measured (lockstep): 7.5 cm (still converging 8-11 s after take-off: issue 9's trim time), 4.5 %,
+        # 3.6 cm
+        assert np.abs(hover - 2.0).max() <= 0.09
+        assert overshoot <= 0.06
+        assert late <= 0.05
     finally:
         obs.close()
