@@ -249,7 +249,11 @@ class FusedEstimator(SetpointMixin):
         beyond = abs(float(e)) > self.config.gate_sigma * std
         # only the reference: re-anchoring another source on a gate streak is harmless (the frame is the
         # reference's), re-anchoring the reference moves the frame by the model's error
-        confirmed = beyond and not landed and source == f.reference and not self._contradicted(source, z_meas, now_s)
+        if beyond and not landed and source == f.reference:
+            others = [(self.health[s], f.model.r[s]) for s in SOURCES if s != source and self._healthy(s, now_s)]
+            confirmed = not _contradicted(others, z_meas, f.model.r[source], self.config.gate_sigma, now_s)
+        else:
+            confirmed = False
         h.z_meas, h.z_meas_t = z_meas, now_s
         if confirmed:
             self.model_resets += 1
@@ -268,16 +272,6 @@ class FusedEstimator(SetpointMixin):
             h.ground_samples += 1
             if source == f.reference:
                 self._frame_std_m = f.frame_std_m()
-
-    def _contradicted(self, source: str, z_meas: float, now_s: float) -> bool:
-        """Another healthy source's recent altitude disagrees beyond the pair's gate: a sensor fault.
-        (Otherwise a sample beyond the gate is model error: every source that can check sees it too.)"""
-        r = self.filter.model.r
-        return any(
-            abs(self.health[s].z_meas - z_meas) > self.config.gate_sigma * math.sqrt(r[s] + r[source])
-            for s in SOURCES
-            if s != source and self._healthy(s, now_s) and now_s - self.health[s].z_meas_t <= CROSS_CHECK_S
-        )
 
     def _fault(self, source: str, now_s: float) -> None:
         h = self.health[source]
@@ -405,3 +399,14 @@ class FusedEstimator(SetpointMixin):
 
     def rejected_total(self) -> int:
         return sum(sum(v.rejected.values()) for v in self.valid.values())
+
+
+def _contradicted(others: list[tuple[_Health, float]], z_meas: float, r_m2: float, gate: float, now_s: float) -> bool:
+    """Another healthy source's recent altitude (its health, its noise variance) disagrees beyond the
+    pair's gate: a sensor fault. Otherwise a sample beyond the gate is model error: every source that
+    can check sees it too."""
+    return any(
+        abs(h.z_meas - z_meas) > gate * math.sqrt(r + r_m2)
+        for h, r in others
+        if now_s - h.z_meas_t <= CROSS_CHECK_S
+    )

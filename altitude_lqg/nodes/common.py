@@ -165,6 +165,7 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
     if stop:
         return 0
     node = None
+    executor = None
     code = 0
     try:
         rclpy.init(args=[prog, *args])
@@ -199,6 +200,15 @@ def run_node(prog: str, argv: Sequence[str] | None, usage: str, make_node: Calla
             raise
         # SIGINT/SIGTERM shut the context down while the node was being built (a publish then fails)
     finally:
+        if executor is not None:
+            # the EventsExecutor aborts the process ("Destroying callback manager with callbacks
+            # remaining") if it is destroyed while the node's entities still have callbacks with it
+            try:
+                if node is not None:
+                    executor.remove_node(node)
+                executor.shutdown()
+            except Exception:  # shutting down anyway
+                pass
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
