@@ -146,12 +146,19 @@ def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
             f"| {name} | {_fmt(s['step_m'], ' m')} | {_fmt(s['overshoot_pct'], ' %')} | {_fmt(s['rise_time_s'], ' s')} "
             f"| {_fmt(s['settling_time_s'], ' s')} (+-{_fmt(s.get('band_m'), ' m')}) |"
         )
-    lines += ["", "## Hover (true altitude minus setpoint)", "", "| source | window | RMS | mean | max abs |"]
-    lines.append("|---|---|---|---|---|")
+    lines += [
+        "",
+        "## Hover (true altitude minus setpoint; thrust command quality)",
+        "",
+        "| source | window | RMS | mean | max abs | command std | largest step | above 10 Hz |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for h in f["hover"]:
+        hf = h.get("u_hf_fraction")
         lines.append(
             f"| {h['source']} | {h['from_s']:g}-{h['to_s']:g} s | {_fmt(h['rms_m'], ' m')} | "
-            f"{_fmt(h['mean_error_m'], ' m')} | {_fmt(h['max_abs_error_m'], ' m')} |"
+            f"{_fmt(h['mean_error_m'], ' m')} | {_fmt(h['max_abs_error_m'], ' m')} | {_fmt(h.get('u_std'), '')} | "
+            f"{_fmt(h.get('u_step_max'), '')} | {_fmt(None if hf is None else 100 * hf, ' %')} |"
         )
     lines += ["", "## Source switches (SetParameters on /altitude_controller)", ""]
     lines.append(

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from altitude_lqg.bags import stamp_ns
+from altitude_lqg.command_quality import command_quality
 from altitude_lqg.errors import UserError
 
 if TYPE_CHECKING:
@@ -189,6 +190,16 @@ def step_figures(truth: Series, t_step: float, t_end: float, before_m: float, af
     }
 
 
+def _command_figures(thrust: Series, t0: float, t1: float) -> dict[str, float | None]:
+    """Command quality over a window (``command_quality``), on the recorded commands' median period;
+    None when the window holds too few (a recorder that lost commands under load: see controller_rate)."""
+    inside = (thrust.t >= t0) & (thrust.t < t1)
+    u, t = thrust.y[inside], thrust.t[inside]
+    if u.size < 100:
+        return dict.fromkeys(("u_std", "u_step_max", "u_hf_fraction"), None)
+    return command_quality(u, float(np.median(np.diff(t))))
+
+
 def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, object]:
     """The summary's figures (plain JSON values)."""
     first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
@@ -207,6 +218,7 @@ def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, o
                 "mean_error_m": _mean(err),
                 "max_abs_error_m": float(np.max(np.abs(err))) if err.size else None,
                 "estimate_rms_m": _rms(est_err),
+                **_command_figures(data.thrust, t0, t1),
             }
         )
     switches = []

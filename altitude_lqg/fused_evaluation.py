@@ -29,12 +29,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from altitude_lqg.command_quality import command_quality
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
 from altitude_lqg.model import PlantBox, PlantParams
 from altitude_lqg.simulation import SimResult, simulate_fused
-
-HF_HZ = 10.0
 
 
 @dataclass(frozen=True)
@@ -112,13 +111,8 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
         out["hover_rms_m"][i] = np.sqrt(np.mean((zi - sc.hover_m) ** 2))
         out["hover_own_rms_m"][i] = zi.std()
         out["frame_error_m"][i] = zi.mean() - sc.hover_m
-        out["u_std"][i] = ui.std()
-        out["u_step_max"][i] = np.abs(np.diff(ui)).max()
-        x = ui - ui.mean()
-        power = np.abs(np.fft.rfft(x)) ** 2
-        f = np.fft.rfftfreq(x.size, dt)
-        total = power[1:].sum()
-        out["u_hf_fraction"][i] = power[f > HF_HZ].sum() / total if total > 0 else 0.0
+        for key, value in command_quality(ui, dt).items():
+            out[key][i] = value
         hover = (t >= takeoff_end[i]) & (t < sc.step_s)
         outside = np.flatnonzero(np.abs(z[i, hover] - sc.hover_m) > sc.trim_band_m)
         th = t[hover]

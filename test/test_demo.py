@@ -134,13 +134,23 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
     for h in fig["hover"]:
         assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
+        # the default (paper's) design: measured std 0.050-0.073, steps 0.19-0.36, 37-55 % above 10 Hz
+        # (issue 10's figures; the fused design's are in the README's fused table)
+        assert 0.03 < h["u_std"] < 0.1 and h["u_step_max"] < 0.45 and 0.2 < h["u_hf_fraction"] < 0.7, h
     rate = fig["controller_rate"]
     # how many commands the recorder kept under this machine's load is reported, not asserted
     assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
     with AnyReader([out / "bag"]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
+        cmd = [c for c in reader.connections if c.topic == "/thrust_cmd"]
+        u_log = [(t, reader.deserialize(raw, c.msgtype).data) for c, t, raw in reader.messages(connections=cmd)]
         truth = [c for c in reader.connections if c.topic == "/ground_truth"]
         first = reader.deserialize(next(reader.messages(connections=truth))[2], "nav_msgs/msg/Odometry")
+    # the command std of the first hover window, straight from the bag (the summary's plumbing)
+    h0 = fig["hover"][0]
+    t_u = (np.array([t for t, _ in u_log]) - summary["run"]["t0_ns"]) / 1e9
+    u = np.array([v for _, v in u_log])[(t_u >= h0["from_s"]) & (t_u < h0["to_s"])]
+    assert u.std() == pytest.approx(h0["u_std"], rel=1e-9)
     # the recorder listened before the simulator's clock started: the flight from t = 0 is in the bag
     assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)
     for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
