@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from lifted_loop import fly_lifted_period
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import design, sensor_observer_gain
@@ -91,33 +92,8 @@ def test_lifted_hold_matches_the_controller_flying_through_a_hold(gains, name, r
     lat = round(spec.latency_s / gains.dt)
     k = 0.8
     monodromy = _monodromy(gains, gains.plant, obs, period, samples, lat, integrate, commands)(k)
-    gd = zoh_plant_ss(gains.plant, gains.dt)
-    xg = np.random.default_rng(3).normal(0, 1e-3, 3) * [1, 1, 1e2]
-    ctl = DigitalController(gains)
-    ctl.reset(z=1e-3, v=-2e-3, thrust_n=gains.hover_thrust_n + 0.05, x_i=1e-3)
-    ctl.y_last = 4e-4
-    sample, u_held = 2e-4, 3e-3  # a sample taken before the period; the bridge's last command (deviation)
-
-    def state():
-        return np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, sample if lat else 0.0, ctl.y_last, u_held])
-
-    state0 = state()
-    released = {(j + lat) % period for j in samples}
-    for j in range(period):
-        if lat and j in released:
-            ctl.correct(sample, obs)
-        if lat and j in samples:
-            sample = float(xg[0])
-        if not lat and j in samples:
-            ctl.correct(float(xg[0]), obs)
-        if integrate and j in released:
-            ctl.y_last = ctl.z
-        u = ctl.update(0.0)
-        assert 0.0 < u < 1.0
-        if j in commands:
-            u_held = k * (u - gains.u_trim)
-        xg = gd.A @ xg + gd.B[:, 0] * u_held
-    np.testing.assert_allclose(monodromy @ state0, state(), rtol=1e-9, atol=1e-13)
+    state0, state1 = fly_lifted_period(gains, obs, period, samples, lat, integrate, commands, k)
+    np.testing.assert_allclose(monodromy @ state0, state1, rtol=1e-9, atol=1e-13)
 
 
 def test_hold_adds_the_zero_order_hold_phase_lag_at_the_crossover(gains, box):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.signal
+from lifted_loop import fly_lifted_period
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import design, design_continuous, sensor_observer_gain
@@ -23,7 +24,6 @@ from altitude_lqg.robustness import (
     margins,
     response,
     sample_schedule,
-    zoh_plant_ss,
 )
 from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
 
@@ -208,28 +208,7 @@ def test_lifted_loop_matches_a_simulation_of_the_flown_controller(gains, box, so
     period, samples = sample_schedule(gains.rate_hz, spec.rate_hz)
     lat = round(spec.latency_s / gains.dt)
     monodromy = _monodromy(gains, gains.plant, obs, period, samples, lat, integrate)(1.0)
-    gd = zoh_plant_ss(gains.plant, gains.dt)
-    rng = np.random.default_rng(3)
-    xg = rng.normal(0, 1e-3, 3) * [1, 1, 1e2]
-    ctl = DigitalController(gains)
-    ctl.reset(z=1e-3, v=-2e-3, thrust_n=gains.hover_thrust_n + 0.05, x_i=1e-3)
-    ctl.y_last = 4e-4
-    hold = 2e-4  # a sample taken before the window (released in it when there is latency)
-    state0 = np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, hold if lat else 0.0, ctl.y_last])
-    released = {(k + lat) % period for k in samples}
-    for k in range(period):
-        if lat and k in released:
-            ctl.correct(hold, obs)
-        if lat and k in samples:
-            hold = float(xg[0])
-        if not lat and k in samples:
-            ctl.correct(float(xg[0]), obs)
-        if integrate and k in released:
-            ctl.y_last = ctl.z  # as Estimator does for a source with integrate_estimate
-        u = ctl.update(0.0)
-        assert 0.0 < u < 1.0
-        xg = gd.A @ xg + gd.B[:, 0] * (u - gains.u_trim)
-    state1 = np.array([*xg, ctl.z, ctl.v, ctl.dt_n, ctl.x_i, hold if lat else 0.0, ctl.y_last])
+    state0, state1 = fly_lifted_period(gains, obs, period, samples, lat, integrate)
     np.testing.assert_allclose(monodromy @ state0, state1, rtol=1e-9, atol=1e-13)
     mr = analyse_multirate(gains, box, source, spec.rate_hz, obs, spec.latency_s, integrate)
     assert mr.corners_stable and mr.nominal_radius < 1.0
