@@ -19,11 +19,11 @@ delivers within its timeout, is not faulted and its bias is known; a sample whos
 fault the source: its bias is re-anchored at its next sample and it serves again after ``recovery_s``
 (a SLAM jump re-anchors SLAM; a barometer step does the same for the barometer). The cross-check, for
 the height reference (whose bias is the frame): a sample beyond the gate that no other healthy source
-contradicts (with its latest frame-corrected
-altitude beyond the pair's gate), or that no other source can check, is model error, not a sensor fault
-(a vehicle heavier than the design, before d has learnt it: the estimate runs ahead of a vehicle still
-on the ground, and re-anchoring the height reference there would move the frame by that error). Such a
-sample is applied with the filter's z, z' and d uncertainty opened up (``model_resets``).
+contradicts (with its latest frame-corrected altitude beyond the pair's gate), or that no other source
+can check, is model error, not a sensor fault (a vehicle heavier than the design, before d has learnt
+it: the estimate runs ahead of a vehicle still on the ground, and re-anchoring the height reference
+there would move the frame by that error). Such a sample is applied with the filter's z and z'
+uncertainty opened up (``model_resets``).
 
 Take-off needs the reference's frame zero: ``frame_samples`` samples of it averaged on the ground.
 """

@@ -313,6 +313,7 @@ class FusedFilter:
         p = self.p
         p[Z, Z] += error_m * error_m
         p[V, V] += error_m * error_m  # [m/s]^2: the error built up over about a second
+
     def forget_bias(self, source: str) -> None:
         """Re-anchor a source (a jump was detected): its next sample initialises its bias afresh."""
         self.bias_known[source] = False

@@ -189,9 +189,8 @@ def load_flight(
     u = np.clip(u, 0.0, 1.0)
     z, rejected = _altitude(alt, source)
     warnings: list[str] = []
-    t_u, command_times = _command_times(thrust)
+    t_u, command_times, bursty = _command_times(thrust)
     if command_times == "rebuilt":
-        bursty = float(np.mean(np.diff(thrust.log_time_s) <= 0))
         warnings.append(
             f"log times of {thrust.topic} are bursty ({100 * bursty:.0f} % repeat the previous one, as a recorder "
             "that takes queued messages in batches writes them); command times rebuilt from the message order"
@@ -200,8 +199,8 @@ def load_flight(
     t_alt = alt.log_time_s
     # a publisher that leaves the header empty stamps every message 0; sim-time stamps may start at 0
     if alt.stamp_s is not None and np.any(alt.stamp_s + alt.origin_ns / 1e9 != 0):
-        lag = np.median(alt.log_time_s - alt.stamp_s)
-        if -0.05 <= lag <= 1.0:
+        lag = _stamp_lag_s(alt)
+        if _on_log_clock(lag):
             t_alt, time_base = alt.stamp_s, "header"
         else:
             warnings.append(
@@ -239,13 +238,25 @@ def _default_thrust_topic(bag: str | Path) -> str:
     return STAMPED_THRUST_TOPIC
 
 
-def _command_times(thrust: TopicSeries) -> tuple[np.ndarray, str]:
-    """Command times [s from the bag's origin] and where they come from (see FlightData.command_times)."""
+def _stamp_lag_s(series: TopicSeries) -> float:
+    """Median of log time minus header stamp [s] (a series with stamps)."""
+    assert series.stamp_s is not None
+    return float(np.median(series.log_time_s - series.stamp_s))
+
+
+def _on_log_clock(lag_s: float) -> bool:
+    """Header stamps this far behind the log times are on the recorder's clock (transport and latency)."""
+    return -0.05 <= lag_s <= 1.0
+
+
+def _command_times(thrust: TopicSeries) -> tuple[np.ndarray, str, float]:
+    """Command times [s from the bag's origin], where they come from ("header": the ticks' stamps, "log":
+    receive times, "rebuilt": from a bursty log) and the fraction of repeated log times."""
     stamp = thrust.stamp_s
-    if stamp is not None and np.all(np.diff(stamp) > 0) and -0.05 <= np.median(thrust.log_time_s - stamp) <= 1.0:
-        return stamp, "header"
+    if stamp is not None and np.all(np.diff(stamp) > 0) and _on_log_clock(_stamp_lag_s(thrust)):
+        return stamp, "header", 0.0
     t_u, bursty = regularise_command_times(thrust.log_time_s)
-    return t_u, "rebuilt" if bursty else "log"
+    return t_u, "rebuilt" if bursty else "log", bursty
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,12 @@ def import_message_type(msgtype: str) -> type:
         raise UserError(f"message type {msgtype} is not installed in this Python environment") from None
 
 
+def sequence_gap(last: int | None, sequence: int) -> int:
+    """Messages lost between a publisher's sequence numbers ``last`` and ``sequence`` (0 after a restart,
+    when the number went back)."""
+    return sequence - last - 1 if last is not None and sequence > last + 1 else 0
+
+
 class BagWriter:
     """A rosbag2 bag being written: topics (connections), message counts, close. No rclpy here.
 
@@ -130,9 +136,9 @@ class BagWriter:
         if sequence is None:
             self._last_seq.pop(topic, None)
             return
-        last = self._last_seq.get(topic)
-        if last is not None and sequence > last + 1:
-            self.lost[topic] = self.lost.get(topic, 0) + sequence - last - 1
+        gap = sequence_gap(self._last_seq.get(topic), sequence)
+        if gap:
+            self.lost[topic] = self.lost.get(topic, 0) + gap
         self._last_seq[topic] = sequence  # a smaller number: a new publisher, tracking restarts
 
     def reset_sequence(self, topic: str) -> None:

@@ -21,6 +21,7 @@ from altitude_lqg.nodes.recorder_node import (
     clock_ns_from_cdr,
     import_message_type,
     qos_to_rosbags,
+    sequence_gap,
 )
 
 
@@ -128,8 +129,8 @@ class RecorderNode(Node):
             return
         self.clocks_received += 1
         seq = info.get("publication_sequence_number")
-        if seq is not None and self._clock_seq is not None and seq > self._clock_seq + 1:
-            self.clocks_lost += seq - self._clock_seq - 1
+        if seq is not None:
+            self.clocks_lost += sequence_gap(self._clock_seq, seq)
         self._clock_seq = seq  # a smaller number: another publisher, counting restarts
         src = int(info.get("source_timestamp") or 0)
         if self._clock_src and src < self._clock_src[-1]:
