@@ -8,24 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nodes_harness import log_dir, start_pair, window
+from nodes_harness import start_pair, window
 
 from altitude_lqg.client import LoopClient
-from altitude_lqg.procs import ProcessSet, ros_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 HEAVY = {"m": 2.45, "tau": 0.1192, "zeta": 0.6176, "tmax": 41.9049}
 LIGHT = {"m": 1.65, "tau": 0.01, "zeta": 0.2395, "tmax": 45.1786}
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = ProcessSet(log_dir(tmp_path), env=ros_env())
-    try:
-        yield ps
-    finally:
-        ps.stop_all(grace_s=5.0)
 
 
 @pytest.mark.parametrize("plant", [HEAVY, LIGHT], ids=["heavy", "light"])

@@ -24,15 +24,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 @pytest.fixture
-def procs(tmp_path):
-    ps = ProcessSet(log_dir(tmp_path), env=ros_env())
-    try:
-        yield ps
-    finally:
-        ps.stop_all(grace_s=5.0)
-
-
-@pytest.fixture
 def observers(procs):
     made: list[LoopClient] = []
 
