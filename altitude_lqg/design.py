@@ -68,7 +68,7 @@ class DesignWeights:
 # (barometer, SLAM, GPS as reference with the barometer, GPS alone); a soft position loop (the reference
 # trajectory's feed-forward does the tracking), strong velocity damping and a slow integrator (the
 # disturbance state holds the trim). ``design --fused-search`` re-derives it.
-FUSED_WEIGHTS = DesignWeights(q_z=3.0, q_v=30.0, q_t=2.4e-5, q_i=0.01, r=30.0, mu=1e-4)
+FUSED_WEIGHTS = DesignWeights(q_z=1.0, q_v=30.0, q_t=2.4e-5, q_i=0.01, r=30.0, mu=1e-4)
 
 
 @dataclass(frozen=True)

@@ -508,10 +508,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
         f"{fused_design.MIN_PHASE_MARGIN_DEG:g} deg, GM >= {fused_design.MIN_GAIN_MARGIN_DB:g} dB):"
     )
     for fl in rep["flown_fused"]:
+        target = fl.get("command_std_target")
         lines.append(
             f"  {fl['name']:<24} PM {_fmt(fl['phase_margin_deg'])} deg, GM +{_fmt(fl['gain_margin_upper_db'])}/"
-            f"{_fmt(fl['gain_margin_lower_db'])} dB, command std {fl['command_std']:.4f}, slowest mode "
-            f"{_fmt(fl['decay_rate_per_s'])}/s: {'meets' if fl['meets_margins'] else 'FAILS'}"
+            f"{_fmt(fl['gain_margin_lower_db'])} dB, command std {fl['command_std']:.4f}"
+            f"{'' if target is None else f' (target {target:g})'}"
+            f", slowest mode {_fmt(fl['decay_rate_per_s'])}/s: {'meets' if fl['meets'] else 'FAILS'}"
         )
     for fl in rep.get("flown_fused_at_command_rate", []):
         lines.append(
@@ -524,7 +526,7 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
         w2 = fs["chosen"]
         lines.append(
             f"fused search: {len(fs['points'])} designs, chosen q = [{w2['q_z']:g}, {w2['q_v']:g}, {w2['q_t']:g}, "
-            f"{w2['q_i']:g}], R = {w2['r']:g} (meets all, command std <= {fs['requirements']['max_command_std']:g}, "
+            f"{w2['q_i']:g}], R = {w2['r']:g} (meets all, each loop's command-noise target, "
             f"fastest slowest mode); Pareto front of {len(fs['pareto'])} designs in fused_pareto.png"
         )
     unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]
@@ -636,6 +638,7 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
                 "min_phase_margin_deg": fused_design.MIN_PHASE_MARGIN_DEG,
                 "min_gain_margin_db": fused_design.MIN_GAIN_MARGIN_DB,
                 "max_command_std": fused_design.MAX_COMMAND_STD,
+                "command_std_targets": dict(fused_design.COMMAND_STD_TARGETS),
             },
             "points": [p.as_dict() for p in fused_points],
             "pareto": [p.as_dict() for p in fused_design.pareto_front(fused_points)],

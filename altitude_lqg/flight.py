@@ -2,18 +2,31 @@
 
 Per tick, after the samples of this tick were fused into the filter:
 
-    trajectory -> r, v_r, a_r (jerk-limited, ``trajectory.py``)
-    t_ref = m a_r + zeta v_r - d_hat                 thrust deviation the reference needs (feed-forward),
-                                                     minus the estimated disturbance (the trim)
-    u_cmd = u_trim + t_ref / Tmax - K [z_hat - r, v_hat - v_r, T_hat - t_ref, x_I]
-    u     = clip(u_cmd, in-flight limits)
+    trajectory -> r, v_r, a_r (jerk-limited, ``trajectory.py``), r kept within the leash of z_hat
+    u_h   = u_trim - d_hat / Tmax                    the learnt hover command (the trim)
+    c     = u_h / u_trim                             the plant's input gain against the design's
+    t_ref = m a_r + zeta v_r                         thrust deviation the reference needs (feed-forward)
+    u_cmd = u_h + c (t_ref / Tmax - K [z_hat - r, v_hat - v_r, T_hat + d_hat - t_ref, x_I])
+    u     = clip(u_cmd, in-flight limits)            (after a first-order roll-off, inside the loop)
     x_I  += dt ((r - z_hat) + delta (u - u_cmd))     eq. (9) with the paper's anti-reset-windup, while
-                                                     the reference is at rest (conditional integration)
+                                                     the reference is at rest and within its leash
+    filter input: (u_h - u_trim) + (u - u_h) / c     the command in the design model's units
 
 K is the paper's discrete LQR with integrator (``DigitalGains.kd``): with the reference states
 subtracted it regulates the tracking error, so the bounds that ``design`` checks are those of the loop
 flown. The integrator integrates r - z_hat: the filter's disturbance state makes the estimate
 offset-free (a standing innovation would move d), so unlike the paper's observer it does not leak.
+
+Gain scheduling on the learnt trim: at hover Tmax u_h = m g, so the plant's thrust-to-acceleration gain
+Tmax / m equals g / u_h. Scaling the law's deviation by c and dividing the filter's input by c leaves the
+filter and the gains the design loop on every Table 1 corner (``fused_analysis`` linearises the same):
+without it, Table 1's heaviest corner (44 % more weight) responds to each correction a third more
+weakly than the filter predicts, which overshot the 1 m step by 20 % on the barometer.
+
+The leash (``tracking_leash_m``, never tighter than 3 sigma of the estimate): a vehicle that cannot
+follow its trajectory (a heavy one that is still learning its trim at lift-off) is not left behind by
+it; the trajectory waits instead of leaving a position error to the slow position loop and the
+integrator (the take-off of Table 1's heaviest corner lagged 0.5 m, then crept in over 8 s).
 
 Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
 
@@ -48,14 +61,17 @@ PHASES = ("landed", "takeoff", "flight", "landing")
 LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
 TOUCHDOWN_THRUST_BAND = 0.01
-LANDING_TARGET_BELOW_M = 10.0
-# the integrator integrates only while the reference is at rest: in a manoeuvre the feed-forward and d
-# carry the vehicle, and a slow integrator wound up by a take-off lag takes tens of seconds to unwind
+LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
+# the integrator integrates only while the reference is at rest and within its leash of the estimate: in
+# a manoeuvre the feed-forward and d carry the vehicle, and a slow integrator wound up by a take-off lag
+# takes tens of seconds to unwind
 AT_REST_MPS = 0.05
 AT_REST_MPS2 = 0.05
+LEASH_SIGMAS = 3.0  # the reference's leash is never tighter than this many of the estimate's std
+GAIN_RATIO_LIMITS = (0.5, 2.0)  # learnt hover command over the design's: beyond, the trim is not a plant
 # the spool-up ends below the learnt hover command, so a vehicle lighter than the estimate (Table 1's
 # lightest needs 7 % less than the design trim) does not lift off while the filter still holds it landed
-SPOOL_FRACTION = 0.85  # the landing reference aims this far below the ground: it descends until touchdown
+SPOOL_FRACTION = 0.85
 
 Value = float | np.ndarray
 
@@ -72,6 +88,7 @@ class FlightLimits:
     landing_rate_mps: float = 0.7
     touchdown_s: float = 0.3
     rolloff_hz: float = 10.0  # corner of the command's first-order roll-off (0 = none); part of the analysed loop
+    tracking_leash_m: float = 0.05  # farthest the reference runs from the estimate in flight [m]
 
     def __post_init__(self) -> None:
         for name in ("idle_thrust", "min_flight_thrust", "max_flight_thrust"):
@@ -86,7 +103,7 @@ class FlightLimits:
             raise UserError(
                 f"idle_thrust {self.idle_thrust} must not exceed min_flight_thrust {self.min_flight_thrust}"
             )
-        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s"):
+        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s", "tracking_leash_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"{name} must be positive, got {v!r}")
@@ -177,22 +194,37 @@ class FlightController:
             u = self._tick_one(float(setpoint_m))
         else:
             u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
-        self.filter.predict(u - self._u_trim)
+        self.filter.predict(self._filter_input(u))
         return u
+
+    def _schedule(self, d: Value) -> tuple[Value, Value]:
+        """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring)."""
+        u_h = self._u_trim - d / self._tmax
+        if isinstance(u_h, np.ndarray):
+            c = np.clip(u_h / self._u_trim, GAIN_RATIO_LIMITS[0], GAIN_RATIO_LIMITS[1])
+        else:
+            c = min(max(u_h / self._u_trim, GAIN_RATIO_LIMITS[0]), GAIN_RATIO_LIMITS[1])
+        return u_h, c
+
+    def _leash(self) -> float:
+        """How far the reference may be from the estimate in flight (module docstring); never tighter than
+        the estimate's own uncertainty, so noise does not drag the reference about."""
+        return max(self.limits.tracking_leash_m, LEASH_SIGMAS * self.filter.z_std_m())
+
+    def _filter_input(self, u: Value) -> Value:
+        """The command deviation in the design model's units (see :meth:`_schedule`)."""
+        u_h, c = self._schedule(self.filter.disturbance_n)
+        return (u_h - self._u_trim) + (u - u_h) / c
 
     def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
         kz, kv, kt, ki = self._k
-        # d is mostly a weight error (Table 1: mass 1.65-2.45 kg): the mass it implies scales the reference
-        # acceleration's feed-forward, so a heavy vehicle is not under-driven in a step
-        if isinstance(d, np.ndarray):
-            m_eff = np.clip(self._m - d / self._g, 0.5 * self._m, 2.0 * self._m)
-        else:
-            m_eff = min(max(self._m - d / self._g, 0.5 * self._m), 2.0 * self._m)
-        t_ref = m_eff * a_r + self._zeta * v_r - d
-        feedback = kz * (z - r) + kv * (v - v_r) + kt * (t_dev - t_ref) + ki * self.x_i
+        u_h, c = self._schedule(d)
+        t_ref = self._m * a_r + self._zeta * v_r  # in the design model's units (the filter's)
+        feedback = kz * (z - r) + kv * (v - v_r) + kt * (t_dev + d - t_ref) + ki * self.x_i
         # first-order roll-off of the command inside the analysed loop: each sample's correction would
         # otherwise step the thrust (50 Hz barometer -> power above 10 Hz)
-        self.u_roll = self.u_roll + self._roll_alpha * (self._u_trim + t_ref / self._tmax - feedback - self.u_roll)
+        law = u_h + c * (t_ref / self._tmax - feedback)
+        self.u_roll = self.u_roll + self._roll_alpha * (law - self.u_roll)
         u_cmd = self.u_roll
         if isinstance(u_cmd, np.ndarray):
             u = np.fmin(np.fmax(u_cmd, lo), hi)  # fmax takes lo for a NaN: never fly one
@@ -239,6 +271,11 @@ class FlightController:
         lo, hi = self._flight_bounds()
         tr = self.traj
         z, v = float(f.z), float(f.v)
+        if self.phase == FLIGHT:
+            leash = self._leash()
+            tr.r = z + min(max(tr.r - z, -leash), leash)
+            if z < lim.tracking_leash_m:
+                f.hold_trim_uncertainty()
         u_cmd, u = self._law(z, v, float(f.thrust_dev_n), float(f.disturbance_n), tr.r, tr.v, tr.a, lo, hi)
         if self.phase == FLIGHT:
             if abs(tr.v) < AT_REST_MPS and abs(tr.a) < AT_REST_MPS2:
@@ -294,6 +331,17 @@ class FlightController:
                 self._shared = None
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
+        leash = self._leash()
+        if np.any(np.abs(r - f.z) > leash):
+            if self._shared is not None:  # a vehicle off its leash: each its own trajectory from here
+                for key in ("r", "v", "a", "j"):
+                    setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
+                self.traj.target = np.full(self.n, self._shared.target)
+                self._shared = None
+            self.traj.r = f.z + np.clip(self.traj.r - f.z, -leash, leash)
+            r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
+        if np.any(f.z < self.limits.tracking_leash_m):
+            f.hold_trim_uncertainty()
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
         at_rest = (np.abs(v_r) < AT_REST_MPS) & (np.abs(a_r) < AT_REST_MPS2)
         if np.ndim(at_rest) == 0:
@@ -345,6 +393,11 @@ class FlightController:
             tr.r = np.where(ground, f.z, tr.r)
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
+        leash = self._leash()
+        flying = ph == FLIGHT
+        tr.r = np.where(flying, f.z + np.clip(tr.r - f.z, -leash, leash), tr.r)
+        if np.any(flying & (f.z < lim.tracking_leash_m)):
+            f.hold_trim_uncertainty()
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
         flying = (ph == FLIGHT) & (np.abs(tr.v) < AT_REST_MPS) & (np.abs(tr.a) < AT_REST_MPS2)
         self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)

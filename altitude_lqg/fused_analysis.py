@@ -24,6 +24,7 @@ import numpy as np
 import scipy.linalg
 
 from altitude_lqg.design import DigitalGains
+from altitude_lqg.flight import GAIN_RATIO_LIMITS, FlightLimits, rolloff_alpha
 from altitude_lqg.fusion import BIAS, N_STATES, D, FusionModel, T, V, Z, continuous_equivalent_gain
 from altitude_lqg.model import PlantParams
 from altitude_lqg.robustness import (
@@ -41,10 +42,26 @@ def _kept(sources: Sequence[str], reference: str) -> list[int]:
     return [i for i in range(N_STATES) if i < 4 or i in estimated]
 
 
+def gain_ratio(gains: DigitalGains, plant: PlantParams) -> float:
+    """The flight controller's steady input-gain scale c on ``plant``: its hover command over the design's
+    (:mod:`altitude_lqg.flight`, the learnt trim's gain scheduling), within the controller's limits."""
+    lo, hi = GAIN_RATIO_LIMITS
+    return min(max((plant.m * plant.g / plant.tmax) / gains.u_trim, lo), hi)
+
+
 def fused_controller_matrices(
-    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    scale: float = 1.0,
+    rolloff_hz: float = FlightLimits.rolloff_hz,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(Ak, Bk (n, len(sources)), Ck, Dk) of the fused controller from the sources' altitudes to -u."""
+    """(Ak, Bk (n, len(sources)), Ck, Dk) of the fused controller from the sources' altitudes to -u.
+
+    As :class:`~altitude_lqg.flight.FlightController` flies it: the law u_h + c (deviation) with ``scale``
+    = c (:func:`gain_ratio`), through the first-order command roll-off at ``rolloff_hz``, the filter given
+    (u_h - u_trim) + (u - u_h) / c. States: the filter's prior, x_I, the roll-off's last command."""
     keep = _kept(sources, reference)
     n = len(keep)
     gain = continuous_equivalent_gain(model, tuple(sources), reference)[keep]
@@ -55,30 +72,42 @@ def fused_controller_matrices(
             h[i, BIAS[s]] = 1.0
     h = h[:, keep]
     kz, kv, kt, ki = (float(k) for k in gains.kd)
-    fx = np.zeros(N_STATES)
-    fx[Z], fx[V], fx[T], fx[D] = -kz, -kv, -kt, -kt - 1.0 / gains.thrust_max_n
-    fx = fx[keep]
+    law = np.zeros(N_STATES)
+    law[Z], law[V], law[T], law[D] = -kz, -kv, -kt, -kt
+    trim = np.zeros(N_STATES)
+    trim[D] = -1.0 / gains.thrust_max_n
+    alpha = rolloff_alpha(rolloff_hz, gains.dt)
+    i_kh = np.eye(n) - gain @ h
+    # rows over the controller state [x_prior, x_I, u_prev] and over y, of x_post, the trim, the law, u
+    nx = n + 2
+    post_x = np.hstack([i_kh, np.zeros((n, 2))])
+    trim_x, trim_y = trim[keep] @ post_x, trim[keep] @ gain
+    dev_x, dev_y = law[keep] @ post_x, law[keep] @ gain
+    dev_x[n] = -ki
+    u_x = alpha * (trim_x + scale * dev_x)
+    u_x[n + 1] += 1.0 - alpha
+    u_y = alpha * (trim_y + scale * dev_y)
+    f_x = (1.0 - 1.0 / scale) * trim_x + u_x / scale  # the filter's input
+    f_y = (1.0 - 1.0 / scale) * trim_y + u_y / scale
     phi = model.phi[np.ix_(keep, keep)]
     gam = model.gamma[keep]
-    i_kh = np.eye(n) - gain @ h
-    cu = np.hstack([fx @ i_kh, [-ki]])  # u = cu [x_prior, x_I] + du y
-    du = fx @ gain
-    a = np.zeros((n + 1, n + 1))
-    b = np.zeros((n + 1, len(sources)))
-    a[:n, :n] = phi @ i_kh + np.outer(gam, cu[:n])
-    a[:n, n] = gam * cu[n]
-    a[n, :n] = -gains.dt * i_kh[keep.index(Z)]
-    a[n, n] = 1.0
-    b[:n] = phi @ gain + np.outer(gam, du)
-    b[n] = -gains.dt * gain[keep.index(Z)]
-    return a, b, -cu[None, :], -du[None, :]
+    a = np.zeros((nx, nx))
+    b = np.zeros((nx, len(sources)))
+    a[:n] = phi @ post_x + np.outer(gam, f_x)
+    b[:n] = phi @ gain + np.outer(gam, f_y)
+    z = keep.index(Z)
+    a[n] = -gains.dt * post_x[z]
+    a[n, n] += 1.0
+    b[n] = -gains.dt * gain[z]
+    a[n + 1], b[n + 1] = u_x, u_y
+    return a, b, -u_x[None, :], -u_y[None, :]
 
 
 def fused_loop(
     gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plant: PlantParams
 ) -> control.StateSpace:
-    """L(z) at the plant input: every source reads the plant's altitude."""
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
+    """L(z) at the plant input: every source reads the plant's altitude; the law scaled for ``plant``."""
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
     ones = np.ones((len(sources), 1))
     k = control.ss(a, b @ ones, c, d @ ones, gains.dt)
     return k * zoh_plant_ss(plant, gains.dt)
@@ -103,15 +132,17 @@ def corner_margins(
             margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
             for p in plants
         ]
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
     ones = np.ones((len(sources), 1))
-    siso = (a, b @ ones, c, d @ ones)
-    return [
-        margins_from_closed_loop(
-            held_loop_monodromy(siso, zoh_plant_ss(p, gains.dt), gains.rate_hz, command_rate_hz), True
+    out = []
+    for p in plants:
+        a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, p))
+        siso = (a, b @ ones, c, d @ ones)
+        out.append(
+            margins_from_closed_loop(
+                held_loop_monodromy(siso, zoh_plant_ss(p, gains.dt), gains.rate_hz, command_rate_hz), True
+            )
         )
-        for p in plants
-    ]
+    return out
 
 
 def slowest_decay_rate(
@@ -138,9 +169,10 @@ def command_noise_std(
     """Std of the thrust command from the sources' measurement noise in hover (closed loop, linear).
 
     Each source's noise is white at the control rate with the variance that carries its information
-    (sigma^2 rate_ctrl / rate_s), the same equivalence the analysed filter uses.
+    (sigma^2 rate_ctrl / rate_s), the same equivalence the analysed filter uses; the law scaled for
+    ``plant`` as flown (:func:`gain_ratio`).
     """
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference)
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
     gp = zoh_plant_ss(plant, gains.dt)
     pa, pb, pc = np.asarray(gp.A), np.asarray(gp.B), np.asarray(gp.C)
     ones = np.ones(len(sources))

@@ -41,7 +41,10 @@ FLOWN_LOOPS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 MIN_PHASE_MARGIN_DEG = 30.0
 MIN_GAIN_MARGIN_DB = 6.0
-MAX_COMMAND_STD = 0.012  # linear estimate; the simulated hover meets 0.01 on SLAM and 0.02 on the barometer
+# issue 10's hover command targets (std of the normalized thrust command), on the linear loop at the worst
+# Table 1 corner (the scheduled law commands c times the nominal's deviation on a heavy corner)
+COMMAND_STD_TARGETS = {"pressure": 0.02, "slam": 0.01, "gps+pressure": 0.02}
+MAX_COMMAND_STD = max(COMMAND_STD_TARGETS.values())  # the Pareto figure's line: the loosest target
 SEARCH_GRID: dict[str, tuple[float, ...]] = {
     "q_z": (1.0, 3.0, 10.0),
     "q_v": (1.0, 3.0, 10.0, 30.0),
@@ -61,11 +64,12 @@ class FlownLoop:
     phase_margin_deg: float
     gain_margin_upper_db: float
     gain_margin_lower_db: float
-    command_std: float
+    command_std: float  # worst over nominal + corners
     decay_rate_per_s: float  # slowest closed-loop mode over nominal + corners
+    command_std_target: float | None = None
 
     @property
-    def meets(self) -> bool:
+    def meets_margins(self) -> bool:
         return (
             self.stable
             and self.phase_margin_deg >= MIN_PHASE_MARGIN_DEG
@@ -73,10 +77,17 @@ class FlownLoop:
             and self.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB
         )
 
+    @property
+    def meets(self) -> bool:
+        """Margins, and the command-noise target where the loop has one."""
+        quiet = self.command_std_target is None or self.command_std <= self.command_std_target
+        return self.meets_margins and quiet
+
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["sources"] = list(self.sources)
-        d["meets_margins"] = self.meets
+        d["meets_margins"] = self.meets_margins
+        d["meets"] = self.meets
         return d
 
 
@@ -114,8 +125,9 @@ def analyse_flown(
                 phase_margin_deg=float(min(pm for _, _, pm in m)),
                 gain_margin_upper_db=float(min(up for up, _, _ in m)),
                 gain_margin_lower_db=float(max(low for _, low, _ in m)),
-                command_std=command_noise_std(gains, model, sources, reference, box.nominal, specs),
+                command_std=max(command_noise_std(gains, model, sources, reference, p, specs) for p in plants),
                 decay_rate_per_s=slowest_decay_rate(gains, model, sources, reference, plants),
+                command_std_target=COMMAND_STD_TARGETS.get(name),
             )
         )
     return out
@@ -153,7 +165,7 @@ class SearchPoint:
     bounds_margin_db: float  # worst of the four bounds on the sampled design loop (positive: all met)
     worst_phase_margin_deg: float  # over the flown loops and corners
     worst_gain_margin_db: float  # smallest |gain margin| over the flown loops and corners
-    command_std: float  # largest over the flown loops with a precise source (barometer or SLAM)
+    command_std: float  # largest over the flown loops with a precise source (barometer or SLAM), worst corner
     decay_rate_per_s: float  # slowest closed-loop mode of the single-source loops over the corners (tracking)
     meets: bool
 
@@ -200,8 +212,8 @@ def search(
     noise: FusionNoise | None = None,
 ) -> tuple[SearchPoint | None, list[SearchPoint]]:
     """Every grid point, and the choice: of the points that meet the bounds, every flown loop's margins and
-    the command-noise target, the one whose slowest closed-loop mode decays fastest (it tracks and trims
-    best); the noise target is issue 10's 0.01 (SLAM alone), estimated on the linear loop."""
+    its command-noise target (``COMMAND_STD_TARGETS``, on the linear loop at the worst corner), the one whose
+    slowest closed-loop mode decays fastest (it tracks and trims best)."""
     base = base or DesignWeights(q_t=2.4e-5, mu=1e-4)
     grid = grid or SEARCH_GRID
     points = []
@@ -209,7 +221,7 @@ def search(
         p = evaluate_point(dataclasses.replace(base, **dict(zip(grid, values, strict=True))), box, rate_hz, noise)
         if p is not None:
             points.append(p)
-    ok = [p for p in points if p.meets and p.command_std <= MAX_COMMAND_STD]
+    ok = [p for p in points if p.meets]
     best = max(ok, key=lambda p: p.decay_rate_per_s) if ok else None
     return best, points
 

@@ -56,6 +56,7 @@ class FusedSettings:
     disturbance_rw_n: float = FusionNoise.disturbance_rw_n
     thrust_noise_n: float = FusionNoise.thrust_noise_n
     gps_only_disturbance_rw_n: float = FusionNoise.gps_only_disturbance_rw_n
+    gps_only_force_noise_n: float = FusionNoise.gps_only_force_noise_n
     bias_rw_m_per_sqrt_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_BIAS_RW))
     latency_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_LATENCY_S))
     trajectory: TrajectoryLimits = field(default_factory=TrajectoryLimits)
@@ -80,6 +81,7 @@ class FusedSettings:
             disturbance_rw_n=self.disturbance_rw_n,
             thrust_noise_n=self.thrust_noise_n,
             gps_only_disturbance_rw_n=self.gps_only_disturbance_rw_n,
+            gps_only_force_noise_n=self.gps_only_force_noise_n,
             sources={
                 s: SourceNoise(
                     config.sources[s].spec.noise_std_m, config.sources[s].spec.rate_hz, self.bias_rw_m_per_sqrt_s[s]

@@ -14,7 +14,8 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 * command quality in that window: std of the thrust command, largest sample-to-sample step, the
   fraction of its variance above 10 Hz;
 * overshoot of the step [fraction of the step]; trim time: from the take-off end until z stays within
-  ``trim_band_m`` of the setpoint (until the step);
+  ``trim_band_m`` of the setpoint (until the step); the take-off's duration (setpoint to take-off end: the
+  trajectory waits for a vehicle that lags it) and its overshoot [fraction of the hover altitude];
 * commands at a limit while airborne (flight phase): samples at or below the in-flight minimum or at
   the maximum;
 * landing: time from the landing setpoint until the phase is ``landed``; the highest z after the
@@ -97,6 +98,10 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     arrived = (t[None, :] >= sc.takeoff_s) & (np.abs(r_traj - sc.hover_m) < 0.005) & (t[None, :] < sc.step_s)
     takeoff_end = _first(arrived, t)
     out: dict[str, np.ndarray] = {"takeoff_end_s": takeoff_end}
+    # the trajectory waits for a vehicle that lags (the leash): how long the take-off took, and its peak
+    out["takeoff_s"] = takeoff_end - sc.takeoff_s
+    before_step = t < sc.step_s
+    out["takeoff_overshoot"] = (z[:, before_step].max(axis=1) - sc.hover_m) / sc.hover_m
     keys = ("hover_rms_m", "hover_own_rms_m", "frame_error_m", "u_std", "u_step_max", "u_hf_fraction", "trim_s")
     for key in keys:
         out[key] = np.full(n, np.nan)
@@ -155,6 +160,8 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
         "u_step_max",
         "u_hf_fraction",
         "overshoot",
+        "takeoff_s",
+        "takeoff_overshoot",
         "trim_s",
         "landing_s",
         "bounce_m",

@@ -48,6 +48,11 @@ from altitude_lqg.sensors import SOURCES
 Z, V, T, D = 0, 1, 2, 3
 BIAS = {name: 4 + i for i, name in enumerate(SOURCES)}
 N_STATES = 4 + len(SOURCES)
+# d's uncertainty never falls below this fraction of the hover thrust while the ground holds a vehicle in
+# flight (hold_trim_uncertainty): the full prior (0.15) learnt the weight so fast at lift-off that the
+# command swung to its in-flight limits on 10 of the 16 corners; none does at this floor
+GROUND_TRIM_STD_FRACTION = 0.015
+MODEL_ERROR_FORCE_PER_M = 5.0  # [1/s^2]: d's uncertainty a model error of 1 m opens, per kg (2 / t^2, t 0.63 s)
 MAX_AGE_TICKS = 250  # oldest sample fused with its latency (0.25 s at 1 kHz); older ones are stale anyway
 
 Value = float | np.ndarray
@@ -84,16 +89,24 @@ class FusionNoise:
     ``thrust_noise_n``: white noise on the thrust lag [N sqrt(s)] (motor / ESC spread).
     """
 
-    force_noise_n: float = 0.1
-    disturbance_rw_n: float = 0.06
+    force_noise_n: float = 0.05
+    disturbance_rw_n: float = 0.03
     thrust_noise_n: float = 0.3
     sources: dict[str, SourceNoise] = field(default_factory=dict)
     # with GPS alone (1 m, 5 Hz) a trim learnt at the pace above costs the loop its phase margin (about 15
-    # deg at Table 1's corners against 31 deg at this pace; fused_analysis.corner_margins)
+    # deg at Table 1's corners against 31 deg at this pace; fused_analysis.corner_margins), and the quieter
+    # force model the precise sources fly with (0.05) 5 deg more
     gps_only_disturbance_rw_n: float = 0.003
+    gps_only_force_noise_n: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("force_noise_n", "disturbance_rw_n", "thrust_noise_n", "gps_only_disturbance_rw_n"):
+        for name in (
+            "force_noise_n",
+            "disturbance_rw_n",
+            "thrust_noise_n",
+            "gps_only_disturbance_rw_n",
+            "gps_only_force_noise_n",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise UserError(f"fusion {name} must be >= 0, got {v!r}")
@@ -130,6 +143,7 @@ class FusionModel:
         _, qd = _van_loan(a, qc, dt)
         qc_slow = qc.copy()
         qc_slow[D, D] = noise.gps_only_disturbance_rw_n**2
+        qc_slow[V, V] = (noise.gps_only_force_noise_n / plant.m) ** 2
         self.qd_gps_only = _van_loan(a, qc_slow, dt)[1]
         self.a, self.b, self.qc = a, b, qc
         self.phi = phi
@@ -169,6 +183,7 @@ class FusedFilter:
         # slow random walk (0.3 of the weight learnt faster, but swung with the thrust lag of Table 1's slow
         # corners in the take-off climb: 33 % take-off overshoot against 12 %, scratch analysis)
         self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2
+        self.d_ground_var = (GROUND_TRIM_STD_FRACTION * model.plant.hover_thrust_n) ** 2
         self.qd = model.qd.copy()
         self.gps_only = False
         self.bias_known = dict.fromkeys(SOURCES, False)
@@ -307,12 +322,24 @@ class FusedFilter:
 
     def open_motion_uncertainty(self, error_m: float) -> None:
         """Model error of ``error_m`` in z (the estimate ran away from what every source sees): z and z'
-        as uncertain as that error, so the next samples pull them back at once. d keeps its own
-        uncertainty: opened too, it overshoots and the vehicle oscillates (tried: +-6 N swings on the
-        heavy corner); it learns the trim at its own rate from the corrected motion."""
+        as uncertain as that error, so the next samples pull them back at once, and d as uncertain as the
+        force that builds that error in about 0.6 s (2 m e / t^2 = 5 m e), the likeliest cause being a trim
+        the filter does not know (a payload). Measured on the nominal plant hovering on SLAM alone, a 25 %
+        weight step: the vehicle sinks 0.86 m with z and z' opened alone, 0.39 m with d opened too (within
+        5 cm again 4.4 s after the step)."""
         p = self.p
         p[Z, Z] += error_m * error_m
         p[V, V] += error_m * error_m  # [m/s]^2: the error built up over about a second
+        p[D, D] += (MODEL_ERROR_FORCE_PER_M * self.model.plant.m * error_m) ** 2
+
+    def hold_trim_uncertainty(self) -> None:
+        """The ground still holds a vehicle in flight (thrust below its weight): its not moving says only
+        that the trim is at least this far off, so d's uncertainty is kept from collapsing (at least
+        ``GROUND_TRIM_STD_FRACTION`` of the hover thrust) until the vehicle lifts.
+        Not with GPS alone: its 1 m noise cannot tell the ground from a climb, and a trim learnt at that
+        pace would cost the GPS loop its margins (the reason for ``gps_only_disturbance_rw_n``)."""
+        if not self.gps_only:
+            self.p[D, D] = max(self.p[D, D], self.d_ground_var)
 
     def forget_bias(self, source: str) -> None:
         """Re-anchor a source (a jump was detected): its next sample initialises its bias afresh."""

@@ -250,6 +250,8 @@ CONTROLLER: tuple[Param, ...] = (
        field="FusedSettings.thrust_noise_n"),
     _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source", unit="N/s^0.5",
        lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_disturbance_rw_n"),
+    _p("gps_only_force_noise_n", "fused: white force noise while GPS is the only source", unit="N s^0.5",
+       lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_force_noise_n"),
     _p("frame_samples", "fused: reference samples averaged on the ground before take-off (frame zero)", lo=1,
        hi=100000, read_only=True, field="FusedSettings.frame_samples"),
     _p("initial_altitude_m", "fused: start in the air at this altitude (0 = on the ground)", unit="m", lo=0.0,
@@ -276,6 +278,9 @@ CONTROLLER: tuple[Param, ...] = (
        field="FlightLimits.touchdown_s"),
     _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
        hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
+    _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate in flight (at least"
+       " 3 sigma of the estimate)", unit="m", lo=0.001, hi=100.0, read_only=True,
+       field="FlightLimits.tracking_leash_m"),
     _p(
         "{s}.rate_hz",
         "{s} sample rate the observer assumes",

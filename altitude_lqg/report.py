@@ -430,14 +430,14 @@ def render_fused(d: dict) -> str:
         "",
         "Flown loops (fused filter linearised at hover, nominal + 16 corners; targets PM >= 30 deg, GM >= 6 dB):",
         "",
-        "| loop | phase margin (worst) | gain margin (worst) | command std (linear, nominal) | meets |",
+        "| loop | phase margin (worst) | gain margin (worst) | command std (linear, worst corner) / target | meets |",
         "|---|---|---|---|---|",
     ]
     for f in d["flown"]:
         lines.append(
             f"| {f['name']} | {_v(f['phase_margin_deg'], '.1f')} deg | +{_v(f['gain_margin_upper_db'], '.1f')} / "
-            f"{_v(f['gain_margin_lower_db'], '.1f')} dB | {_v(f['command_std'], '.4f')} | "
-            f"{'yes' if f['meets_margins'] else 'NO'} |"
+            f"{_v(f['gain_margin_lower_db'], '.1f')} dB | {_v(f['command_std'], '.4f')} / "
+            f"{_v(f.get('command_std_target'), 'g')} | {'yes' if f.get('meets', f['meets_margins']) else 'NO'} |"
         )
     lines += [
         "",
@@ -445,8 +445,8 @@ def render_fused(d: dict) -> str:
         "1 m step, landing; hover window 10 s from 5 s after the take-off trajectory):",
         "",
         "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
-        "| step overshoot (max) | trim after take-off (max) | landing (max) |",
-        "|---|---|---|---|---|---|---|",
+        "| step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) | landing (max) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for m in d["monte_carlo"]:
         trim = "never within 5 cm" if m["not_trimmed"] == m["draws"] else _v(m["trim_s_max"], ".1f") + " s"
@@ -455,7 +455,8 @@ def render_fused(d: dict) -> str:
         lines.append(
             f"| {m['case']} | {_pct(m['stable_fraction'], 0)} | {_cm(m['hover_rms_m_max'])} / "
             f"{_cm(m['hover_own_rms_m_max'])} | {_v(m['u_std_max'], '.4f')} / {_v(m['u_step_max_max'], '.4f')} / "
-            f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | {trim} | "
+            f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | "
+            f"{_v(m.get('takeoff_s_max'), '.1f')} s / {_pct(m.get('takeoff_overshoot_max'))} | {trim} | "
             f"{_v(m['landing_s_max'], '.1f')} s |"
         )
     return "\n".join(lines)

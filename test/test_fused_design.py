@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.fused_analysis import command_noise_std, fused_loop
-from altitude_lqg.fused_design import MIN_GAIN_MARGIN_DB, MIN_PHASE_MARGIN_DEG, analyse_flown, fused_model
+from altitude_lqg.fused_analysis import command_noise_std, fused_loop, gain_ratio
+from altitude_lqg.fused_design import (
+    COMMAND_STD_TARGETS,
+    MIN_GAIN_MARGIN_DB,
+    MIN_PHASE_MARGIN_DEG,
+    analyse_flown,
+    fused_model,
+    search,
+)
 from altitude_lqg.model import load_plant
 from altitude_lqg.robustness import analyse
 from altitude_lqg.sensors import DEFAULT_SENSORS
@@ -38,9 +45,22 @@ def test_every_flown_fused_loop_holds_its_margins_on_all_corners(gains):
         assert f.phase_margin_deg >= MIN_PHASE_MARGIN_DEG, (f.name, f.phase_margin_deg)
         assert f.gain_margin_upper_db >= MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_upper_db)
         assert f.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_lower_db)
-    # measured: barometer PM 36.0 deg, SLAM 37.2, GPS with the barometer 36.1, GPS alone 31.5
-    assert flown["pressure"].phase_margin_deg == pytest.approx(36.0, abs=1.0)
-    assert flown["gps only"].phase_margin_deg == pytest.approx(31.5, abs=1.0)
+    # measured: barometer PM 36.5 deg, SLAM 39.1, GPS with the barometer 36.6, GPS alone 30.5
+    assert flown["pressure"].phase_margin_deg == pytest.approx(36.5, abs=1.0)
+    assert flown["gps only"].phase_margin_deg == pytest.approx(30.5, abs=1.0)
+    # issue 10's hover noise targets, on the linear loop at the worst corner (measured 0.0100 / 0.0085)
+    for name, target in COMMAND_STD_TARGETS.items():
+        assert flown[name].command_std <= target, (name, flown[name].command_std)
+        assert flown[name].meets
+
+
+def test_the_search_re_derives_the_default_from_its_neighbours():
+    """``design --fused-search``'s rule on the default and its neighbours in the grid: the default is the
+    point that meets everything with the fastest slowest mode (the full grid: 72 points, 75 s)."""
+    grid = {"q_z": (1.0, 3.0, 10.0), "q_v": (30.0,), "q_i": (0.01,), "r": (30.0,)}
+    best, points = search(BOX, 1000.0, grid=grid)
+    assert len(points) == 3
+    assert best is not None and best.weights == FUSED_WEIGHTS
 
 
 def test_the_loop_margin_agrees_with_the_frequency_response(gains):
@@ -59,10 +79,19 @@ def test_the_loop_margin_agrees_with_the_frequency_response(gains):
     assert 40.0 < pm < 60.0
 
 
-def test_linear_command_noise_matches_the_simulated_hover(gains):
+@pytest.mark.parametrize("source", ["pressure", "slam"])
+def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source):
+    """The linear estimate against the simulated hover, on the nominal and on the corner the scheduled law
+    scales most (heaviest, weakest motors: c = 1.50); its hover command is m g / Tmax, the premise of the
+    scheduling. Measured: pressure 0.0067 / 0.0099 simulated against 0.0067 / 0.0100 predicted, SLAM
+    0.0057 / 0.0087 against 0.0056 / 0.0085."""
     model = fused_model(gains)
-    predicted = command_noise_std(gains, model, ("pressure",), "pressure", BOX.nominal, DEFAULT_SENSORS)
-    res = simulate_fused([BOX.nominal], gains, 30.0, lambda t: 2.0, sources=("pressure",), reference="pressure",
-                         seed=3, z0_m=2.0)
-    measured = res.u[0, res.t >= 10.0].std()
-    assert measured == pytest.approx(predicted, rel=0.25)  # measured 0.0121 against 0.0123
+    heavy = max(BOX.corners(), key=lambda p: gain_ratio(gains, p))
+    assert gain_ratio(gains, heavy) == pytest.approx(1.497, abs=0.002)
+    for plant in (BOX.nominal, heavy):
+        predicted = command_noise_std(gains, model, (source,), source, plant, DEFAULT_SENSORS)
+        res = simulate_fused([plant], gains, 30.0, lambda t: 2.0, sources=(source,), reference=source, seed=3,
+                             z0_m=2.0)
+        u = res.u[0, res.t >= 10.0]
+        assert u.std() == pytest.approx(predicted, rel=0.06)
+        assert u.mean() == pytest.approx(plant.m * plant.g / plant.tmax, rel=0.002)

@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.design import DesignWeights, design
+from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.estimator import EstimatorConfig
 from altitude_lqg.fused_estimator import FusedEstimator
 from altitude_lqg.model import NonlinearPlant, PlantParams, load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
 
 DT = 1e-3
-WEIGHTS = DesignWeights(q_z=3, q_v=30, q_t=2.4e-5, q_i=0.01, r=30, mu=1e-4)
+WEIGHTS = FUSED_WEIGHTS
 BOX = load_plant()
 HEAVY = BOX.corners()[12]  # m 2.45, tau 0.1192, zeta 0.2395, tmax 41.9: the heaviest and slowest
 LIGHT = BOX.corners()[1]  # m 1.65, tau 0.01, zeta 0.2395, tmax 45.2: the lightest and fastest
@@ -162,10 +162,11 @@ def test_a_malformed_px4_variance_is_a_counted_rejection(gains) -> None:
 
 @pytest.mark.parametrize("source", ["slam", "px4"])
 def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) -> None:
-    """Table 1's heaviest corner from the ground on a 1 cm source alone: before d has learnt the weight,
-    the model flies ahead of the vehicle on the ground and the innovations leave the gate. With no other
-    source to contradict them that is model error: the samples are applied (model_resets), the source is
-    not faulted and re-anchored (which moved the frame by the 1.5 m the estimate had run ahead)."""
+    """Table 1's heaviest corner from the ground on a 1 cm source alone. The ground holds the vehicle while
+    its thrust is below its weight, which says only that the trim is off: d's uncertainty is kept from
+    collapsing until it lifts (hold_trim_uncertainty). On SLAM (30 Hz, 30 ms late) the model still runs
+    ahead of the vehicle at lift-off and gated samples are taken as model error (model_resets): the source
+    is not faulted and the frame is kept."""
     cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
     f = Flight(HEAVY, FusedEstimator(gains, cfg), seed=2, sources=(source,))
     f.run(1.0, 0.0)
@@ -175,21 +176,45 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
     print(f"\n{source}: |z_hat - z| max {np.abs(err).max():.3f} m, z at 14 s {f.log['z'][-1]:.3f} m, "
           f"{st['model_resets']} model resets")
     assert st[f"{source}.faults"] == 0
-    assert st["model_resets"] == {"slam": 2, "px4": 0}[source]  # px4: 100 Hz without latency stays in the gate
-    assert np.abs(err).max() < 0.13  # measured: slam 0.10 m, px4 0.05 m (at lift-off)
-    assert abs(f.log["z"][-1] - 2.0) < 0.06  # measured: slam +4.0 cm, px4 +0.5 cm (still converging: issue 9)
+    assert st["model_resets"] == {"slam": 2, "px4": 0}[source]
+    assert np.abs(err).max() < {"slam": 0.11, "px4": 0.06}[source]  # measured: slam 0.092 m, px4 0.044 m
+    assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: -1.5 / -0.2 cm (was -2.6 / -1.6 cm)
+
+
+@pytest.mark.parametrize("source", ["slam", "px4", "pressure"])
+def test_a_payload_step_in_hover_is_model_error_that_d_learns(gains, source) -> None:
+    """The nominal vehicle hovering on one source picks up 25 % of its weight. The estimate runs ahead of
+    the sinking vehicle and the samples leave the gate; with no other source to contradict them that is
+    model error (``model_resets``): z, z' and d are opened, the source is not faulted, and the new trim is
+    learnt. Measured: sinks 0.39 / 0.30 / 0.77 m (SLAM / px4 / barometer; 0.86 m on SLAM with d kept
+    closed), within 5 cm of 2 m again 3.9-4.4 s after the step."""
+    cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
+    f = Flight(BOX.nominal, FusedEstimator(gains, cfg), seed=2, sources=(source,))
+    f.run(10.0, 2.0)
+    f.plant.g[:] = 1.25 * BOX.nominal.g
+    f.run(16.0, 2.0)
+    st = f.est.status(f.t)
+    z, t = f.window("z", 10.0, 16.0), f.window("t", 10.0, 16.0)
+    out = np.flatnonzero(np.abs(z - 2.0) > 0.05)
+    print(f"\n{source}: {st['model_resets']} model resets, lowest {z.min():.3f} m, within 5 cm from "
+          f"{t[out[-1]] - 10.0:.2f} s")
+    assert st[f"{source}.faults"] == 0
+    assert st["model_resets"] >= 1
+    assert z.min() > {"slam": 1.56, "px4": 1.64, "pressure": 1.18}[source]
+    assert t[out[-1]] - 10.0 < 5.0
+    assert abs(z[-1] - 2.0) < 0.05
 
 
 # measured on the 16 corners, 10 s from the ground (seed = corner index): max |z_hat - z|; the true
 # altitude's mean over the last 2 s, lowest and highest (the trim is still converging: issue 9)
-ONE_SOURCE_CORNERS = {"slam": (0.110, 1.865, 2.038), "pressure": (0.225, 1.830, 2.068), "px4": (0.053, 1.918, 2.077)}
+ONE_SOURCE_CORNERS = {"slam": (0.110, 1.942, 2.029), "pressure": (0.214, 1.856, 2.049), "px4": (0.047, 1.957, 2.028)}
 
 
 @pytest.mark.parametrize("source", list(ONE_SOURCE_CORNERS))
 def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
     """The node's estimator class (gating, cross-check, phases) on every Table 1 corner with one source:
     the frame is kept and every vehicle hovers near the setpoint. (GPS alone is issue 9's open case: it
-    leaves 8 of 16 corners on the ground or climbing, so it is not asserted here.)"""
+    leaves about half of the 16 corners on the ground or climbing, so it is not asserted here.)"""
     err_max, lo, hi = ONE_SOURCE_CORNERS[source]
     cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
     worst, means = 0.0, []

@@ -180,22 +180,29 @@ def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> N
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
     """What the README's fused tables claim, with bounds close to the measured values (the open targets
-    are stated as open there and here: GPS alone, the barometer-alone overshoot, the trim time)."""
+    are stated as open there and here: GPS alone, the trim time, the barometer-alone take-off)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
-    for f in d["flown"]:  # every flown loop: PM >= 30 deg, GM >= 6 dB at all corners (measured 31.5-37.2 deg)
-        assert f["meets_margins"] and f["phase_margin_deg"] >= 31.0, f["name"]
+    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
+        assert f["meets"] and f["phase_margin_deg"] >= 30.0, f["name"]
     rows = {m["case"]: m for m in d["monte_carlo"]}
-    gps_ref = rows["GPS reference, barometer and SLAM fused"]
-    assert gps_ref["stable_fraction"] == 1.0
-    assert gps_ref["hover_own_rms_m_max"] <= 0.03  # target 5 cm; measured 2.5 cm
-    assert gps_ref["frame_error_abs_max_m"] <= 0.03  # measured 2.5 cm
+    for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
+        m = rows[case]
+        assert m["stable_fraction"] == 1.0
+        assert m["hover_own_rms_m_max"] <= 0.017  # target 5 cm (GPS reference); measured 1.5 cm
+        assert m["hover_rms_m_max"] <= 0.019  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.5-1.7 cm
+        assert m["frame_error_abs_max_m"] <= 0.017  # measured 0.8-1.5 cm
+        assert m["overshoot_max"] <= 0.045  # target 10 %; measured 3.3-4.1 %
+        assert m["takeoff_overshoot_max"] <= 0.045  # measured 3.9 %
     for case in ("GPS reference, barometer and SLAM fused", "barometer alone", "SLAM alone"):
         m = rows[case]
-        assert m["u_std_max"] <= 0.014 and m["u_step_max_max"] <= 0.004  # targets 0.02 (0.01 SLAM) and 0.02
-        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 8.6 %
+        assert m["u_std_max"] <= {"barometer alone": 0.013}.get(case, 0.0095)  # targets 0.02, 0.01 SLAM alone
+        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0019-0.0026
+        assert m["u_hf_fraction_max"] <= 0.095  # target 10 %; measured 8.0-9.1 %
         assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
-        assert m["not_landed"] == 0 and m["landing_s_max"] <= 6.5
+        assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.6
+    assert rows["barometer alone"]["overshoot_max"] <= 0.10  # target 10 % worst; measured 9.4 %
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
-    assert rows["GPS alone"]["stable_fraction"] == 0.5
-    assert 0.15 < rows["barometer alone"]["overshoot_max"] < 0.25
+    assert rows["GPS alone"]["stable_fraction"] == 0.4375  # 7 of 16 corners
+    assert 0.12 < rows["barometer alone"]["takeoff_overshoot_max"] < 0.17  # target 10 %; measured 14.5 %
+    assert 2.5 < rows["GPS reference, barometer and SLAM fused"]["trim_s_max"] < 3.5  # target 2 s; measured 3.0 s
