@@ -16,13 +16,19 @@ HF_HZ = 10.0
 
 def command_quality(u: np.ndarray, dt: float) -> dict[str, float]:
     """The three figures of the commands ``u`` sampled every ``dt`` seconds (at least two samples)."""
+    return {k: float(v) for k, v in command_quality_rows(np.asarray(u, dtype=float)[None, :], dt).items()}
+
+
+def command_quality_rows(u: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The same for each row of ``u`` (n, samples): a Monte Carlo batch's hover windows at once."""
     u = np.asarray(u, dtype=float)
-    x = u - u.mean()
-    power = np.abs(np.fft.rfft(x)) ** 2
-    f = np.fft.rfftfreq(x.size, dt)
-    total = power[1:].sum()
+    x = u - u.mean(axis=1, keepdims=True)
+    power = np.abs(np.fft.rfft(x, axis=1)) ** 2
+    f = np.fft.rfftfreq(u.shape[1], dt)
+    total = power[:, 1:].sum(axis=1)
+    high = power[:, f > HF_HZ].sum(axis=1)
     return {
-        "u_std": float(u.std()),
-        "u_step_max": float(np.abs(np.diff(u)).max()),
-        "u_hf_fraction": float(power[f > HF_HZ].sum() / total) if total > 0 else 0.0,
+        "u_std": u.std(axis=1),
+        "u_step_max": np.abs(np.diff(u, axis=1)).max(axis=1),
+        "u_hf_fraction": np.where(total > 0, high / np.where(total > 0, total, 1.0), 0.0),
     }

@@ -190,18 +190,20 @@ class FlightController:
 
     def tick(self, setpoint_m: Value) -> Value:
         """Command for this tick (the filter already fused this tick's samples); predicts the filter."""
+        self._sched = self._schedule(self.filter.disturbance_n)  # d does not change within the tick
         if self.n is None:
             u = self._tick_one(float(setpoint_m))
         else:
             u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
-        self.filter.predict(self._filter_input(u))
+        u_h, c = self._sched
+        self.filter.predict((u_h - self._u_trim) + (u - u_h) / c)
         return u
 
     def _schedule(self, d: Value) -> tuple[Value, Value]:
         """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring)."""
         u_h = self._u_trim - d / self._tmax
         if isinstance(u_h, np.ndarray):
-            c = np.clip(u_h / self._u_trim, GAIN_RATIO_LIMITS[0], GAIN_RATIO_LIMITS[1])
+            c = np.minimum(np.maximum(u_h / self._u_trim, GAIN_RATIO_LIMITS[0]), GAIN_RATIO_LIMITS[1])
         else:
             c = min(max(u_h / self._u_trim, GAIN_RATIO_LIMITS[0]), GAIN_RATIO_LIMITS[1])
         return u_h, c
@@ -211,14 +213,16 @@ class FlightController:
         the estimate's own uncertainty, so noise does not drag the reference about."""
         return max(self.limits.tracking_leash_m, LEASH_SIGMAS * self.filter.z_std_m())
 
-    def _filter_input(self, u: Value) -> Value:
-        """The command deviation in the design model's units (see :meth:`_schedule`)."""
+    def filter_input(self, u: Value) -> Value:
+        """The filter's input for an applied command ``u``: its deviation in the design model's units
+        (module docstring); for whoever predicts the filter outside :meth:`tick` (a late tick, the
+        failsafe)."""
         u_h, c = self._schedule(self.filter.disturbance_n)
         return (u_h - self._u_trim) + (u - u_h) / c
 
     def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
         kz, kv, kt, ki = self._k
-        u_h, c = self._schedule(d)
+        u_h, c = self._sched
         t_ref = self._m * a_r + self._zeta * v_r  # in the design model's units (the filter's)
         feedback = kz * (z - r) + kv * (v - v_r) + kt * (t_dev + d - t_ref) + ki * self.x_i
         # first-order roll-off of the command inside the analysed loop: each sample's correction would
@@ -338,7 +342,7 @@ class FlightController:
                     setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
                 self.traj.target = np.full(self.n, self._shared.target)
                 self._shared = None
-            self.traj.r = f.z + np.clip(self.traj.r - f.z, -leash, leash)
+            self.traj.r = f.z + np.minimum(np.maximum(self.traj.r - f.z, -leash), leash)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         if np.any(f.z < self.limits.tracking_leash_m):
             f.hold_trim_uncertainty()

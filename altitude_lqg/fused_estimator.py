@@ -203,7 +203,7 @@ class FusedEstimator(SetpointMixin):
                 req.last_arrival = now_s  # start-up grace: the requested source's timeout counts from here
         periods = self.clock.periods(now_s)
         for _ in range(periods - 1):  # a late tick: the plant held the last command meanwhile
-            self.filter.predict(self.u - self.gains.u_trim)
+            self.filter.predict(self.flight.filter_input(self.u))
         self.ticks += 1
         pending, self._pending = self._pending, []
         for source, y, stamp, std_m in pending:
@@ -331,7 +331,7 @@ class FusedEstimator(SetpointMixin):
             u = hover - cfg.failsafe_margin
         lo, hi = self.flight._flight_bounds()
         u = min(max(u, lo), hi)
-        f.predict(u - self.gains.u_trim)
+        f.predict(self.flight.filter_input(u))
         return u
 
     def _clip(self, u: float) -> float:

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from altitude_lqg.command_quality import command_quality
+from altitude_lqg.command_quality import command_quality_rows
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
 from altitude_lqg.model import PlantBox, PlantParams
@@ -105,26 +105,32 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     keys = ("hover_rms_m", "hover_own_rms_m", "frame_error_m", "u_std", "u_step_max", "u_hf_fraction", "trim_s")
     for key in keys:
         out[key] = np.full(n, np.nan)
-    for i in range(n):
-        if not math.isfinite(takeoff_end[i]):
-            continue
-        t0 = takeoff_end[i] + sc.hover_delay_s
-        win = (t >= t0) & (t < min(t0 + sc.hover_window_s, sc.step_s))
-        if win.sum() < 10:
-            continue
-        zi, ui = z[i, win], u[i, win]
-        out["hover_rms_m"][i] = np.sqrt(np.mean((zi - sc.hover_m) ** 2))
-        out["hover_own_rms_m"][i] = zi.std()
-        out["frame_error_m"][i] = zi.mean() - sc.hover_m
-        for key, value in command_quality(ui, dt).items():
-            out[key][i] = value
-        hover = (t >= takeoff_end[i]) & (t < sc.step_s)
-        outside = np.flatnonzero(np.abs(z[i, hover] - sc.hover_m) > sc.trim_band_m)
-        th = t[hover]
-        if outside.size == 0:
-            out["trim_s"][i] = 0.0
-        elif outside[-1] + 1 < th.size:
-            out["trim_s"][i] = th[outside[-1] + 1] - takeoff_end[i]
+    # vectorised over the draws (a Python loop over 1000 draws cost a fifth of the Monte Carlo): each
+    # draw's hover window [t0, min(t0 + window, step)) as indices, gathered by window length
+    took_off = np.isfinite(takeoff_end)
+    t0 = np.where(took_off, takeoff_end + sc.hover_delay_s, np.inf)
+    start = np.searchsorted(t, t0)
+    length = np.searchsorted(t, np.minimum(t0 + sc.hover_window_s, sc.step_s)) - start
+    valid = took_off & (length >= 10)
+    for size in np.unique(length[valid]):
+        rows = np.flatnonzero(valid & (length == size))
+        idx = start[rows, None] + np.arange(size)
+        zi, ui = z[rows[:, None], idx], u[rows[:, None], idx]
+        out["hover_rms_m"][rows] = np.sqrt(np.mean((zi - sc.hover_m) ** 2, axis=1))
+        out["hover_own_rms_m"][rows] = zi.std(axis=1)
+        out["frame_error_m"][rows] = zi.mean(axis=1) - sc.hover_m
+        for key, value in command_quality_rows(ui, dt).items():
+            out[key][rows] = value
+    # trim: from the take-off end until z stays within the band (until the step); never: NaN
+    end = int(np.searchsorted(t, sc.step_s))
+    col = np.arange(end)
+    first = np.searchsorted(t, np.where(took_off, takeoff_end, np.inf))
+    outside = (np.abs(z[:, :end] - sc.hover_m) > sc.trim_band_m) & (col[None, :] >= first[:, None])
+    any_out = outside.any(axis=1)
+    last = end - 1 - np.argmax(outside[:, ::-1], axis=1)
+    after_last = np.minimum(last + 1, end - 1)
+    trim = np.where(any_out, np.where(last + 1 < end, t[after_last] - takeoff_end, np.nan), 0.0)
+    out["trim_s"] = np.where(valid, trim, np.nan)
     after = (t >= sc.step_s) & (t < sc.land_s)
     target = sc.hover_m + sc.step_m
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m

@@ -93,7 +93,7 @@ class ReferenceTrajectory:
         lim = self.limits
         p = lim.pole
         kp, kv, ka = p / 3.0, p, 3.0 * p
-        clip = np.clip if isinstance(self.r, np.ndarray) else _clip
+        clip = _clip_array if isinstance(self.r, np.ndarray) else _clip
         v_des = clip(kp * (self.target - self.r), -lim.descent_rate_mps, lim.climb_rate_mps)
         a_des = clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
         # the acceleration from which the jerk limit can still stop at the rate limit: no rate overshoot
@@ -120,6 +120,11 @@ class ReferenceTrajectory:
 
 def _pos(x: Value) -> Value:
     return np.maximum(x, 0.0) if isinstance(x, np.ndarray) else max(x, 0.0)
+
+
+def _clip_array(x: np.ndarray, lo, hi) -> np.ndarray:
+    # np.clip's dispatch costs more than the arithmetic on a Monte Carlo batch, ticked 1000 times a second
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
