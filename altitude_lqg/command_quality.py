@@ -16,7 +16,7 @@ HF_HZ = 10.0
 
 def command_quality(u: np.ndarray, dt: float) -> dict[str, float]:
     """The three figures of the commands ``u`` sampled every ``dt`` seconds (at least two samples)."""
-    return {k: float(v) for k, v in command_quality_rows(np.asarray(u, dtype=float)[None, :], dt).items()}
+    return {k: float(v[0]) for k, v in command_quality_rows(np.asarray(u, dtype=float)[None, :], dt).items()}
 
 
 def command_quality_rows(u: np.ndarray, dt: float) -> dict[str, np.ndarray]:
