@@ -41,10 +41,10 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
             f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m; "
             f"{obs.diag[-1].values['model_resets']} model resets"
         )
-        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.008 / 0.004 m,
-        # light 0.012 / 0.005 m (the LTR estimator lands the heavy corner and flies the light one away here)
-        assert np.abs(err).max() <= 0.03
-        assert np.sqrt(np.mean(err**2)) <= 0.015
+        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.016 / 0.011 m,
+        # light 0.017 / 0.010 m (the LTR estimator lands the heavy corner and flies the light one away here)
+        assert np.abs(err).max() <= 0.025
+        assert np.sqrt(np.mean(err**2)) <= 0.014
         last = obs.diag[-1].values
         assert last["estimator"] == "fused" and last["active_source"] == "gps" and last["phase"] == "flight"
         _ts, st = obs.states()
@@ -84,10 +84,10 @@ def test_px4_source_alone_on_the_heavy_corner(procs):
         )
         last = obs.diag[-1].values
         assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
-        # measured (lockstep): 7.5 cm (still converging 8-11 s after take-off: issue 9's trim time), 4.5 %,
-        # 3.6 cm
-        assert np.abs(hover - 2.0).max() <= 0.09
-        assert overshoot <= 0.06
-        assert late <= 0.05
+        # measured (lockstep): 2.7 cm (was 7.5 cm before the gain scheduling and the leash), 1.0 % (4.5 %),
+        # 1.0 cm (3.6 cm)
+        assert np.abs(hover - 2.0).max() <= 0.04
+        assert overshoot <= 0.025
+        assert late <= 0.02
     finally:
         obs.close()
