@@ -189,8 +189,12 @@ def simulate_fused(
     trajectory: TrajectoryLimits | None = None,
     flight: FlightLimits | None = None,
     z0_m: float = 0.0,
+    reference_switches: Sequence[tuple[float, str]] = (),
 ) -> SimResult:
     """Fly ``plants`` with the fused estimator and the flight controller, every listed source present.
+
+    ``reference_switches``: (time [s], source) at which the height reference moves to that source (the
+    node's ``sensor_source`` set in flight; the filter pins the new reference's bias).
 
     The vehicles start on the ground (landed, idle) unless ``z0_m`` > 0 (in hover there, airborne).
     Each source's samples come from its own noise stream per vehicle (``noise_seeds[i] + [source
@@ -231,8 +235,14 @@ def simulate_fused(
     t_rec = np.empty(k_rec)
     sp_rec = np.empty(k_rec)
     force_to_v = dt / np.array([p.m for p in plist])
+    switches = sorted(reference_switches)
+    for _, source in switches:
+        if source not in sources:
+            raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
     for k in range(steps):
         t = k * dt
+        while switches and t >= switches[0][0]:
+            filt.set_reference(switches.pop(0)[1])
         for s in sources:
             y = sens[s].step(t, plant.state[:, 0])
             if y is not None:
