@@ -168,7 +168,8 @@ class FlightController:
         """Start in flight at z (a start in the air: no ground phase)."""
         self.phase = FLIGHT if self.n is None else np.full(self.n, FLIGHT)
         self._all_flying = self.n is not None
-        self.traj.reset(z_m)
+        # a batch's trajectory holds one state per vehicle (a scalar one would not step with them)
+        self.traj.reset(z_m if self.n is None else np.full(self.n, z_m, dtype=float))
         self.filter.x[..., 0] = z_m
         self.filter.set_landed(False)
         self.u = self.u_cmd = self.u_roll = self.hover_command()

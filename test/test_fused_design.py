@@ -95,3 +95,15 @@ def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source):
         u = res.u[0, res.t >= 10.0]
         assert u.std() == pytest.approx(predicted, rel=0.06)
         assert u.mean() == pytest.approx(plant.m * plant.g / plant.tmax, rel=0.002)
+
+
+def test_a_batch_started_in_the_air_flies_each_vehicle_as_alone(gains):
+    """``z0_m`` > 0 with several vehicles (a batch's trajectory once held one scalar state and could not
+    step with them): each vehicle of the batch flies as it does alone with its noise streams."""
+    plants = [BOX.nominal, *BOX.corners()[11:13]]
+    kw = dict(sources=("slam",), reference="slam", z0_m=2.0)
+    batch = simulate_fused(plants, gains, 3.0, lambda t: 2.0, noise_seeds=[[4, i] for i in range(3)], **kw)
+    for i, plant in enumerate(plants):
+        alone = simulate_fused([plant], gains, 3.0, lambda t: 2.0, noise_seeds=[[4, i]], **kw)
+        np.testing.assert_allclose(batch.z[i], alone.z[0], rtol=0, atol=1e-9)
+    assert np.all(batch.z[:, -1] > 1.0)
