@@ -48,21 +48,24 @@ def fly(log_dir: Path, plant: dict, gps_alone: bool) -> str:
             sim.update({"pressure.enabled": False, "slam.enabled": False})
             ctl["source_priority"] = ["gps"]
         start_pair(procs, sim_params=sim, ctl_params=ctl, lockstep=False)
-        obs.run_until(1.0)
+        # real time: the ground truth is stamped with the wall clock; times below are from its first stamp
+        obs.wait_until(lambda: obs.truth_s > 0, "no ground truth", 60.0)
+        t0 = obs.truth_s
+        obs.run_until(t0 + 1.0)
         obs.publish_setpoint(2.0)
         if gps_alone:
             start, end = 15.0, 40.0
-            obs.run_until(end)
+            obs.run_until(t0 + end)
             t, z = obs.truth()
-            hover = window(t, z, start, end)
+            hover = window(t - t0, z, start, end)
             return (f"GPS alone, {start:g}-{end:g} s: max |z - 2| {np.abs(hover - 2.0).max():.3f} m, "
                     f"RMS about its own mean {hover.std():.3f} m")
         t_switch, end = 16.0, 36.0
-        obs.run_until(t_switch)
+        obs.run_until(t0 + t_switch)
         ok = obs.set_params("altitude_controller", {"sensor_source": "gps"})
-        obs.run_until(end)
+        obs.run_until(t0 + end)
         t, z = obs.truth()
-        err = window(t, z, t_switch, end) - 2.0
+        err = window(t - t0, z, t_switch, end) - 2.0
         return (f"switch to GPS at {t_switch:g} s (accepted: {ok[0][0]}), next 20 s: max |z - 2| "
                 f"{np.abs(err).max():.3f} m, RMS {np.sqrt(np.mean(err**2)):.3f} m")
     except Exception as exc:  # a run that cannot finish is a figure too
