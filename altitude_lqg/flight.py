@@ -9,7 +9,7 @@ Per tick, after the samples of this tick were fused into the filter:
     u_cmd = u_h + c (t_ref / Tmax - K [z_hat - r, v_hat - v_r, T_hat + d_hat - t_ref, x_I])
     u     = clip(u_cmd, in-flight limits)            (after a first-order roll-off, inside the loop)
     x_I  += dt ((r - z_hat) + delta (u - u_cmd))     eq. (9) with the paper's anti-reset-windup, while
-                                                     the reference is at rest and within its leash
+                                                     the reference is at rest (conditional integration)
     filter input: (u_h - u_trim) + (u - u_h) / c     the command in the design model's units
 
 K is the paper's discrete LQR with integrator (``DigitalGains.kd``): with the reference states
@@ -62,9 +62,8 @@ LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
 TOUCHDOWN_THRUST_BAND = 0.01
 LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
-# the integrator integrates only while the reference is at rest and within its leash of the estimate: in
-# a manoeuvre the feed-forward and d carry the vehicle, and a slow integrator wound up by a take-off lag
-# takes tens of seconds to unwind
+# the integrator integrates only while the reference is at rest: in a manoeuvre the feed-forward and d
+# carry the vehicle, and a slow integrator wound up by a take-off lag takes tens of seconds to unwind
 AT_REST_MPS = 0.05
 AT_REST_MPS2 = 0.05
 LEASH_SIGMAS = 3.0  # the reference's leash is never tighter than this many of the estimate's std
@@ -196,18 +195,17 @@ class FlightController:
             u = self._tick_one(float(setpoint_m))
         else:
             u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
-        u_h, c = self._sched
-        self.filter.predict((u_h - self._u_trim) + (u - u_h) / c)
+        self.filter.predict(self._design_input(u, self._sched))
         return u
 
     def _schedule(self, d: Value) -> tuple[Value, Value]:
         """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring)."""
         u_h = self._u_trim - d / self._tmax
-        if isinstance(u_h, np.ndarray):
-            c = np.minimum(np.maximum(u_h / self._u_trim, GAIN_RATIO_LIMITS[0]), GAIN_RATIO_LIMITS[1])
-        else:
-            c = min(max(u_h / self._u_trim, GAIN_RATIO_LIMITS[0]), GAIN_RATIO_LIMITS[1])
-        return u_h, c
+        return u_h, gain_ratio(u_h, self._u_trim)
+
+    def _design_input(self, u: Value, sched: tuple[Value, Value]) -> Value:
+        u_h, c = sched
+        return (u_h - self._u_trim) + (u - u_h) / c
 
     def _leash(self) -> float:
         """How far the reference may be from the estimate in flight (module docstring); never tighter than
@@ -218,8 +216,7 @@ class FlightController:
         """The filter's input for an applied command ``u``: its deviation in the design model's units
         (module docstring); for whoever predicts the filter outside :meth:`tick` (a late tick, the
         failsafe)."""
-        u_h, c = self._schedule(self.filter.disturbance_n)
-        return (u_h - self._u_trim) + (u - u_h) / c
+        return self._design_input(u, self._schedule(self.filter.disturbance_n))
 
     def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
         kz, kv, kt, ki = self._k
@@ -305,11 +302,7 @@ class FlightController:
     def _tick_batch(self, setpoint: np.ndarray) -> np.ndarray:
         if self._all_flying and setpoint.min() > self.limits.takeoff_altitude_m:
             return self._tick_batch_flying(setpoint)
-        if self._shared is not None:  # leaving the fast path: the batch trajectory takes the shared state
-            for key in ("r", "v", "a", "j"):
-                setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
-            self.traj.target = np.full(self.n, self._shared.target)
-            self._shared = None
+        self._unshare()  # leaving the fast path
         self._all_flying = False
         u = self._tick_batch_phases(setpoint)
         self._all_flying = bool(np.all(self.phase == FLIGHT))
@@ -319,6 +312,24 @@ class FlightController:
             self._shared.v, self._shared.a = float(self.traj.v[0]), float(self.traj.a[0])
             self._shared.target = float(self.traj.target[0])
         return u
+
+    def _unshare(self) -> None:
+        """Batch: the shared trajectory (the fast path) becomes each vehicle's own, from its state."""
+        if self._shared is not None:
+            for key in ("r", "v", "a", "j"):
+                setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
+            self.traj.target = np.full(self.n, self._shared.target)
+            self._shared = None
+
+    def _keep_on_leash(self, leash: float, flying) -> None:
+        """Batch: each flying vehicle's reference at most ``leash`` from its estimate."""
+        tr, z = self.traj, self.filter.z
+        tr.r = np.where(flying, z + np.minimum(np.maximum(tr.r - z, -leash), leash), tr.r)
+
+    def _hold_trim_on_ground(self, flying) -> None:
+        """The trim's uncertainty kept while the ground may still hold a vehicle in flight (fusion.py)."""
+        if np.any(flying & (self.filter.z < self.limits.tracking_leash_m)):
+            self.filter.hold_trim_uncertainty()
 
     def _tick_batch_flying(self, setpoint: np.ndarray) -> np.ndarray:
         """The common case of a Monte Carlo batch: every vehicle in flight, none landing."""
@@ -330,23 +341,15 @@ class FlightController:
             shared.step(float(setpoint[0]))
             r, v_r, a_r = shared.r, shared.v, shared.a
         else:
-            if shared is not None:
-                for key in ("r", "v", "a", "j"):
-                    setattr(self.traj, key, np.full(self.n, getattr(shared, key)))
-                self._shared = None
+            self._unshare()
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         leash = self._leash()
         if np.any(np.abs(r - f.z) > leash):
-            if self._shared is not None:  # a vehicle off its leash: each its own trajectory from here
-                for key in ("r", "v", "a", "j"):
-                    setattr(self.traj, key, np.full(self.n, getattr(self._shared, key)))
-                self.traj.target = np.full(self.n, self._shared.target)
-                self._shared = None
-            self.traj.r = f.z + np.minimum(np.maximum(self.traj.r - f.z, -leash), leash)
+            self._unshare()  # a vehicle off its leash: each its own trajectory from here
+            self._keep_on_leash(leash, True)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
-        if np.any(f.z < self.limits.tracking_leash_m):
-            f.hold_trim_uncertainty()
+        self._hold_trim_on_ground(True)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
         at_rest = (np.abs(v_r) < AT_REST_MPS) & (np.abs(a_r) < AT_REST_MPS2)
         if np.ndim(at_rest) == 0:
@@ -398,11 +401,8 @@ class FlightController:
             tr.r = np.where(ground, f.z, tr.r)
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
-        leash = self._leash()
-        flying = ph == FLIGHT
-        tr.r = np.where(flying, f.z + np.clip(tr.r - f.z, -leash, leash), tr.r)
-        if np.any(flying & (f.z < lim.tracking_leash_m)):
-            f.hold_trim_uncertainty()
+        self._keep_on_leash(self._leash(), ph == FLIGHT)
+        self._hold_trim_on_ground(ph == FLIGHT)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
         flying = (ph == FLIGHT) & (np.abs(tr.v) < AT_REST_MPS) & (np.abs(tr.a) < AT_REST_MPS2)
         self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)
@@ -422,6 +422,15 @@ class FlightController:
         self.phase = ph
         self.u, self.u_cmd = u, u_cmd
         return u
+
+
+def gain_ratio(u_hover: Value, u_trim: float) -> Value:
+    """The input-gain ratio c of the gain scheduling: a hover command over the design's, within
+    ``GAIN_RATIO_LIMITS`` (the flight controller's from the learnt trim, the analysis's from a plant's)."""
+    lo, hi = GAIN_RATIO_LIMITS
+    if isinstance(u_hover, np.ndarray):
+        return np.minimum(np.maximum(u_hover / u_trim, lo), hi)
+    return min(max(u_hover / u_trim, lo), hi)
 
 
 def rolloff_alpha(rolloff_hz: float, dt: float) -> float:

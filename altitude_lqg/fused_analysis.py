@@ -24,7 +24,8 @@ import numpy as np
 import scipy.linalg
 
 from altitude_lqg.design import DigitalGains
-from altitude_lqg.flight import GAIN_RATIO_LIMITS, FlightLimits, rolloff_alpha
+from altitude_lqg.flight import FlightLimits, rolloff_alpha
+from altitude_lqg.flight import gain_ratio as flight_gain_ratio
 from altitude_lqg.fusion import BIAS, N_STATES, D, FusionModel, T, V, Z, continuous_equivalent_gain
 from altitude_lqg.model import PlantParams
 from altitude_lqg.robustness import (
@@ -45,8 +46,7 @@ def _kept(sources: Sequence[str], reference: str) -> list[int]:
 def gain_ratio(gains: DigitalGains, plant: PlantParams) -> float:
     """The flight controller's steady input-gain scale c on ``plant``: its hover command over the design's
     (:mod:`altitude_lqg.flight`, the learnt trim's gain scheduling), within the controller's limits."""
-    lo, hi = GAIN_RATIO_LIMITS
-    return min(max((plant.m * plant.g / plant.tmax) / gains.u_trim, lo), hi)
+    return float(flight_gain_ratio(plant.m * plant.g / plant.tmax, gains.u_trim))
 
 
 def fused_controller_matrices(

@@ -91,6 +91,16 @@ class FlownLoop:
         return d
 
 
+def _worst(margins: Sequence[tuple[float, float, float]]) -> dict:
+    """Stability and the worst margins over the plants of ``corner_margins`` (its -inf phase margin: unstable)."""
+    return {
+        "stable": all(pm > 0 for _, _, pm in margins),
+        "phase_margin_deg": float(min(pm for _, _, pm in margins)),
+        "gain_margin_upper_db": float(min(up for up, _, _ in margins)),
+        "gain_margin_lower_db": float(max(low for _, low, _ in margins)),
+    }
+
+
 def fused_model(gains: DigitalGains, noise: FusionNoise | None = None, sensors: dict[str, SensorSpec] | None = None):
     """The fused filter's model for ``gains``' design plant with the sensors' noise and rates."""
     from altitude_lqg.simulation import default_fusion_noise
@@ -114,17 +124,12 @@ def analyse_flown(
     plants = [box.nominal, *box.corners()]
     out = []
     for name, sources, reference in loops:
-        m = corner_margins(gains, model, sources, reference, plants)
-        stable = all(pm > 0 for _, _, pm in m)  # margins_from_closed_loop gives -inf for an unstable loop
         out.append(
             FlownLoop(
                 name=name,
                 sources=sources,
                 reference=reference,
-                stable=stable,
-                phase_margin_deg=float(min(pm for _, _, pm in m)),
-                gain_margin_upper_db=float(min(up for up, _, _ in m)),
-                gain_margin_lower_db=float(max(low for _, low, _ in m)),
+                **_worst(corner_margins(gains, model, sources, reference, plants)),
                 command_std=max(command_noise_std(gains, model, sources, reference, p, specs) for p in plants),
                 decay_rate_per_s=slowest_decay_rate(gains, model, sources, reference, plants),
                 command_std_target=COMMAND_STD_TARGETS.get(name),
@@ -146,16 +151,7 @@ def flown_margins_at_command_rate(
     out = []
     for name, sources, reference in loops:
         m = corner_margins(gains, model, sources, reference, plants, command_rate_hz)
-        out.append(
-            {
-                "name": name,
-                "command_rate_hz": float(command_rate_hz),
-                "stable": all(pm > 0 for _, _, pm in m),
-                "phase_margin_deg": float(min(pm for _, _, pm in m)),
-                "gain_margin_upper_db": float(min(up for up, _, _ in m)),
-                "gain_margin_lower_db": float(max(low for _, low, _ in m)),
-            }
-        )
+        out.append({"name": name, "command_rate_hz": float(command_rate_hz), **_worst(m)})
     return out
 
 

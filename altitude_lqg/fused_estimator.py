@@ -22,8 +22,8 @@ the height reference (whose bias is the frame): a sample beyond the gate that no
 contradicts (with its latest frame-corrected altitude beyond the pair's gate), or that no other source
 can check, is model error, not a sensor fault (a vehicle heavier than the design, before d has learnt
 it: the estimate runs ahead of a vehicle still on the ground, and re-anchoring the height reference
-there would move the frame by that error). Such a sample is applied with the filter's z and z'
-uncertainty opened up (``model_resets``).
+there would move the frame by that error). Such a sample is applied with the filter's z, z' and d
+uncertainty opened up (``model_resets``, :meth:`~altitude_lqg.fusion.FusedFilter.open_motion_uncertainty`).
 
 Take-off needs the reference's frame zero: ``frame_samples`` samples of it averaged on the ground.
 """
