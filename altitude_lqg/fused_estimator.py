@@ -142,6 +142,8 @@ class FusedEstimator(SetpointMixin):
         self.setpoints_clamped = 0
         if self.fused.initial_altitude_m > 0:
             self.flight.start_airborne(self.fused.initial_altitude_m)
+            # hovering there until a setpoint arrives (a setpoint of 0 would land it)
+            self._setpoint_m = min(max(self.fused.initial_altitude_m, cfg.min_altitude_m), cfg.max_altitude_m)
 
     # -- configuration -------------------------------------------------------------------------
 

@@ -238,8 +238,8 @@ CONTROLLER: tuple[Param, ...] = (
         "estimator",
         "fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's"
         " observer on the active source)",
-        default="ltr",
-        choices=("ltr", "fused"),
+        default="fused",
+        choices=("fused", "ltr"),
         read_only=True,
     ),
     _p("force_noise_n", "fused: white force noise on the vertical motion", unit="N s^0.5", lo=0.0, hi=1e3,

@@ -36,7 +36,7 @@
     estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]
     diagnostics_rate_hz: 2.0  # /diagnostics rate [Hz] [read-only]
     frame_id: "odom"  # frame_id of altitude_estimate [read-only]
-    estimator: "ltr"  # fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's observer on the active source) (ltr, fused) [read-only]
+    estimator: "fused"  # fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's observer on the active source) (fused, ltr) [read-only]
     force_noise_n: 0.05  # fused: white force noise on the vertical motion [N s^0.5] [read-only]
     disturbance_rw_n: 0.03  # fused: random walk of the disturbance (trim) state [N/s^0.5] [read-only]
     thrust_noise_n: 0.3  # fused: white noise on the thrust lag [N s^0.5] [read-only]

@@ -56,6 +56,8 @@ def start_pair(
     sp.update(sim_params or {})
     cp: dict[str, object] = {"lockstep": lockstep, "use_sim_time": lockstep}
     cp.update(ctl_params or {})
+    # the fused controller is told where the vehicle starts (the simulator's altitude; 0 = on the ground)
+    cp.setdefault("initial_altitude_m", sp["initial_altitude_m"])
     sim_yaml = config_file("simulator.yaml") if config_files else None
     ctl_yaml = config_file("controller.yaml") if config_files else None
     sim = procs.start(f"sim{tag}", node_argv(SIM_MODULE, sp, ns, remap, sim_yaml))

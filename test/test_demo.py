@@ -22,7 +22,7 @@ from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, step
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
-DEMO_STEP = {"overshoot_pct": 0.0, "rise_time_s": 1.84, "settling_time_s": 2.02, "peak_m": 1.957}
+DEMO_STEP = {"overshoot_pct": 0.86, "rise_time_s": 1.34, "settling_time_s": 1.71, "peak_m": 2.009}
 DEMO_TOL = {"overshoot_pct": 0.1, "rise_time_s": 0.02, "settling_time_s": 0.02, "peak_m": 0.005}
 
 
@@ -134,9 +134,11 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
     for h in fig["hover"]:
         assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
-        # the default (paper's) design: measured std 0.050-0.073, steps 0.19-0.36, 37-55 % above 10 Hz
-        # (issue 10's figures; the fused design's are in the README's fused table)
-        assert 0.03 < h["u_std"] < 0.1 and h["u_step_max"] < 0.45 and 0.2 < h["u_hf_fraction"] < 0.7, h
+        print(f"\nhover on {h['source']}: u std {h['u_std']:.4f}, largest step {h['u_step_max']:.4f}, "
+              f"{100 * h['u_hf_fraction']:.1f} % above 10 Hz")
+        # the fused default: issue 10's targets (the paper's design with the LTR estimator: std 0.050-0.073,
+        # steps 0.19-0.36, 37-55 % above 10 Hz)
+        assert h["u_std"] <= 0.02 and h["u_step_max"] <= 0.02 and h["u_hf_fraction"] <= 0.1, h
     rate = fig["controller_rate"]
     # how many commands the recorder kept under this machine's load is reported, not asserted
     assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0

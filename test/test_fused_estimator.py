@@ -38,7 +38,7 @@ class Flight:
         self.log: dict[str, list[float]] = {"t": [], "z": [], "u": [], "z_hat": []}
         self.gaps: dict[str, float] = {}
 
-    def run(self, until_s: float, setpoint: float, drop: dict[str, float] | None = None) -> None:
+    def run(self, until_s: float, setpoint: float | None, drop: dict[str, float] | None = None) -> None:
         rng = np.random.default_rng(int(self.t * 1000) + 7)
         while self.t < until_s - 1e-9:
             for name, sens in self.sensors.items():
@@ -46,7 +46,8 @@ class Flight:
                 if y is not None and not (drop and rng.random() < drop.get(name, 0.0)):
                     stamp = self.t - sens.spec.latency_s
                     self.est.submit(name, float(y[0]), max(stamp, 1e-9), self.t)
-            self.est.set_setpoint(setpoint)
+            if setpoint is not None:
+                self.est.set_setpoint(setpoint)
             u = self.est.tick(self.t)
             self.plant.step(np.array([u]))
             for key, v in (("t", self.t), ("z", self.plant.state[0, 0]), ("u", u), ("z_hat", float(self.est.filter.z))):
@@ -65,6 +66,22 @@ def test_idles_on_the_ground_until_the_frame_zero_is_averaged(gains):
     f.run(4.0, 2.0)
     assert f.est.phase == "flight"
     assert f.est.status(f.t)["frame_std_m"] == pytest.approx(1.0 / math.sqrt(10), rel=0.25)
+
+
+def test_a_start_in_the_air_hovers_there_until_a_setpoint_arrives(gains):
+    """initial_altitude_m: in flight from the first tick, at that altitude, with no setpoint (0 would land)."""
+    from altitude_lqg.fused_estimator import FusedSettings
+
+    est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), FusedSettings(initial_altitude_m=2.0))
+    f = Flight(BOX.nominal, est)
+    f.plant.reset(z=2.0)
+    f.run(6.0, None)
+    z = f.window("z", 1.0, 6.0)
+    print(f"\nstarted at 2 m, no setpoint: z {z.min():.3f} to {z.max():.3f} m")
+    assert est.phase == "flight" and est.setpoint_m == 2.0
+    assert np.abs(z - 2.0).max() < 0.1
+    f.run(10.0, 3.0)
+    assert abs(f.window("z", 9.0, 10.0).mean() - 3.0) < 0.05
 
 
 @pytest.mark.parametrize("plant", [BOX.nominal, HEAVY, LIGHT], ids=["nominal", "heavy", "light"])

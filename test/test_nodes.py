@@ -56,8 +56,7 @@ def test_help_and_bad_override_exit_cleanly():
     assert "median" in res.stderr and "Traceback" not in res.stderr
 
 
-# GPS: a fallback flies while GPS averages its home, then the slow GPS loop settles (about 10 s)
-STEP_AT = {"pressure": 3.0, "slam": 3.0, "gps": 20.0}
+STEP_AT = 3.0  # [s]: the start in the air hovers at once (every source fused, whichever is the reference)
 START_M = 2.0  # initial_altitude_m of start_pair: the commanded hover before the step
 
 # Measured in lockstep (seed 1, deterministic): re-measure with `pytest -s -k step_from_hover` when the
@@ -65,9 +64,9 @@ START_M = 2.0  # initial_altitude_m of start_pair: the commanded hover before th
 # source: (hover error before the step vs the commanded 2 m [m], overshoot of the 1 m step over the
 #          altitude flown before it, max |error| from 5 s after the step [m], time to half the step [s])
 STEP_FIGURES = {
-    "pressure": (0.011, 0.050, 0.050, 0.390),
-    "slam": (0.014, 0.009, 0.015, 0.360),
-    "gps": (-0.460, 0.066, 0.093, 0.390),
+    "pressure": (0.005, 0.011, 0.011, 0.920),
+    "slam": (0.032, -0.016, 0.032, 0.940),
+    "gps": (0.005, 0.008, 0.009, 0.920),
 }
 FIGURE_TOL = 0.005  # [m], [fraction of the step] and [s]: lockstep runs are reproducible sample for sample
 
@@ -78,10 +77,10 @@ def test_step_from_hover(procs, observers, source):
     obs = observers()
     # SLAM dropouts off: this is the step on SLAM (dropouts and fallback have their own test)
     start_pair(procs, sim_params={"slam.dropout_rate_hz": 0.0}, ctl_params={"sensor_source": source})
-    t_step = STEP_AT[source]
-    end = t_step + (15.0 if source == "gps" else 12.0)
+    t_step = STEP_AT
+    end = t_step + 12.0
     obs.run_until(t_step)
-    obs.publish_setpoint(1.0)
+    obs.publish_setpoint(START_M + 1.0)  # the fused frame is the ground's: the start is at 2 m
     obs.run_until(end)
     t, z = obs.truth()
     hover = window(t, z, t_step - 2.0, t_step).mean()
@@ -96,14 +95,14 @@ def test_step_from_hover(procs, observers, source):
         f"{100 * overshoot:.1f} %, half the step after {half:.3f} s, error from 5 s after the step: max "
         f"{np.abs(late).max():.3f} m, mean {late.mean():+.3f} m, RMS {np.sqrt(np.mean(late**2)):.3f} m"
     )
-    # the requested source flew the whole step (GPS starts on a fallback while it averages its home)
-    flown = {d.values["active_source"] for d in obs.diag if d.stamp_s >= t_step - 2.0}
+    # the requested source was the reference for the whole step
+    flown = {d.values["active_source"] for d in obs.diag if d.stamp_s >= t_step}
     assert flown == {source}, flown
     assert figures == pytest.approx(STEP_FIGURES[source], abs=FIGURE_TOL), figures
 
 
 # measured (lockstep, seed 1): mean altitude shift [m], mean thrust shift, max deviation after [m]
-SWITCH_FIGURES = {"slam": (-0.002, 0.0035, 0.011), "gps": (-0.022, 0.0020, 0.092)}
+SWITCH_FIGURES = {"slam": (0.005, 0.0003, 0.010), "gps": (0.000, 0.0001, 0.005)}
 
 
 def test_bumpless_switch_pressure_slam_gps(procs, observers):
@@ -115,7 +114,6 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
     obs.run_until(t_slam)
     assert obs.set_params("altitude_controller", {"sensor_source": "slam"}) == [(True, "")]
     obs.run_until(t_gps)
-    gps_samples = int(obs.diag[-1].values["gps.offset_samples"])
     assert obs.set_params("altitude_controller", {"sensor_source": "gps"}) == [(True, "")]
     obs.run_until(end)
     t, z = obs.truth()
@@ -137,17 +135,15 @@ def test_bumpless_switch_pressure_slam_gps(procs, observers):
             f"max deviation after {dev * 100:.1f} cm"
             for k, (dz, du, dev) in figures.items()
         )
-        + f"\ngps offset averaged over {gps_samples} samples (1 m noise: std {100 / np.sqrt(gps_samples):.1f} cm)"
     )
     d = obs.diag[-1].values
     assert d["active_source"] == "gps" and d["switches"] == "2" and d["fallbacks"] == "0", d
     dz, du, dev = figures["slam"]
     assert abs(dz) <= 0.05 and abs(du) <= 0.02 and dev <= 0.05
-    dz, du, _ = figures["gps"]
-    assert abs(du) <= 0.02
-    # GPS: the offset is a mean of n samples of 1 m noise; 5 cm needs n >= 400 (1 sigma). The bound is
-    # the 5 cm target or 3 sigma of that mean, whichever is larger.
-    assert abs(dz) <= max(0.05, 3.0 / np.sqrt(gps_samples)), figures["gps"]
+    # GPS becomes the reference with its bias as estimated against the others: nothing moves (issue 9's
+    # targets 5 cm, 0.02)
+    dz, du, dev = figures["gps"]
+    assert abs(dz) <= 0.05 and abs(du) <= 0.02 and dev <= 0.1, figures["gps"]
     # and what the README's ROS table states (measured; re-measure with -s)
     for name, want in SWITCH_FIGURES.items():
         assert figures[name] == pytest.approx(want, abs=FIGURE_TOL / 5), (name, figures[name])
@@ -196,7 +192,7 @@ def test_two_vehicles_side_by_side(procs, observers):
     o2 = observers("/uav2", "/uav2/clock")
     o1.run_until(1.0)
     o2.run_until(1.0)
-    o1.publish_setpoint(1.0)
+    o1.publish_setpoint(3.0)  # 1 m above the start
     o1.run_until(5.0)
     o2.run_until(5.0)
     t1, z1 = o1.truth()
@@ -242,7 +238,7 @@ def test_readme_ros_table_states_the_measured_figures():
     rows = {src: next(ln for ln in text.splitlines() if ln.startswith(label)) for src, label in (
         ("pressure", "| 1 m step from hover at 2 m, barometer"), ("slam", "| same on SLAM"), ("gps", "| same on GPS"))}
     for src, (hover, overshoot, late, _half) in STEP_FIGURES.items():
-        hover_text = f"{abs(hover):.2f} m below" if src == "gps" else f"{100 * hover:+.1f} cm"
+        hover_text = f"{100 * hover:+.1f} cm"
         assert hover_text in rows[src] and f"{100 * overshoot:.1f} %" in rows[src], (src, rows[src])
         assert f"{100 * late:.1f} cm" in rows[src], (src, rows[src])
     switch = next(ln for ln in text.splitlines() if ln.startswith("| bumpless source switch"))

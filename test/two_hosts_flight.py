@@ -36,7 +36,8 @@ DRIVER = textwrap.dedent(
     '''
     """Runs in namespace b next to the simulator: records ground_truth and diagnostics, sends setpoints.
 
-    argv: JSON list of phases [name, setpoint_m, duration_s]. Before each phase it prints
+    argv: JSON list of phases [name, setpoint_m, duration_s], the start altitude [m] (the setpoints are
+    relative to it; the controller's frame is the ground's). Before each phase it prints
     "PHASE <name>" and waits for a line on stdin (the test sets the link's loss meanwhile).
     Prints one JSON line at the end.
     """
@@ -49,6 +50,7 @@ DRIVER = textwrap.dedent(
     from std_msgs.msg import Float64
 
     phases = json.loads(sys.argv[1])
+    start_m = float(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node("two_hosts_driver")
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -101,7 +103,7 @@ DRIVER = textwrap.dedent(
         marks.append([name, t0, float(setpoint), float(duration)])
         # streamed at 10 Hz, as a ground station streams setpoints (one lost or late sample is no matter)
         while time.time() < t0 + float(duration):
-            pub.publish(Float64(data=float(setpoint)))
+            pub.publish(Float64(data=start_m + float(setpoint)))
             time.sleep(0.1)
     with lock:
         print(json.dumps({"gt": gt, "phases": marks, "sim_diag": sim_diag, "ctl_diag": ctl_diag}), flush=True)
@@ -122,7 +124,11 @@ def fly(link: NetnsPair, workdir: Path, phases: list = PHASES) -> dict:
     files = {side: open(path, "wb") for side, path in err.items()}
     py = [sys.executable, "-m", "altitude_lqg.cli"]
     ctl = link.popen(
-        "a", [*py, "controller"], env=link.ros_env("a", DOMAIN_ID), stdout=files["ctl"], stderr=files["ctl"]
+        "a",
+        [*py, "controller", "--ros-args", "-p", f"initial_altitude_m:={START_ALTITUDE_M}"],
+        env=link.ros_env("a", DOMAIN_ID),
+        stdout=files["ctl"],
+        stderr=files["ctl"],
     )
     sim = link.popen(
         "b",
@@ -133,7 +139,7 @@ def fly(link: NetnsPair, workdir: Path, phases: list = PHASES) -> dict:
     )
     drv = link.popen(
         "b",
-        [sys.executable, str(driver_py), json.dumps([[n, sp, d] for n, _, sp, d in phases])],
+        [sys.executable, str(driver_py), json.dumps([[n, sp, d] for n, _, sp, d in phases]), str(START_ALTITUDE_M)],
         env=link.ros_env("b", DOMAIN_ID),
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
@@ -188,8 +194,8 @@ def non_log_lines(text: str) -> list[str]:
 def frame_offset_m(record: dict) -> float:
     """Mean altitude error over the last 2 s of the first (settle) phase: the controller's frame zero.
 
-    The LTR estimator takes its frame from the first barometer sample (5 cm noise): that offset is the
-    frame's, not the link's, so the phase figures are taken relative to it."""
+    The start in the air takes its frame from the reference's first samples (the barometer's 5 cm noise):
+    that offset is the frame's, not the link's, so the phase figures are taken relative to it."""
     gt = np.array(record["gt"])
     _name, t0, sp, dur = record["phases"][0]
     t, z = gt[:, 0], gt[:, 1] - START_ALTITUDE_M
