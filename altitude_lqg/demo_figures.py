@@ -137,14 +137,17 @@ def write_summary(summary: dict[str, object], out: Path) -> tuple[Path, Path]:
         "",
         "## Take-off and step (true altitude)",
         "",
-        "| manoeuvre | step | overshoot | rise 10-90 % | settling (band) |",
-        "|---|---|---|---|---|",
+        "| manoeuvre | step | overshoot | rise 10-90 % | settling (band) | command while airborne: min / max "
+        "| commands at an in-flight limit |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name in ("takeoff", "step"):
         s = f[name]
         lines.append(
             f"| {name} | {_fmt(s['step_m'], ' m')} | {_fmt(s['overshoot_pct'], ' %')} | {_fmt(s['rise_time_s'], ' s')} "
-            f"| {_fmt(s['settling_time_s'], ' s')} (+-{_fmt(s.get('band_m'), ' m')}) |"
+            f"| {_fmt(s['settling_time_s'], ' s')} (+-{_fmt(s.get('band_m'), ' m')}) | "
+            f"{_fmt(s.get('u_min_airborne'), '')} / {_fmt(s.get('u_max_airborne'), '')} | "
+            f"{_fmt(s.get('limit_samples'), '')} |"
         )
     lines += [
         "",

@@ -200,11 +200,34 @@ def _command_figures(thrust: Series, t0: float, t1: float) -> dict[str, float | 
     return command_quality(u, float(np.median(np.diff(t))))
 
 
+AIRBORNE_M = 0.05  # [m] true altitude above which the vehicle counts as airborne for the command limits
+
+
+def command_limits(thrust: Series, truth: Series, t0: float, t1: float) -> dict[str, float | int | None]:
+    """The command's extremes while airborne over [t0, t1) and how many commands sat at or beyond the
+    controller's default in-flight limits (``FlightLimits``: attitude headroom, no zero thrust in flight)."""
+    from altitude_lqg.flight import FlightLimits
+
+    lim = FlightLimits()
+    inside = (thrust.t >= t0) & (thrust.t < t1)
+    u, t = thrust.y[inside], thrust.t[inside]
+    if truth.t.size < 2 or u.size == 0:
+        return {"u_min_airborne": None, "u_max_airborne": None, "limit_samples": None}
+    up = np.interp(t, truth.t, truth.y) > AIRBORNE_M
+    u = u[up]
+    if u.size == 0:
+        return {"u_min_airborne": None, "u_max_airborne": None, "limit_samples": 0}
+    at_limit = (u <= lim.min_flight_thrust + 1e-9) | (u >= lim.max_flight_thrust - 1e-9)
+    return {"u_min_airborne": float(u.min()), "u_max_airborne": float(u.max()), "limit_samples": int(at_limit.sum())}
+
+
 def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, object]:
     """The summary's figures (plain JSON values)."""
     first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
     takeoff = step_figures(data.truth, scenario.takeoff_s, scenario.step_s, 0.0, scenario.hover_m)
+    takeoff.update(command_limits(data.thrust, data.truth, scenario.takeoff_s, scenario.step_s))
     step = step_figures(data.truth, scenario.step_s, first_switch, scenario.hover_m, scenario.step_to_m)
+    step.update(command_limits(data.thrust, data.truth, scenario.step_s, first_switch))
     hover = []
     for source, t0, t1, r in scenario.hover_windows():
         err = _window(data.truth, t0, t1) - r

@@ -70,13 +70,14 @@ class ReportSize:
     id_duration_s: float = 60.0
     search_points: int = 3
     turbulence_realisations: int = 20
+    fused_draws: int = 1000  # the fused cases' random draws besides the corners (0: the corners only)
     seed: int = 0
 
 
 SIZES = {
     "full": ReportSize("full"),
     # the Monte Carlo, the design and the gusts are the README's own runs; fewer noise seeds and flights
-    "ci": ReportSize("ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5),
+    "ci": ReportSize("ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5, fused_draws=0),
 }
 
 
@@ -240,7 +241,8 @@ FUSED_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
 
 
 def fused_section(box: PlantBox, size: ReportSize) -> dict:
-    """The fused default design and its flights on the corners (corners only: the same in every size)."""
+    """The fused default design and its flights: the 16 corners (the same in every size: each vehicle of a
+    batch flies as it does alone) and, with ``size.fused_draws``, the corners and that many random draws."""
     from altitude_lqg.design import FUSED_WEIGHTS
     from altitude_lqg.fused_design import analyse_flown
     from altitude_lqg.fused_evaluation import monte_carlo as fused_monte_carlo
@@ -258,9 +260,14 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
         "monte_carlo": [],
         "seed": size.seed,
     }
+    if size.fused_draws:
+        out["monte_carlo_draws"] = []
     for label, sources, reference in FUSED_CASES:
-        r = fused_monte_carlo(box, gains, sources, reference, 0, size.seed)
-        out["monte_carlo"].append({"case": label, "sources": list(sources), "reference": reference, **r["corners"]})
+        r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
+        case = {"case": label, "sources": list(sources), "reference": reference}
+        out["monte_carlo"].append({**case, **r["corners"]})
+        if size.fused_draws:
+            out["monte_carlo_draws"].append({**case, **r["summary"]})
     return out
 
 
@@ -448,18 +455,35 @@ def render_fused(d: dict) -> str:
         "| step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) | landing (max) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for m in d["monte_carlo"]:
-        trim = "never within 5 cm" if m["not_trimmed"] == m["draws"] else _v(m["trim_s_max"], ".1f") + " s"
-        if 0 < m["not_trimmed"] < m["draws"]:
-            trim += f" ({m['not_trimmed']} not within 5 cm)"
-        lines.append(
-            f"| {m['case']} | {_pct(m['stable_fraction'], 0)} | {_cm(m['hover_rms_m_max'])} / "
-            f"{_cm(m['hover_own_rms_m_max'])} | {_v(m['u_std_max'], '.4f')} / {_v(m['u_step_max_max'], '.4f')} / "
-            f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | "
-            f"{_v(m.get('takeoff_s_max'), '.1f')} s / {_pct(m.get('takeoff_overshoot_max'))} | {trim} | "
-            f"{_v(m['landing_s_max'], '.1f')} s |"
-        )
+    lines += [_fused_row(m) for m in d["monte_carlo"]]
+    draws = d.get("monte_carlo_draws")
+    if draws:
+        lines += [
+            "",
+            f"The same on the 16 corners and {draws[0]['draws'] - 16} random draws in the Table 1 box (`evaluate "
+            "--estimator fused --source R --sources S`; the largest command run at an in-flight limit while "
+            "airborne last):",
+            "",
+            "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz "
+            "(max) | step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) "
+            "| landing (max) | samples at a limit (max) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        lines += [_fused_row(m, 1) + f" {_v(m['limit_samples_max'], '.0f')} |" for m in draws]
     return "\n".join(lines)
+
+
+def _fused_row(m: dict, stable_digits: int = 0) -> str:
+    trim = "never within 5 cm" if m["not_trimmed"] == m["draws"] else _v(m["trim_s_max"], ".1f") + " s"
+    if 0 < m["not_trimmed"] < m["draws"]:
+        trim += f" ({m['not_trimmed']} not within 5 cm)"
+    return (
+        f"| {m['case']} | {_pct(m['stable_fraction'], stable_digits)} | {_cm(m['hover_rms_m_max'])} / "
+        f"{_cm(m['hover_own_rms_m_max'])} | {_v(m['u_std_max'], '.4f')} / {_v(m['u_step_max_max'], '.4f')} / "
+        f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | "
+        f"{_v(m.get('takeoff_s_max'), '.1f')} s / {_pct(m.get('takeoff_overshoot_max'))} | {trim} | "
+        f"{_v(m['landing_s_max'], '.1f')} s |"
+    )
 
 
 def render_steps(d: dict) -> str:

@@ -16,6 +16,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: threads only add contention
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -88,14 +89,21 @@ def run(argv: list[str] | None) -> int:
         raise UserError(f"--sections: unknown {', '.join(unknown) or '(none given)'} (one of {', '.join(SECTIONS)})")
     if not args.no_readme:
         text = _read(readme, "README")  # fail before the computation, not after
+    old: dict = {}
+    if set(sections) != set(SECTIONS) and json_path.exists():
+        # a subset: the other sections stay as the results file has them, which needs the same size
+        old = _load_json(json_path)
+        size = dataclasses.asdict(SIZES[args.size])
+        # a size field added since the file was written counts as its default
+        if {**size, **old.get("size", {})} != size:
+            raise UserError(
+                f"{json_path} holds a run of another size ({old.get('size', {}).get('name', '?')}, or other "
+                f"settings): run every section, or write elsewhere with --out"
+            )
     t0, c0 = time.perf_counter(), time.process_time()
     data = compute(args.size, sections, progress=lambda name: print(f"{PROG}: {name} ...", file=sys.stderr, flush=True))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    if set(sections) != set(SECTIONS) and json_path.exists():
-        # a subset: the other sections stay as the results file has them (same size only)
-        old = _load_json(json_path)
-        if old.get("size") == data["size"]:
-            data = {**old, **data}
+    data = {**old, **data}
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")

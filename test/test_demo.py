@@ -18,7 +18,7 @@ from rosbags.highlevel import AnyReader
 
 from altitude_lqg.demo import MARKER, main, make_scenario, prepare_out
 from altitude_lqg.errors import UserError
-from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, step_figures
+from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, command_limits, step_figures
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
@@ -42,6 +42,16 @@ def test_step_figures_of_a_known_response() -> None:
     assert 0.5 < fig["rise_time_s"] < 1.0
     never = step_figures(Series(t, 2.0 + 0.5 * t / 20), 0.0, 20.0, 2.0, 7.0)
     assert never["settling_time_s"] is None and never["overshoot_pct"] == 0.0
+
+
+def test_command_limits_count_only_airborne_commands_at_the_in_flight_limits() -> None:
+    t = np.arange(0.0, 1.0, 0.01)
+    truth = Series(t, np.where(t < 0.5, 0.0, 1.0))  # on the ground for the first half
+    u = np.full(t.size, 0.4)
+    u[10], u[60], u[70], u[80] = 0.0, 0.12, 0.95, 0.5  # the ground's 0.0 is not in flight
+    got = command_limits(Series(t, u), truth, 0.0, 1.0)
+    assert got == {"u_min_airborne": 0.12, "u_max_airborne": 0.95, "limit_samples": 2}
+    assert command_limits(Series(t, u), truth, 0.0, 0.4)["limit_samples"] == 0
 
 
 def test_setpoint_held_between_messages() -> None:
@@ -130,6 +140,11 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert fig["step"]["peak_m"] > 0.9 * sc.step_to_m
     for key, want in DEMO_STEP.items():
         assert fig["step"][key] == pytest.approx(want, abs=DEMO_TOL[key]), (key, fig["step"])
+    # issue 10: never at the in-flight limits while airborne (min 0.12, max 0.9), take-off and step
+    for name in ("takeoff", "step"):
+        m = fig[name]
+        print(f"\n{name}: command while airborne {m['u_min_airborne']:.3f} to {m['u_max_airborne']:.3f}")
+        assert m["limit_samples"] == 0 and 0.12 < m["u_min_airborne"] and m["u_max_airborne"] < 0.9, m
     assert [s["source"] for s in fig["switches"]] == ["slam", "gps"]
     assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
     for h in fig["hover"]:

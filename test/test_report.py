@@ -109,6 +109,20 @@ def test_bad_input_is_one_line_and_exit_2(argv: list[str], message: str, capsys:
     assert message in err and err.count("\n") == 1
 
 
+def test_a_subset_run_never_drops_the_other_sections(tmp_path: Path, committed: dict, capsys) -> None:
+    """A results file of another size is refused before any computation (it used to be replaced by the
+    subset alone); one written before a size field existed counts that field as its default."""
+    out = tmp_path / "results"
+    ci_sized = {**committed, "size": {**committed["size"], "name": "ci", "step_seeds": 4}}
+    out.with_name("results.json").write_text(json.dumps(ci_sized))
+    assert report_cli.main(["--sections", "fused", "--out", str(out), "--no-readme"]) == 2
+    err = capsys.readouterr().err
+    assert "another size" in err and err.count("\n") == 1
+    assert json.loads(out.with_name("results.json").read_text()) == ci_sized  # untouched
+    older = {k: v for k, v in committed["size"].items() if k != "fused_draws"}
+    assert {**report.SIZES["full"].__dict__, **older} == report.SIZES["full"].__dict__
+
+
 def test_committed_results_are_the_full_run_with_every_gust_case(committed: dict) -> None:
     assert committed["size"] == {**report.dataclasses.asdict(report.SIZES["full"])}
     cases = {(g["amplitude_mps"], g["duration_s"]) for g in committed["gusts"]["gusts"]}
@@ -202,6 +216,20 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
         assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.6
     assert rows["barometer alone"]["overshoot_max"] <= 0.10  # target 10 % worst; measured 9.4 %
+    # the 16 corners and 1000 draws (issue 9 and 10's targets are over both)
+    draws = {m["case"]: m for m in d["monte_carlo_draws"]}
+    assert all(m["draws"] == 1016 for m in draws.values())
+    for case, _, _ in report.FUSED_CASES[:3]:
+        m = draws[case]
+        assert m["stable_fraction"] == 1.0 and m["not_landed"] == 0
+        assert m["hover_own_rms_m_max"] <= 0.017 and m["hover_rms_m_max"] <= 0.022  # measured 1.4-1.6, 1.7-2.1 cm
+        assert m["overshoot_max"] <= 0.042 and m["takeoff_overshoot_max"] <= 0.042  # measured 3.4-4.1 %
+        assert m["u_std_max"] <= 0.0095  # measured 0.0092
+        # open: a few draws touch an in-flight limit at take-off (measured 20-34 commands; target none)
+        assert 0 < m["limit_samples_max"] <= 40
+    assert draws["barometer alone"]["overshoot_max"] <= 0.10  # target 10 %; measured 9.7 %
+    assert 0.15 < draws["barometer alone"]["takeoff_overshoot_max"] < 0.18  # open, target 10 %; measured 16.7 %
+    assert 0.35 < draws["GPS alone"]["stable_fraction"] < 0.45  # open; measured 40.6 %
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
     assert rows["GPS alone"]["stable_fraction"] == 0.4375  # 7 of 16 corners
     assert 0.12 < rows["barometer alone"]["takeoff_overshoot_max"] < 0.17  # target 10 %; measured 14.5 %
