@@ -26,7 +26,17 @@ import scipy.linalg
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.flight import FlightLimits, rolloff_alpha
 from altitude_lqg.flight import gain_ratio as flight_gain_ratio
-from altitude_lqg.fusion import BIAS, N_STATES, D, FusionModel, T, V, Z, continuous_equivalent_gain
+from altitude_lqg.fusion import (
+    BIAS,
+    N_STATES,
+    D,
+    FusionModel,
+    T,
+    V,
+    Z,
+    continuous_equivalent_gain,
+    velocity_sources,
+)
 from altitude_lqg.model import PlantParams
 from altitude_lqg.robustness import (
     held_loop_monodromy,
@@ -57,7 +67,8 @@ def fused_controller_matrices(
     scale: float = 1.0,
     rolloff_hz: float = FlightLimits.rolloff_hz,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(Ak, Bk (n, len(sources)), Ck, Dk) of the fused controller from the sources' altitudes to -u.
+    """(Ak, Bk (n, channels), Ck, Dk) of the fused controller from the sources' altitudes (then the vertical
+    velocity of those that report one, :func:`~altitude_lqg.fusion.velocity_sources`) to -u.
 
     As :class:`~altitude_lqg.flight.FlightController` flies it: the law u_h + c (deviation) with ``scale``
     = c (:func:`gain_ratio`), through the first-order command roll-off at ``rolloff_hz``, the filter given
@@ -65,11 +76,13 @@ def fused_controller_matrices(
     keep = _kept(sources, reference)
     n = len(keep)
     gain = continuous_equivalent_gain(model, tuple(sources), reference)[keep]
-    h = np.zeros((len(sources), N_STATES))
+    with_v = velocity_sources(model, sources)
+    h = np.zeros((len(sources) + len(with_v), N_STATES))
     for i, s in enumerate(sources):
         h[i, Z] = 1.0
         if s != reference:
             h[i, BIAS[s]] = 1.0
+    h[len(sources) :, V] = 1.0
     h = h[:, keep]
     kz, kv, kt, ki = (float(k) for k in gains.kd)
     law = np.zeros(N_STATES)
@@ -92,7 +105,7 @@ def fused_controller_matrices(
     phi = model.phi[np.ix_(keep, keep)]
     gam = model.gamma[keep]
     a = np.zeros((nx, nx))
-    b = np.zeros((nx, len(sources)))
+    b = np.zeros((nx, h.shape[0]))
     a[:n] = phi @ post_x + np.outer(gam, f_x)
     b[:n] = phi @ gain + np.outer(gam, f_y)
     z = keep.index(Z)
@@ -103,14 +116,22 @@ def fused_controller_matrices(
     return a, b, -u_x[None, :], -u_y[None, :]
 
 
+def measured_plant(plant: PlantParams, dt: float, model: FusionModel, sources: Sequence[str]) -> control.StateSpace:
+    """G_d(z) with one output per measurement channel of the fused controller: each source reads the plant's
+    altitude, each velocity channel its vertical speed."""
+    g = zoh_plant_ss(plant, dt)
+    rows = [[1.0, 0.0, 0.0]] * len(sources) + [[0.0, 1.0, 0.0]] * len(velocity_sources(model, sources))
+    c = np.array(rows)
+    return control.ss(g.A, g.B, c, np.zeros((c.shape[0], 1)), dt)
+
+
 def fused_loop(
     gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plant: PlantParams
 ) -> control.StateSpace:
-    """L(z) at the plant input: every source reads the plant's altitude; the law scaled for ``plant``."""
+    """L(z) at the plant input: every source reads the plant's altitude (and speed); the law scaled for ``plant``."""
     a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
-    ones = np.ones((len(sources), 1))
-    k = control.ss(a, b @ ones, c, d @ ones, gains.dt)
-    return k * zoh_plant_ss(plant, gains.dt)
+    k = control.ss(a, b, c, d, gains.dt)
+    return k * measured_plant(plant, gains.dt, model, sources)
 
 
 def corner_margins(
@@ -132,16 +153,11 @@ def corner_margins(
             margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
             for p in plants
         ]
-    ones = np.ones((len(sources), 1))
     out = []
     for p in plants:
-        a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, p))
-        siso = (a, b @ ones, c, d @ ones)
-        out.append(
-            margins_from_closed_loop(
-                held_loop_monodromy(siso, zoh_plant_ss(p, gains.dt), gains.rate_hz, command_rate_hz), True
-            )
-        )
+        ctl = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, p))
+        g = measured_plant(p, gains.dt, model, sources)  # the lifting takes one input, any number of outputs
+        out.append(margins_from_closed_loop(held_loop_monodromy(ctl, g, gains.rate_hz, command_rate_hz), True))
     return out
 
 
@@ -173,24 +189,27 @@ def command_noise_std(
     ``plant`` as flown (:func:`gain_ratio`).
     """
     a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
-    gp = zoh_plant_ss(plant, gains.dt)
+    gp = measured_plant(plant, gains.dt, model, sources)
     pa, pb, pc = np.asarray(gp.A), np.asarray(gp.B), np.asarray(gp.C)
-    ones = np.ones(len(sources))
-    # u = -(c xk + d (y_true + noise)), y_true = pc xp
-    nk, npl = a.shape[0], pa.shape[0]
+    # u = -(c xk + d (y_true + noise)), y_true = pc xp (one row per channel)
+    nk, npl, nm = a.shape[0], pa.shape[0], pc.shape[0]
     acl = np.zeros((npl + nk, npl + nk))
-    bn = np.zeros((npl + nk, len(sources)))
-    acl[:npl, :npl] = pa - pb @ (d @ ones)[:, None] @ pc
+    bn = np.zeros((npl + nk, nm))
+    acl[:npl, :npl] = pa - pb @ d @ pc
     acl[:npl, npl:] = -pb @ c
-    acl[npl:, :npl] = (b @ ones)[:, None] @ pc
+    acl[npl:, :npl] = b @ pc
     acl[npl:, npl:] = a
     bn[:npl] = -pb @ d
     bn[npl:] = b
-    ccl = np.hstack([-(d @ ones) * pc[0], -c[0]])
+    ccl = np.hstack([-(d @ pc)[0], -c[0]])
     dcl = -d[0]
     if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
         return float("inf")
     rate = 1.0 / gains.dt
-    w = np.diag([sensors[s].noise_std_m ** 2 * rate / sensors[s].rate_hz for s in sources])
+    var = [sensors[s].noise_std_m ** 2 * rate / sensors[s].rate_hz for s in sources]
+    var += [
+        sensors[s].velocity_noise_std_mps ** 2 * rate / sensors[s].rate_hz for s in velocity_sources(model, sources)
+    ]
+    w = np.diag(var)
     x = scipy.linalg.solve_discrete_lyapunov(acl, bn @ w @ bn.T)
     return float(np.sqrt(ccl @ x @ ccl + dcl @ w @ dcl))

@@ -45,6 +45,7 @@ from altitude_lqg.validation import REASONS, SampleValidator
 
 FAILSAFE_BRAKE_TIME_S = 0.5
 CROSS_CHECK_S = 0.5  # another source's altitude this recent confirms or contradicts a gated sample
+MAX_ABS_VERTICAL_SPEED_MPS = 100.0  # a reported vertical velocity beyond this is absurd (out_of_range)
 DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
 
 
@@ -84,7 +85,10 @@ class FusedSettings:
             gps_only_force_noise_n=self.gps_only_force_noise_n,
             sources={
                 s: SourceNoise(
-                    config.sources[s].spec.noise_std_m, config.sources[s].spec.rate_hz, self.bias_rw_m_per_sqrt_s[s]
+                    config.sources[s].spec.noise_std_m,
+                    config.sources[s].spec.rate_hz,
+                    self.bias_rw_m_per_sqrt_s[s],
+                    config.sources[s].spec.velocity_noise_std_mps,
                 )
                 for s in SOURCES
             },
@@ -124,6 +128,10 @@ class FusedEstimator(SetpointMixin):
         self.health = {s: _Health() for s in SOURCES}
         self.active: str | None = self.requested
         self._pending: list[tuple[str, float, float, float | None]] = []  # source, altitude, stamp, std
+        # a source's reported vertical velocity (GPS): checked on arrival like its altitude, fused after it
+        self.velocity_valid = {s: SampleValidator(cfg.sources[s].timeout_s) for s in SOURCES}
+        self.velocity_applied = dict.fromkeys(SOURCES, 0)
+        self._pending_v: list[tuple[str, float, float]] = []
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
         self._start: float | None = None
         self._frame_std_m = math.nan
@@ -194,6 +202,25 @@ class FusedEstimator(SetpointMixin):
             self._pending.append((source, float(value), float(stamp_s), std_m))
         return reason
 
+    def fuses_velocity(self, source: str) -> bool:
+        """Whether ``source``'s vertical velocity is fused (its ``velocity_noise_std_mps`` > 0)."""
+        return self.filter.model.r_velocity[source] > 0
+
+    def submit_velocity(self, source: str, value: float, stamp_s: float, now_s: float) -> str | None:
+        """A vertical-velocity sample [m/s, up] of ``source`` arriving at ``now_s``: None if queued, else the
+        counted reason (``<source>.velocity_rejected.<reason>``); a source whose velocity is not fused
+        ignores it (``ignored``, uncounted)."""
+        if not self.fuses_velocity(source):
+            return "ignored"
+        val = self.velocity_valid[source]
+        if math.isfinite(value) and abs(value) > MAX_ABS_VERTICAL_SPEED_MPS:
+            return val.reject("out_of_range")
+        cfg = self.config
+        reason = val.check(value, stamp_s, now_s, cfg.max_measurement_age_s, cfg.future_tolerance_s)
+        if reason is None:
+            self._pending_v.append((source, float(value), float(stamp_s)))
+        return reason
+
     # -- the tick --------------------------------------------------------------------------------
 
     def tick(self, now_s: float) -> float:
@@ -210,6 +237,9 @@ class FusedEstimator(SetpointMixin):
         pending, self._pending = self._pending, []
         for source, y, stamp, std_m in pending:
             self._apply(source, y, stamp, now_s, std_m)
+        pending_v, self._pending_v = self._pending_v, []
+        for source, v, stamp in pending_v:
+            self._apply_velocity(source, v, stamp, now_s)
         self._select(now_s)
         self.filter.set_gps_only(not any(self._healthy(s, now_s) for s in SOURCES if s != "gps"))
         if self.active is None and self.flight.phase != LANDED:
@@ -276,6 +306,19 @@ class FusedEstimator(SetpointMixin):
             h.ground_samples += 1
             if source == f.reference:
                 self._frame_std_m = f.frame_std_m()
+
+    def _apply_velocity(self, source: str, v: float, stamp_s: float, now_s: float) -> None:
+        # only beside its fused altitude: a faulted, stale or re-anchoring source's velocity is not trusted
+        if not self._healthy(source, now_s):
+            return
+        f = self.filter
+        age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
+        e, std, row = f.velocity_innovation(source, v, round(max(age_s, 0.0) / self.gains.dt))
+        if abs(float(e)) > self.config.gate_sigma * std:
+            self.velocity_valid[source].reject("gated")
+            return
+        f.update(e, std, row)
+        self.velocity_applied[source] += 1
 
     def _fault(self, source: str, now_s: float) -> None:
         h = self.health[source]
@@ -399,6 +442,10 @@ class FusedEstimator(SetpointMixin):
             out[f"{name}.faults"] = h.faults
             for reason in REASONS:
                 out[f"{name}.rejected.{reason}"] = val.rejected[reason]
+        for name in (s for s in SOURCES if self.fuses_velocity(s)):
+            out[f"{name}.velocity_applied"] = self.velocity_applied[name]
+            for reason in REASONS:
+                out[f"{name}.velocity_rejected.{reason}"] = self.velocity_valid[name].rejected[reason]
         return out
 
     def rejected_total(self) -> int:

@@ -24,6 +24,7 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -191,12 +192,22 @@ def monte_carlo(
     scenario: FusedScenario | None = None,
     batch_size: int = 1024,
 ) -> dict:
-    """The 16 corners and ``draws`` random plants; returns the summary, the nominal's and per-draw metrics."""
+    """The 16 corners and ``draws`` random plants; returns the summary, the nominal's and per-draw metrics.
+
+    The corners fly as a batch of their own, the draws in batches of ``batch_size``: a batch shares the
+    filter's covariance (fusion.py), and the trim's uncertainty held while the ground may still hold a
+    vehicle (``FlightController``) holds it for the batch while any of its vehicles is still on the ground,
+    so a vehicle's take-off depends a little on its batch. The corners' figures are the same with or
+    without draws (the CI run flies them alone)."""
     sc = scenario or FusedScenario()
-    plants = box.corners() + box.sample(np.random.default_rng(seed), draws)
+    corners = box.corners()
+    plants = corners + box.sample(np.random.default_rng(seed), draws)
+    bounds = [0, len(corners), *range(len(corners) + batch_size, len(plants), batch_size), len(plants)]
     parts = []
-    for start in range(0, len(plants), batch_size):
-        res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
+    for start, stop in itertools.pairwise(bounds):
+        if stop <= start:
+            continue
+        res = fly(plants[start:stop], gains, sources, reference, seed, sc, seed_offset=start)
         parts.append(metrics(res, sc))
     m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     nominal = metrics(fly([box.nominal], gains, sources, reference, seed, sc, seed_offset=len(plants)), sc)

@@ -60,19 +60,23 @@ Value = float | np.ndarray
 
 @dataclass(frozen=True)
 class SourceNoise:
-    """What the filter assumes of one source: white noise [m], expected rate [Hz], bias random walk [m/sqrt(s)]."""
+    """What the filter assumes of one source: white noise [m], expected rate [Hz], bias random walk [m/sqrt(s)],
+    and the white noise of the vertical velocity it reports with each sample [m/s] (0: none)."""
 
     noise_std_m: float
     rate_hz: float
     bias_rw_m_per_sqrt_s: float
+    velocity_noise_std_mps: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("noise_std_m", "rate_hz"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"fused source {name} must be positive, got {v!r}")
-        if not (math.isfinite(self.bias_rw_m_per_sqrt_s) and self.bias_rw_m_per_sqrt_s >= 0):
-            raise UserError(f"bias random walk must be >= 0, got {self.bias_rw_m_per_sqrt_s!r}")
+        for name in ("bias_rw_m_per_sqrt_s", "velocity_noise_std_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise UserError(f"fused source {name} must be >= 0, got {v!r}")
 
 
 # Barometer: the simulator's drift (2 mm/sqrt(s)); GPS: a slow wander of its vertical solution; SLAM: an
@@ -151,22 +155,27 @@ class FusionModel:
         self.gamma = gam.ravel()
         self.qd = qd
         self.r = {s: noise.sources[s].noise_std_m ** 2 for s in SOURCES}
-        # z-row of Phi^-k and the variance process noise adds to z_(now-k) given x_now, for latency
+        self.r_velocity = {s: noise.sources[s].velocity_noise_std_mps ** 2 for s in SOURCES}  # 0: none
+        # rows of Phi^-k (z and its rate) and the variance the process noise adds to them at now-k given
+        # x_now, for latency
         inv = np.linalg.inv(phi)
-        rows = np.empty((MAX_AGE_TICKS + 1, N_STATES))
-        q_back = np.empty(MAX_AGE_TICKS + 1)
-        w_back = np.empty(MAX_AGE_TICKS + 1)
+        rows = np.empty((MAX_AGE_TICKS + 1, 2, N_STATES))
+        q_back = np.empty((MAX_AGE_TICKS + 1, 2))
+        w_back = np.empty((MAX_AGE_TICKS + 1, 2))
         m = np.eye(N_STATES)
         acc = np.zeros((N_STATES, N_STATES))
         for k in range(MAX_AGE_TICKS + 1):
-            rows[k] = m[Z]
-            q_back[k] = acc[Z, Z]
-            w_back[k] = (m @ self.gamma)[Z]
+            rows[k] = m[[Z, V]]
+            q_back[k] = acc[Z, Z], acc[V, V]
+            w_back[k] = (m @ self.gamma)[[Z, V]]
             m = inv @ m
             acc = inv @ (acc + qd) @ inv.T
-        self.z_row_back = rows  # [Phi^-k]_z
-        self.z_var_back = q_back  # variance of z_(now-k) given x_now from the process noise
-        self.w_back = w_back  # [Phi^-k Gamma]_z
+        self.row_back = rows  # [Phi^-k]_z and [Phi^-k]_v
+        self.var_back = q_back
+        self.z_row_back = rows[:, 0]  # [Phi^-k]_z
+        self.z_var_back = q_back[:, 0]  # variance of z_(now-k) given x_now from the process noise
+        self.w_back = w_back[:, 0]  # [Phi^-k Gamma]_z
+        self.wv_back = w_back[:, 1]  # [Phi^-k Gamma]_v
 
 
 class FusedFilter:
@@ -348,15 +357,16 @@ class FusedFilter:
     def _age(self, age_ticks: int) -> int:
         return min(max(int(age_ticks), 0), MAX_AGE_TICKS, self._k)
 
-    def _z_then(self, age: int) -> Value:
-        """The altitude estimate ``age`` ticks ago, extrapolated back from now over the applied commands."""
+    def _z_then(self, age: int, row: int = 0) -> Value:
+        """The altitude (row 1: vertical speed) estimate ``age`` ticks ago, extrapolated back from now over
+        the applied commands."""
         if self.landed:
-            return self.x[..., Z]
+            return self.x[..., (Z, V)[row]]
         m = self.model
-        z = self.x @ m.z_row_back[age]
+        z = self.x @ m.row_back[age, row]
         if age:
             idx = np.arange(self._k - age + 1, self._k + 1) % (MAX_AGE_TICKS + 1)
-            z = z - m.w_back[1 : age + 1] @ self._du[idx]
+            z = z - (m.w_back, m.wv_back)[row][1 : age + 1] @ self._du[idx]
         return z
 
     def innovation(
@@ -387,6 +397,25 @@ class FusedFilter:
             self.x = self.x + k[None, :] * np.asarray(e).reshape(-1, 1)
         p = self.p - np.outer(k, ph)
         self.p = 0.5 * (p + p.T)
+
+    def velocity_innovation(self, source: str, v: Value, age_ticks: int = 0) -> tuple[Value, float, np.ndarray]:
+        """Innovation of a vertical-velocity sample [m/s] (``source``'s Doppler velocity), its std and row."""
+        m = self.model
+        r = m.r_velocity[source]
+        if r <= 0:
+            raise UserError(f"{source} has no velocity noise configured: its velocity cannot be fused")
+        age = self._age(age_ticks)
+        h = m.row_back[age, 1].copy()
+        e = v - self._z_then(age, 1)
+        s = float(h @ self.p @ h) + r + float(m.var_back[age, 1])
+        return e, math.sqrt(max(s, r)), h
+
+    def correct_velocity(self, source: str, v: Value, age_ticks: int = 0) -> Value:
+        """Fuse one vertical-velocity sample; returns the innovation (on the ground, where z' = 0 is
+        known, it moves nothing)."""
+        e, std, h = self.velocity_innovation(source, v, age_ticks)
+        self.update(e, std, h)
+        return e
 
     def correct(self, source: str, y: Value, age_ticks: int = 0) -> Value:
         """Fuse one sample (initialising the source's bias on its first); returns the innovation."""
@@ -422,25 +451,36 @@ class FusedFilter:
         return math.sqrt(max(self.p[Z, Z], 0.0))
 
 
+def velocity_sources(model: FusionModel, sources: tuple[str, ...] | list[str]) -> list[str]:
+    """The listed sources whose vertical velocity the filter fuses (a velocity noise configured)."""
+    return [s for s in sources if model.r_velocity[s] > 0]
+
+
 def continuous_equivalent_gain(model: FusionModel, sources: tuple[str, ...], reference: str) -> np.ndarray:
-    """Steady-state Kalman gain (n_states, len(sources)) of the filter with every listed source spread over
-    every tick (variance r_s * rate_ctrl / rate_s: the same information per second), the reference's bias
-    pinned (removed). For the loop analysis (``design``): the multirate filter's average behaviour."""
+    """Steady-state Kalman gain (n_states, len(sources) + velocity channels) of the filter with every listed
+    source spread over every tick (variance r_s * rate_ctrl / rate_s: the same information per second), the
+    reference's bias pinned (removed); the columns: each source's altitude, then the vertical velocity of
+    :func:`velocity_sources`. For the loop analysis (``design``): the multirate filter's average behaviour."""
     keep = [i for i in range(N_STATES) if i not in {BIAS[s] for s in SOURCES if s not in sources or s == reference}]
     phi = model.phi[np.ix_(keep, keep)]
     qd = model.qd[np.ix_(keep, keep)]
-    h = np.zeros((len(sources), len(keep)))
-    r = np.zeros((len(sources), len(sources)))
+    with_v = velocity_sources(model, sources)
+    n_meas = len(sources) + len(with_v)
+    h = np.zeros((n_meas, len(keep)))
+    r = np.zeros((n_meas, n_meas))
     rate = 1.0 / model.dt
     for i, s in enumerate(sources):
         h[i, keep.index(Z)] = 1.0
         if s != reference:
             h[i, keep.index(BIAS[s])] = 1.0
         r[i, i] = model.r[s] * rate / model.noise.sources[s].rate_hz
+    for i, s in enumerate(with_v, start=len(sources)):
+        h[i, keep.index(V)] = 1.0
+        r[i, i] = model.r_velocity[s] * rate / model.noise.sources[s].rate_hz
     if set(sources) == {"gps"}:
         qd = model.qd_gps_only[np.ix_(keep, keep)]
     p = scipy.linalg.solve_discrete_are(phi.T, h.T, qd + 1e-12 * np.eye(len(keep)), r)
     k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
-    full = np.zeros((N_STATES, len(sources)))
+    full = np.zeros((N_STATES, n_meas))
     full[keep, :] = k
     return full

@@ -83,6 +83,8 @@ CONTROLLER: tuple[Param, ...] = (
     ),
     _p("pressure_topic", "FluidPressure topic", default="sensors/pressure", read_only=True),
     _p("gps_topic", "NavSatFix topic", default="sensors/gps", read_only=True),
+    _p("gps_velocity_topic", "GPS vertical velocity (geometry_msgs/TwistStamped, twist.linear.z up, stamped as the"
+       " fix)", default="sensors/gps/velocity", read_only=True),
     _p("slam_topic", "SLAM pose topic", default="slam/pose", read_only=True),
     _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
     _p(
@@ -297,6 +299,8 @@ CONTROLLER: tuple[Param, ...] = (
         hi=1e3,
         field="SensorSpec.input_noise_scale",
     ),
+    _p("gps.velocity_noise_std_mps", "fused: noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused)",
+       unit="m/s", lo=0.0, hi=100.0, read_only=True, field="SensorSpec.velocity_noise_std_mps"),
     _p("{s}.timeout_s", "{s} timeout -> fallback", unit="s", lo=0.001, hi=600.0, field="SourceSettings.timeout_s"),
     _p(
         "{s}.offset_time_constant_s",
@@ -445,6 +449,8 @@ SIMULATOR: tuple[Param, ...] = (
     _p("ground_truth_topic", "true state publication", default="ground_truth", read_only=True),
     _p("pressure_topic", "barometer publication", default="sensors/pressure", read_only=True),
     _p("gps_topic", "GPS publication", default="sensors/gps", read_only=True),
+    _p("gps_velocity_topic", "GPS vertical velocity publication (TwistStamped, with each fix)",
+       default="sensors/gps/velocity", read_only=True),
     _p("slam_topic", "SLAM pose publication", default="slam/pose", read_only=True),
     _p("px4_topic", "PX4-style altitude publication (PoseWithCovarianceStamped)", default="px4/altitude",
        read_only=True),
@@ -477,6 +483,8 @@ SIMULATOR: tuple[Param, ...] = (
     _p("{s}.rate_hz", "{s} sample rate", unit="Hz", lo=0.01, hi=10000.0, field="SensorSpec.rate_hz"),
     _p("{s}.noise_std_m", "{s} white altitude noise std", unit="m", lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
     _p("{s}.latency_s", "{s} delay of each sample", unit="s", lo=0.0, hi=5.0, field="SensorSpec.latency_s"),
+    _p("gps.velocity_noise_std_mps", "GPS vertical velocity noise (published on gps_velocity_topic; 0 = none)",
+       unit="m/s", lo=0.0, hi=100.0, field="SensorSpec.velocity_noise_std_mps"),
     _p(
         "{s}.drift_std_m_per_sqrt_s",
         "{s} random-walk bias",
@@ -527,9 +535,14 @@ def _core_default(field_name: str, source: str) -> Any:
 def node_params(node: str) -> tuple[Param, ...]:
     """The parameters of ``node`` ('controller' or 'simulator'), ``{s}`` expanded, defaults resolved."""
     table = NODES[node]
-    # the plain parameters in table order, then each source's parameters together (pressure.*, gps.*, ...)
-    pairs = [(p, "") for p in table if "{s}" not in p.name]
-    pairs += [(p, s) for s in SOURCE_NAMES for p in table if "{s}" in p.name]
+    # the plain parameters in table order, then each source's parameters together (pressure.*, gps.*, ...),
+    # a parameter of one source only (gps.velocity_noise_std_mps) with that source's
+    def one_source(p: Param) -> str:
+        head = p.name.partition(".")[0]
+        return head if "{s}" not in p.name and head in SOURCE_NAMES else ""
+
+    pairs = [(p, "") for p in table if "{s}" not in p.name and not one_source(p)]
+    pairs += [(p, s) for s in SOURCE_NAMES for p in table if "{s}" in p.name or one_source(p) == s]
     out: list[Param] = []
     for p, s in pairs:
         q = replace(p, name=p.name.format(s=s), description=p.description.format(s=s), source=s)

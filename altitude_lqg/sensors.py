@@ -266,7 +266,9 @@ class SensorSpec:
     rate_hz: sample rate; noise_std_m: white noise on altitude; latency_s: delay of each sample;
     drift_std_m_per_sqrt_s: random-walk bias (barometer); dropout_rate_hz / dropout_s: how often
     and how long the sensor goes silent (SLAM); input_noise_scale: the observer's LTR input-noise
-    weight for this source (1 = paper's recovery; less = slower observer for a poor sensor).
+    weight for this source (1 = paper's recovery; less = slower observer for a poor sensor);
+    velocity_noise_std_mps: white noise on the vertical velocity the sensor reports with each sample
+    (a GNSS receiver's Doppler velocity; 0 = it reports none).
     """
 
     name: str
@@ -277,6 +279,7 @@ class SensorSpec:
     dropout_rate_hz: float = 0.0
     dropout_s: float = 0.0
     input_noise_scale: float = 1.0
+    velocity_noise_std_mps: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, f"{self.name}.")  # the parameter spec's ranges (altitude_lqg.params)
@@ -297,7 +300,11 @@ DEFAULT_SENSORS: dict[str, SensorSpec] = {
     "pressure": SensorSpec(
         "pressure", rate_hz=50.0, noise_std_m=0.05, drift_std_m_per_sqrt_s=0.002, input_noise_scale=1e-5
     ),
-    "gps": SensorSpec("gps", rate_hz=5.0, noise_std_m=1.0, latency_s=0.1, input_noise_scale=1e-7),
+    # GPS: 1 m of altitude noise; its Doppler vertical velocity (a consumer receiver's 0.1 m/s) comes with
+    # each fix, stamped alike
+    "gps": SensorSpec(
+        "gps", rate_hz=5.0, noise_std_m=1.0, latency_s=0.1, input_noise_scale=1e-7, velocity_noise_std_mps=0.1
+    ),
     "slam": SensorSpec(
         "slam",
         rate_hz=30.0,
@@ -318,22 +325,35 @@ class AltitudeSensorModel:
 
     Call ``step(t, z_true)`` every simulation tick; it returns the altitude samples released at
     this tick (after latency) or None. Noise, drift and dropouts come from ``rng``, so a seed
-    reproduces a run.
+    reproduces a run. With ``velocity_rng`` (and a spec with ``velocity_noise_std_mps`` > 0), pass
+    ``v_true`` too: each sample then carries the vertical velocity at the same instant, with its noise
+    from ``velocity_rng`` (a stream of its own, so the altitude samples stay as they were), in
+    ``velocity`` after the ``step`` that releases it (None otherwise).
     """
 
-    def __init__(self, spec: SensorSpec, n: int, rng: np.random.Generator, dt: float) -> None:
+    def __init__(
+        self,
+        spec: SensorSpec,
+        n: int,
+        rng: np.random.Generator,
+        dt: float,
+        velocity_rng: np.random.Generator | None = None,
+    ) -> None:
         self.spec = spec
         self.n = n
         self.rng = rng
+        self.velocity_rng = velocity_rng if spec.velocity_noise_std_mps > 0 else None
+        self.velocity: np.ndarray | None = None
         self.dt = dt
         self.bias = np.zeros(n)
         self._next_sample_t = 0.0
-        self._pending: list[tuple[float, np.ndarray]] = []
+        self._pending: list[tuple[float, np.ndarray, np.ndarray | None]] = []
         self._dropout_until = -1.0
         self.enabled = True
 
-    def step(self, t: float, z_true: np.ndarray) -> np.ndarray | None:
+    def step(self, t: float, z_true: np.ndarray, v_true: np.ndarray | None = None) -> np.ndarray | None:
         s = self.spec
+        self.velocity = None
         if s.drift_std_m_per_sqrt_s > 0:
             self.bias += self.rng.normal(0.0, s.drift_std_m_per_sqrt_s * math.sqrt(self.dt), self.n)
         if s.dropout_rate_hz > 0 and t >= self._dropout_until and self.rng.random() < s.dropout_rate_hz * self.dt:
@@ -342,7 +362,11 @@ class AltitudeSensorModel:
             self._next_sample_t += s.period_s
             if self.enabled and t >= self._dropout_until:
                 y = z_true + self.bias + self.rng.normal(0.0, s.noise_std_m, self.n)
-                self._pending.append((t + s.latency_s, y))
+                yv = None
+                if self.velocity_rng is not None and v_true is not None:
+                    yv = v_true + self.velocity_rng.normal(0.0, s.velocity_noise_std_mps, self.n)
+                self._pending.append((t + s.latency_s, y, yv))
         if self._pending and self._pending[0][0] <= t + 1e-12:
-            return self._pending.pop(0)[1]
+            _, y, self.velocity = self._pending.pop(0)
+            return y
         return None

@@ -216,9 +216,18 @@ def simulate_fused(
     filt.set_gps_only(set(sources) == {"gps"})
     ctl = FlightController(gains, filt, trajectory, flight)
     sens = {
-        s: AltitudeSensorModel(specs[s], n, PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k), dt)
+        s: AltitudeSensorModel(
+            specs[s],
+            n,
+            PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k),
+            dt,
+            velocity_rng=PerDrawNoise([[*map(int, sd), 200 + k] for sd in seeds], seed + 200 + k)
+            if specs[s].velocity_noise_std_mps > 0
+            else None,
+        )
         for k, s in enumerate(sources)
     }
+    with_velocity = [s for s in sources if specs[s].velocity_noise_std_mps > 0]
     age = {s: round(specs[s].latency_s / dt) for s in sources}
     force_rng = PerDrawNoise([[*map(int, sd), 99] for sd in seeds], seed)
     plant = NonlinearPlant(plist, dt)
@@ -244,9 +253,11 @@ def simulate_fused(
         while switches and t >= switches[0][0]:
             filt.set_reference(switches.pop(0)[1])
         for s in sources:
-            y = sens[s].step(t, plant.state[:, 0])
+            y = sens[s].step(t, plant.state[:, 0], plant.state[:, 1])
             if y is not None:
                 filt.correct(s, y, age[s])
+                if s in with_velocity:
+                    filt.correct_velocity(s, sens[s].velocity, age[s])
         sp = setpoint(t)
         u = ctl.tick(sp)
         w = 0.0 if wind is None else wind(t)
@@ -279,6 +290,7 @@ def default_fusion_noise(sensors: dict[str, SensorSpec] | None = None) -> Fusion
     specs = {**DEFAULT_SENSORS, **(sensors or {})}
     return FusionNoise(
         sources={
-            s: SourceNoise(specs[s].noise_std_m, specs[s].rate_hz, DEFAULT_BIAS_RW[s]) for s in DEFAULT_BIAS_RW
+            s: SourceNoise(specs[s].noise_std_m, specs[s].rate_hz, DEFAULT_BIAS_RW[s], specs[s].velocity_noise_std_mps)
+            for s in DEFAULT_BIAS_RW
         }
     )

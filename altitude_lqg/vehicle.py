@@ -43,12 +43,14 @@ class SensorFault:
 class Sample:
     """One sensor output: source name, stamp [s] (time of measurement = release time - latency), value.
 
-    value: pressure [Pa] for 'pressure', altitude above mean sea level [m] for 'gps', map z [m] for 'slam'.
+    value: pressure [Pa] for 'pressure', altitude above mean sea level [m] for 'gps', map z [m] for 'slam';
+    velocity_mps: the vertical velocity (up) the sensor reports with it (GPS), else None.
     """
 
     source: str
     stamp_s: float
     value: float
+    velocity_mps: float | None = None
 
 
 class SimulatedVehicle:
@@ -85,17 +87,24 @@ class SimulatedVehicle:
             self.plant.reset(z=0.0, thrust_n=0.0)
         self.reference_pressure_pa = float(reference_pressure_pa)
         self.home_altitude_m = float(home_altitude_m)
-        # streams: pressure, gps, slam, wind, px4 (px4 last, so that adding it changed no other stream)
-        seeds = np.random.SeedSequence(seed).spawn(5)
-        order = ("pressure", "gps", "slam", "wind", "px4")
+        # streams: pressure, gps, slam, wind, px4, GPS velocity (each added last, so that it changed no other)
+        seeds = np.random.SeedSequence(seed).spawn(6)
+        order = ("pressure", "gps", "slam", "wind", "px4", "gps_velocity")
         self._rngs = {name: np.random.default_rng(seeds[order.index(name)]) for name in SOURCES}
         specs = dict(DEFAULT_SENSORS)
         specs.update(sensors or {})
-        self.sensors = {name: AltitudeSensorModel(specs[name], 1, self._rngs[name], self.dt) for name in SOURCES}
+        self._velocity_rng = gps_v = np.random.default_rng(seeds[order.index("gps_velocity")])
+        self.sensors = {
+            name: AltitudeSensorModel(
+                specs[name], 1, self._rngs[name], self.dt, velocity_rng=gps_v if name == "gps" else None
+            )
+            for name in SOURCES
+        }
         for name, on in {**{n: n in ONBOARD_SOURCES for n in SOURCES}, **(enabled or {})}.items():
             self.sensors[name].enabled = bool(on)
         self.faults = {name: SensorFault() for name in SOURCES}
         self._last_value: dict[str, float] = {}
+        self._last_velocity: dict[str, float] = {}
         cfg = wind or WindConfig()
         self.wind_model = (
             None
@@ -126,6 +135,8 @@ class SimulatedVehicle:
         model = self.sensors[name]
         model.spec = spec
         model.enabled = bool(enabled)
+        if name == "gps":  # a velocity noise of 0 stops the velocity, any other starts it again
+            model.velocity_rng = self._velocity_rng if spec.velocity_noise_std_mps > 0 else None
 
     def command(self, tc: float) -> float:
         """Validate a thrust command: NaN/Inf -> 0 (motors off, counted), outside [0, 1] clipped (counted)."""
@@ -152,11 +163,12 @@ class SimulatedVehicle:
     def samples(self) -> list[Sample]:
         """The sensor samples released at the current time t (after their latency); call once per period."""
         out = []
-        z = self.plant.state[:, 0]
+        z, v = self.plant.state[:, 0], self.plant.state[:, 1]
         for name, model in self.sensors.items():
-            y = model.step(self.t, z)
+            y = model.step(self.t, z, v)
             if y is None:
                 continue
+            velocity = None if model.velocity is None else float(model.velocity[0])
             fault = self.faults[name]
             alt = float(y[0]) + fault.bias_m
             if fault.frozen and name in self._last_value:
@@ -167,8 +179,12 @@ class SimulatedVehicle:
                 value = self.home_altitude_m + alt
             else:
                 value = alt
+            if fault.frozen and velocity is not None:
+                velocity = self._last_velocity.get(name, velocity)
             self._last_value[name] = value
-            out.append(Sample(name, max(0.0, self.t - model.spec.latency_s), value))
+            if velocity is not None:
+                self._last_velocity[name] = velocity
+            out.append(Sample(name, max(0.0, self.t - model.spec.latency_s), value, velocity))
         return out
 
 

@@ -8,7 +8,7 @@ The heaviest/slowest and the lightest/fastest Table 1 corners, the controller an
 * GPS alone (the simulator's barometer and SLAM off): take off, then 25 s of hover: max |z - 2| and the
   RMS about its own mean (targets 1 m plus the frame-zero uncertainty, 0.3 m).
 
-``test/test_fused_nodes.py`` asserts the first case in lockstep; GPS alone is issue 9's open case.
+``test/test_fused_nodes.py`` asserts both cases in lockstep (GPS alone: its fix and its Doppler velocity).
 
     python benchmarks/bench_fused_realtime.py [--domain 27]
 

@@ -11,6 +11,7 @@
     source_priority: ["slam", "pressure", "gps"]  # fallback order when the source times out (names from sensor_source's choices, no repeats) (pressure, gps, slam, px4)
     pressure_topic: "sensors/pressure"  # FluidPressure topic [read-only]
     gps_topic: "sensors/gps"  # NavSatFix topic [read-only]
+    gps_velocity_topic: "sensors/gps/velocity"  # GPS vertical velocity (geometry_msgs/TwistStamped, twist.linear.z up, stamped as the fix) [read-only]
     slam_topic: "slam/pose"  # SLAM pose topic [read-only]
     slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
     px4_topic: "px4/altitude"  # PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, covariance[14] = epv^2, stamp = PX4's sample time) [read-only]
@@ -70,6 +71,7 @@
       rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
       noise_std_m: 1.0  # gps altitude noise std [m]
       input_noise_scale: 1.0e-07  # gps observer LTR input-noise weight (1 = full recovery)
+      velocity_noise_std_mps: 0.1  # fused: noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused) [m/s] [read-only]
       timeout_s: 1.0  # gps timeout -> fallback [s]
       offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
       integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)

@@ -31,6 +31,7 @@
     ground_truth_topic: "ground_truth"  # true state publication [read-only]
     pressure_topic: "sensors/pressure"  # barometer publication [read-only]
     gps_topic: "sensors/gps"  # GPS publication [read-only]
+    gps_velocity_topic: "sensors/gps/velocity"  # GPS vertical velocity publication (TwistStamped, with each fix) [read-only]
     slam_topic: "slam/pose"  # SLAM pose publication [read-only]
     px4_topic: "px4/altitude"  # PX4-style altitude publication (PoseWithCovarianceStamped) [read-only]
     wind:
@@ -56,6 +57,7 @@
       rate_hz: 5.0  # gps sample rate [Hz]
       noise_std_m: 1.0  # gps white altitude noise std [m]
       latency_s: 0.1  # gps delay of each sample [s]
+      velocity_noise_std_mps: 0.1  # GPS vertical velocity noise (published on gps_velocity_topic; 0 = none) [m/s]
       drift_std_m_per_sqrt_s: 0.0  # gps random-walk bias [m/sqrt(s)]
       dropout_rate_hz: 0.0  # gps dropouts per second [1/s]
       dropout_s: 0.0  # gps dropout length [s]

@@ -45,13 +45,23 @@ def test_every_flown_fused_loop_holds_its_margins_on_all_corners(gains):
         assert f.phase_margin_deg >= MIN_PHASE_MARGIN_DEG, (f.name, f.phase_margin_deg)
         assert f.gain_margin_upper_db >= MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_upper_db)
         assert f.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_lower_db)
-    # measured: barometer PM 36.5 deg, SLAM 39.1, GPS with the barometer 36.6, GPS alone 30.5
+    # measured: barometer PM 36.5 deg, SLAM 39.1, GPS with the barometer 39.4, GPS alone (its altitude and
+    # Doppler velocity) 72.9
     assert flown["pressure"].phase_margin_deg == pytest.approx(36.5, abs=1.0)
-    assert flown["gps only"].phase_margin_deg == pytest.approx(30.5, abs=1.0)
+    assert flown["gps+pressure"].phase_margin_deg == pytest.approx(39.4, abs=1.0)
+    assert flown["gps only"].phase_margin_deg == pytest.approx(72.9, abs=1.0)
     # issue 10's hover noise targets, on the linear loop at the worst corner (measured 0.0100 / 0.0085)
     for name, target in COMMAND_STD_TARGETS.items():
         assert flown[name].command_std <= target, (name, flown[name].command_std)
         assert flown[name].meets
+
+
+def test_gps_alone_without_its_velocity_keeps_the_margin_its_slow_trim_was_chosen_for(gains):
+    """A receiver that reports no velocity (gps.velocity_noise_std_mps 0): the altitude alone, PM 30.5 deg."""
+    no_velocity = {"gps": DEFAULT_SENSORS["gps"].with_(velocity_noise_std_mps=0.0)}
+    (gps,) = analyse_flown(gains, BOX, sensors=no_velocity, loops=[("gps only", ("gps",), "gps")])
+    print(f"\nGPS alone without its velocity: PM {gps.phase_margin_deg:.1f} deg")
+    assert gps.meets_margins and gps.phase_margin_deg == pytest.approx(30.5, abs=1.0)
 
 
 def test_the_search_re_derives_the_default_from_its_neighbours():

@@ -33,7 +33,8 @@ class Flight:
         self.plant = NonlinearPlant([plant], DT)
         self.est = est
         rng = np.random.default_rng(seed)
-        self.sensors = {s: AltitudeSensorModel(DEFAULT_SENSORS[s], 1, rng, DT) for s in sources}
+        vrng = np.random.default_rng([seed, 7])  # the GPS fix's Doppler velocity
+        self.sensors = {s: AltitudeSensorModel(DEFAULT_SENSORS[s], 1, rng, DT, velocity_rng=vrng) for s in sources}
         self.t = 0.0
         self.log: dict[str, list[float]] = {"t": [], "z": [], "u": [], "z_hat": []}
         self.gaps: dict[str, float] = {}
@@ -42,10 +43,12 @@ class Flight:
         rng = np.random.default_rng(int(self.t * 1000) + 7)
         while self.t < until_s - 1e-9:
             for name, sens in self.sensors.items():
-                y = sens.step(self.t, self.plant.state[:, 0])
+                y = sens.step(self.t, self.plant.state[:, 0], self.plant.state[:, 1])
                 if y is not None and not (drop and rng.random() < drop.get(name, 0.0)):
                     stamp = self.t - sens.spec.latency_s
                     self.est.submit(name, float(y[0]), max(stamp, 1e-9), self.t)
+                    if sens.velocity is not None:
+                        self.est.submit_velocity(name, float(sens.velocity[0]), max(stamp, 1e-9), self.t)
             if setpoint is not None:
                 self.est.set_setpoint(setpoint)
             u = self.est.tick(self.t)
@@ -82,6 +85,35 @@ def test_a_start_in_the_air_hovers_there_until_a_setpoint_arrives(gains):
     assert np.abs(z - 2.0).max() < 0.1
     f.run(10.0, 3.0)
     assert abs(f.window("z", 9.0, 10.0).mean() - 3.0) < 0.05
+
+
+@pytest.mark.parametrize("plant", [HEAVY, LIGHT], ids=["heavy", "light"])
+def test_gps_alone_with_its_velocity_takes_off_and_hovers_on_the_corners(gains, plant):
+    """Issue 9's GPS-alone case through the estimator core (arrival checks, latency, the velocity path):
+    take-off to 2 m on GPS's altitude and Doppler velocity only, then 25 s of hover."""
+    f = Flight(plant, FusedEstimator(gains, EstimatorConfig(sensor_source="gps")), seed=3, sources=("gps",))
+    f.run(45.0, 2.0)
+    z = f.window("z", 20.0, 45.0)
+    st = f.est.status(f.t)
+    print(f"\nGPS alone, {plant}: hover {z.mean():.3f} m, within {np.abs(z - 2.0).max():.3f} m of 2 m, RMS about "
+          f"its mean {z.std():.3f} m; velocity samples fused {st['gps.velocity_applied']}")
+    assert f.est.phase == "flight" and st["gps.velocity_applied"] > 150
+    assert np.abs(z - 2.0).max() < 1.0 and z.std() < 0.3  # issue 9's targets: 1 m, 0.3 m RMS
+
+
+def test_gps_velocity_samples_are_checked_and_counted(gains):
+    est = FusedEstimator(gains, EstimatorConfig(sensor_source="gps"))
+    assert est.fuses_velocity("gps") and not est.fuses_velocity("pressure")
+    assert est.submit_velocity("pressure", 0.0, 1.0, 1.0) == "ignored"
+    assert est.submit_velocity("gps", float("nan"), 1.0, 1.0) == "non_finite"
+    assert est.submit_velocity("gps", 500.0, 1.0, 1.0) == "out_of_range"
+    assert est.submit_velocity("gps", 0.1, 1.0, 1.0) is None
+    assert est.submit_velocity("gps", 0.1, 0.5, 1.0) == "out_of_order"
+    st = est.status(1.0)
+    assert (st["gps.velocity_rejected.non_finite"], st["gps.velocity_rejected.out_of_range"]) == (1, 1)
+    assert "pressure.velocity_applied" not in st
+    est.tick(1.0)  # landed: the sample is fused (z' = 0 known there), nothing moves, nothing breaks
+    assert math.isfinite(est.u) and float(est.filter.v) == 0.0
 
 
 @pytest.mark.parametrize("plant", [BOX.nominal, HEAVY, LIGHT], ids=["nominal", "heavy", "light"])
@@ -230,8 +262,7 @@ ONE_SOURCE_CORNERS = {"slam": (0.110, 1.942, 2.029), "pressure": (0.214, 1.856, 
 @pytest.mark.parametrize("source", list(ONE_SOURCE_CORNERS))
 def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
     """The node's estimator class (gating, cross-check, phases) on every Table 1 corner with one source:
-    the frame is kept and every vehicle hovers near the setpoint. (GPS alone is issue 9's open case: it
-    leaves about half of the 16 corners on the ground or climbing, so it is not asserted here.)"""
+    the frame is kept and every vehicle hovers near the setpoint (GPS alone: its own test below)."""
     err_max, lo, hi = ONE_SOURCE_CORNERS[source]
     cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
     worst, means = 0.0, []
@@ -245,3 +276,26 @@ def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
     print(f"\n{source} alone, 16 corners: |z_hat - z| max {worst:.3f} m, hover {min(means):.3f}..{max(means):.3f} m")
     assert worst <= err_max + 0.02
     assert lo - 0.02 <= min(means) and max(means) <= hi + 0.02
+
+
+
+def test_gps_alone_holds_every_corner_for_a_minute(gains) -> None:
+    """Issue 9's GPS-alone target offline (barometer and SLAM absent; GPS's altitude and Doppler velocity):
+    take-off to 2 m, then 60 s of hover from 5 s after the take-off trajectory, on the 16 corners."""
+    from altitude_lqg.fused_evaluation import FusedScenario, fly
+
+    sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=90.0)
+    res = fly(BOX.corners(), gains, ("gps",), "gps", 0, sc)
+    t, z, r = res.t, res.z, res.extra["r_traj"]
+    own, err, took = [], [], []
+    for i in range(len(BOX.corners())):
+        end = t[np.argmax(np.abs(r[i] - 2.0) < 0.005)]
+        w = (t >= end + 5.0) & (t < end + 65.0)
+        assert np.all(np.isfinite(z[i])) and t[-1] >= end + 64.9, (i, end)
+        own.append(z[i, w].std())
+        err.append(np.abs(z[i, w] - 2.0).max())
+        took.append(end - sc.takeoff_s)
+    print(f"\nGPS alone, 16 corners, 60 s hover: RMS about its own mean max {max(own):.3f} m, |z - 2| max "
+          f"{max(err):.3f} m, take-off up to {max(took):.1f} s")
+    # targets 0.3 m and 1 m (plus the frame zero's uncertainty); measured 0.235 m and 0.784 m
+    assert max(own) <= 0.26 and max(err) <= 0.85

@@ -1,7 +1,8 @@
 """The fused estimator in the controller node over real ROS 2 (lockstep, Fast DDS): issue 9's failure case.
 
 Heavy/slow and light/fast Table 1 corners, barometer, GPS and SLAM all present: take off on the barometer
-as the height reference, hover at 2 m, switch the reference to GPS with a parameter call, 20 s.
+as the height reference, hover at 2 m, switch the reference to GPS with a parameter call, 20 s; and GPS
+alone (its fix and its Doppler velocity) from the ground.
 """
 
 from __future__ import annotations
@@ -41,14 +42,46 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
             f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m; "
             f"{obs.diag[-1].values['model_resets']} model resets"
         )
-        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.016 / 0.011 m,
-        # light 0.017 / 0.010 m (the LTR estimator lands the heavy corner and flies the light one away here)
+        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.015 / 0.010 m,
+        # light 0.016 / 0.010 m (the LTR estimator lands the heavy corner and flies the light one away here)
         assert np.abs(err).max() <= 0.025
         assert np.sqrt(np.mean(err**2)) <= 0.014
         last = obs.diag[-1].values
         assert last["estimator"] == "fused" and last["active_source"] == "gps" and last["phase"] == "flight"
         _ts, st = obs.states()
         assert st.shape[1] == 9 and st[-1, 8] == 2.0  # controller_state ends with the phase (2 = flight)
+    finally:
+        obs.close()
+
+
+@pytest.mark.parametrize("plant", [HEAVY, LIGHT], ids=["heavy", "light"])
+def test_gps_alone_takes_off_and_hovers_the_corner_plants(procs, plant):
+    """The simulator's barometer and SLAM off: GPS's fix and its Doppler velocity (``sensors/gps/velocity``)
+    are all the controller has. Take off to 2 m, then 25 s of hover (issue 9: within 1 m plus the frame
+    zero's uncertainty, 0.3 m RMS about its own mean)."""
+    obs = LoopClient(name="test_observer", procs=procs)
+    try:
+        start_pair(
+            procs,
+            sim_params={"initial_altitude_m": 0.0, "pressure.enabled": False, "slam.enabled": False, **plant},
+            ctl_params={"sensor_source": "gps", "source_priority": ["gps"]},
+        )
+        obs.run_until(1.0)
+        obs.publish_setpoint(2.0)
+        t0, end = 20.0, 45.0
+        obs.run_until(end)
+        t, z = obs.truth()
+        hover = window(t, z, t0, end)
+        last = obs.diag[-1].values
+        print(
+            f"\nGPS alone, {plant}: hover {hover.mean():.3f} m, |z - 2| max {np.abs(hover - 2.0).max():.3f} m, RMS "
+            f"about its mean {hover.std():.3f} m, frame std {float(last['frame_std_m']):.2f} m; "
+            f"{last['gps.velocity_applied']} velocity samples fused"
+        )
+        assert last["active_source"] == "gps" and last["phase"] == "flight" and int(last["gps.velocity_applied"]) > 150
+        # targets 1 m (plus the frame zero's 0.32 m) and 0.3 m; measured (lockstep, seed 1): heavy 0.544 /
+        # 0.090 m, light 0.506 / 0.104 m (the GPS home of 10 fixes: the hover sits 0.3-0.4 m low)
+        assert np.abs(hover - 2.0).max() <= 0.65 and hover.std() <= 0.13
     finally:
         obs.close()
 

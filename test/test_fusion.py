@@ -130,3 +130,29 @@ def test_a_sample_with_its_own_variance_gets_the_kalman_weight_of_that_variance(
         moves[r] = float(f.z) - z0
         assert moves[r] == pytest.approx(expected, rel=1e-12)
     assert 0 < moves[0.3**2] < 0.2 * moves[None]
+
+
+
+def test_a_late_velocity_sample_is_compared_with_the_estimate_at_its_stamp(model: FusionModel) -> None:
+    """A velocity sample ``age`` ticks old meets the estimate of then, extrapolated back over the commands
+    applied since (its innovation is zero if it reads what the estimate was), and fusing true speeds
+    converges on them."""
+    from altitude_lqg.errors import UserError
+
+    f = FusedFilter(model, "gps")
+    f.set_landed(False)
+    f.x[1] = 1.0
+    then = []
+    for k in range(300):
+        then.append(float(f.v))
+        f.predict(0.05 * math.sin(k / 20.0))
+    for age in (0, 40, 120, 250):
+        e, std, _ = f.velocity_innovation("gps", then[-1 - age + 1] if age else float(f.v), age)
+        assert abs(float(e)) < 1e-9 * max(1.0, std), age
+    for _ in range(50):  # 10 s of 5 Hz samples of a 0.5 m/s climb, each 0.1 s late
+        for _ in range(200):
+            f.predict(0.0)
+        f.correct_velocity("gps", 0.5, 100)
+    assert float(f.v) == pytest.approx(0.5, abs=0.05)
+    with pytest.raises(UserError, match="no velocity noise"):
+        f.correct_velocity("pressure", 0.0)

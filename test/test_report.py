@@ -225,12 +225,14 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert m["hover_own_rms_m_max"] <= 0.017 and m["hover_rms_m_max"] <= 0.022  # measured 1.4-1.6, 1.7-2.1 cm
         assert m["overshoot_max"] <= 0.042 and m["takeoff_overshoot_max"] <= 0.042  # measured 3.4-4.1 %
         assert m["u_std_max"] <= 0.0095  # measured 0.0092
-        # open: a few draws touch an in-flight limit at take-off (measured 20-34 commands; target none)
+        # open: a few draws touch an in-flight limit at take-off (measured 36-39 commands; target none)
         assert 0 < m["limit_samples_max"] <= 40
     assert draws["barometer alone"]["overshoot_max"] <= 0.10  # target 10 %; measured 9.7 %
     assert 0.15 < draws["barometer alone"]["takeoff_overshoot_max"] < 0.18  # open, target 10 %; measured 16.7 %
-    assert 0.35 < draws["GPS alone"]["stable_fraction"] < 0.45  # open; measured 40.6 %
+    assert 0.98 <= draws["GPS alone"]["stable_fraction"] < 0.99  # open (target 100 %); measured 98.4 %
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
-    assert rows["GPS alone"]["stable_fraction"] == 0.4375  # 7 of 16 corners
+    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 16.7 cm over the
+    # 10 s window (target 0.3 m); its 1 m step overshoots 70 % (no target for this loop)
+    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.18
     assert 0.12 < rows["barometer alone"]["takeoff_overshoot_max"] < 0.17  # target 10 %; measured 14.5 %
     assert 2.5 < rows["GPS reference, barometer and SLAM fused"]["trim_s_max"] < 3.5  # target 2 s; measured 3.0 s

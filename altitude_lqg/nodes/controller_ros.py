@@ -19,7 +19,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -118,6 +118,7 @@ class AltitudeControllerNode(Node):
         for msg_type, topic, callback, profile in (
             (FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos),
             (NavSatFix, v["gps_topic"], self._on_gps, sensor_qos),
+            (TwistStamped, v["gps_velocity_topic"], self._on_gps_velocity, sensor_qos),
             (slam_type, v["slam_topic"], self._on_slam, sensor_qos),
             (PoseWithCovarianceStamped, v["px4_topic"], self._on_px4, sensor_qos),
             (Float64, "altitude_setpoint", self._on_setpoint, qos),
@@ -211,6 +212,15 @@ class AltitudeControllerNode(Node):
 
     def _on_gps(self, msg: NavSatFix) -> None:
         self._submit("gps", self.conv_gps(int(msg.status.status), float(msg.altitude)), msg.header.stamp)
+
+    def _on_gps_velocity(self, msg: TwistStamped) -> None:
+        # the LTR estimator flies the altitude alone (and so does gps.velocity_noise_std_mps 0)
+        est = self.estimator
+        if not isinstance(est, FusedEstimator) or not est.fuses_velocity("gps"):
+            return
+        reason = est.submit_velocity("gps", float(msg.twist.linear.z), stamp_to_s(msg.header.stamp), self._now())
+        if reason is not None:
+            self.get_logger().warning(f"gps velocity sample rejected: {reason}", throttle_duration_sec=2.0)
 
     def _on_slam(self, msg: Any) -> None:
         pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose

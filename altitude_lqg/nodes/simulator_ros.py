@@ -12,7 +12,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -44,9 +44,23 @@ SENSOR_FIELDS = tuple(
 )
 
 
+def _one_source_fields() -> dict[str, tuple[str, ...]]:
+    """SensorSpec fields that one source only has (``gps.velocity_noise_std_mps``), by source."""
+    out: dict[str, tuple[str, ...]] = {}
+    for p in params.SIMULATOR:
+        if p.field.startswith("SensorSpec.") and "{s}" not in p.name:
+            src, attr = p.name.split(".", 1)
+            out[src] = (*out.get(src, ()), attr)
+    return out
+
+
+ONE_SOURCE_FIELDS = _one_source_fields()
+
+
 def sensor_spec(values: dict[str, Any], name: str) -> SensorSpec:
     """The SensorSpec of source ``name`` from the simulator parameters (SensorSpec checks the ranges)."""
-    return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in SENSOR_FIELDS})
+    fields = [*SENSOR_FIELDS, *ONE_SOURCE_FIELDS.get(name, ())]
+    return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in fields})
 
 
 def vehicle_from(values: dict[str, Any], rate: float, substeps: int) -> SimulatedVehicle:
@@ -200,6 +214,7 @@ class PlantSimulatorNode(Node):
             "slam": self.create_publisher(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos),
             "px4": self.create_publisher(PoseWithCovarianceStamped, g("px4_topic").value, qos),
         }
+        self.gps_velocity_pub = self.create_publisher(TwistStamped, g("gps_velocity_topic").value, qos)
         self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         cmd_qos = stream_subscription_qos(self.lockstep)
@@ -272,6 +287,12 @@ class PlantSimulatorNode(Node):
             # lockstep: simulated time; real time: the wall clock at publication minus the sensor latency
             stamp = stamp_base + s.stamp_s - v.t if not self.lockstep else s.stamp_s
             self.pubs[s.source].publish(sample_message(s, stamp, self))
+            if s.velocity_mps is not None:  # the GPS fix's Doppler velocity, stamped alike
+                vel = TwistStamped()
+                vel.header.frame_id = "gps"
+                vel.twist.linear.z = s.velocity_mps
+                s_to_stamp(stamp, vel.header.stamp)
+                self.gps_velocity_pub.publish(vel)
         if v.k % self.gt_every == 0:
             m = Odometry()
             s_to_stamp(stamp_base, m.header.stamp)
@@ -354,6 +375,9 @@ class PlantSimulatorNode(Node):
 
     def _ready(self) -> bool:
         if self.thrust_sub.get_publisher_count() < 1 or self.clock_pub.get_subscription_count() < 1:
+            return False
+        gps = self.vehicle.sensors["gps"]
+        if gps.enabled and gps.velocity_rng is not None and self.gps_velocity_pub.get_subscription_count() < 1:
             return False
         return all(self.pubs[n].get_subscription_count() >= 1 for n in SOURCES if self.vehicle.sensors[n].enabled)
 
