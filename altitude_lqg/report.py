@@ -452,7 +452,8 @@ def render_fused(d: dict) -> str:
         "1 m step, landing; hover window 10 s from 5 s after the take-off trajectory):",
         "",
         "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
-        "| step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) | landing (max) |",
+        "| step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) "
+        "| landing from 3 m (max; target 3 m / 0.7 m/s + 2 s = 6.3 s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += [_fused_row(m) for m in d["monte_carlo"]]
@@ -466,7 +467,7 @@ def render_fused(d: dict) -> str:
             "",
             "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz "
             "(max) | step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) "
-            "| landing (max) | samples at a limit (max) |",
+            "| landing from 3 m (max) | samples at a limit (max) |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         lines += [_fused_row(m, 1) + f" {_v(m['limit_samples_max'], '.0f')} |" for m in draws]

@@ -15,4 +15,5 @@ fi
 # set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13); before the
 # suite, so that pytest's summary line is the last line of the run
 ./scripts/smoke_pythons.sh
-.venv/bin/python -m pytest -q -p no:cacheprovider "$@"
+# the 15 slowest tests are listed before the summary line (where the suite's time goes)
+.venv/bin/python -m pytest -q -p no:cacheprovider --durations=15 "$@"

@@ -299,3 +299,27 @@ def test_gps_alone_holds_every_corner_for_a_minute(gains) -> None:
           f"{max(err):.3f} m, take-off up to {max(took):.1f} s")
     # targets 0.3 m and 1 m (plus the frame zero's uncertainty); measured 0.235 m and 0.784 m
     assert max(own) <= 0.26 and max(err) <= 0.85
+
+
+def test_a_minute_of_hover_keeps_the_estimate_on_the_truth_on_every_corner(gains) -> None:
+    """Issue 9: every source fused, the barometer, SLAM or GPS the reference, 60 s of hover from 5 s after
+    the take-off trajectory on the 16 corners: estimate minus truth (frame error included) <= 5 cm RMS,
+    and no drift (the hover's last 10 s against its first)."""
+    from altitude_lqg.fused_evaluation import FusedScenario, fly
+
+    sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=80.0)
+    measured = {"pressure": (0.0101, 0.0127), "slam": (0.0055, 0.0089), "gps": (0.0114, 0.0091)}
+    for ref, (rms_measured, drift_measured) in measured.items():
+        res = fly(BOX.corners(), gains, ("pressure", "gps", "slam"), ref, 0, sc)
+        t, z, zh, r = res.t, res.z, res.z_hat, res.extra["r_traj"]
+        rms, drift = [], []
+        for i in range(len(BOX.corners())):
+            end = t[np.argmax(np.abs(r[i] - 2.0) < 0.005)]
+            w = (t >= end + 5.0) & (t < end + 65.0)
+            assert t[-1] >= end + 64.9, (ref, i)
+            rms.append(np.sqrt(np.mean((zh[i, w] - z[i, w]) ** 2)))
+            tenth = np.count_nonzero(w) // 6
+            drift.append(abs(z[i, w][-tenth:].mean() - z[i, w][:tenth].mean()))
+        print(f"\n{ref} reference, 60 s hover: estimate - truth RMS max {max(rms):.4f} m, drift {max(drift):.4f} m")
+        # target 5 cm; bounds near the measured values
+        assert max(rms) <= rms_measured + 0.002 and max(drift) <= drift_measured + 0.003, ref
