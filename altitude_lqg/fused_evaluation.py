@@ -24,7 +24,6 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -194,20 +193,15 @@ def monte_carlo(
 ) -> dict:
     """The 16 corners and ``draws`` random plants; returns the summary, the nominal's and per-draw metrics.
 
-    The corners fly as a batch of their own, the draws in batches of ``batch_size``: a batch shares the
-    filter's covariance (fusion.py), and the trim's uncertainty held while the ground may still hold a
-    vehicle (``FlightController``) holds it for the batch while any of its vehicles is still on the ground,
-    so a vehicle's take-off depends a little on its batch. The corners' figures are the same with or
-    without draws (the CI run flies them alone)."""
+    A batch shares the filter's covariance (fusion.py), and the trim's uncertainty held while the ground
+    may still hold a vehicle (``FlightController``) is held for the batch while any of its vehicles is
+    still on the ground: a vehicle's take-off depends a little on its batch, so the corners flown with
+    draws differ slightly from the corners alone (``draws=0``: what the report's corner table flies)."""
     sc = scenario or FusedScenario()
-    corners = box.corners()
-    plants = corners + box.sample(np.random.default_rng(seed), draws)
-    bounds = [0, len(corners), *range(len(corners) + batch_size, len(plants), batch_size), len(plants)]
+    plants = box.corners() + box.sample(np.random.default_rng(seed), draws)
     parts = []
-    for start, stop in itertools.pairwise(bounds):
-        if stop <= start:
-            continue
-        res = fly(plants[start:stop], gains, sources, reference, seed, sc, seed_offset=start)
+    for start in range(0, len(plants), batch_size):
+        res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
         parts.append(metrics(res, sc))
     m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     nominal = metrics(fly([box.nominal], gains, sources, reference, seed, sc, seed_offset=len(plants)), sc)

@@ -241,8 +241,8 @@ FUSED_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
 
 
 def fused_section(box: PlantBox, size: ReportSize) -> dict:
-    """The fused default design and its flights: the 16 corners (the same in every size: each vehicle of a
-    batch flies as it does alone) and, with ``size.fused_draws``, the corners and that many random draws."""
+    """The fused default design and its flights: the 16 corners (the same in every size) and, with
+    ``size.fused_draws``, the corners and that many random draws flown together."""
     from altitude_lqg.design import FUSED_WEIGHTS
     from altitude_lqg.fused_design import analyse_flown
     from altitude_lqg.fused_evaluation import monte_carlo as fused_monte_carlo
@@ -263,10 +263,12 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
     if size.fused_draws:
         out["monte_carlo_draws"] = []
     for label, sources, reference in FUSED_CASES:
-        r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
         case = {"case": label, "sources": list(sources), "reference": reference}
-        out["monte_carlo"].append({**case, **r["corners"]})
+        # the corners alone (the CI run's), then with the draws as `evaluate` flies them (fused_monte_carlo)
+        corners = fused_monte_carlo(box, gains, sources, reference, 0, size.seed)["corners"]
+        out["monte_carlo"].append({**case, **corners})
         if size.fused_draws:
+            r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
             out["monte_carlo_draws"].append({**case, **r["summary"]})
     return out
 
