@@ -135,6 +135,7 @@ class FusedEstimator(SetpointMixin):
         self._setpoint_m = min(max(0.0, cfg.min_altitude_m), cfg.max_altitude_m)
         self._start: float | None = None
         self._frame_std_m = math.nan
+        self._seen_sample = False  # any source's sample applied yet (an airborne start waits for one)
         self._fs_since: float | None = None
         self._k_brake = gains.plant.m / (gains.thrust_max_n * FAILSAFE_BRAKE_TIME_S)
         self.u = self.flight.u
@@ -243,7 +244,9 @@ class FusedEstimator(SetpointMixin):
         self._select(now_s)
         self.filter.set_gps_only(not any(self._healthy(s, now_s) for s in SOURCES if s != "gps"))
         if self.active is None and self.flight.phase != LANDED:
-            u = self._failsafe(now_s)
+            # nothing lost before the first sample of a start in the air: hold the state and the hover
+            # command (dead-reckoning a descent would move the frame the first sample then anchors)
+            u = self._failsafe(now_s) if self._seen_sample else self._await_first_sample()
         else:
             self._fs_since = None
             setpoint = self._setpoint_m if self._can_take_off() else 0.0
@@ -253,7 +256,10 @@ class FusedEstimator(SetpointMixin):
             self.events.append("non-finite estimate: failsafe command")
         self.u = u
         self.info = TickInfo(
-            u=u, r_m=float(self.flight.traj.r), failsafe=self.active is None, saturated=self.flight.u_cmd != u
+            u=u,
+            r_m=float(self.flight.traj.r),
+            failsafe=self.active is None and self._seen_sample,
+            saturated=self.flight.u_cmd != u,
         )
         return u
 
@@ -270,6 +276,7 @@ class FusedEstimator(SetpointMixin):
         f = self.filter
         if now_s < h.faulted_until:
             return
+        self._seen_sample = True
         age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
         age = round(max(age_s, 0.0) / self.gains.dt)
         landed = self.flight.phase == LANDED
@@ -349,7 +356,7 @@ class FusedEstimator(SetpointMixin):
             return
         old, self.active = self.active, target
         if target is None:
-            if self.flight.phase != LANDED:
+            if self.flight.phase != LANDED and self._seen_sample:
                 self.failsafe_entries += 1
                 self.events.append(f"no altitude source left (last: {old}): failsafe, braking to a slow descent")
             return
@@ -378,6 +385,11 @@ class FusedEstimator(SetpointMixin):
         u = min(max(u, lo), hi)
         f.predict(self.flight.filter_input(u))
         return u
+
+    def _await_first_sample(self) -> float:
+        """A start in the air before any sample: the learnt hover command, the filter held where it started."""
+        lo, hi = self.flight._flight_bounds()
+        return min(max(float(self.flight.hover_command()), lo), hi)
 
     def _clip(self, u: float) -> float:
         return min(max(u, self.config.u_min), self.config.u_max)

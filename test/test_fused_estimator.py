@@ -87,6 +87,28 @@ def test_a_start_in_the_air_hovers_there_until_a_setpoint_arrives(gains):
     assert abs(f.window("z", 9.0, 10.0).mean() - 3.0) < 0.05
 
 
+def test_a_start_in_the_air_waits_for_its_first_sample_without_moving_the_frame(gains):
+    """Real time: the controller may tick for seconds before the simulator's first sample arrives (the
+    two-host flight). Nothing is lost yet, so no failsafe: the state and the hover command are held, and the
+    first samples anchor the frame where the vehicle is (a dead-reckoned descent meanwhile put the frame
+    0.9 m off)."""
+    from altitude_lqg.fused_estimator import FusedSettings
+
+    est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), FusedSettings(initial_altitude_m=2.0))
+    for k in range(3000):  # 3 s without any sample
+        u = est.tick(k * DT)
+    st = est.status(3.0)
+    assert u == pytest.approx(gains.u_trim) and float(est.filter.z) == 2.0
+    assert not st["failsafe"] and st["failsafe_entries"] == 0
+    f = Flight(BOX.nominal, est)
+    f.t = 3.0
+    f.plant.reset(z=2.0)
+    f.run(10.0, None)
+    z = f.window("z", 6.0, 10.0)
+    print(f"\nfirst sample 3 s after the start: hover {z.mean():.3f} m")
+    assert abs(z.mean() - 2.0) < 0.03 and est.status(f.t)["failsafe_entries"] == 0
+
+
 @pytest.mark.parametrize("plant", [HEAVY, LIGHT], ids=["heavy", "light"])
 def test_gps_alone_with_its_velocity_takes_off_and_hovers_on_the_corners(gains, plant):
     """Issue 9's GPS-alone case through the estimator core (arrival checks, latency, the velocity path):
