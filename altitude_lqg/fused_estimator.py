@@ -277,8 +277,7 @@ class FusedEstimator(SetpointMixin):
         if now_s < h.faulted_until:
             return
         self._seen_sample = True
-        age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
-        age = round(max(age_s, 0.0) / self.gains.dt)
+        age = self._age_ticks(source, stamp_s, now_s)
         landed = self.flight.phase == LANDED
         if not f.bias_known[source]:
             f.initialise_bias(source, y, age)
@@ -314,13 +313,17 @@ class FusedEstimator(SetpointMixin):
             if source == f.reference:
                 self._frame_std_m = f.frame_std_m()
 
+    def _age_ticks(self, source: str, stamp_s: float, now_s: float) -> int:
+        """A sample's age in ticks from its stamp (0: unstamped, the source's assumed latency)."""
+        age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
+        return round(max(age_s, 0.0) / self.gains.dt)
+
     def _apply_velocity(self, source: str, v: float, stamp_s: float, now_s: float) -> None:
         # only beside its fused altitude: a faulted, stale or re-anchoring source's velocity is not trusted
         if not self._healthy(source, now_s):
             return
         f = self.filter
-        age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
-        e, std, row = f.velocity_innovation(source, v, round(max(age_s, 0.0) / self.gains.dt))
+        e, std, row = f.velocity_innovation(source, v, self._age_ticks(source, stamp_s, now_s))
         if abs(float(e)) > self.config.gate_sigma * std:
             self.velocity_valid[source].reject("gated")
             return

@@ -170,12 +170,11 @@ class FusionModel:
             w_back[k] = (m @ self.gamma)[[Z, V]]
             m = inv @ m
             acc = inv @ (acc + qd) @ inv.T
-        self.row_back = rows  # [Phi^-k]_z and [Phi^-k]_v
+        # by age k, then row (0: z, 1: z'): [Phi^-k]_row, the variance of row_(now-k) given x_now from the
+        # process noise, and [Phi^-k Gamma]_row
+        self.row_back = rows
         self.var_back = q_back
-        self.z_row_back = rows[:, 0]  # [Phi^-k]_z
-        self.z_var_back = q_back[:, 0]  # variance of z_(now-k) given x_now from the process noise
-        self.w_back = w_back[:, 0]  # [Phi^-k Gamma]_z
-        self.wv_back = w_back[:, 1]  # [Phi^-k Gamma]_v
+        self.w_back = w_back
 
 
 class FusedFilter:
@@ -366,23 +365,31 @@ class FusedFilter:
         z = self.x @ m.row_back[age, row]
         if age:
             idx = np.arange(self._k - age + 1, self._k + 1) % (MAX_AGE_TICKS + 1)
-            z = z - (m.w_back, m.wv_back)[row][1 : age + 1] @ self._du[idx]
+            z = z - m.w_back[1 : age + 1, row] @ self._du[idx]
         return z
+
+    def _innovation_at(
+        self, y: Value, age_ticks: int, row: int, r: float, bias: int | None = None
+    ) -> tuple[Value, float, np.ndarray]:
+        """Innovation of a sample of state ``row`` (plus the ``bias`` state) taken ``age_ticks`` ago with noise
+        variance ``r``: the innovation, its predicted std and the extrapolated measurement row."""
+        m = self.model
+        age = self._age(age_ticks)
+        h = m.row_back[age, row].copy()
+        e = y - self._z_then(age, row)
+        if bias is not None:
+            h[bias] += 1.0
+            e = e - self.x[..., bias]
+        s = float(h @ self.p @ h) + r + float(m.var_back[age, row])
+        return e, math.sqrt(max(s, r)), h
 
     def innovation(
         self, source: str, y: Value, age_ticks: int = 0, r_m2: float | None = None
     ) -> tuple[Value, float, np.ndarray]:
         """Innovation of a sample [m], its predicted std [m] and the extrapolated measurement row;
         ``r_m2``: this sample's noise variance (default: the source's)."""
-        m = self.model
-        j = BIAS[source]
-        age = self._age(age_ticks)
-        h = m.z_row_back[age].copy()
-        h[j] += 1.0
-        e = y - self._z_then(age) - self.x[..., j]
-        r = m.r[source] if r_m2 is None else r_m2
-        s = float(h @ self.p @ h) + r + float(m.z_var_back[age])
-        return e, math.sqrt(max(s, r)), h
+        r = self.model.r[source] if r_m2 is None else r_m2
+        return self._innovation_at(y, age_ticks, 0, r, BIAS[source])
 
     def update(self, e: Value, std_m: float, h: np.ndarray) -> None:
         """Apply a measurement with innovation e (from :meth:`innovation`)."""
@@ -400,15 +407,10 @@ class FusedFilter:
 
     def velocity_innovation(self, source: str, v: Value, age_ticks: int = 0) -> tuple[Value, float, np.ndarray]:
         """Innovation of a vertical-velocity sample [m/s] (``source``'s Doppler velocity), its std and row."""
-        m = self.model
-        r = m.r_velocity[source]
+        r = self.model.r_velocity[source]
         if r <= 0:
             raise UserError(f"{source} has no velocity noise configured: its velocity cannot be fused")
-        age = self._age(age_ticks)
-        h = m.row_back[age, 1].copy()
-        e = v - self._z_then(age, 1)
-        s = float(h @ self.p @ h) + r + float(m.var_back[age, 1])
-        return e, math.sqrt(max(s, r)), h
+        return self._innovation_at(v, age_ticks, 1, r)
 
     def correct_velocity(self, source: str, v: Value, age_ticks: int = 0) -> Value:
         """Fuse one vertical-velocity sample; returns the innovation (on the ground, where z' = 0 is

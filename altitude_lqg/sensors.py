@@ -342,7 +342,7 @@ class AltitudeSensorModel:
         self.spec = spec
         self.n = n
         self.rng = rng
-        self.velocity_rng = velocity_rng if spec.velocity_noise_std_mps > 0 else None
+        self.velocity_rng = velocity_rng
         self.velocity: np.ndarray | None = None
         self.dt = dt
         self.bias = np.zeros(n)
@@ -350,6 +350,11 @@ class AltitudeSensorModel:
         self._pending: list[tuple[float, np.ndarray, np.ndarray | None]] = []
         self._dropout_until = -1.0
         self.enabled = True
+
+    @property
+    def reports_velocity(self) -> bool:
+        """Whether its samples carry a vertical velocity (a velocity stream and a velocity noise)."""
+        return self.velocity_rng is not None and self.spec.velocity_noise_std_mps > 0
 
     def step(self, t: float, z_true: np.ndarray, v_true: np.ndarray | None = None) -> np.ndarray | None:
         s = self.spec
@@ -363,7 +368,7 @@ class AltitudeSensorModel:
             if self.enabled and t >= self._dropout_until:
                 y = z_true + self.bias + self.rng.normal(0.0, s.noise_std_m, self.n)
                 yv = None
-                if self.velocity_rng is not None and v_true is not None:
+                if self.reports_velocity and v_true is not None:
                     yv = v_true + self.velocity_rng.normal(0.0, s.velocity_noise_std_mps, self.n)
                 self._pending.append((t + s.latency_s, y, yv))
         if self._pending and self._pending[0][0] <= t + 1e-12:

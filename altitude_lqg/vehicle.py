@@ -93,7 +93,7 @@ class SimulatedVehicle:
         self._rngs = {name: np.random.default_rng(seeds[order.index(name)]) for name in SOURCES}
         specs = dict(DEFAULT_SENSORS)
         specs.update(sensors or {})
-        self._velocity_rng = gps_v = np.random.default_rng(seeds[order.index("gps_velocity")])
+        gps_v = np.random.default_rng(seeds[order.index("gps_velocity")])
         self.sensors = {
             name: AltitudeSensorModel(
                 specs[name], 1, self._rngs[name], self.dt, velocity_rng=gps_v if name == "gps" else None
@@ -135,8 +135,6 @@ class SimulatedVehicle:
         model = self.sensors[name]
         model.spec = spec
         model.enabled = bool(enabled)
-        if name == "gps":  # a velocity noise of 0 stops the velocity, any other starts it again
-            model.velocity_rng = self._velocity_rng if spec.velocity_noise_std_mps > 0 else None
 
     def command(self, tc: float) -> float:
         """Validate a thrust command: NaN/Inf -> 0 (motors off, counted), outside [0, 1] clipped (counted)."""

@@ -38,29 +38,21 @@ from altitude_lqg.nodes.simulator_node import NODE_NAME
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec
 from altitude_lqg.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from
 
-# parameters <s>.<field> that set the SensorSpec of source s
-SENSOR_FIELDS = tuple(
-    p.name.split(".", 1)[1] for p in params.SIMULATOR if p.field.startswith("SensorSpec.") and "{s}" in p.name
-)
-
-
-def _one_source_fields() -> dict[str, tuple[str, ...]]:
-    """SensorSpec fields that one source only has (``gps.velocity_noise_std_mps``), by source."""
-    out: dict[str, tuple[str, ...]] = {}
-    for p in params.SIMULATOR:
-        if p.field.startswith("SensorSpec.") and "{s}" not in p.name:
-            src, attr = p.name.split(".", 1)
-            out[src] = (*out.get(src, ()), attr)
-    return out
-
-
-ONE_SOURCE_FIELDS = _one_source_fields()
+# source -> the SensorSpec fields its parameters <s>.<field> set (node_params gives each its source, a
+# parameter of one source only as well: gps.velocity_noise_std_mps)
+SENSOR_FIELDS: dict[str, tuple[str, ...]] = {
+    s: tuple(
+        p.name.split(".", 1)[1]
+        for p in params.node_params("simulator")
+        if p.field.startswith("SensorSpec.") and p.source == s
+    )
+    for s in SOURCES
+}
 
 
 def sensor_spec(values: dict[str, Any], name: str) -> SensorSpec:
     """The SensorSpec of source ``name`` from the simulator parameters (SensorSpec checks the ranges)."""
-    fields = [*SENSOR_FIELDS, *ONE_SOURCE_FIELDS.get(name, ())]
-    return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in fields})
+    return replace(DEFAULT_SENSORS[name], **{f: float(values[f"{name}.{f}"]) for f in SENSOR_FIELDS[name]})
 
 
 def vehicle_from(values: dict[str, Any], rate: float, substeps: int) -> SimulatedVehicle:
@@ -377,7 +369,7 @@ class PlantSimulatorNode(Node):
         if self.thrust_sub.get_publisher_count() < 1 or self.clock_pub.get_subscription_count() < 1:
             return False
         gps = self.vehicle.sensors["gps"]
-        if gps.enabled and gps.velocity_rng is not None and self.gps_velocity_pub.get_subscription_count() < 1:
+        if gps.enabled and gps.reports_velocity and self.gps_velocity_pub.get_subscription_count() < 1:
             return False
         return all(self.pubs[n].get_subscription_count() >= 1 for n in SOURCES if self.vehicle.sensors[n].enabled)
 
