@@ -152,6 +152,9 @@ class FlightController:
         self._spool_from = zero + self.limits.idle_thrust
         self._all_flying = False  # batch: every vehicle in flight (the fast path)
         self._shared: ReferenceTrajectory | None = None  # batch: one trajectory all vehicles share
+        # the plan's acceleration grows d's random walk (FusionNoise.drag_uncertainty_n_s_per_m): from the
+        # setpoints, not the leashed reference, so a batch's vehicles share it as they share the covariance
+        self._plan = ReferenceTrajectory(self.traj.limits, gains.dt, 0.0)
 
     # -- configuration ---------------------------------------------------------------------------
 
@@ -169,6 +172,7 @@ class FlightController:
         self._all_flying = self.n is not None
         # a batch's trajectory holds one state per vehicle (a scalar one would not step with them)
         self.traj.reset(z_m if self.n is None else np.full(self.n, z_m, dtype=float))
+        self._plan.reset(float(np.max(z_m)))
         self.filter.x[..., 0] = z_m
         self.filter.set_landed(False)
         self.u = self.u_cmd = self.u_roll = self.hover_command()
@@ -195,8 +199,23 @@ class FlightController:
             u = self._tick_one(float(setpoint_m))
         else:
             u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
-        self.filter.predict(self._design_input(u, self._sched))
+        self.filter.predict(self._design_input(u, self._sched), abs(self._plan.a))
+        self._step_plan(setpoint_m)
         return u
+
+    def _step_plan(self, setpoint_m: Value) -> None:
+        """The plan: the trajectory the setpoints ask for, never kept on the leash (one for a batch)."""
+        plan, lim = self._plan, self.limits
+        if np.all((self.phase == LANDED) | (self.phase == TAKEOFF)):
+            plan.reset(0.0)
+            return
+        setpoint = float(np.max(setpoint_m))  # a batch flies one setpoint (the Monte Carlo); else the highest
+        if setpoint > lim.takeoff_altitude_m:
+            plan.set_limits(self._traj_limits)
+            plan.step(setpoint)
+        else:
+            plan.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
+            plan.step(plan.r - LANDING_TARGET_BELOW_M)
 
     def _schedule(self, d: Value) -> tuple[Value, Value]:
         """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring)."""

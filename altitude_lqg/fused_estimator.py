@@ -56,6 +56,7 @@ class FusedSettings:
     force_noise_n: float = FusionNoise.force_noise_n
     disturbance_rw_n: float = FusionNoise.disturbance_rw_n
     thrust_noise_n: float = FusionNoise.thrust_noise_n
+    drag_uncertainty_n_s_per_m: float = FusionNoise.drag_uncertainty_n_s_per_m
     gps_only_disturbance_rw_n: float = FusionNoise.gps_only_disturbance_rw_n
     gps_only_force_noise_n: float = FusionNoise.gps_only_force_noise_n
     bias_rw_m_per_sqrt_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_BIAS_RW))
@@ -81,6 +82,7 @@ class FusedSettings:
             force_noise_n=self.force_noise_n,
             disturbance_rw_n=self.disturbance_rw_n,
             thrust_noise_n=self.thrust_noise_n,
+            drag_uncertainty_n_s_per_m=self.drag_uncertainty_n_s_per_m,
             gps_only_disturbance_rw_n=self.gps_only_disturbance_rw_n,
             gps_only_force_noise_n=self.gps_only_force_noise_n,
             sources={

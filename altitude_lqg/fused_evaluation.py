@@ -14,7 +14,8 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 * command quality in that window: std of the thrust command, largest sample-to-sample step, the
   fraction of its variance above 10 Hz;
 * overshoot of the step [fraction of the step]; trim time: from the take-off end until z stays within
-  ``trim_band_m`` of the setpoint (until the step); the take-off's duration (setpoint to take-off end: the
+  ``trim_band_m`` of the setpoint (until the step); the step's settling time likewise from the end of its
+  trajectory (until the landing); the take-off's duration (setpoint to take-off end: the
   trajectory waits for a vehicle that lags it) and its overshoot [fraction of the hover altitude];
 * commands at a limit while airborne (flight phase): samples at or below the in-flight minimum or at
   the maximum;
@@ -122,17 +123,13 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
         for key, value in command_quality_rows(ui, dt).items():
             out[key][rows] = value
     # trim: from the take-off end until z stays within the band (until the step); never: NaN
-    end = int(np.searchsorted(t, sc.step_s))
-    col = np.arange(end)
-    first = np.searchsorted(t, np.where(took_off, takeoff_end, np.inf))
-    outside = (np.abs(z[:, :end] - sc.hover_m) > sc.trim_band_m) & (col[None, :] >= first[:, None])
-    any_out = outside.any(axis=1)
-    last = end - 1 - np.argmax(outside[:, ::-1], axis=1)
-    after_last = np.minimum(last + 1, end - 1)
-    trim = np.where(any_out, np.where(last + 1 < end, t[after_last] - takeoff_end, np.nan), 0.0)
-    out["trim_s"] = np.where(valid, trim, np.nan)
-    after = (t >= sc.step_s) & (t < sc.land_s)
+    out["trim_s"] = np.where(valid, _settle_time(z, t, takeoff_end, sc.step_s, sc.hover_m, sc.trim_band_m), np.nan)
+    # the same for the step: from its trajectory's end until the landing
     target = sc.hover_m + sc.step_m
+    arrived = (t[None, :] >= sc.step_s) & (np.abs(r_traj - target) < 0.005) & (t[None, :] < sc.land_s)
+    step_end = _first(arrived, t)
+    out["step_settle_s"] = _settle_time(z, t, step_end, sc.land_s, target, sc.trim_band_m)
+    after = (t >= sc.step_s) & (t < sc.land_s)
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
     last = (t >= sc.land_s - 4.0) & (t < sc.land_s)
     finite = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(u), axis=1)
@@ -149,6 +146,20 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
         [z[i, t >= first_touch[i]].max() if math.isfinite(first_touch[i]) else np.nan for i in range(n)]
     )
     return out
+
+
+def _settle_time(z: np.ndarray, t: np.ndarray, since: np.ndarray, until_s: float, target: float, band: float):
+    """Per row: from ``since`` (NaN: never) until z stays within ``band`` of ``target`` (up to ``until_s``);
+    0 if it never leaves, NaN if it has not settled by then."""
+    end = int(np.searchsorted(t, until_s))
+    col = np.arange(end)
+    first = np.searchsorted(t, np.where(np.isfinite(since), since, np.inf))
+    outside = (np.abs(z[:, :end] - target) > band) & (col[None, :] >= first[:, None])
+    any_out = outside.any(axis=1)
+    last = end - 1 - np.argmax(outside[:, ::-1], axis=1)
+    after_last = np.minimum(last + 1, end - 1)
+    settle = np.where(any_out, np.where(last + 1 < end, t[after_last] - since, np.nan), 0.0)
+    return np.where(np.isfinite(since), settle, np.nan)
 
 
 def _stat(values: np.ndarray, fn) -> float | None:
@@ -169,6 +180,7 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
         "takeoff_s",
         "takeoff_overshoot",
         "trim_s",
+        "step_settle_s",
         "landing_s",
         "bounce_m",
         "limit_samples",
@@ -177,6 +189,7 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
         s[f"{key}_median"] = _stat(m[key], np.median)
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
     s["not_trimmed"] = int(np.sum(~np.isfinite(m["trim_s"])))
+    s["step_not_settled"] = int(np.sum(~np.isfinite(m["step_settle_s"])))
     s["not_landed"] = int(np.sum(~np.isfinite(m["landing_s"])))
     return s
 

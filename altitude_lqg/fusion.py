@@ -90,12 +90,21 @@ class FusionNoise:
 
     ``force_noise_n``: white force on the vertical motion [N sqrt(s)] (gusts, turbulence);
     ``disturbance_rw_n``: random walk of d [N/sqrt(s)]: how fast a trim error is learnt;
-    ``thrust_noise_n``: white noise on the thrust lag [N sqrt(s)] (motor / ESC spread).
+    ``thrust_noise_n``: white noise on the thrust lag [N sqrt(s)] (motor / ESC spread);
+    ``drag_uncertainty_n_s_per_m``: how far the plant's linear drag may be from the design's [N s/m]; in a
+    manoeuvre d carries that drag error (dzeta z'), which changes at dzeta z'': d's random walk grows by
+    (dzeta a)^2 with the planned acceleration a (the setpoints' trajectory, FlightController). Zero in hover,
+    so the hover loop (its noise, the analysed margins) is the same. Without it d, learnt slowly for a quiet
+    hover command, still held the climb's drag error after the take-off and the vehicle crept back over 3 s.
+    Default 0.25: Table 1's half range of zeta (0.19) with a margin for the other errors d carries in a
+    manoeuvre (the motor lag's); at 0.19 two heavy corners sagged 5 cm for 1.9 s after the take-off, at 0.3
+    the heavy slow-motor corner's take-off touched the in-flight thrust limit (scratch scan, 16 corners).
     """
 
     force_noise_n: float = 0.05
     disturbance_rw_n: float = 0.03
     thrust_noise_n: float = 0.3
+    drag_uncertainty_n_s_per_m: float = 0.25
     sources: dict[str, SourceNoise] = field(default_factory=dict)
     # with GPS alone (1 m, 5 Hz) a trim learnt at the pace above costs the loop its phase margin (about 15
     # deg at Table 1's corners against 31 deg at this pace; fused_analysis.corner_margins), and the quieter
@@ -108,6 +117,7 @@ class FusionNoise:
             "force_noise_n",
             "disturbance_rw_n",
             "thrust_noise_n",
+            "drag_uncertainty_n_s_per_m",
             "gps_only_disturbance_rw_n",
             "gps_only_force_noise_n",
         ):
@@ -154,6 +164,7 @@ class FusionModel:
         self.phi_t = phi.T.copy()
         self.gamma = gam.ravel()
         self.qd = qd
+        self.q_manoeuvre = noise.drag_uncertainty_n_s_per_m**2 * dt  # d's variance per tick per (m/s^2)^2
         self.r = {s: noise.sources[s].noise_std_m ** 2 for s in SOURCES}
         self.r_velocity = {s: noise.sources[s].velocity_noise_std_mps ** 2 for s in SOURCES}  # 0: none
         # rows of Phi^-k (z and its rate) and the variance the process noise adds to them at now-k given
@@ -289,8 +300,9 @@ class FusedFilter:
 
     # -- time update -----------------------------------------------------------------------------
 
-    def predict(self, du: Value) -> None:
-        """One tick with the applied command deviation du = u - u_trim (held over the tick)."""
+    def predict(self, du: Value, accel_mps2: float = 0.0) -> None:
+        """One tick with the applied command deviation du = u - u_trim (held over the tick); ``accel_mps2``
+        the planned acceleration, which d's random walk grows with (FusionNoise)."""
         m = self.model
         x = self.x @ m.phi_t
         if self.n is None:
@@ -307,6 +319,8 @@ class FusedFilter:
             self._ground()
         else:
             p += self.qd
+            if accel_mps2 and not self.gps_only:  # GPS alone learns d slowly (its phase margin)
+                p[D, D] += m.q_manoeuvre * accel_mps2 * accel_mps2
             self.p = 0.5 * (p + p.T)
             self._clamp_ground()
         self._k += 1

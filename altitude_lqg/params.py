@@ -250,6 +250,9 @@ CONTROLLER: tuple[Param, ...] = (
        read_only=True, field="FusedSettings.disturbance_rw_n"),
     _p("thrust_noise_n", "fused: white noise on the thrust lag", unit="N s^0.5", lo=0.0, hi=1e4, read_only=True,
        field="FusedSettings.thrust_noise_n"),
+    _p("drag_uncertainty_n_s_per_m", "fused: drag uncertainty; in a manoeuvre the disturbance's random walk grows"
+       " by it times the planned acceleration", unit="N s/m", lo=0.0, hi=1e3, read_only=True,
+       field="FusedSettings.drag_uncertainty_n_s_per_m"),
     _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source", unit="N/s^0.5",
        lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_disturbance_rw_n"),
     _p("gps_only_force_noise_n", "fused: white force noise while GPS is the only source", unit="N s^0.5",

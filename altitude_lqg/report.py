@@ -454,7 +454,8 @@ def render_fused(d: dict) -> str:
         "1 m step, landing; hover window 10 s from 5 s after the take-off trajectory):",
         "",
         "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
-        "| step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) "
+        "| 1 m step: overshoot / within 5 cm after its trajectory (max) | take-off: duration / overshoot (max) "
+        "| within 5 cm after the take-off trajectory (max) "
         "| landing from 3 m (max; target 3 m / 0.7 m/s + 2 s = 6.3 s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -468,7 +469,8 @@ def render_fused(d: dict) -> str:
             "airborne last):",
             "",
             "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz "
-            "(max) | step overshoot (max) | take-off: duration / overshoot (max) | trim after take-off (max) "
+            "(max) | 1 m step: overshoot / within 5 cm after (max) | take-off: duration / overshoot (max) "
+            "| within 5 cm after the take-off (max) "
             "| landing from 3 m (max) | samples at a limit (max) |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
@@ -480,10 +482,14 @@ def _fused_row(m: dict, stable_digits: int = 0) -> str:
     trim = "never within 5 cm" if m["not_trimmed"] == m["draws"] else _v(m["trim_s_max"], ".1f") + " s"
     if 0 < m["not_trimmed"] < m["draws"]:
         trim += f" ({m['not_trimmed']} not within 5 cm)"
+    settle = "not within 5 cm" if m.get("step_settle_s_max") is None else _v(m["step_settle_s_max"], ".1f") + " s"
+    if m.get("step_not_settled"):
+        settle += f" ({m['step_not_settled']} not within 5 cm)"
     return (
         f"| {m['case']} | {_pct(m['stable_fraction'], stable_digits)} | {_cm(m['hover_rms_m_max'])} / "
         f"{_cm(m['hover_own_rms_m_max'])} | {_v(m['u_std_max'], '.4f')} / {_v(m['u_step_max_max'], '.4f')} / "
-        f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} | "
+        f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} / "
+        f"{settle} | "
         f"{_v(m.get('takeoff_s_max'), '.1f')} s / {_pct(m.get('takeoff_overshoot_max'))} | {trim} | "
         f"{_v(m['landing_s_max'], '.1f')} s |"
     )

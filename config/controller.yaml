@@ -41,6 +41,7 @@
     force_noise_n: 0.05  # fused: white force noise on the vertical motion [N s^0.5] [read-only]
     disturbance_rw_n: 0.03  # fused: random walk of the disturbance (trim) state [N/s^0.5] [read-only]
     thrust_noise_n: 0.3  # fused: white noise on the thrust lag [N s^0.5] [read-only]
+    drag_uncertainty_n_s_per_m: 0.25  # fused: drag uncertainty; in a manoeuvre the disturbance's random walk grows by it times the planned acceleration [N s/m] [read-only]
     gps_only_disturbance_rw_n: 0.003  # fused: disturbance random walk while GPS is the only source [N/s^0.5] [read-only]
     gps_only_force_noise_n: 0.1  # fused: white force noise while GPS is the only source [N s^0.5] [read-only]
     frame_samples: 10  # fused: reference samples averaged on the ground before take-off (frame zero) [read-only]

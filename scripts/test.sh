@@ -15,5 +15,6 @@ fi
 # set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13); before the
 # suite, so that pytest's summary line is the last line of the run
 ./scripts/smoke_pythons.sh
-# the 15 slowest tests are listed before the summary line (where the suite's time goes)
-.venv/bin/python -m pytest -q -p no:cacheprovider --durations=15 "$@"
+# the 15 slowest tests are listed before the summary line (where the suite's time goes); two workers, a
+# test file to each in turn (a module's fixtures are built once; the two-host namespaces stay on one worker)
+.venv/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --durations=15 "$@"

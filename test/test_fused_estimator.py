@@ -247,9 +247,9 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
     print(f"\n{source}: |z_hat - z| max {np.abs(err).max():.3f} m, z at 14 s {f.log['z'][-1]:.3f} m, "
           f"{st['model_resets']} model resets")
     assert st[f"{source}.faults"] == 0
-    assert st["model_resets"] == {"slam": 2, "px4": 0}[source]
-    assert np.abs(err).max() < {"slam": 0.11, "px4": 0.06}[source]  # measured: slam 0.092 m, px4 0.044 m
-    assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: -1.5 / -0.2 cm (was -2.6 / -1.6 cm)
+    assert st["model_resets"] == {"slam": 1, "px4": 0}[source]  # slam: 2 before d learnt the climb's drag error
+    assert np.abs(err).max() < {"slam": 0.11, "px4": 0.06}[source]  # measured: slam 0.097 m, px4 0.042 m
+    assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: +0.3 / +0.2 cm (was -2.6 / -1.6 cm)
 
 
 @pytest.mark.parametrize("source", ["slam", "px4", "pressure"])

@@ -194,7 +194,7 @@ def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> N
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
     """What the README's fused tables claim, with bounds close to the measured values (the open targets
-    are stated as open there and here: GPS alone, the trim time, the barometer-alone take-off)."""
+    are stated as open there and here: GPS alone, the take-off limit samples of a few draws)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
     for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
@@ -203,36 +203,39 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
         m = rows[case]
         assert m["stable_fraction"] == 1.0
-        assert m["hover_own_rms_m_max"] <= 0.017  # target 5 cm (GPS reference); measured 1.5 cm
-        assert m["hover_rms_m_max"] <= 0.019  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.5-1.7 cm
-        assert m["frame_error_abs_max_m"] <= 0.017  # measured 0.8-1.5 cm
-        assert m["overshoot_max"] <= 0.045  # target 10 %; measured 3.3-4.1 %
-        assert m["takeoff_overshoot_max"] <= 0.045  # measured 3.9 %
+        assert m["hover_own_rms_m_max"] <= 0.012  # target 5 cm (GPS reference); measured 1.1 cm
+        assert m["hover_rms_m_max"] <= 0.015  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.1-1.4 cm
+        assert m["frame_error_abs_max_m"] <= 0.015  # measured 0.8-1.3 cm
+        assert m["overshoot_max"] <= 0.025  # target 10 %; measured 2.2-2.3 %
+        assert m["takeoff_overshoot_max"] <= 0.014  # measured 0.9-1.2 %
+        assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0 s (never out)
+        assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
     for case in ("GPS reference, barometer and SLAM fused", "barometer alone", "SLAM alone"):
         m = rows[case]
-        assert m["u_std_max"] <= {"barometer alone": 0.013}.get(case, 0.0095)  # targets 0.02, 0.01 SLAM alone
-        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0019-0.0026
-        assert m["u_hf_fraction_max"] <= 0.095  # target 10 %; measured 8.0-9.1 %
+        assert m["u_std_max"] <= {"barometer alone": 0.0105}.get(case, 0.0095)  # targets 0.02, 0.01 SLAM alone
+        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0020-0.0026
+        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.5-8.3 %
         assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
         assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.6
-    assert rows["barometer alone"]["overshoot_max"] <= 0.10  # target 10 % worst; measured 9.4 %
+    assert rows["barometer alone"]["overshoot_max"] <= 0.05  # target 10 % worst; measured 4.2 %
+    assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.075  # target 10 %; measured 6.5 %
     # the 16 corners and 1000 draws (issue 9 and 10's targets are over both)
     draws = {m["case"]: m for m in d["monte_carlo_draws"]}
     assert all(m["draws"] == 1016 for m in draws.values())
     for case, _, _ in report.FUSED_CASES[:3]:
         m = draws[case]
         assert m["stable_fraction"] == 1.0 and m["not_landed"] == 0
-        assert m["hover_own_rms_m_max"] <= 0.017 and m["hover_rms_m_max"] <= 0.022  # measured 1.4-1.6, 1.7-2.1 cm
-        assert m["overshoot_max"] <= 0.042 and m["takeoff_overshoot_max"] <= 0.042  # measured 3.4-4.1 %
-        assert m["u_std_max"] <= 0.0095  # measured 0.0092
-        # open: a few draws touch an in-flight limit at take-off (measured 36-39 commands; target none)
+        assert m["hover_own_rms_m_max"] <= 0.013 and m["hover_rms_m_max"] <= 0.015  # measured 1.2, 1.2-1.4 cm
+        assert m["overshoot_max"] <= 0.032 and m["takeoff_overshoot_max"] <= 0.017  # measured 2.2-2.9, 1.4-1.5 %
+        assert m["trim_s_max"] <= 0.6 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.5 s
+        assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
+        assert m["u_std_max"] <= 0.0095  # measured 0.0091-0.0092
+        # open: a few draws touch an in-flight limit at take-off (measured 36-38 commands; target none)
         assert 0 < m["limit_samples_max"] <= 40
-    assert draws["barometer alone"]["overshoot_max"] <= 0.10  # target 10 %; measured 9.7 %
-    assert 0.15 < draws["barometer alone"]["takeoff_overshoot_max"] < 0.18  # open, target 10 %; measured 16.7 %
+    assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.1 %
+    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.08  # target 10 %; measured 7.3 %
     assert 0.98 <= draws["GPS alone"]["stable_fraction"] < 0.99  # open (target 100 %); measured 98.4 %
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
     # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 16.7 cm over the
     # 10 s window (target 0.3 m); its 1 m step overshoots 70 % (no target for this loop)
     assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.18
-    assert 0.12 < rows["barometer alone"]["takeoff_overshoot_max"] < 0.17  # target 10 %; measured 14.5 %
-    assert 2.5 < rows["GPS reference, barometer and SLAM fused"]["trim_s_max"] < 3.5  # target 2 s; measured 3.0 s
