@@ -123,12 +123,12 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
         for key, value in command_quality_rows(ui, dt).items():
             out[key][rows] = value
     # trim: from the take-off end until z stays within the band (until the step); never: NaN
-    out["trim_s"] = np.where(valid, _settle_time(z, t, takeoff_end, sc.step_s, sc.hover_m, sc.trim_band_m), np.nan)
+    out["trim_s"] = np.where(valid, settle_time(z, t, takeoff_end, sc.step_s, sc.hover_m, sc.trim_band_m), np.nan)
     # the same for the step: from its trajectory's end until the landing
     target = sc.hover_m + sc.step_m
     arrived = (t[None, :] >= sc.step_s) & (np.abs(r_traj - target) < 0.005) & (t[None, :] < sc.land_s)
     step_end = _first(arrived, t)
-    out["step_settle_s"] = _settle_time(z, t, step_end, sc.land_s, target, sc.trim_band_m)
+    out["step_settle_s"] = settle_time(z, t, step_end, sc.land_s, target, sc.trim_band_m)
     after = (t >= sc.step_s) & (t < sc.land_s)
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
     last = (t >= sc.land_s - 4.0) & (t < sc.land_s)
@@ -148,7 +148,7 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     return out
 
 
-def _settle_time(z: np.ndarray, t: np.ndarray, since: np.ndarray, until_s: float, target: float, band: float):
+def settle_time(z: np.ndarray, t: np.ndarray, since: np.ndarray, until_s: float, target: float, band: float):
     """Per row: from ``since`` (NaN: never) until z stays within ``band`` of ``target`` (up to ``until_s``);
     0 if it never leaves, NaN if it has not settled by then."""
     end = int(np.searchsorted(t, until_s))

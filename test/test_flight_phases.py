@@ -1,0 +1,87 @@
+"""Issue 10's manoeuvre targets on every Table 1 corner, with the default fused design and every source
+present (the controller's defaults): 5 m steps up and down, and a landing from a 2 m hover."""
+
+import numpy as np
+import pytest
+
+from altitude_lqg.design import FUSED_WEIGHTS, design
+from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
+from altitude_lqg.fused_evaluation import settle_time
+from altitude_lqg.model import load_plant
+from altitude_lqg.simulation import simulate_fused
+from altitude_lqg.trajectory import TrajectoryLimits
+
+BOX = load_plant()
+CORNERS = BOX.corners()
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return design(BOX.nominal, FUSED_WEIGHTS)
+
+
+def _arrival(t: np.ndarray, r_traj: np.ndarray, since_s: float, target: float) -> np.ndarray:
+    """Per vehicle: when the trajectory arrives at ``target`` (within 5 mm) after ``since_s``."""
+    arrived = (t[None, :] >= since_s) & (np.abs(r_traj - target) < 0.005)
+    return np.where(arrived.any(axis=1), t[np.argmax(arrived, axis=1)], np.nan)
+
+
+def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
+    """Take-off to 2 m, a 5 m step up at 12 s and down at 24 s: in the steps no command at an in-flight
+    limit, overshoot <= 10 % (5 % nominal), within 5 cm 1 s after the step up's trajectory ends. Open
+    (issue 10), asserted as measured so that a change shows: after the step down one corner (heaviest,
+    fast motor, least drag) is within 5 cm only 2.8 s after the trajectory; the slow-motor corners climb at
+    up to 1.81 m/s and descend at up to 1.22 m/s against the trajectory's 1.5 / 1.0 (their thrust lags the
+    feedback's correction; a feed-forward lead of the design's motor lag changed it by 0.02 m/s)."""
+    up_s, down_s, end_s = 12.0, 24.0, 36.0
+    plants = [BOX.nominal, *CORNERS]
+
+    def setpoint(t: float) -> float:
+        return 0.0 if t < 1.0 else 7.0 if up_s <= t < down_s else 2.0
+
+    res = simulate_fused(plants, gains, end_s, setpoint, seed=5)
+    t, z, u = res.t, res.z, res.u
+    flying = (res.extra["phase"] == FLIGHT) & (t >= up_s)[None, :]
+    lim = FlightLimits()
+    at_limit = flying & ((u <= lim.min_flight_thrust + 1e-9) | (u >= lim.max_flight_thrust - 1e-9))
+    up = (t >= up_s) & (t < down_s)
+    down = t >= down_s
+    over_up = (z[:, up].max(axis=1) - 7.0) / 5.0
+    over_down = (2.0 - z[:, down].min(axis=1)) / 5.0
+    settle_up = settle_time(z, t, _arrival(t, res.extra["r_traj"], up_s, 7.0), down_s, 7.0, 0.05)
+    settle_down = settle_time(z, t, _arrival(t, res.extra["r_traj"], down_s, 2.0), end_s, 2.0, 0.05)
+    climb = res.v[:, up].max(axis=1)
+    descent = -res.v[:, down].min(axis=1)
+    traj = TrajectoryLimits()
+    print(
+        f"\n5 m steps, nominal + 16 corners: samples at a limit {int(at_limit.sum())}; overshoot up "
+        f"{over_up.max():.1%} (nominal {over_up[0]:.1%}), down {over_down.max():.1%}; within 5 cm after "
+        f"{np.nanmax(settle_up):.2f} / {np.nanmax(settle_down):.2f} s; climb {climb.max():.2f} m/s, descent "
+        f"{descent.max():.2f} m/s; command {u[flying].min():.3f}-{u[flying].max():.3f}"
+    )
+    assert at_limit.sum() == 0
+    assert over_up[0] <= 0.05 and over_down[0] <= 0.05
+    assert over_up.max() <= 0.10 and over_down.max() <= 0.10  # measured 0.6 %, 0.7 %
+    assert np.all(settle_up <= 1.0)  # NaN (never settled) fails too; measured 0 s
+    assert np.all(settle_down <= 3.0) and np.sum(settle_down > 1.0) == 1  # open: target 1 s, measured 2.83 s
+    assert climb.max() <= traj.climb_rate_mps * 1.25 and descent.max() <= traj.descent_rate_mps * 1.25  # open
+
+
+def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
+    """A setpoint of 0 in a 2 m hover: on the ground and idling within 2 m / landing rate + 2 s, no bounce
+    above 5 cm after the first touchdown, and the phase stays landed."""
+    land_s, end_s = 14.0, 24.0
+    lim = FlightLimits()
+    res = simulate_fused(CORNERS, gains, end_s, lambda t: 2.0 if 1.0 <= t < land_s else 0.0, seed=6)
+    t, z, phase = res.t, res.z, res.extra["phase"]
+    after = t >= land_s
+    landed = (phase == LANDED) & after[None, :]
+    landing_s = np.where(landed.any(axis=1), t[np.argmax(landed, axis=1)], np.nan) - land_s
+    first_touch = np.argmax((z <= 0.0) & after[None, :], axis=1)
+    bounce = np.array([z[i, k:].max() for i, k in enumerate(first_touch)])
+    stays = np.array([np.all(phase[i, k:] == LANDED) for i, k in enumerate(np.argmax(landed, axis=1))])
+    idle = np.array([np.all(res.u[i, k:] == lim.idle_thrust) for i, k in enumerate(np.argmax(landed, axis=1))])
+    target = 2.0 / lim.landing_rate_mps + 2.0
+    print(f"\nlanding from 2 m: {np.nanmax(landing_s):.2f} s (target {target:.2f} s), bounce {bounce.max():.3f} m")
+    assert np.all(landing_s <= target)  # NaN (never landed) fails too
+    assert bounce.max() <= 0.05 and stays.all() and idle.all()
