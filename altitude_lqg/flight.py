@@ -165,6 +165,7 @@ class FlightController:
     def set_flight_limits(self, limits: FlightLimits) -> None:
         self.limits = limits
         self._roll_alpha = rolloff_alpha(limits.rolloff_hz, self._dt)
+        self._plan.set_limits(self._traj_limits)  # a landing plan takes the new landing rate
 
     def start_airborne(self, z_m: Value) -> None:
         """Start in flight at z (a start in the air: no ground phase)."""
@@ -206,15 +207,22 @@ class FlightController:
     def _step_plan(self, setpoint_m: Value) -> None:
         """The plan: the trajectory the setpoints ask for, never kept on the leash (one for a batch)."""
         plan, lim = self._plan, self.limits
-        if np.all((self.phase == LANDED) | (self.phase == TAKEOFF)):
+        if self.n is None:
+            grounded = self.phase == LANDED or self.phase == TAKEOFF
+        else:  # the batch's fast path: every vehicle in flight
+            grounded = not self._all_flying and bool(np.all((self.phase == LANDED) | (self.phase == TAKEOFF)))
+        if grounded:
             plan.reset(0.0)
             return
-        setpoint = float(np.max(setpoint_m))  # a batch flies one setpoint (the Monte Carlo); else the highest
+        # a batch flies one setpoint (the Monte Carlo); else the highest
+        setpoint = setpoint_m if isinstance(setpoint_m, float) else float(np.max(setpoint_m))
         if setpoint > lim.takeoff_altitude_m:
-            plan.set_limits(self._traj_limits)
+            if plan.limits is not self._traj_limits:
+                plan.set_limits(self._traj_limits)
             plan.step(setpoint)
         else:
-            plan.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
+            if plan.limits is self._traj_limits:
+                plan.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
             plan.step(plan.r - LANDING_TARGET_BELOW_M)
 
     def _schedule(self, d: Value) -> tuple[Value, Value]:

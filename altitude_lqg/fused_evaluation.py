@@ -209,15 +209,21 @@ def monte_carlo(
     A batch shares the filter's covariance (fusion.py), and the trim's uncertainty held while the ground
     may still hold a vehicle (``FlightController``) is held for the batch while any of its vehicles is
     still on the ground: a vehicle's take-off depends a little on its batch, so the corners flown with
-    draws differ slightly from the corners alone (``draws=0``: what the report's corner table flies)."""
+    draws differ slightly from the corners alone (``draws=0``: what the report's corner table flies). The
+    nominal plant is flown in the last batch."""
     sc = scenario or FusedScenario()
     plants = box.corners() + box.sample(np.random.default_rng(seed), draws)
+    n = len(plants)
+    # the nominal rides along as the last vehicle (its noise streams those of index n): flown alone, its one
+    # vehicle cost as much as a batch of a thousand (the per-tick cost is Python's, not the batch's)
+    plants.append(box.nominal)
     parts = []
     for start in range(0, len(plants), batch_size):
         res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
         parts.append(metrics(res, sc))
-    m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    nominal = metrics(fly([box.nominal], gains, sources, reference, seed, sc, seed_offset=len(plants)), sc)
+    every = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    m = {k: v[:n] for k, v in every.items()}
+    nominal = {k: v[n:] for k, v in every.items()}
     return {
         "sources": list(sources),
         "reference": reference,

@@ -5,10 +5,6 @@ import os
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # A domain per test run (0..101 are valid with Fast DDS's default ports); parallel runs differ.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
-# pytest-xdist's workers (gw0, gw1, ...) run side by side: worker k in the run's domain + 1 + k (no worker: +0)
-os.environ["ROS_DOMAIN_ID"] = str(
-    (int(os.environ["ROS_DOMAIN_ID"]) + 1 + int(os.environ.get("PYTEST_XDIST_WORKER", "gw-1")[2:])) % 100
-)
 os.environ.setdefault("MPLBACKEND", "Agg")
 # OpenBLAS threads on 4x4 matrices only contend for the 2 cores (a design search ran 14x slower).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -22,7 +22,7 @@ from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, comm
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
-DEMO_STEP = {"overshoot_pct": 0.97, "rise_time_s": 1.34, "settling_time_s": 1.71, "peak_m": 2.010}
+DEMO_STEP = {"overshoot_pct": 0.50, "rise_time_s": 1.34, "settling_time_s": 1.73, "peak_m": 2.005}
 DEMO_TOL = {"overshoot_pct": 0.1, "rise_time_s": 0.02, "settling_time_s": 0.02, "peak_m": 0.005}
 
 
@@ -225,4 +225,4 @@ def test_failures_are_one_line_and_nonzero(
 def test_readme_states_the_demo_step_figures() -> None:
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     row = next(ln for ln in text.splitlines() if ln.startswith("| 1 m step in the short demo"))
-    assert f"{DEMO_STEP['overshoot_pct']:.0f} % overshoot" in row and f"{DEMO_STEP['settling_time_s']:.2f} s" in row
+    assert f"{DEMO_STEP['overshoot_pct']:.1f} % overshoot" in row and f"{DEMO_STEP['settling_time_s']:.2f} s" in row
