@@ -49,9 +49,10 @@ Z, V, T, D = 0, 1, 2, 3
 BIAS = {name: 4 + i for i, name in enumerate(SOURCES)}
 N_STATES = 4 + len(SOURCES)
 # d's uncertainty never falls below this fraction of the hover thrust while the ground holds a vehicle in
-# flight (hold_trim_uncertainty): the full prior (0.15) learnt the weight so fast at lift-off that the
+# flight (hold_trim_uncertainty): the full prior (then 0.15) learnt the weight so fast at lift-off that the
 # command swung to its in-flight limits on 10 of the 16 corners; none does at this floor
 GROUND_TRIM_STD_FRACTION = 0.015
+INITIAL_TRIM_STD_FRACTION = 0.1  # d's prior std before the first flight, of the hover thrust (FusedFilter)
 MODEL_ERROR_FORCE_PER_M = 5.0  # [1/s^2]: d's uncertainty a model error of 1 m opens, per kg (2 / t^2, t 0.63 s)
 MAX_AGE_TICKS = 250  # oldest sample fused with its latency (0.25 s at 1 kHz); older ones are stale anyway
 
@@ -199,9 +200,12 @@ class FusedFilter:
         self.p = np.zeros((N_STATES, N_STATES))
         self.p[T, T] = (0.05 * model.plant.hover_thrust_n) ** 2
         # the trim is learnt quickly at first and slowly in steady flight: an initial d uncertainty with a
-        # slow random walk (0.3 of the weight learnt faster, but swung with the thrust lag of Table 1's slow
-        # corners in the take-off climb: 33 % take-off overshoot against 12 %, scratch analysis)
-        self.p[D, D] = (0.15 * model.plant.hover_thrust_n) ** 2
+        # slow random walk. 0.3 of the weight swung with the thrust lag of Table 1's slow corners in the
+        # take-off climb (33 % take-off overshoot against 12 %); at 0.15, d swung to twice the trim at
+        # lift-off on slow-motor draws and 5 of 1000 put 12-38 take-off commands at the in-flight maximum;
+        # at 0.1 (0.08-0.12 alike) none does with every source fused, and the heaviest corners (half the
+        # hover thrust off, 5 sigma) still trim within the take-off (scratch analysis, 1016 draws)
+        self.p[D, D] = (INITIAL_TRIM_STD_FRACTION * model.plant.hover_thrust_n) ** 2
         self.d_ground_var = (GROUND_TRIM_STD_FRACTION * model.plant.hover_thrust_n) ** 2
         self.qd = model.qd.copy()
         self.gps_only = False

@@ -42,10 +42,10 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
             f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m; "
             f"{obs.diag[-1].values['model_resets']} model resets"
         )
-        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.015 / 0.010 m,
-        # light 0.016 / 0.010 m (the LTR estimator lands the heavy corner and flies the light one away here)
-        assert np.abs(err).max() <= 0.025
-        assert np.sqrt(np.mean(err**2)) <= 0.014
+        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.010 / 0.005 m,
+        # light 0.010 / 0.005 m (the LTR estimator lands the heavy corner and flies the light one away here)
+        assert np.abs(err).max() <= 0.015
+        assert np.sqrt(np.mean(err**2)) <= 0.008
         last = obs.diag[-1].values
         assert last["estimator"] == "fused" and last["active_source"] == "gps" and last["phase"] == "flight"
         _ts, st = obs.states()

@@ -64,9 +64,9 @@ START_M = 2.0  # initial_altitude_m of start_pair: the commanded hover before th
 # source: (hover error before the step vs the commanded 2 m [m], overshoot of the 1 m step over the
 #          altitude flown before it, max |error| from 5 s after the step [m], time to half the step [s])
 STEP_FIGURES = {
-    "pressure": (0.005, 0.011, 0.011, 0.910),
-    "slam": (0.032, -0.016, 0.031, 0.940),
-    "gps": (0.005, 0.008, 0.008, 0.910),
+    "pressure": (0.007, 0.010, 0.010, 0.910),
+    "slam": (0.032, -0.016, 0.028, 0.930),
+    "gps": (0.007, 0.007, 0.007, 0.910),
 }
 FIGURE_TOL = 0.005  # [m], [fraction of the step] and [s]: lockstep runs are reproducible sample for sample
 
@@ -102,7 +102,7 @@ def test_step_from_hover(procs, observers, source):
 
 
 # measured (lockstep, seed 1): mean altitude shift [m], mean thrust shift, max deviation after [m]
-SWITCH_FIGURES = {"slam": (0.005, 0.0003, 0.010), "gps": (0.002, 0.0001, 0.007)}
+SWITCH_FIGURES = {"slam": (0.004, 0.0003, 0.009), "gps": (0.002, 0.0001, 0.007)}
 
 
 def test_bumpless_switch_pressure_slam_gps(procs, observers):

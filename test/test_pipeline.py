@@ -64,7 +64,7 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     )
     # the command times are the stamps of thrust_setpoint, so the data do not depend on machine load;
     # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: 0.00 %,
-    # +1.7 %, +8.8 %: the fused default's smooth command excites the thrust lag less than the paper's loop
+    # +1.9 %, +8.4 %: the fused default's smooth command excites the thrust lag less than the paper's loop
     # did (+2.7 %); two fit windows, so both intervals are wide and flagged)
     assert fit["input"] == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}, report
     assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
@@ -100,5 +100,5 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
             f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
             f"max |error| from 5 s after the step {settled:.3f} m"
         )
-    assert overshoot <= 0.025  # measured 1.8 % (the nodes issue's target: 10 %)
-    assert settled <= 0.02  # measured 1.5 cm (target: 10 cm)
+    assert overshoot <= 0.025  # measured 1.7 % (the nodes issue's target: 10 %)
+    assert settled <= 0.02  # measured 1.3 cm (target: 10 cm)

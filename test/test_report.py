@@ -194,7 +194,7 @@ def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> N
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
     """What the README's fused tables claim, with bounds close to the measured values (the open targets
-    are stated as open there and here: GPS alone, the take-off limit samples of a few draws)."""
+    are stated as open there and here: GPS alone, the barometer alone's take-off limit samples)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
     for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
@@ -226,14 +226,13 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         m = draws[case]
         assert m["stable_fraction"] == 1.0 and m["not_landed"] == 0
         assert m["hover_own_rms_m_max"] <= 0.013 and m["hover_rms_m_max"] <= 0.015  # measured 1.2, 1.2-1.4 cm
-        assert m["overshoot_max"] <= 0.032 and m["takeoff_overshoot_max"] <= 0.017  # measured 2.2-2.9, 1.4-1.5 %
-        assert m["trim_s_max"] <= 0.6 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.5 s
+        assert m["overshoot_max"] <= 0.03 and m["takeoff_overshoot_max"] <= 0.017  # measured 2.2-2.8, 1.4-1.5 %
+        assert m["trim_s_max"] <= 0.7 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.6 s
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
-        assert m["u_std_max"] <= 0.0095  # measured 0.0091-0.0092
-        # open: a few draws touch an in-flight limit at take-off (measured 36-38 commands; target none)
-        assert 0 < m["limit_samples_max"] <= 40
+        assert m["u_std_max"] <= 0.0095  # measured 0.0092
+        assert m["limit_samples_max"] == 0  # never at an in-flight limit while airborne (was up to 38 at take-off)
     assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.1 %
-    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.08  # target 10 %; measured 7.3 %
+    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.07  # target 10 %; measured 6.3 %
     assert 0.98 <= draws["GPS alone"]["stable_fraction"] < 0.99  # open (target 100 %); measured 98.4 %
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
     # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 16.7 cm over the
