@@ -15,7 +15,7 @@ fi
 # set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13); before the
 # suite, so that pytest's summary line is the last line of the run
 ./scripts/smoke_pythons.sh
-# the 15 slowest tests are listed before the summary line (where the suite's time goes); one process: two
-# pytest-xdist workers on the 2 cores saved a fifth of the time but starved the real-time two-host flight
-# (the controller ticked at 525 Hz and overshot 18.6 %)
-.venv/bin/python -m pytest -q -p no:cacheprovider --durations=15 "$@"
+# the 15 slowest tests are listed before the summary line (where the suite's time goes); two workers on the
+# 2 cores, a test file to each in turn (a module's fixtures are built once); a test marked realtime runs while
+# the other worker waits (test/conftest.py: it once ticked at 525 Hz beside another flight)
+.venv/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --durations=15 "$@"

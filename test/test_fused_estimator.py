@@ -330,7 +330,7 @@ def test_a_minute_of_hover_keeps_the_estimate_on_the_truth_on_every_corner(gains
     from altitude_lqg.fused_evaluation import FusedScenario, fly
 
     sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=80.0)
-    measured = {"pressure": (0.0101, 0.0127), "slam": (0.0055, 0.0089), "gps": (0.0114, 0.0091)}
+    measured = {"pressure": (0.0110, 0.0137), "slam": (0.0055, 0.0074), "gps": (0.0086, 0.0076)}
     for ref, (rms_measured, drift_measured) in measured.items():
         res = fly(BOX.corners(), gains, ("pressure", "gps", "slam"), ref, 0, sc)
         t, z, zh, r = res.t, res.z, res.z_hat, res.extra["r_traj"]

@@ -253,6 +253,7 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
         obs.close()
 
 
+@pytest.mark.realtime
 def test_bridge_real_time_stops_streaming_without_thrust_cmd(tmp_path: Path, px4_environment: dict[str, str]) -> None:
     """The timer path (no lockstep): stream while thrust_cmd is fresh, stop after it goes quiet."""
     from diagnostic_msgs.msg import DiagnosticArray

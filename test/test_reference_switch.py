@@ -55,10 +55,11 @@ def test_switching_the_reference_in_hover_moves_nothing(flights, a, b) -> None:
         f"(against the same flight unswitched), thrust step {step.max():.4f}, RMS about before {rms.max() * 100:.2f} cm"
     )
     # issue 9's targets: mean shift <= 5 cm, peak <= 10 cm, thrust step <= 0.02; after a switch to GPS
-    # 5 cm RMS about the hover before. Measured: the switch's own effect 0.0-0.63 cm mean, 0.0-0.72 cm peak
+    # 5 cm RMS about the hover before. Measured: the switch's own effect 0.0-0.64 cm mean, 0.0-0.73 cm peak
     # (a switch between GPS and SLAM: none); the largest step is the hover's own (0.0020); the RMS about the
-    # hover before (3.8-4.0 cm) is the heavy corners still trimming 5 s after their take-off, not the switch
+    # hover before (2.7-2.9 cm; 3.8-4.0 cm before d learnt a manoeuvre's drag error) is the heavy corners
+    # still trimming after their take-off, not the switch
     assert np.abs(shift).max() <= 0.008
     assert np.abs(dz).max() <= 0.009
     assert step.max() <= 0.0022
-    assert rms.max() <= 0.045
+    assert rms.max() <= 0.032

@@ -23,7 +23,7 @@ from two_hosts_flight import (
     phase_figures,
 )
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.realtime]
 
 
 PINGPONG = textwrap.dedent(
