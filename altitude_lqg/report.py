@@ -237,6 +237,7 @@ FUSED_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("barometer alone", ("pressure",), "pressure"),
     ("SLAM alone", ("slam",), "slam"),
     ("GPS alone", ("gps",), "gps"),
+    ("GPS reference, barometer fused", ("pressure", "gps"), "gps"),  # issue 10's third noise case
 )
 
 

@@ -79,8 +79,8 @@ def test_gps_alone_takes_off_and_hovers_the_corner_plants(procs, plant):
             f"{last['gps.velocity_applied']} velocity samples fused"
         )
         assert last["active_source"] == "gps" and last["phase"] == "flight" and int(last["gps.velocity_applied"]) > 150
-        # targets 1 m (plus the frame zero's 0.32 m) and 0.3 m; measured (lockstep, seed 1): heavy 0.544 /
-        # 0.090 m, light 0.506 / 0.104 m (the GPS home of 10 fixes: the hover sits 0.3-0.4 m low)
+        # targets 1 m (plus the frame zero's 0.32 m) and 0.3 m; measured (lockstep, seed 1): heavy 0.546 /
+        # 0.089 m, light 0.506 / 0.104 m (the GPS home of 10 fixes: the hover sits 0.3-0.4 m low)
         assert np.abs(hover - 2.0).max() <= 0.65 and hover.std() <= 0.13
     finally:
         obs.close()
@@ -117,10 +117,10 @@ def test_px4_source_alone_on_the_heavy_corner(procs):
         )
         last = obs.diag[-1].values
         assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
-        # measured (lockstep): 2.7 cm (was 7.5 cm before the gain scheduling and the leash), 1.0 % (4.5 %),
-        # 1.0 cm (3.6 cm)
-        assert np.abs(hover - 2.0).max() <= 0.04
-        assert overshoot <= 0.025
-        assert late <= 0.02
+        # measured (lockstep): 1.3 cm (7.5 cm before the gain scheduling and the leash, 2.7 cm before d learnt a
+        # manoeuvre's drag error), 0.0 % (4.5 %, 1.0 %), 0.5 cm (3.6 cm, 1.0 cm)
+        assert np.abs(hover - 2.0).max() <= 0.02
+        assert overshoot <= 0.01
+        assert late <= 0.01
     finally:
         obs.close()

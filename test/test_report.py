@@ -210,13 +210,20 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert m["takeoff_overshoot_max"] <= 0.014  # measured 0.9-1.2 %
         assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0 s (never out)
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
-    for case in ("GPS reference, barometer and SLAM fused", "barometer alone", "SLAM alone"):
+    for case in ("GPS reference, barometer fused", "GPS reference, barometer and SLAM fused", "barometer alone",
+                 "SLAM alone"):  # issue 10's noise cases (GPS with the barometer) and the default
         m = rows[case]
-        assert m["u_std_max"] <= {"barometer alone": 0.0105}.get(case, 0.0095)  # targets 0.02, 0.01 SLAM alone
-        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0020-0.0026
-        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.5-8.3 %
-        assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
+        # targets 0.02, 0.01 SLAM alone; measured 0.0088-0.0099
+        assert m["u_std_max"] <= {"barometer alone": 0.0105, "GPS reference, barometer fused": 0.0102}.get(case, 0.0095)
+        assert m["u_step_max_max"] <= 0.0031  # target 0.02; measured 0.0020-0.0030
+        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.5-8.4 %
         assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.6
+        if case != "GPS reference, barometer fused":
+            assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
+    # open: with GPS the reference and only the barometer fused, the heavy slow-motor take-offs touch the
+    # in-flight maximum (25 commands on the corners, 65 over the draws; target none)
+    pg = rows["GPS reference, barometer fused"]
+    assert 0 < pg["limit_samples_max"] <= 30 and pg["hover_rms_m_max"] <= 0.04 and pg["overshoot_max"] <= 0.065
     assert rows["barometer alone"]["overshoot_max"] <= 0.05  # target 10 % worst; measured 4.2 %
     assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.075  # target 10 %; measured 6.5 %
     # the 16 corners and 1000 draws (issue 9 and 10's targets are over both)
