@@ -273,6 +273,9 @@ class LoopClient:
             self.wait_until(lambda: self.truth_s >= t_s, f"simulated time stuck at {self.truth_s:.3f} s", timeout_s)
             return
         self.sync()  # what the controller was sent is taken before the clock goes on
+        # and the ground truth reaches this client: samples published before its subscription matched are
+        # lost (a second vehicle's observer, discovered late on a loaded machine, once saw none of 0-1 s)
+        self.wait_until(lambda: self.truth_publishers() > 0, "no ground-truth publisher matched", timeout_s)
         with self._cond:
             self.sim_diag = {}  # a pause seen before this call is not this one
         ok = self.set_params(SIMULATOR_NODE, {"pause_at_s": float(t_s)})
