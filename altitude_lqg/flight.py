@@ -261,7 +261,8 @@ class FlightController:
             u = lo if u_cmd != u_cmd else min(max(u_cmd, lo), hi)
         return u_cmd, u
 
-    def _flight_bounds(self) -> tuple[float, float]:
+    def flight_bounds(self) -> tuple[float, float]:
+        """The command's bounds in flight: the in-flight limits inside the hard output limits."""
         lim = self.limits
         return max(self.u_min, lim.min_flight_thrust), min(self.u_max, lim.max_flight_thrust)
 
@@ -280,7 +281,7 @@ class FlightController:
                 self.phase = LANDED
                 return self._tick_one(setpoint)
             frac = min(1.0, self._phase_t / lim.spool_time_s)
-            lo, hi = self._flight_bounds()
+            lo, hi = self.flight_bounds()
             target = min(max(SPOOL_FRACTION * float(self.hover_command()), lo), hi)
             self.u = self.u_cmd = self.u_roll = self._spool_from + frac * (target - self._spool_from)
             if frac >= 1.0:
@@ -297,7 +298,7 @@ class FlightController:
             self.phase = FLIGHT
             self.traj.set_limits(self._traj_limits)
         self.traj.step(None if self.phase == LANDING else setpoint)
-        lo, hi = self._flight_bounds()
+        lo, hi = self.flight_bounds()
         tr = self.traj
         z, v = float(f.z), float(f.v)
         if self.phase == FLIGHT:
@@ -362,7 +363,7 @@ class FlightController:
         """The common case of a Monte Carlo batch: every vehicle in flight, none landing."""
         f, dt = self.filter, self._dt
         self._phase_t = self._phase_t + dt
-        lo, hi = self._flight_bounds()
+        lo, hi = self.flight_bounds()
         shared = self._shared
         if shared is not None and np.ptp(setpoint) == 0.0:
             shared.step(float(setpoint[0]))
@@ -397,7 +398,7 @@ class FlightController:
         self._phase_t = np.where(start, 0.0, self._phase_t)
         ph = np.where(start, TAKEOFF, ph)
         ph = np.where((ph == TAKEOFF) & ~high, LANDED, ph)
-        lo, hi = self._flight_bounds()
+        lo, hi = self.flight_bounds()
         hover = np.clip(SPOOL_FRACTION * self.hover_command(), lo, hi)
         frac = np.minimum(1.0, self._phase_t / lim.spool_time_s)
         spooled = (ph == TAKEOFF) & (frac >= 1.0)

@@ -386,14 +386,14 @@ class FusedEstimator(SetpointMixin):
             u = hover - self._k_brake * (float(f.v) + cfg.failsafe_descent_mps)
         else:
             u = hover - cfg.failsafe_margin
-        lo, hi = self.flight._flight_bounds()
+        lo, hi = self.flight.flight_bounds()
         u = min(max(u, lo), hi)
         f.predict(self.flight.filter_input(u))
         return u
 
     def _await_first_sample(self) -> float:
         """A start in the air before any sample: the learnt hover command, the filter held where it started."""
-        lo, hi = self.flight._flight_bounds()
+        lo, hi = self.flight.flight_bounds()
         return min(max(float(self.flight.hover_command()), lo), hi)
 
     def _clip(self, u: float) -> float:

@@ -82,10 +82,18 @@ def fly(
     )
 
 
-def _first(mask: np.ndarray, t: np.ndarray) -> np.ndarray:
+def first_time(mask: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Per row: the first t where mask holds, NaN if never."""
     idx = np.argmax(mask, axis=1)
     return np.where(mask.any(axis=1), t[idx], np.nan)
+
+
+def arrival_time(
+    t: np.ndarray, r_traj: np.ndarray, target: float, since_s: float, until_s: float = math.inf
+) -> np.ndarray:
+    """Per vehicle: when its trajectory arrives, the first t in [since_s, until_s) with the reference within
+    5 mm of ``target``; NaN if never."""
+    return first_time((t[None, :] >= since_s) & (np.abs(r_traj - target) < 0.005) & (t[None, :] < until_s), t)
 
 
 def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = None) -> dict[str, np.ndarray]:
@@ -96,8 +104,7 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     phase, r_traj = extra["phase"], extra["r_traj"]
     n = z.shape[0]
     dt = float(t[1] - t[0])
-    arrived = (t[None, :] >= sc.takeoff_s) & (np.abs(r_traj - sc.hover_m) < 0.005) & (t[None, :] < sc.step_s)
-    takeoff_end = _first(arrived, t)
+    takeoff_end = arrival_time(t, r_traj, sc.hover_m, sc.takeoff_s, sc.step_s)
     out: dict[str, np.ndarray] = {"takeoff_end_s": takeoff_end}
     # the trajectory waits for a vehicle that lags (the leash): how long the take-off took, and its peak
     out["takeoff_s"] = takeoff_end - sc.takeoff_s
@@ -126,8 +133,7 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     out["trim_s"] = np.where(valid, settle_time(z, t, takeoff_end, sc.step_s, sc.hover_m, sc.trim_band_m), np.nan)
     # the same for the step: from its trajectory's end until the landing
     target = sc.hover_m + sc.step_m
-    arrived = (t[None, :] >= sc.step_s) & (np.abs(r_traj - target) < 0.005) & (t[None, :] < sc.land_s)
-    step_end = _first(arrived, t)
+    step_end = arrival_time(t, r_traj, target, sc.step_s, sc.land_s)
     out["step_settle_s"] = settle_time(z, t, step_end, sc.land_s, target, sc.trim_band_m)
     after = (t >= sc.step_s) & (t < sc.land_s)
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
@@ -139,9 +145,9 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     hi = lim.max_flight_thrust
     out["limit_samples"] = ((flying & (u <= lo + 1e-9)) | (flying & (u >= hi - 1e-9))).sum(axis=1).astype(float)
     landed_after = (phase == LANDED) & (t[None, :] >= sc.land_s)
-    out["landing_s"] = _first(landed_after, t) - sc.land_s
+    out["landing_s"] = first_time(landed_after, t) - sc.land_s
     touch = (z <= 0.0) & (t[None, :] >= sc.land_s)
-    first_touch = _first(touch, t)
+    first_touch = first_time(touch, t)
     out["bounce_m"] = np.array(
         [z[i, t >= first_touch[i]].max() if math.isfinite(first_touch[i]) else np.nan for i in range(n)]
     )

@@ -6,7 +6,7 @@ import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
-from altitude_lqg.fused_evaluation import settle_time
+from altitude_lqg.fused_evaluation import arrival_time, first_time, settle_time
 from altitude_lqg.model import load_plant
 from altitude_lqg.simulation import simulate_fused
 from altitude_lqg.trajectory import TrajectoryLimits
@@ -18,12 +18,6 @@ CORNERS = BOX.corners()
 @pytest.fixture(scope="module")
 def gains():
     return design(BOX.nominal, FUSED_WEIGHTS)
-
-
-def _arrival(t: np.ndarray, r_traj: np.ndarray, since_s: float, target: float) -> np.ndarray:
-    """Per vehicle: when the trajectory arrives at ``target`` (within 5 mm) after ``since_s``."""
-    arrived = (t[None, :] >= since_s) & (np.abs(r_traj - target) < 0.005)
-    return np.where(arrived.any(axis=1), t[np.argmax(arrived, axis=1)], np.nan)
 
 
 def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
@@ -48,8 +42,8 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     down = t >= down_s
     over_up = (z[:, up].max(axis=1) - 7.0) / 5.0
     over_down = (2.0 - z[:, down].min(axis=1)) / 5.0
-    settle_up = settle_time(z, t, _arrival(t, res.extra["r_traj"], up_s, 7.0), down_s, 7.0, 0.05)
-    settle_down = settle_time(z, t, _arrival(t, res.extra["r_traj"], down_s, 2.0), end_s, 2.0, 0.05)
+    settle_up = settle_time(z, t, arrival_time(t, res.extra["r_traj"], 7.0, up_s), down_s, 7.0, 0.05)
+    settle_down = settle_time(z, t, arrival_time(t, res.extra["r_traj"], 2.0, down_s), end_s, 2.0, 0.05)
     climb = res.v[:, up].max(axis=1)
     descent = -res.v[:, down].min(axis=1)
     traj = TrajectoryLimits()
@@ -76,7 +70,7 @@ def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
     t, z, phase = res.t, res.z, res.extra["phase"]
     after = t >= land_s
     landed = (phase == LANDED) & after[None, :]
-    landing_s = np.where(landed.any(axis=1), t[np.argmax(landed, axis=1)], np.nan) - land_s
+    landing_s = first_time(landed, t) - land_s
     first_touch = np.argmax((z <= 0.0) & after[None, :], axis=1)
     bounce = np.array([z[i, k:].max() for i, k in enumerate(first_touch)])
     stays = np.array([np.all(phase[i, k:] == LANDED) for i, k in enumerate(np.argmax(landed, axis=1))])

@@ -304,14 +304,15 @@ def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
 def test_gps_alone_holds_every_corner_for_a_minute(gains) -> None:
     """Issue 9's GPS-alone target offline (barometer and SLAM absent; GPS's altitude and Doppler velocity):
     take-off to 2 m, then 60 s of hover from 5 s after the take-off trajectory, on the 16 corners."""
-    from altitude_lqg.fused_evaluation import FusedScenario, fly
+    from altitude_lqg.fused_evaluation import FusedScenario, arrival_time, fly
 
     sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=90.0)
     res = fly(BOX.corners(), gains, ("gps",), "gps", 0, sc)
-    t, z, r = res.t, res.z, res.extra["r_traj"]
+    t, z = res.t, res.z
+    ends = arrival_time(t, res.extra["r_traj"], 2.0, 0.0)
     own, err, took = [], [], []
     for i in range(len(BOX.corners())):
-        end = t[np.argmax(np.abs(r[i] - 2.0) < 0.005)]
+        end = ends[i]
         w = (t >= end + 5.0) & (t < end + 65.0)
         assert np.all(np.isfinite(z[i])) and t[-1] >= end + 64.9, (i, end)
         own.append(z[i, w].std())
@@ -327,16 +328,17 @@ def test_a_minute_of_hover_keeps_the_estimate_on_the_truth_on_every_corner(gains
     """Issue 9: every source fused, the barometer, SLAM or GPS the reference, 60 s of hover from 5 s after
     the take-off trajectory on the 16 corners: estimate minus truth (frame error included) <= 5 cm RMS,
     and no drift (the hover's last 10 s against its first)."""
-    from altitude_lqg.fused_evaluation import FusedScenario, fly
+    from altitude_lqg.fused_evaluation import FusedScenario, arrival_time, fly
 
     sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=80.0)
     measured = {"pressure": (0.0110, 0.0137), "slam": (0.0055, 0.0074), "gps": (0.0086, 0.0076)}
     for ref, (rms_measured, drift_measured) in measured.items():
         res = fly(BOX.corners(), gains, ("pressure", "gps", "slam"), ref, 0, sc)
-        t, z, zh, r = res.t, res.z, res.z_hat, res.extra["r_traj"]
+        t, z, zh = res.t, res.z, res.z_hat
+        ends = arrival_time(t, res.extra["r_traj"], 2.0, 0.0)
         rms, drift = [], []
         for i in range(len(BOX.corners())):
-            end = t[np.argmax(np.abs(r[i] - 2.0) < 0.005)]
+            end = ends[i]
             w = (t >= end + 5.0) & (t < end + 65.0)
             assert t[-1] >= end + 64.9, (ref, i)
             rms.append(np.sqrt(np.mean((zh[i, w] - z[i, w]) ** 2)))
