@@ -2,8 +2,8 @@
 
     evaluate [--plant FILE] [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
              [--source pressure|gps|slam] [--no-gusts]
-    evaluate --estimator fused [--source S] [--sources a,b,...] [--plant FILE] [--gains FILE] [--draws N]
-             [--seed S] [--out DIR] [--json]
+    evaluate --estimator fused [--source S] [--sources a,b,...] [--hover-s SECONDS] [--plant FILE]
+             [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
 
 Writes evaluation.md, evaluation.json and PNG figures into DIR (default ./evaluation); ``--json``
 prints the JSON object on stdout, otherwise a short summary. Bad input: one line on stderr, exit 2.
@@ -11,7 +11,9 @@ prints the JSON object on stdout, otherwise a short summary. Bad input: one line
 ``--estimator fused`` flies the fused estimator with the flight controller (take-off from the ground, hover,
 a 1 m step, landing; :mod:`altitude_lqg.fused_evaluation`): ``--source`` is the height reference, every
 source present and fused unless ``--sources`` names the ones present (``--sources gps``: GPS alone); it
-writes fused_evaluation.json. The default design is then ``FUSED_WEIGHTS``.
+writes fused_evaluation.json. The default design is then ``FUSED_WEIGHTS``. ``--hover-s``: instead, take-off
+and a hover of that many seconds from 5 s after the take-off trajectory (RMS about its own mean, the frame
+error against the frame-zero uncertainty the filter reports, drift: ``hover_monte_carlo``).
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gusts", action="store_true", help="skip the gust and turbulence scenarios")
     p.add_argument("--estimator", default="ltr", help="ltr (the paper's observer, default) or fused")
     p.add_argument("--sources", default="", help="with --estimator fused: the sources present, comma-separated")
+    p.add_argument(
+        "--hover-s", default="", help="with --estimator fused: fly only a hover of this many seconds (e.g. 60)"
+    )
     return p
 
 
@@ -63,15 +68,34 @@ def _sources(text: str, reference: str) -> tuple[str, ...]:
     return names
 
 
+MAX_HOVER_S = 3600.0
+
+
+def _hover_s(text: str) -> float | None:
+    if not text:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise UserError(f"--hover-s must be a number of seconds, got {text!r}") from None
+    if not 10.0 <= value <= MAX_HOVER_S:  # NaN fails too
+        raise UserError(f"--hover-s must be in [10, {MAX_HOVER_S:g}] s, got {text}")
+    return value
+
+
 def run_fused(args: argparse.Namespace, draws: int, seed: int) -> int:
-    from altitude_lqg.fused_evaluation import monte_carlo
+    from altitude_lqg.fused_evaluation import hover_monte_carlo, monte_carlo
 
     sources = _sources(args.sources, args.source)
+    hover_s = _hover_s(args.hover_s)
     box = load_plant(args.plant)
     gains = load_gains_file(args.gains) if args.gains else design(box.nominal, FUSED_WEIGHTS)
     out = Path(args.out)
     t0, c0 = time.perf_counter(), time.process_time()
-    result = monte_carlo(box, gains, sources, args.source, draws, seed)
+    if hover_s is None:
+        result = monte_carlo(box, gains, sources, args.source, draws, seed)
+    else:
+        result = hover_monte_carlo(box, gains, sources, args.source, draws, seed, window_s=hover_s)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     result.pop("per_draw")
     result["config"] = {
@@ -90,14 +114,25 @@ def run_fused(args: argparse.Namespace, draws: int, seed: int) -> int:
         print(json.dumps(result))
         return 0
     s = result["summary"]
-    print(
-        f"fused, reference {args.source}, sources {','.join(sources)}: {s['draws']} draws, stable "
-        f"{_fmt(s['stable_fraction'], 100, '%')}; hover RMS max {_fmt(s['hover_rms_m_max'], 100, ' cm')} "
-        f"(about its mean {_fmt(s['hover_own_rms_m_max'], 100, ' cm')}); "
-        f"command std max {_fmt(s['u_std_max'], 1, '')}, "
-        f"step max {_fmt(s['u_step_max_max'], 1, '')}, above 10 Hz max {_fmt(s['u_hf_fraction_max'], 100, '%')}; "
-        f"overshoot max {_fmt(s['overshoot_max'], 100, '%')}; landing max {_fmt(s['landing_s_max'], 1, ' s')}"
-    )
+    if hover_s is not None:
+        print(
+            f"fused, reference {args.source}, sources {','.join(sources)}, {hover_s:g} s of hover: {s['draws']} "
+            f"draws, stable {_fmt(s['stable_fraction'], 100, '%')}; RMS about its own mean max "
+            f"{_fmt(s['own_rms_m_max'], 100, ' cm')} (99th percentile {_fmt(s['own_rms_m_p99'], 100, ' cm')}); "
+            f"|z - setpoint| max {_fmt(s['error_abs_max_m'], 100, ' cm')}, within 1 m + the frame-zero std "
+            f"({_fmt(s['frame_std_m_max'], 100, ' cm')}) {_fmt(s['within_error_bound_fraction'], 100, '%')}; "
+            f"frame error within 2 std {_fmt(s['frame_within_2sigma_fraction'], 100, '%')}; drift max "
+            f"{_fmt(s['drift_abs_max_m'], 100, ' cm')}"
+        )
+    else:
+        print(
+            f"fused, reference {args.source}, sources {','.join(sources)}: {s['draws']} draws, stable "
+            f"{_fmt(s['stable_fraction'], 100, '%')}; hover RMS max {_fmt(s['hover_rms_m_max'], 100, ' cm')} "
+            f"(about its mean {_fmt(s['hover_own_rms_m_max'], 100, ' cm')}); "
+            f"command std max {_fmt(s['u_std_max'], 1, '')}, "
+            f"step max {_fmt(s['u_step_max_max'], 1, '')}, above 10 Hz max {_fmt(s['u_hf_fraction_max'], 100, '%')}; "
+            f"overshoot max {_fmt(s['overshoot_max'], 100, '%')}; landing max {_fmt(s['landing_s_max'], 1, ' s')}"
+        )
     print(f"wrote {out / 'fused_evaluation.json'} in {elapsed:.1f} s (cpu {cpu:.1f} s)")
     return 0
 
@@ -128,6 +163,8 @@ def run(argv: list[str] | None) -> int:
         return run_fused(args, draws, seed)
     if args.sources:
         raise UserError("--sources needs --estimator fused (the LTR observer flies one source)")
+    if args.hover_s:
+        raise UserError("--hover-s needs --estimator fused")
     box = load_plant(args.plant)
     gains = load_gains_file(args.gains) if args.gains else design(box.nominal)
     out = Path(args.out)

@@ -9,6 +9,8 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 5 mm of the setpoint and at rest):
 
 * stable: finite, and over the 4 s before the landing peak-to-peak z < 0.3 m and |z - setpoint| < 1 m;
+* the step down (``step_down_s``, optional): its undershoot below the hover [fraction of the step] and its
+  settling time; the largest climb and descent rates in flight before the landing (take-off and steps);
 * hover window: 10 s from 5 s after the take-off end (cut at the step): RMS of z about the setpoint
   (the frame error included), RMS of z about its own mean, the frame error (mean z - setpoint);
 * command quality in that window: std of the thrust command, largest sample-to-sample step, the
@@ -26,7 +28,7 @@ Metrics per draw (z the true altitude; "take-off end": when the take-off traject
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -44,6 +46,7 @@ class FusedScenario:
     hover_m: float = 2.0
     step_s: float = 22.0
     step_m: float = 1.0
+    step_down_s: float = math.inf  # back to hover_m (a step down as large as the step up)
     land_s: float = 34.0
     duration_s: float = 42.0
     hover_delay_s: float = 5.0
@@ -54,7 +57,12 @@ class FusedScenario:
     def setpoint(self, t: float) -> float:
         if t < self.takeoff_s or t >= self.land_s:
             return 0.0
-        return self.hover_m + (self.step_m if t >= self.step_s else 0.0)
+        return self.hover_m + (self.step_m if self.step_s <= t < self.step_down_s else 0.0)
+
+    @property
+    def step_end_s(self) -> float:
+        """When the step up's hold ends (the step down, or the landing)."""
+        return min(self.step_down_s, self.land_s)
 
 
 def fly(
@@ -131,15 +139,26 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
             out[key][rows] = value
     # trim: from the take-off end until z stays within the band (until the step); never: NaN
     out["trim_s"] = np.where(valid, settle_time(z, t, takeoff_end, sc.step_s, sc.hover_m, sc.trim_band_m), np.nan)
-    # the same for the step: from its trajectory's end until the landing
+    # the same for the step: from its trajectory's end until the step down or the landing
     target = sc.hover_m + sc.step_m
-    step_end = arrival_time(t, r_traj, target, sc.step_s, sc.land_s)
-    out["step_settle_s"] = settle_time(z, t, step_end, sc.land_s, target, sc.trim_band_m)
-    after = (t >= sc.step_s) & (t < sc.land_s)
+    step_end = arrival_time(t, r_traj, target, sc.step_s, sc.step_end_s)
+    out["step_settle_s"] = settle_time(z, t, step_end, sc.step_end_s, target, sc.trim_band_m)
+    after = (t >= sc.step_s) & (t < sc.step_end_s)
     out["overshoot"] = (z[:, after].max(axis=1) - target) / sc.step_m
+    if sc.step_down_s < sc.land_s:  # the step down: its undershoot below hover_m and settling
+        down_end = arrival_time(t, r_traj, sc.hover_m, sc.step_down_s, sc.land_s)
+        out["step_down_settle_s"] = settle_time(z, t, down_end, sc.land_s, sc.hover_m, sc.trim_band_m)
+        down = (t >= sc.step_down_s) & (t < sc.land_s)
+        out["step_down_overshoot"] = (sc.hover_m - z[:, down].min(axis=1)) / sc.step_m
+    # vertical speed in flight before the landing (the take-off's climb and the steps'): the trajectory's
+    # limits are TrajectoryLimits' climb and descent rates
+    flight_window = (t >= sc.takeoff_s) & (t < sc.land_s)
+    out["climb_rate_mps"] = res.v[:, flight_window].max(axis=1)
+    out["descent_rate_mps"] = -res.v[:, flight_window].min(axis=1)
     last = (t >= sc.land_s - 4.0) & (t < sc.land_s)
     finite = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(u), axis=1)
-    out["stable"] = finite & (np.ptp(z[:, last], axis=1) < 0.3) & (np.abs(z[:, last] - target).max(axis=1) < 1.0)
+    held = sc.setpoint(sc.land_s - 1e-9)  # the setpoint held before the landing (after a step down: hover_m)
+    out["stable"] = finite & (np.ptp(z[:, last], axis=1) < 0.3) & (np.abs(z[:, last] - held).max(axis=1) < 1.0)
     flying = phase == FLIGHT
     lo = lim.min_flight_thrust
     hi = lim.max_flight_thrust
@@ -177,27 +196,80 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
     n = int(m["stable"].size)
     s: dict[str, float | int | None] = {"draws": n, "stable_fraction": float(m["stable"].mean()) if n else None}
     for key in (
-        "hover_rms_m",
-        "hover_own_rms_m",
-        "u_std",
-        "u_step_max",
-        "u_hf_fraction",
-        "overshoot",
-        "takeoff_s",
-        "takeoff_overshoot",
-        "trim_s",
-        "step_settle_s",
-        "landing_s",
-        "bounce_m",
-        "limit_samples",
+        k
+        for k in (
+            "hover_rms_m",
+            "hover_own_rms_m",
+            "u_std",
+            "u_step_max",
+            "u_hf_fraction",
+            "overshoot",
+            "takeoff_s",
+            "takeoff_overshoot",
+            "trim_s",
+            "step_settle_s",
+            "step_down_settle_s",
+            "step_down_overshoot",
+            "climb_rate_mps",
+            "descent_rate_mps",
+            "landing_s",
+            "bounce_m",
+            "limit_samples",
+        )
+        if k in m
     ):
         s[f"{key}_max"] = _stat(m[key], np.max)
         s[f"{key}_median"] = _stat(m[key], np.median)
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
     s["not_trimmed"] = int(np.sum(~np.isfinite(m["trim_s"])))
     s["step_not_settled"] = int(np.sum(~np.isfinite(m["step_settle_s"])))
+    if "step_down_settle_s" in m:
+        s["step_down_not_settled"] = int(np.sum(~np.isfinite(m["step_down_settle_s"])))
     s["not_landed"] = int(np.sum(~np.isfinite(m["landing_s"])))
     return s
+
+
+def _plants(box: PlantBox, draws: int, seed: int) -> list[PlantParams]:
+    """The 16 corners, ``draws`` random plants, and the nominal as the last vehicle (its noise streams
+    those of index 16 + draws): flown alone, its one vehicle cost as much as a batch of a thousand (the
+    per-tick cost is Python's, not the batch's)."""
+    return [*box.corners(), *box.sample(np.random.default_rng(seed), draws), box.nominal]
+
+
+PerDraw = Callable[[SimResult, FusedScenario], dict[str, np.ndarray]]
+
+
+def _monte_carlo(
+    box: PlantBox,
+    gains: DigitalGains,
+    sources: Sequence[str],
+    reference: str,
+    draws: int,
+    seed: int,
+    sc: FusedScenario,
+    batch_size: int,
+    per_draw: PerDraw,
+    summary: Callable[[dict[str, np.ndarray]], dict],
+) -> dict:
+    """Fly the corners, the draws and the nominal (last) in batches; ``per_draw`` metrics, ``summary`` of them
+    over all and over the corners, and the nominal's."""
+    plants = _plants(box, draws, seed)
+    n = len(plants) - 1
+    parts = []
+    for start in range(0, len(plants), batch_size):
+        res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
+        parts.append(per_draw(res, sc))
+    every = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    m = {k: v[:n] for k, v in every.items()}
+    return {
+        "sources": list(sources),
+        "reference": reference,
+        "scenario": asdict(sc),
+        "summary": summary(m),
+        "corners": summary({k: v[:16] for k, v in m.items()}),
+        "nominal": {k: float(v[n]) for k, v in every.items()},
+        "per_draw": m,
+    }
 
 
 def monte_carlo(
@@ -218,24 +290,92 @@ def monte_carlo(
     draws differ slightly from the corners alone (``draws=0``: what the report's corner table flies). The
     nominal plant is flown in the last batch."""
     sc = scenario or FusedScenario()
-    plants = box.corners() + box.sample(np.random.default_rng(seed), draws)
-    n = len(plants)
-    # the nominal rides along as the last vehicle (its noise streams those of index n): flown alone, its one
-    # vehicle cost as much as a batch of a thousand (the per-tick cost is Python's, not the batch's)
-    plants.append(box.nominal)
-    parts = []
-    for start in range(0, len(plants), batch_size):
-        res = fly(plants[start : start + batch_size], gains, sources, reference, seed, sc, seed_offset=start)
-        parts.append(metrics(res, sc))
-    every = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    m = {k: v[:n] for k, v in every.items()}
-    nominal = {k: v[n:] for k, v in every.items()}
+    return _monte_carlo(box, gains, sources, reference, draws, seed, sc, batch_size, metrics, summarise)
+
+
+# issue 10's 5 m steps: up at 22 s, down at 34 s (5 m at 1.5 m/s up, 1 m/s down take 4-6 s with the
+# acceleration), landing from the 2 m hover at 46 s
+STEPS_5M = FusedScenario(step_m=5.0, step_down_s=34.0, land_s=46.0, duration_s=54.0)
+
+
+def hover_scenario(window_s: float = 60.0) -> FusedScenario:
+    """Take-off to 2 m, then only the hover: a window of ``window_s`` from 5 s after the take-off trajectory
+    (GPS alone's slowest take-off of the 1016 draws ends at 18 s; 25 s leave room). Recorded every 10 ms."""
+    return FusedScenario(
+        step_s=math.inf, land_s=math.inf, duration_s=25.0 + window_s, hover_window_s=window_s, record_every=10
+    )
+
+
+# a hover wandering this far from its setpoint has lost the altitude (GPS alone's worst draw: 1.5 m)
+LOST_ALTITUDE_M = 3.0
+
+
+def hover_metrics(res: SimResult, sc: FusedScenario) -> dict[str, np.ndarray]:
+    """Per draw, over the hover window of ``sc`` (the whole window, or NaN where the run ends first): RMS of
+    z about its own mean, the frame error (mean z - setpoint), the largest |z - setpoint|, the drift (mean
+    of the window's last 10 s minus its first 10 s), the frame zero's uncertainty the filter reported at
+    lift-off, the take-off's duration, and stable (finite, the window complete, never ``LOST_ALTITUDE_M``
+    from the setpoint)."""
+    t, z = res.t, res.z
+    extra = res.extra or {}
+    n = z.shape[0]
+    end = arrival_time(t, extra["r_traj"], sc.hover_m, sc.takeoff_s)
+    dt = float(t[1] - t[0])
+    size = round(sc.hover_window_s / dt)
+    tenth = max(1, round(min(10.0, sc.hover_window_s / 2) / dt))
+    start = np.searchsorted(t, np.where(np.isfinite(end), end + sc.hover_delay_s, np.inf))
+    rows = np.flatnonzero(start + size <= t.size)
+    out = {k: np.full(n, np.nan) for k in ("own_rms_m", "frame_error_m", "error_abs_max_m", "drift_m")}
+    zi = z[rows[:, None], start[rows, None] + np.arange(size)]
+    out["own_rms_m"][rows] = zi.std(axis=1)
+    out["frame_error_m"][rows] = zi.mean(axis=1) - sc.hover_m
+    out["error_abs_max_m"][rows] = np.abs(zi - sc.hover_m).max(axis=1)
+    out["drift_m"][rows] = zi[:, -tenth:].mean(axis=1) - zi[:, :tenth].mean(axis=1)
+    finite = np.all(np.isfinite(z), axis=1)
+    out["stable"] = finite & (out["error_abs_max_m"] < LOST_ALTITUDE_M)
+    out["frame_std_m"] = np.asarray(extra["frame_std_m"], dtype=float)
+    out["takeoff_s"] = end - sc.takeoff_s
+    return out
+
+
+def summarise_hover(m: dict[str, np.ndarray], error_bound_m: float = 1.0) -> dict[str, float | int | None]:
+    """Issue 9's GPS-alone criteria: RMS about its own mean; |z - setpoint| <= ``error_bound_m`` plus the
+    reported frame-zero uncertainty; the frame error within 2 sigma of that uncertainty; drift."""
+    n = int(m["stable"].size)
+    own = m["own_rms_m"]
+    bound = error_bound_m + m["frame_std_m"]
     return {
-        "sources": list(sources),
-        "reference": reference,
-        "scenario": asdict(sc),
-        "summary": summarise(m),
-        "corners": summarise({k: v[:16] for k, v in m.items()}),
-        "nominal": {k: float(v[0]) for k, v in nominal.items()},
-        "per_draw": m,
+        "draws": n,
+        "stable_fraction": float(m["stable"].mean()) if n else None,
+        "incomplete": int(np.sum(~np.isfinite(own))),
+        "own_rms_m_max": _stat(own, np.max),
+        "own_rms_m_p99": _stat(own, lambda v: np.percentile(v, 99)),
+        "own_rms_m_median": _stat(own, np.median),
+        "error_abs_max_m": _stat(m["error_abs_max_m"], np.max),
+        "error_bound_m": error_bound_m,
+        "within_error_bound_fraction": float(np.mean(m["error_abs_max_m"] <= bound)) if n else None,
+        "frame_std_m_max": _stat(m["frame_std_m"], np.max),
+        "frame_std_m_min": _stat(m["frame_std_m"], np.min),
+        "frame_error_abs_max_m": _stat(np.abs(m["frame_error_m"]), np.max),
+        "frame_within_2sigma_fraction": float(np.mean(np.abs(m["frame_error_m"]) <= 2 * m["frame_std_m"]))
+        if n
+        else None,
+        "drift_abs_max_m": _stat(np.abs(m["drift_m"]), np.max),
+        "takeoff_s_max": _stat(m["takeoff_s"], np.max),
     }
+
+
+def hover_monte_carlo(
+    box: PlantBox,
+    gains: DigitalGains,
+    sources: Sequence[str],
+    reference: str,
+    draws: int,
+    seed: int,
+    window_s: float = 60.0,
+    batch_size: int = 512,
+) -> dict:
+    """A long hover (:func:`hover_scenario`) on the 16 corners and ``draws`` random plants (the nominal in
+    the last batch): the summary of :func:`hover_metrics` over all, over the corners, and the nominal's."""
+    sc = hover_scenario(window_s)
+    return _monte_carlo(box, gains, sources, reference, draws, seed, sc, batch_size, hover_metrics, summarise_hover)

@@ -246,6 +246,7 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
     ``size.fused_draws``, the corners and that many random draws flown together."""
     from altitude_lqg.design import FUSED_WEIGHTS
     from altitude_lqg.fused_design import analyse_flown
+    from altitude_lqg.fused_evaluation import STEPS_5M, hover_monte_carlo
     from altitude_lqg.fused_evaluation import monte_carlo as fused_monte_carlo
 
     gains = design(box.nominal, FUSED_WEIGHTS)
@@ -271,6 +272,14 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
         if size.fused_draws:
             r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
             out["monte_carlo_draws"].append({**case, **r["summary"]})
+    if size.fused_draws:  # issue 10's 5 m steps, every source fused, the node's default reference
+        r = fused_monte_carlo(
+            box, gains, ONBOARD_SOURCES, "pressure", size.fused_draws, size.seed, STEPS_5M, batch_size=512
+        )
+        out["steps_5m"] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
+    if size.fused_draws:  # issue 9's GPS-alone target is over a minute of hover
+        r = hover_monte_carlo(box, gains, ("gps",), "gps", size.fused_draws, size.seed)
+        out["gps_alone_minute"] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
     return out
 
 
@@ -476,7 +485,57 @@ def render_fused(d: dict) -> str:
             "|---|---|---|---|---|---|---|---|---|",
         ]
         lines += [_fused_row(m, 1) + f" {_v(m['limit_samples_max'], '.0f')} |" for m in draws]
+    steps = d.get("steps_5m")
+    if steps:
+        lines += ["", *_steps_5m_lines(steps)]
+    minute = d.get("gps_alone_minute")
+    if minute:
+        lines += ["", *_gps_minute_lines(minute)]
     return "\n".join(lines)
+
+
+def _steps_5m_lines(steps: dict) -> list[str]:
+    a = steps["all"]
+    lines = [
+        "5 m steps, every source fused, barometer reference (take-off to 2 m, up to 7 m at 22 s, down to 2 m at "
+        "34 s, landing at 46 s; targets: overshoot <= 10 %, within 5 cm 1 s after the trajectory, climb and "
+        "descent within the trajectory's 1.5 / 1.0 m/s, no command at an in-flight limit):",
+        "",
+        "| plants | stable | up: overshoot / within 5 cm after (max) | down: undershoot / within 5 cm after (max) "
+        "| climb / descent rate (max; take-off included) | samples at a limit (max) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, m in (("16 corners", steps["corners"]), (f"corners + {a['draws'] - 16} draws", a)):
+        lines.append(
+            f"| {label} | {_pct(m['stable_fraction'], 1)} | {_pct(m['overshoot_max'])} / "
+            f"{_v(m['step_settle_s_max'], '.1f')} s | {_pct(m['step_down_overshoot_max'])} / "
+            f"{_v(m['step_down_settle_s_max'], '.1f')} s | {_v(m['climb_rate_mps_max'], '.2f')} / "
+            f"{_v(m['descent_rate_mps_max'], '.2f')} m/s | {_v(m['limit_samples_max'], '.0f')} |"
+        )
+    return lines
+
+
+def _gps_minute_lines(minute: dict) -> list[str]:
+    a = minute["all"]
+    lines = [
+        f"GPS alone (its fix and Doppler velocity; barometer and SLAM absent), a minute of hover "
+        f"(`evaluate --estimator fused --source gps --sources gps --hover-s 60`; 60 s from 5 s after the take-off "
+        f"trajectory). The frame zero averages the fixes on the ground: {_cm(a['frame_std_m_max'])} std as the "
+        f"filter reports it at lift-off. Targets: stable, RMS about its own mean <= 0.3 m, |z - setpoint| <= "
+        f"{a['error_bound_m']:g} m + that std, the frame error within 2 std in >= 95 % of draws:",
+        "",
+        "| plants | stable | RMS about own mean: max / 99th pct / median | \\|z - setpoint\\| max | within "
+        "1 m + std | frame error max / within 2 std | drift (last 10 s - first 10 s) max | take-off (max) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, m in (("16 corners", minute["corners"]), (f"corners + {a['draws'] - 16} draws", a)):
+        lines.append(
+            f"| {label} | {_pct(m['stable_fraction'], 1)} | {_cm(m['own_rms_m_max'])} / {_cm(m['own_rms_m_p99'])} / "
+            f"{_cm(m['own_rms_m_median'])} | {_cm(m['error_abs_max_m'])} | {_pct(m['within_error_bound_fraction'], 1)}"
+            f" | {_cm(m['frame_error_abs_max_m'])} / {_pct(m['frame_within_2sigma_fraction'], 1)} | "
+            f"{_cm(m['drift_abs_max_m'])} | {_v(m['takeoff_s_max'], '.1f')} s |"
+        )
+    return lines
 
 
 def _fused_row(m: dict, stable_digits: int = 0) -> str:

@@ -43,7 +43,7 @@ class SimResult:
     z_hat: np.ndarray
     wind_mps: np.ndarray
     saturated_s: np.ndarray | None = None  # (n,) time [s] the command was clipped (u_cmd != u), every tick
-    extra: dict[str, np.ndarray] | None = None  # fused runs: r_traj, phase, d_hat, (n, k) each
+    extra: dict[str, np.ndarray] | None = None  # fused runs: r_traj, phase, d_hat (n, k); frame_std_m (n,)
 
 
 class PerDrawNoise:
@@ -248,8 +248,11 @@ def simulate_fused(
     for _, source in switches:
         if source not in sources:
             raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
+    frame_std = filt.frame_std_m()
     for k in range(steps):
         t = k * dt
+        if filt.landed:  # the frame zero's uncertainty until lift-off (pinned then: FusedFilter)
+            frame_std = filt.frame_std_m()
         while switches and t >= switches[0][0]:
             filt.set_reference(switches.pop(0)[1])
         for s in sources:
@@ -281,7 +284,7 @@ def simulate_fused(
         t=t_rec,
         r=sp_rec,
         **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")},
-        extra={"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"]},
+        extra={"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"], "frame_std_m": np.full(n, frame_std)},
     )
 
 

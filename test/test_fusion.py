@@ -156,3 +156,22 @@ def test_a_late_velocity_sample_is_compared_with_the_estimate_at_its_stamp(model
     assert float(f.v) == pytest.approx(0.5, abs=0.05)
     with pytest.raises(UserError, match="no velocity noise"):
         f.correct_velocity("pressure", 0.0)
+
+
+def test_gps_alone_in_flight_knows_z_to_what_its_fix_and_doppler_give(model: FusionModel) -> None:
+    """GPS alone (1 m fixes and 0.1 m/s Doppler at 5 Hz): the Doppler's dead reckoning walks with
+    sigma_v^2 T against fixes worth sigma_z^2 T, so the steady z variance cannot fall much below
+    sigma_v sigma_z T (0.141 m std); the filter's own is that (the README's GPS-alone minute: its hover
+    wanders by this much about its own mean, 13.7 cm in the median over the draws)."""
+    f = FusedFilter(model, "gps")
+    f.set_gps_only(True)
+    f.correct("gps", 0.0)
+    f.set_landed(False)
+    for k in range(60_000):  # a minute in flight
+        if k % 200 == 0:
+            f.correct("gps", 0.0)
+            f.correct_velocity("gps", 0.0)
+        f.predict(0.0)
+    bound = math.sqrt(0.1 * 1.0 * 0.2)
+    print(f"\nGPS alone in flight: z std {f.z_std_m():.4f} m, bound sigma_v sigma_z T {bound:.4f} m")
+    assert bound * 0.95 <= f.z_std_m() <= bound * 1.05  # measured 0.140

@@ -245,3 +245,32 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 16.7 cm over the
     # 10 s window (target 0.3 m); its 1 m step overshoots 70 % (no target for this loop)
     assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.18
+    # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
+    # everywhere, the frame error within 2 sigma of the reported frame-zero std (0.378 m: 7 fixes) in 98.4 %
+    # (target 95 %); open: RMS about its own mean 0.345 m on the worst draw (target 0.3; 99th percentile
+    # 0.273, median 0.137: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz
+    # give), 1 draw of 1016 beyond 1 m + that std (1.53 m)
+    # issue 10's 5 m steps (every source fused, barometer reference) on the corners and the 1000 draws: no
+    # command at an in-flight limit, overshoot 0.5-0.8 % (target 10 %), the step up within 5 cm 0.3 s after
+    # its trajectory (target 1 s); open: the step down within 5 cm only 3.4 s after its trajectory on the
+    # worst draw (0.6 s on the corners), the take-off climbs at up to 1.95 m/s, the descent at 1.20 m/s
+    # (the trajectory's 1.5 / 1.0 m/s; the slow motors' lag)
+    for plants, st in d["steps_5m"].items():
+        if plants == "scenario":
+            continue
+        assert st["stable_fraction"] == 1.0 and st["not_landed"] == 0, plants
+        assert st["limit_samples_max"] == 0 and st["overshoot_max"] <= 0.007, plants
+        assert st["step_settle_s_max"] <= 0.4 and st["step_not_settled"] == 0, plants
+        assert st["step_down_overshoot_max"] <= 0.009 and st["step_down_not_settled"] == 0, plants
+        assert 1.9 < st["climb_rate_mps_max"] <= 1.96 and 1.15 < st["descent_rate_mps_max"] <= 1.21, plants
+    assert 0.5 < d["steps_5m"]["corners"]["step_down_settle_s_max"] <= 0.7
+    assert 3.0 < d["steps_5m"]["all"]["step_down_settle_s_max"] <= 3.5
+    gm = d["gps_alone_minute"]
+    assert gm["corners"]["stable_fraction"] == gm["all"]["stable_fraction"] == 1.0
+    assert gm["all"]["draws"] == 1016 and gm["all"]["incomplete"] == 0
+    assert gm["corners"]["own_rms_m_max"] <= 0.24 and gm["corners"]["within_error_bound_fraction"] == 1.0
+    assert 0.3 < gm["all"]["own_rms_m_max"] <= 0.35 and gm["all"]["own_rms_m_p99"] <= 0.28
+    assert 0.998 <= gm["all"]["within_error_bound_fraction"] < 1.0
+    assert gm["all"]["frame_within_2sigma_fraction"] >= 0.98
+    assert 0.3 < gm["all"]["frame_std_m_max"] < 0.4
+
