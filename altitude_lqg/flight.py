@@ -199,7 +199,9 @@ class FlightController:
         if self.n is None:
             u = self._tick_one(float(setpoint_m))
         else:
-            u = self._tick_batch(np.broadcast_to(np.asarray(setpoint_m, dtype=float), (self.n,)))
+            sp = np.asarray(setpoint_m, dtype=float)
+            uniform = sp.ndim == 0  # one setpoint for the batch (the Monte Carlo)
+            u = self._tick_batch(np.full(self.n, float(sp)) if uniform else np.broadcast_to(sp, (self.n,)), uniform)
         self.filter.predict(self._design_input(u, self._sched), abs(self._plan.a))
         self._step_plan(setpoint_m)
         return u
@@ -210,7 +212,7 @@ class FlightController:
         if self.n is None:
             grounded = self.phase == LANDED or self.phase == TAKEOFF
         else:  # the batch's fast path: every vehicle in flight
-            grounded = not self._all_flying and bool(np.all((self.phase == LANDED) | (self.phase == TAKEOFF)))
+            grounded = not self._all_flying and bool(((self.phase == LANDED) | (self.phase == TAKEOFF)).all())
         if grounded:
             plan.reset(0.0)
             return
@@ -327,13 +329,13 @@ class FlightController:
         self.traj.set_limits(self._traj_limits)
         self.traj.reset(0.0)
 
-    def _tick_batch(self, setpoint: np.ndarray) -> np.ndarray:
-        if self._all_flying and setpoint.min() > self.limits.takeoff_altitude_m:
-            return self._tick_batch_flying(setpoint)
+    def _tick_batch(self, setpoint: np.ndarray, uniform: bool = False) -> np.ndarray:
+        if self._all_flying and (setpoint[0] if uniform else setpoint.min()) > self.limits.takeoff_altitude_m:
+            return self._tick_batch_flying(setpoint, uniform)
         self._unshare()  # leaving the fast path
         self._all_flying = False
         u = self._tick_batch_phases(setpoint)
-        self._all_flying = bool(np.all(self.phase == FLIGHT))
+        self._all_flying = bool((self.phase == FLIGHT).all())
         if self._all_flying and np.ptp(self.traj.r) == 0.0 and np.ptp(self.traj.v) == 0.0:
             # every vehicle took off together from the ground (z = 0 exactly while landed): one trajectory
             self._shared = ReferenceTrajectory(self.traj.limits, self._dt, float(self.traj.r[0]))
@@ -356,16 +358,16 @@ class FlightController:
 
     def _hold_trim_on_ground(self, flying) -> None:
         """The trim's uncertainty kept while the ground may still hold a vehicle in flight (fusion.py)."""
-        if np.any(flying & (self.filter.z < self.limits.tracking_leash_m)):
+        if (flying & (self.filter.z < self.limits.tracking_leash_m)).any():
             self.filter.hold_trim_uncertainty()
 
-    def _tick_batch_flying(self, setpoint: np.ndarray) -> np.ndarray:
+    def _tick_batch_flying(self, setpoint: np.ndarray, uniform: bool) -> np.ndarray:
         """The common case of a Monte Carlo batch: every vehicle in flight, none landing."""
         f, dt = self.filter, self._dt
         self._phase_t = self._phase_t + dt
         lo, hi = self.flight_bounds()
         shared = self._shared
-        if shared is not None and np.ptp(setpoint) == 0.0:
+        if shared is not None and (uniform or np.ptp(setpoint) == 0.0):
             shared.step(float(setpoint[0]))
             r, v_r, a_r = shared.r, shared.v, shared.a
         else:
@@ -373,14 +375,14 @@ class FlightController:
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         leash = self._leash()
-        if np.any(np.abs(r - f.z) > leash):
+        if (np.abs(r - f.z) > leash).any():
             self._unshare()  # a vehicle off its leash: each its own trajectory from here
             self._keep_on_leash(leash, True)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         self._hold_trim_on_ground(True)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
         at_rest = (np.abs(v_r) < AT_REST_MPS) & (np.abs(a_r) < AT_REST_MPS2)
-        if np.ndim(at_rest) == 0:
+        if not isinstance(at_rest, np.ndarray):  # the shared trajectory's
             if at_rest:
                 self.x_i = self.x_i + dt * ((r - f.z) + self._aw * (u - u_cmd))
         else:
@@ -393,32 +395,39 @@ class FlightController:
         ph = self.phase
         self._phase_t = self._phase_t + dt
         high = setpoint > lim.takeoff_altitude_m
+        # (each np.where only when its mask holds somewhere: this path runs for every landing tick)
         start = (ph == LANDED) & high
-        self._spool_from = np.where(start, self.u, self._spool_from)
-        self._phase_t = np.where(start, 0.0, self._phase_t)
-        ph = np.where(start, TAKEOFF, ph)
-        ph = np.where((ph == TAKEOFF) & ~high, LANDED, ph)
+        if start.any():
+            self._spool_from = np.where(start, self.u, self._spool_from)
+            self._phase_t = np.where(start, 0.0, self._phase_t)
+            ph = np.where(start, TAKEOFF, ph)
         lo, hi = self.flight_bounds()
-        hover = np.clip(SPOOL_FRACTION * self.hover_command(), lo, hi)
-        frac = np.minimum(1.0, self._phase_t / lim.spool_time_s)
-        spooled = (ph == TAKEOFF) & (frac >= 1.0)
+        spooling = ph == TAKEOFF
+        if spooling.any():
+            ph = np.where(spooling & ~high, LANDED, ph)
+            hover = np.clip(SPOOL_FRACTION * self.hover_command(), lo, hi)
+            frac = np.minimum(1.0, self._phase_t / lim.spool_time_s)
+            spooled = (ph == TAKEOFF) & (frac >= 1.0)
+        else:
+            spooled = spooling
         if spooled.any():
-            if f.landed and np.all(spooled | (ph != LANDED)):
+            if f.landed and (spooled | (ph != LANDED)).all():
                 f.set_landed(False)
             self.traj.r = np.where(spooled, f.z, self.traj.r)
             self.traj.v = np.where(spooled, 0.0, self.traj.v)
             self.traj.a = np.where(spooled, 0.0, self.traj.a)
         land = ((ph == FLIGHT) & ~high) | (ph == LANDING)
         new_land = (ph == FLIGHT) & ~high
-        self._d_flight = np.where(new_land, f.disturbance_n, self._d_flight)
-        self._touch_t = np.where(new_land, 0.0, self._touch_t)
-        ph = np.where(new_land, LANDING, ph)
+        if new_land.any():
+            self._d_flight = np.where(new_land, f.disturbance_n, self._d_flight)
+            self._touch_t = np.where(new_land, 0.0, self._touch_t)
+            ph = np.where(new_land, LANDING, ph)
         ph = np.where((ph == LANDING) & high, FLIGHT, ph)
         target = np.where(land, f.z - LANDING_TARGET_BELOW_M, setpoint)
         target = np.where(ph == LANDING, np.where(new_land, target, self.traj.target), target)
         # landing descends at the landing rate; the batch shares one set of limits, so the rate is
         # applied per vehicle by the descent target's gain (the landing reference aims far below)
-        if np.any(ph == LANDING):
+        if (ph == LANDING).any():
             self.traj.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
         else:
             self.traj.set_limits(self._traj_limits)
@@ -437,14 +446,21 @@ class FlightController:
         touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
         self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
         down = touching & (self._touch_t >= lim.touchdown_s)
-        ph = np.where(down, LANDED, ph)
-        spool = self._spool_from + frac * (hover - self._spool_from)
-        idle = min(max(lim.idle_thrust, self.u_min), self.u_max)
-        u = np.where(ph == LANDED, idle, np.where(ph == TAKEOFF, spool, u))
-        u_cmd = np.where((ph == LANDED) | (ph == TAKEOFF), u, u_cmd)
-        self.u_roll = np.where((ph == LANDED) | (ph == TAKEOFF), u, self.u_roll)
-        ph = np.where(spooled, FLIGHT, ph)
-        if np.all(ph == LANDED) and not f.landed:
+        if down.any():
+            ph = np.where(down, LANDED, ph)
+        on_ground = (ph == LANDED) | (ph == TAKEOFF)
+        if on_ground.any():
+            idle = min(max(lim.idle_thrust, self.u_min), self.u_max)
+            if (ph == TAKEOFF).any():
+                spool = self._spool_from + frac * (hover - self._spool_from)
+                u = np.where(ph == LANDED, idle, np.where(ph == TAKEOFF, spool, u))
+            else:
+                u = np.where(ph == LANDED, idle, u)
+            u_cmd = np.where(on_ground, u, u_cmd)
+            self.u_roll = np.where(on_ground, u, self.u_roll)
+        if spooled.any():
+            ph = np.where(spooled, FLIGHT, ph)
+        if (ph == LANDED).all() and not f.landed:
             f.x[:, 3] = self._d_flight
             f.set_landed(True)
         self.phase = ph

@@ -240,7 +240,7 @@ def simulate_fused(
     steps = round(duration_s / dt)
     k_rec = (steps + record_every - 1) // record_every
     keys = ("z", "v", "thrust_n", "u", "z_hat", "wind_mps", "r", "phase", "d_hat")
-    out = {key: np.empty((n, k_rec)) for key in keys}
+    out = {key: np.empty((k_rec, n)) for key in keys}  # rows per record (contiguous writes), (n, k) at the end
     t_rec = np.empty(k_rec)
     sp_rec = np.empty(k_rec)
     force_to_v = dt / np.array([p.m for p in plist])
@@ -271,15 +271,17 @@ def simulate_fused(
             j = k // record_every
             t_rec[j] = t + dt
             sp_rec[j] = sp
-            out["z"][:, j] = state[:, 0]
-            out["v"][:, j] = state[:, 1]
-            out["thrust_n"][:, j] = state[:, 2]
-            out["u"][:, j] = u
-            out["z_hat"][:, j] = filt.z
-            out["wind_mps"][:, j] = w
-            out["r"][:, j] = ctl.reference_m
-            out["phase"][:, j] = ctl.phase
-            out["d_hat"][:, j] = filt.disturbance_n
+            out["z"][j] = state[:, 0]
+            out["v"][j] = state[:, 1]
+            out["thrust_n"][j] = state[:, 2]
+            out["u"][j] = u
+            out["z_hat"][j] = filt.z
+            out["wind_mps"][j] = w
+            out["r"][j] = ctl.reference_m
+            out["phase"][j] = ctl.phase
+            out["d_hat"][j] = filt.disturbance_n
+    for key in keys:
+        out[key] = np.ascontiguousarray(out[key].T)
     return SimResult(
         t=t_rec,
         r=sp_rec,

@@ -90,41 +90,58 @@ class ReferenceTrajectory:
         """Advance one tick towards ``target`` (None: the last one)."""
         if target is not None:
             self.target = target
+        if isinstance(self.r, np.ndarray):
+            self._step_array()
+        else:
+            self._step_scalar()
+
+    def _step_scalar(self) -> None:
         lim = self.limits
         p = lim.pole
         kp, kv, ka = p / 3.0, p, 3.0 * p
-        clip = _clip_array if isinstance(self.r, np.ndarray) else _clip
-        v_des = clip(kp * (self.target - self.r), -lim.descent_rate_mps, lim.climb_rate_mps)
-        a_des = clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
+        v_des = _clip(kp * (self.target - self.r), -lim.descent_rate_mps, lim.climb_rate_mps)
+        a_des = _clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
         # the acceleration from which the jerk limit can still stop at the rate limit: no rate overshoot
-        sqrt = np.sqrt if isinstance(self.r, np.ndarray) else math.sqrt
-        up = sqrt(2.0 * lim.jerk_mps3 * _pos(lim.climb_rate_mps - self.v))
-        down = sqrt(2.0 * lim.jerk_mps3 * _pos(lim.descent_rate_mps + self.v))
-        a_des = clip(a_des, -down, up)
-        j = clip(ka * (a_des - self.a), -lim.jerk_mps3, lim.jerk_mps3)
+        up = math.sqrt(2.0 * lim.jerk_mps3 * max(lim.climb_rate_mps - self.v, 0.0))
+        down = math.sqrt(2.0 * lim.jerk_mps3 * max(lim.descent_rate_mps + self.v, 0.0))
+        a_des = _clip(a_des, -down, up)
+        j = _clip(ka * (a_des - self.a), -lim.jerk_mps3, lim.jerk_mps3)
         dt = self.dt
-        a_new = clip(self.a + j * dt, -lim.accel_mps2, lim.accel_mps2)
+        a_new = _clip(self.a + j * dt, -lim.accel_mps2, lim.accel_mps2)
         # a hard bound too: a lags a_des, and only this keeps v_r inside its limits (it may take a larger
         # jerk for a tick as a_r reaches 0; the controller feeds a_r forward, not j_r)
-        a_new = clip(a_new, -down, up)
+        a_new = _clip(a_new, -down, up)
         j = (a_new - self.a) / dt
         self.r = self.r + self.v * dt + self.a * dt * dt / 2.0 + j * dt**3 / 6.0
         self.v = self.v + self.a * dt + j * dt * dt / 2.0
         self.a = a_new
         self.j = j
 
+    def _step_array(self) -> None:
+        # the scalar step's arithmetic, in the same order (the same values), with numpy's ufuncs called
+        # directly: np.clip's dispatch costs more than the arithmetic on a batch ticked 1000 times a second
+        lim = self.limits
+        p = lim.pole
+        kp, kv, ka = p / 3.0, p, 3.0 * p
+        mn, mx, r, v, a = np.minimum, np.maximum, self.r, self.v, self.a
+        amax, jmax = lim.accel_mps2, lim.jerk_mps3
+        v_des = mn(mx(kp * (self.target - r), -lim.descent_rate_mps), lim.climb_rate_mps)
+        a_des = mn(mx(kv * (v_des - v), -amax), amax)
+        up = np.sqrt(2.0 * jmax * mx(lim.climb_rate_mps - v, 0.0))
+        down = np.sqrt(2.0 * jmax * mx(lim.descent_rate_mps + v, 0.0))
+        a_des = mn(mx(a_des, -down), up)
+        j = mn(mx(ka * (a_des - a), -jmax), jmax)
+        dt = self.dt
+        a_new = mn(mx(mn(mx(a + j * dt, -amax), amax), -down), up)
+        j = (a_new - a) / dt
+        self.r = r + v * dt + a * dt * dt / 2.0 + j * dt**3 / 6.0
+        self.v = v + a * dt + j * dt * dt / 2.0
+        self.a = a_new
+        self.j = j
+
     def settled(self, tol_m: float = 0.005, tol_mps: float = 0.01) -> Value:
         """Whether the trajectory has arrived (within tol of the target, nearly at rest)."""
         return (abs(self.target - self.r) <= tol_m) & (abs(self.v) <= tol_mps)
-
-
-def _pos(x: Value) -> Value:
-    return np.maximum(x, 0.0) if isinstance(x, np.ndarray) else max(x, 0.0)
-
-
-def _clip_array(x: np.ndarray, lo, hi) -> np.ndarray:
-    # np.clip's dispatch costs more than the arithmetic on a Monte Carlo batch, ticked 1000 times a second
-    return np.minimum(np.maximum(x, lo), hi)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
