@@ -223,8 +223,10 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
     s["not_trimmed"] = int(np.sum(~np.isfinite(m["trim_s"])))
     s["step_not_settled"] = int(np.sum(~np.isfinite(m["step_settle_s"])))
+    s["step_settle_over_1s"] = int(np.sum(m["step_settle_s"] > 1.0))  # issue 10's target: within 1 s
     if "step_down_settle_s" in m:
         s["step_down_not_settled"] = int(np.sum(~np.isfinite(m["step_down_settle_s"])))
+        s["step_down_settle_over_1s"] = int(np.sum(m["step_down_settle_s"] > 1.0))
     s["not_landed"] = int(np.sum(~np.isfinite(m["landing_s"])))
     return s
 

@@ -508,11 +508,17 @@ def _steps_5m_lines(steps: dict) -> list[str]:
     for label, m in (("16 corners", steps["corners"]), (f"corners + {a['draws'] - 16} draws", a)):
         lines.append(
             f"| {label} | {_pct(m['stable_fraction'], 1)} | {_pct(m['overshoot_max'])} / "
-            f"{_v(m['step_settle_s_max'], '.1f')} s | {_pct(m['step_down_overshoot_max'])} / "
-            f"{_v(m['step_down_settle_s_max'], '.1f')} s | {_v(m['climb_rate_mps_max'], '.2f')} / "
+            f"{_v(m['step_settle_s_max'], '.1f')} s{_over_1s(m, 'step_settle_over_1s')} | "
+            f"{_pct(m['step_down_overshoot_max'])} / {_v(m['step_down_settle_s_max'], '.1f')} s"
+            f"{_over_1s(m, 'step_down_settle_over_1s')} | {_v(m['climb_rate_mps_max'], '.2f')} / "
             f"{_v(m['descent_rate_mps_max'], '.2f')} m/s | {_v(m['limit_samples_max'], '.0f')} |"
         )
     return lines
+
+
+def _over_1s(m: dict, key: str) -> str:
+    n = m.get(key, 0)
+    return f" ({n} of {m['draws']} over 1 s)" if n else ""
 
 
 def _gps_minute_lines(minute: dict) -> list[str]:

@@ -61,6 +61,33 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     assert climb.max() <= traj.climb_rate_mps * 1.25 and descent.max() <= traj.descent_rate_mps * 1.25  # open
 
 
+def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
+    """What the 5 m steps' open climb rate is (README): the slow-motor corners (tau 0.119 s against the
+    design's 0.049) climb above the trajectory's 1.5 m/s because the filter's thrust model lags less than
+    their motors; the same plants flown with a design for their own tau, or on a gentler trajectory
+    (1.5 m/s^2), climb within 5 % of it."""
+    import dataclasses
+
+    slow = [p for p in CORNERS if p.tau > 0.1]
+
+    def climb(plants, gains, trajectory=None) -> np.ndarray:
+        sp = lambda t: 0.0 if t < 1.0 else 7.0 if t >= 12.0 else 2.0  # noqa: E731
+        res = simulate_fused(plants, gains, 20.0, sp, seed=5, trajectory=trajectory, record_every=10)
+        return res.v[:, res.t >= 12.0].max(axis=1)
+
+    nominal = design(BOX.nominal, FUSED_WEIGHTS)
+    as_designed = climb(slow, nominal)
+    assert len({p.tau for p in slow}) == 1  # Table 1's slow corners share one tau: one design for them
+    own_tau = climb(slow, design(dataclasses.replace(BOX.nominal, tau=slow[0].tau), FUSED_WEIGHTS))
+    gentle = climb(slow, nominal, TrajectoryLimits(accel_mps2=1.5))
+    print(
+        f"\nslow-motor corners, 5 m step: climb {as_designed.max():.3f} m/s with the design's tau, "
+        f"{own_tau.max():.3f} with their own, {gentle.max():.3f} at 1.5 m/s^2"
+    )
+    assert as_designed.max() > 1.7  # measured 1.755
+    assert own_tau.max() <= 1.59 and gentle.max() <= 1.54  # measured 1.570, 1.521
+
+
 def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
     """A setpoint of 0 in a 2 m hover: on the ground and idling within 2 m / landing rate + 2 s, no bounce
     above 5 cm after the first touchdown, and the phase stays landed."""

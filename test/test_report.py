@@ -265,6 +265,7 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert 1.9 < st["climb_rate_mps_max"] <= 1.96 and 1.15 < st["descent_rate_mps_max"] <= 1.21, plants
     assert 0.5 < d["steps_5m"]["corners"]["step_down_settle_s_max"] <= 0.7
     assert 3.0 < d["steps_5m"]["all"]["step_down_settle_s_max"] <= 3.5
+    assert d["steps_5m"]["all"]["step_down_settle_over_1s"] == 7 and d["steps_5m"]["all"]["step_settle_over_1s"] == 0
     gm = d["gps_alone_minute"]
     assert gm["corners"]["stable_fraction"] == gm["all"]["stable_fraction"] == 1.0
     assert gm["all"]["draws"] == 1016 and gm["all"]["incomplete"] == 0
