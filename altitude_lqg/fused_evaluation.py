@@ -192,32 +192,32 @@ def _stat(values: np.ndarray, fn) -> float | None:
     return float(fn(v)) if v.size else None
 
 
+# per-draw metrics summarised by their maximum and median
+SUMMARY_KEYS = (
+    "hover_rms_m",
+    "hover_own_rms_m",
+    "u_std",
+    "u_step_max",
+    "u_hf_fraction",
+    "overshoot",
+    "takeoff_s",
+    "takeoff_overshoot",
+    "trim_s",
+    "step_settle_s",
+    "step_down_settle_s",
+    "step_down_overshoot",
+    "climb_rate_mps",
+    "descent_rate_mps",
+    "landing_s",
+    "bounce_m",
+    "limit_samples",
+)
+
+
 def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
     n = int(m["stable"].size)
     s: dict[str, float | int | None] = {"draws": n, "stable_fraction": float(m["stable"].mean()) if n else None}
-    for key in (
-        k
-        for k in (
-            "hover_rms_m",
-            "hover_own_rms_m",
-            "u_std",
-            "u_step_max",
-            "u_hf_fraction",
-            "overshoot",
-            "takeoff_s",
-            "takeoff_overshoot",
-            "trim_s",
-            "step_settle_s",
-            "step_down_settle_s",
-            "step_down_overshoot",
-            "climb_rate_mps",
-            "descent_rate_mps",
-            "landing_s",
-            "bounce_m",
-            "limit_samples",
-        )
-        if k in m
-    ):
+    for key in (k for k in SUMMARY_KEYS if k in m):  # the step down's only when flown
         s[f"{key}_max"] = _stat(m[key], np.max)
         s[f"{key}_median"] = _stat(m[key], np.median)
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
