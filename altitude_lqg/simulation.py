@@ -249,10 +249,12 @@ def simulate_fused(
         if source not in sources:
             raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
     frame_std = filt.frame_std_m()
+    lifted = False  # a landing later must not report the pinned frame's zero std
     for k in range(steps):
         t = k * dt
-        if filt.landed:  # the frame zero's uncertainty until lift-off (pinned then: FusedFilter)
+        if filt.landed and not lifted:  # the frame zero's uncertainty at lift-off (pinned then: FusedFilter)
             frame_std = filt.frame_std_m()
+        lifted = lifted or not filt.landed
         while switches and t >= switches[0][0]:
             filt.set_reference(switches.pop(0)[1])
         for s in sources:

@@ -88,6 +88,24 @@ def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
     assert own_tau.max() <= 1.59 and gentle.max() <= 1.54  # measured 1.570, 1.521
 
 
+def test_the_take_off_figures_hold_for_the_take_off_instant_they_were_flown_at(gains) -> None:
+    """Open (README): the report's fused take-off figures (no command at an in-flight limit, within 5 cm at
+    once) are for a setpoint at 1.0 s. The same corners, the same noise streams, taking off at 1.5 s put
+    commands at the in-flight maximum, and at 2.1 s settle within 5 cm only 2.3 s after the take-off
+    trajectory. Asserted as measured so that a change shows."""
+    from altitude_lqg.fused_evaluation import FusedScenario, fly, metrics
+
+    seen = {}
+    for takeoff_s in (1.0, 1.5, 2.1):
+        sc = FusedScenario(takeoff_s=takeoff_s)
+        m = metrics(fly(CORNERS, gains, ("pressure", "gps", "slam"), "pressure", 0, sc), sc)
+        seen[takeoff_s] = (int(m["limit_samples"].sum()), float(np.nanmax(m["trim_s"])))
+    print(f"\ntake-off instant -> (commands at a limit, within 5 cm after [s]): {seen}")
+    assert seen[1.0] == (0, 0.0)
+    assert 60 <= seen[1.5][0] <= 85  # measured 72
+    assert seen[2.1][0] == 0 and 2.0 < seen[2.1][1] <= 2.5  # measured 2.32 s
+
+
 def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
     """A setpoint of 0 in a 2 m hover: on the ground and idling within 2 m / landing rate + 2 s, no bounce
     above 5 cm after the first touchdown, and the phase stays landed."""
