@@ -88,22 +88,30 @@ def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
     assert own_tau.max() <= 1.59 and gentle.max() <= 1.54  # measured 1.570, 1.521
 
 
-def test_the_take_off_figures_hold_for_the_take_off_instant_they_were_flown_at(gains) -> None:
-    """Open (README): the report's fused take-off figures (no command at an in-flight limit, within 5 cm at
-    once) are for a setpoint at 1.0 s. The same corners, the same noise streams, taking off at 1.5 s put
-    commands at the in-flight maximum, and at 2.1 s settle within 5 cm only 2.3 s after the take-off
-    trajectory. Asserted as measured so that a change shows."""
-    from altitude_lqg.fused_evaluation import FusedScenario, fly, metrics
-
-    seen = {}
-    for takeoff_s in (1.0, 1.5, 2.1):
-        sc = FusedScenario(takeoff_s=takeoff_s)
-        m = metrics(fly(CORNERS, gains, ("pressure", "gps", "slam"), "pressure", 0, sc), sc)
-        seen[takeoff_s] = (int(m["limit_samples"].sum()), float(np.nanmax(m["trim_s"])))
-    print(f"\ntake-off instant -> (commands at a limit, within 5 cm after [s]): {seen}")
-    assert seen[1.0] == (0, 0.0)
-    assert 60 <= seen[1.5][0] <= 85  # measured 72
-    assert seen[2.1][0] == 0 and 2.0 < seen[2.1][1] <= 2.5  # measured 2.32 s
+def test_the_heavy_corners_take_off_figures_are_one_noise_realisation(gains) -> None:
+    """Open (README): the report flies each corner with one noise stream. The eight heaviest corners (m 2.45)
+    with 16 noise streams each, every source fused: the slow-motor ones with the weaker motors put take-off
+    commands at the in-flight maximum in a quarter of the streams, and the fast-motor ones with little drag
+    settle within 5 cm up to 2.1 s after the take-off trajectory (targets: none; 1 s). Asserted as measured
+    so that a change shows."""
+    heavy = [p for p in CORNERS if p.m == max(c.m for c in CORNERS)]
+    n = 16
+    plants = [p for p in heavy for _ in range(n)]
+    res = simulate_fused(
+        plants, gains, 14.0, lambda t: 0.0 if t < 1.0 else 2.0, seed=0, noise_seeds=[[7, i] for i in range(len(plants))]
+    )
+    t, u, phase = res.t, res.u, res.extra["phase"]
+    at_max = (phase == FLIGHT) & (u >= FlightLimits().max_flight_thrust - 1e-9)
+    hits = (at_max.sum(axis=1) > 0).reshape(len(heavy), n).sum(axis=1)
+    end = arrival_time(t, res.extra["r_traj"], 2.0, 1.0)
+    trim = settle_time(res.z, t, end, 14.0, 2.0, 0.05).reshape(len(heavy), n)
+    weak_slow = np.array([p.tau > 0.1 and p.tmax < 42.0 for p in heavy])
+    print(
+        f"\nheavy corners x {n} noise streams: streams at the in-flight maximum {hits.tolist()}, within 5 cm "
+        f"after the take-off up to {np.nanmax(trim):.2f} s"
+    )
+    assert np.all(hits[~weak_slow] == 0) and np.all((2 <= hits[weak_slow]) & (hits[weak_slow] <= 6))  # 4, 4
+    assert np.all(np.isfinite(trim)) and 1.8 <= np.nanmax(trim) <= 2.3  # measured 2.06 s
 
 
 def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
