@@ -450,12 +450,9 @@ class FlightController:
             ph = np.where(down, LANDED, ph)
         on_ground = (ph == LANDED) | (ph == TAKEOFF)
         if on_ground.any():
-            idle = min(max(lim.idle_thrust, self.u_min), self.u_max)
-            if (ph == TAKEOFF).any():
-                spool = self._spool_from + frac * (hover - self._spool_from)
-                u = np.where(ph == LANDED, idle, np.where(ph == TAKEOFF, spool, u))
-            else:
-                u = np.where(ph == LANDED, idle, u)
+            if spooling.any():  # the vehicles taking off are among those spooling (frac, hover computed)
+                u = np.where(ph == TAKEOFF, self._spool_from + frac * (hover - self._spool_from), u)
+            u = np.where(ph == LANDED, min(max(lim.idle_thrust, self.u_min), self.u_max), u)
             u_cmd = np.where(on_ground, u, u_cmd)
             self.u_roll = np.where(on_ground, u, self.u_roll)
         if spooled.any():

@@ -324,7 +324,7 @@ def hover_metrics(res: SimResult, sc: FusedScenario) -> dict[str, np.ndarray]:
     end = arrival_time(t, extra["r_traj"], sc.hover_m, sc.takeoff_s)
     dt = float(t[1] - t[0])
     size = round(sc.hover_window_s / dt)
-    tenth = max(1, round(min(10.0, sc.hover_window_s / 2) / dt))
+    ten_s = max(1, round(min(10.0, sc.hover_window_s / 2) / dt))  # the drift's end pieces
     start = np.searchsorted(t, np.where(np.isfinite(end), end + sc.hover_delay_s, np.inf))
     rows = np.flatnonzero(start + size <= t.size)
     out = {k: np.full(n, np.nan) for k in ("own_rms_m", "frame_error_m", "error_abs_max_m", "drift_m")}
@@ -332,7 +332,7 @@ def hover_metrics(res: SimResult, sc: FusedScenario) -> dict[str, np.ndarray]:
     out["own_rms_m"][rows] = zi.std(axis=1)
     out["frame_error_m"][rows] = zi.mean(axis=1) - sc.hover_m
     out["error_abs_max_m"][rows] = np.abs(zi - sc.hover_m).max(axis=1)
-    out["drift_m"][rows] = zi[:, -tenth:].mean(axis=1) - zi[:, :tenth].mean(axis=1)
+    out["drift_m"][rows] = zi[:, -ten_s:].mean(axis=1) - zi[:, :ten_s].mean(axis=1)
     finite = np.all(np.isfinite(z), axis=1)
     out["stable"] = finite & (out["error_abs_max_m"] < LOST_ALTITUDE_M)
     out["frame_std_m"] = np.asarray(extra["frame_std_m"], dtype=float)

@@ -272,14 +272,15 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
         if size.fused_draws:
             r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
             out["monte_carlo_draws"].append({**case, **r["summary"]})
-    if size.fused_draws:  # issue 10's 5 m steps, every source fused, the node's default reference
-        r = fused_monte_carlo(
+    if size.fused_draws:
+        # issue 10's 5 m steps (every source fused, the node's default reference) and issue 9's GPS-alone
+        # target, which is over a minute of hover
+        steps = fused_monte_carlo(
             box, gains, ONBOARD_SOURCES, "pressure", size.fused_draws, size.seed, STEPS_5M, batch_size=512
         )
-        out["steps_5m"] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
-    if size.fused_draws:  # issue 9's GPS-alone target is over a minute of hover
-        r = hover_monte_carlo(box, gains, ("gps",), "gps", size.fused_draws, size.seed)
-        out["gps_alone_minute"] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
+        minute = hover_monte_carlo(box, gains, ("gps",), "gps", size.fused_draws, size.seed)
+        for key, r in (("steps_5m", steps), ("gps_alone_minute", minute)):
+            out[key] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
     return out
 
 
@@ -494,8 +495,13 @@ def render_fused(d: dict) -> str:
     return "\n".join(lines)
 
 
+def _plant_rows(section: dict) -> tuple[tuple[str, dict], ...]:
+    """A corners-and-draws section's two table rows: (label, summary)."""
+    every = section["all"]
+    return ("16 corners", section["corners"]), (f"corners + {every['draws'] - 16} draws", every)
+
+
 def _steps_5m_lines(steps: dict) -> list[str]:
-    a = steps["all"]
     lines = [
         "5 m steps, every source fused, barometer reference (take-off to 2 m, up to 7 m at 22 s, down to 2 m at "
         "34 s, landing at 46 s; targets: overshoot <= 10 %, within 5 cm 1 s after the trajectory, climb and "
@@ -505,7 +511,7 @@ def _steps_5m_lines(steps: dict) -> list[str]:
         "| climb / descent rate (max; take-off included) | samples at a limit (max) |",
         "|---|---|---|---|---|---|",
     ]
-    for label, m in (("16 corners", steps["corners"]), (f"corners + {a['draws'] - 16} draws", a)):
+    for label, m in _plant_rows(steps):
         lines.append(
             f"| {label} | {_pct(m['stable_fraction'], 1)} | {_pct(m['overshoot_max'])} / "
             f"{_v(m['step_settle_s_max'], '.1f')} s{_over_1s(m, 'step_settle_over_1s')} | "
@@ -534,7 +540,7 @@ def _gps_minute_lines(minute: dict) -> list[str]:
         "1 m + std | frame error max / within 2 std | drift (last 10 s - first 10 s) max | take-off (max) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for label, m in (("16 corners", minute["corners"]), (f"corners + {a['draws'] - 16} draws", a)):
+    for label, m in _plant_rows(minute):
         lines.append(
             f"| {label} | {_pct(m['stable_fraction'], 1)} | {_cm(m['own_rms_m_max'])} / {_cm(m['own_rms_m_p99'])} / "
             f"{_cm(m['own_rms_m_median'])} | {_cm(m['error_abs_max_m'])} | {_pct(m['within_error_bound_fraction'], 1)}"

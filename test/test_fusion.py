@@ -10,6 +10,7 @@ from altitude_lqg.design import DesignWeights, design
 from altitude_lqg.flight import FLIGHT, LANDED
 from altitude_lqg.fusion import FusedFilter, FusionModel
 from altitude_lqg.model import PlantParams
+from altitude_lqg.sensors import DEFAULT_SENSORS
 from altitude_lqg.simulation import default_fusion_noise, simulate_fused
 
 DT = 1e-3
@@ -172,6 +173,7 @@ def test_gps_alone_in_flight_knows_z_to_what_its_fix_and_doppler_give(model: Fus
             f.correct("gps", 0.0)
             f.correct_velocity("gps", 0.0)
         f.predict(0.0)
-    bound = math.sqrt(0.1 * 1.0 * 0.2)
+    gps = DEFAULT_SENSORS["gps"]
+    bound = math.sqrt(gps.velocity_noise_std_mps * gps.noise_std_m * gps.period_s)
     print(f"\nGPS alone in flight: z std {f.z_std_m():.4f} m, bound sigma_v sigma_z T {bound:.4f} m")
     assert bound * 0.95 <= f.z_std_m() <= bound * 1.05  # measured 0.140
