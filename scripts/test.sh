@@ -16,7 +16,6 @@ fi
 # suite, so that pytest's summary line is the last line of the run
 ./scripts/smoke_pythons.sh
 # the 15 slowest tests are listed before the summary line (where the suite's time goes); two workers on the
-# 2 cores, a test file to each in turn, the longest first (test/conftest.py; a module's fixtures are built
-# once); a test marked realtime runs while the other worker waits (test/conftest.py: it once ticked at 525 Hz
-# beside another flight)
-.venv/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder --durations=15 "$@"
+# 2 cores, a test file to each in turn (a module's fixtures are built once); a test marked realtime runs while
+# the other worker waits (test/conftest.py: it once ticked at 525 Hz beside another flight)
+.venv/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --durations=15 "$@"

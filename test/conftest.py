@@ -48,28 +48,3 @@ def procs(tmp_path):
         yield ps
     finally:
         ps.stop_all(grace_s=5.0)
-
-
-# The files whose tests take longest (pytest --durations in CI) go first, so that pytest-xdist hands out the
-# short files at the end and neither worker waits long for the other; scripts/test.sh passes
-# --no-loadscope-reorder, which keeps this order (xdist's own sorts files by their number of tests, and put
-# the single 60 s pipeline test last). Only the wall time depends on it.
-LONGEST_FIRST = (
-    "test_fused_nodes.py",
-    "test_nodes.py",
-    "test_px4_bridge.py",
-    "test_report.py",
-    "test_fused_estimator.py",
-    "test_two_hosts.py",
-    "test_pipeline.py",
-    "test_reference_switch.py",
-    "test_fused_design.py",
-    "test_flight_phases.py",
-    "test_demo.py",
-    "test_design_cli.py",
-)
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept
