@@ -190,14 +190,27 @@ def step_figures(truth: Series, t_step: float, t_end: float, before_m: float, af
     }
 
 
-def _command_figures(thrust: Series, t0: float, t1: float) -> dict[str, float | None]:
-    """Command quality over a window (``command_quality``), on the recorded commands' median period;
-    None when the window holds too few (a recorder that lost commands under load: see controller_rate)."""
+GAP_PERIODS = 2.0  # commands further apart than this many periods, with losses reported: some lost between
+
+
+def _command_figures(thrust: Series, t0: float, t1: float, lost: int = 0) -> dict[str, float | None]:
+    """Command quality over a window (``command_quality``), on the recorded commands' median period.
+
+    None when the window's commands are not a series to take a step or a spectrum of: too few, stamps
+    that do not increase (a recorder that fell behind stamps a drained burst with one clock tick: the median
+    period was 0 and the spectrum divided by it), or, with ``lost`` commands reported by the recorder, a gap
+    of more than ``GAP_PERIODS`` periods (the step across it would be no step of the controller's).
+    How many the recorder kept is in ``controller_rate``."""
+    none = dict.fromkeys(("u_std", "u_step_max", "u_hf_fraction"), None)
     inside = (thrust.t >= t0) & (thrust.t < t1)
     u, t = thrust.y[inside], thrust.t[inside]
     if u.size < 100:
-        return dict.fromkeys(("u_std", "u_step_max", "u_hf_fraction"), None)
-    return command_quality(u, float(np.median(np.diff(t))))
+        return none
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    if not (period > 0 and dt.min() > 0) or (lost > 0 and dt.max() > GAP_PERIODS * period):
+        return none
+    return command_quality(u, period)
 
 
 AIRBORNE_M = 0.05  # [m] true altitude above which the vehicle counts as airborne for the command limits
@@ -241,7 +254,7 @@ def analyse(data: FlightData, scenario: Scenario, log: FlightLog) -> dict[str, o
                 "mean_error_m": _mean(err),
                 "max_abs_error_m": float(np.max(np.abs(err))) if err.size else None,
                 "estimate_rms_m": _rms(est_err),
-                **_command_figures(data.thrust, t0, t1),
+                **_command_figures(data.thrust, t0, t1, data.lost.get("/thrust_cmd", 0)),
             }
         )
     switches = []

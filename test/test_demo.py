@@ -54,6 +54,24 @@ def test_command_limits_count_only_airborne_commands_at_the_in_flight_limits() -
     assert command_limits(Series(t, u), truth, 0.0, 0.4)["limit_samples"] == 0
 
 
+def test_command_figures_only_of_a_complete_series() -> None:
+    """A recorder that fell behind under load (seen in CI-like contention: 1039 of 12000 commands lost, and
+    bursts stamped with one clock tick) leaves no series to take a step or a spectrum of: None, not a crash
+    (the median period was 0: ZeroDivisionError) nor a step across a gap."""
+    from altitude_lqg.command_quality import command_quality
+    from altitude_lqg.flight_log import _command_figures
+
+    t = np.arange(0.0, 2.0, 0.001)
+    u = 0.4 + 0.01 * np.sin(2 * np.pi * 0.5 * t)
+    assert _command_figures(Series(t, u), 0.5, 1.5) == command_quality(u[(t >= 0.5) & (t < 1.5)], 0.001)
+    burst = np.repeat(t[::4], 4)  # every 4 commands stamped with one tick
+    assert set(_command_figures(Series(burst, u), 0.5, 1.5).values()) == {None}
+    gap = (t < 1.0) | (t >= 1.3)
+    assert set(_command_figures(Series(t[gap], u[gap]), 0.5, 1.5, lost=300).values()) == {None}
+    # without reported losses a gap is the controller's own (a late tick in real time): measured
+    assert _command_figures(Series(t[gap], u[gap]), 0.5, 1.5)["u_step_max"] > 0.005
+
+
 def test_setpoint_held_between_messages() -> None:
     from altitude_lqg.flight_log import _held
 
@@ -147,27 +165,34 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert m["limit_samples"] == 0 and 0.12 < m["u_min_airborne"] and m["u_max_airborne"] < 0.9, m
     assert [s["source"] for s in fig["switches"]] == ["slam", "gps"]
     assert all(s["successful"] and s["active_after"] == s["source"] for s in fig["switches"])
-    for h in fig["hover"]:
-        assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
-        print(f"\nhover on {h['source']}: u std {h['u_std']:.4f}, largest step {h['u_step_max']:.4f}, "
-              f"{100 * h['u_hf_fraction']:.1f} % above 10 Hz")
-        # the fused default: issue 10's targets (the paper's design with the LTR estimator: std 0.050-0.073,
-        # steps 0.19-0.36, 37-55 % above 10 Hz)
-        assert h["u_std"] <= 0.02 and h["u_step_max"] <= 0.02 and h["u_hf_fraction"] <= 0.1, h
-    rate = fig["controller_rate"]
-    # how many commands the recorder kept under this machine's load is reported, not asserted
-    assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
     with AnyReader([out / "bag"]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
         cmd = [c for c in reader.connections if c.topic == "/thrust_cmd"]
         u_log = [(t, reader.deserialize(raw, c.msgtype).data) for c, t, raw in reader.messages(connections=cmd)]
         truth = [c for c in reader.connections if c.topic == "/ground_truth"]
         first = reader.deserialize(next(reader.messages(connections=truth))[2], "nav_msgs/msg/Odometry")
-    # the command std of the first hover window, straight from the bag (the summary's plumbing)
-    h0 = fig["hover"][0]
     t_u = (np.array([t for t, _ in u_log]) - summary["run"]["t0_ns"]) / 1e9
-    u = np.array([v for _, v in u_log])[(t_u >= h0["from_s"]) & (t_u < h0["to_s"])]
-    assert u.std() == pytest.approx(h0["u_std"], rel=1e-9)
+    rate = fig["controller_rate"]
+    for h in fig["hover"]:
+        assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
+        if h["u_std"] is None:  # the recorder fell behind in this window under the machine's load
+            print(f"\nhover on {h['source']}: no series of commands in the bag (the recorder fell behind; "
+                  f"lost: {rate['recorder_lost']})")
+            inside = (t_u >= h["from_s"]) & (t_u < h["to_s"])
+            assert rate["recorder_lost"] or not (np.diff(t_u[inside]) > 0).all(), (h, rate)
+            continue
+        print(f"\nhover on {h['source']}: u std {h['u_std']:.4f}, largest step {h['u_step_max']:.4f}, "
+              f"{100 * h['u_hf_fraction']:.1f} % above 10 Hz")
+        # the fused default: issue 10's targets (the paper's design with the LTR estimator: std 0.050-0.073,
+        # steps 0.19-0.36, 37-55 % above 10 Hz)
+        assert h["u_std"] <= 0.02 and h["u_step_max"] <= 0.02 and h["u_hf_fraction"] <= 0.1, h
+    # how many commands the recorder kept under this machine's load is reported, not asserted
+    assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
+    # the command std of the first hover window with figures, straight from the bag (the summary's plumbing)
+    h0 = next((h for h in fig["hover"] if h["u_std"] is not None), None)
+    if h0 is not None:
+        u = np.array([v for _, v in u_log])[(t_u >= h0["from_s"]) & (t_u < h0["to_s"])]
+        assert u.std() == pytest.approx(h0["u_std"], rel=1e-9)
     # the recorder listened before the simulator's clock started: the flight from t = 0 is in the bag
     assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)
     for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
