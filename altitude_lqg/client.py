@@ -58,8 +58,11 @@ def _stamp_s(stamp: Any) -> float:
 class LoopClient:
     """rclpy client of one vehicle namespace ('' or '/uav1'); see the module docstring.
 
-    ``clock_topic``: subscribe to the lockstep clock (None: do not; a lockstep pause is then seen in
-    the simulator's diagnostics, at their 1 Hz). ``record``: keep every ground-truth sample and
+    ``clock_topic``: follow the lockstep clock (needed for a clock other than the simulator's, such as
+    fake_px4's); None, the default: a lockstep pause is seen in the simulator's diagnostics, which it
+    publishes as it pauses. Following /clock is a 1 kHz subscription that competes with the nodes for the
+    CPU: four lockstep flights two at a time on two cores took 1.4x as long with it (114.6 s, 81.6 s without).
+    ``record``: keep every ground-truth sample and
     controller_state (tests); False keeps only the latest (long runs). ``procs``: a
     :class:`~altitude_lqg.procs.ProcessSet` whose processes must stay alive while waiting.
     ``lockstep``: the simulator runs on ``pause_at_s``; False: real time. ``latched_setpoint``: the
@@ -72,7 +75,7 @@ class LoopClient:
         ns: str = "",
         *,
         name: str = "loop_client",
-        clock_topic: str | None = "/clock",
+        clock_topic: str | None = None,
         record: bool = True,
         lockstep: bool = True,
         procs: Any = None,
@@ -151,7 +154,7 @@ class LoopClient:
 
     def _on_state(self, m: Any) -> None:
         with self._cond:
-            # controller_state has no stamp: the latest clock (or ground-truth stamp) at its arrival
+            # controller_state has no stamp: the latest clock (or ground-truth stamp, 100 Hz) at its arrival
             row = (self.clock_s if self._has_clock else self.truth_s, tuple(m.data))
             if self.record:
                 self.state.append(row)

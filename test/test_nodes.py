@@ -27,7 +27,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def observers(procs):
     made: list[LoopClient] = []
 
-    def make(ns: str = "", clock_topic: str = "/clock") -> LoopClient:
+    def make(ns: str = "", clock_topic: str | None = None) -> LoopClient:
         obs = LoopClient(ns, name="test_observer", clock_topic=clock_topic, procs=procs)
         made.append(obs)
         return obs

@@ -52,7 +52,7 @@ class Px4Observer(LoopClient):
     """The package's loop client plus fake_px4/state and the bridge's services."""
 
     def __init__(self) -> None:
-        super().__init__(name="px4_observer")
+        super().__init__(name="px4_observer", clock_topic="/clock")  # fake_px4's pauses are on its clock
         from std_msgs.msg import Float64MultiArray
 
         from altitude_lqg.nodes.common import reliable_qos

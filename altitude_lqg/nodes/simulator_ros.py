@@ -361,6 +361,7 @@ class PlantSimulatorNode(Node):
             return
         if self._pause_due():
             self.paused = True  # the samples and clock of this time go out on resume
+            self._publish_diagnostics()  # a client that does not follow /clock sees the pause at once
             return
         self._publish_samples(self.vehicle.t)
         self._publish_clock()
