@@ -61,8 +61,8 @@ class LoopClient:
     ``clock_topic``: follow the lockstep clock (needed for a clock other than the simulator's, such as
     fake_px4's); None, the default: a lockstep pause is seen in the simulator's diagnostics, which it
     publishes as it pauses. Following /clock is a 1 kHz subscription that competes with the nodes for the
-    CPU: four lockstep flights two at a time on two cores took 1.4x as long with it (114.6 s, 81.6 s without).
-    ``record``: keep every ground-truth sample and
+    CPU: the five lockstep flights of test_fused_nodes, two at a time on two cores, took 114.6 s with it and
+    81.6 s without. ``record``: keep every ground-truth sample and
     controller_state (tests); False keeps only the latest (long runs). ``procs``: a
     :class:`~altitude_lqg.procs.ProcessSet` whose processes must stay alive while waiting.
     ``lockstep``: the simulator runs on ``pause_at_s``; False: real time. ``latched_setpoint``: the
