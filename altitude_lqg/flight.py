@@ -31,7 +31,10 @@ integrator (the take-off of Table 1's heaviest corner lagged 0.5 m, then crept i
 Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
 
     0 landed   idle command; the filter knows z = z' = 0, d, x_I and the biases' drift are frozen, the
-               frame zero averages; a setpoint above ``takeoff_altitude_m`` starts a take-off
+               frame zero averages; a setpoint above ``takeoff_altitude_m`` starts a take-off (with GPS
+               alone once its home is known to ``takeoff_frame_std_m``, or after ``takeoff_frame_wait_s``:
+               a home from the fixes of the first second was 0.38 m off (1 sigma), and GPS alone hovers
+               in its home's frame; precise sources' homes are known to millimetres at once)
     1 takeoff  spool-up: the command ramps from idle to ``SPOOL_FRACTION`` of the learnt hover command
                over ``spool_time_s``
     2 flight   the control law; the command stays in [min_flight_thrust, max_flight_thrust]
@@ -88,6 +91,10 @@ class FlightLimits:
     touchdown_s: float = 0.3
     rolloff_hz: float = 10.0  # corner of the command's first-order roll-off (0 = none); part of the analysed loop
     tracking_leash_m: float = 0.05  # farthest the reference runs from the estimate in flight [m]
+    # with GPS alone a take-off waits on the ground until the GPS home (the frame zero) is known to this std
+    # (1 m at 5 Hz: 16 fixes, 3.2 s), at most takeoff_frame_wait_s (then it flies the frame it has)
+    takeoff_frame_std_m: float = 0.25
+    takeoff_frame_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("idle_thrust", "min_flight_thrust", "max_flight_thrust"):
@@ -102,12 +109,14 @@ class FlightLimits:
             raise UserError(
                 f"idle_thrust {self.idle_thrust} must not exceed min_flight_thrust {self.min_flight_thrust}"
             )
-        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s", "tracking_leash_m"):
+        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s", "tracking_leash_m", "takeoff_frame_std_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"{name} must be positive, got {v!r}")
         if not (math.isfinite(self.rolloff_hz) and self.rolloff_hz >= 0):
             raise UserError(f"rolloff_hz must be >= 0, got {self.rolloff_hz!r}")
+        if not (math.isfinite(self.takeoff_frame_wait_s) and self.takeoff_frame_wait_s >= 0):
+            raise UserError(f"takeoff_frame_wait_s must be >= 0, got {self.takeoff_frame_wait_s!r}")
         if not (math.isfinite(self.takeoff_altitude_m) and self.takeoff_altitude_m >= 0):
             raise UserError(f"takeoff_altitude_m must be >= 0, got {self.takeoff_altitude_m!r}")
 
@@ -148,6 +157,7 @@ class FlightController:
         self._roll_alpha = rolloff_alpha(self.limits.rolloff_hz, self._dt)
         self._phase_t = zero + 0.0  # time in the phase [s]
         self._touch_t = zero + 0.0
+        self._wait_t = zero + 0.0  # time a take-off has waited for the frame zero [s]
         self._d_flight = zero + 0.0  # disturbance learnt in flight, kept through landing
         self._spool_from = zero + self.limits.idle_thrust
         self._all_flying = False  # batch: every vehicle in flight (the fast path)
@@ -186,6 +196,13 @@ class FlightController:
         if self._shared is not None:
             return np.full(self.n, self._shared.r)
         return self.traj.r
+
+    def frame_ready(self) -> bool:
+        """The height reference's frame zero is known well enough to take off (``takeoff_frame_std_m``)."""
+        f = self.filter
+        if not f.gps_only:  # precise sources hold the ground's frame: their biases are learnt against z = 0
+            return True
+        return f.bias_known[f.reference] and f.frame_std_m() <= self.limits.takeoff_frame_std_m
 
     def hover_command(self) -> Value:
         """The command that holds hover with the estimated disturbance (the learnt trim)."""
@@ -272,7 +289,8 @@ class FlightController:
         lim, f, dt = self.limits, self.filter, self._dt
         self._phase_t += dt
         if self.phase == LANDED:
-            if setpoint > lim.takeoff_altitude_m:
+            self._wait_t = self._wait_t + dt if setpoint > lim.takeoff_altitude_m else 0.0
+            if setpoint > lim.takeoff_altitude_m and (self.frame_ready() or self._wait_t >= lim.takeoff_frame_wait_s):
                 self.phase, self._phase_t = TAKEOFF, 0.0
                 self._spool_from = self.u
             else:
@@ -397,6 +415,10 @@ class FlightController:
         high = setpoint > lim.takeoff_altitude_m
         # (each np.where only when its mask holds somewhere: this path runs for every landing tick)
         start = (ph == LANDED) & high
+        if start.any():
+            self._wait_t = np.where(start, self._wait_t + dt, 0.0)
+            if not self.frame_ready():
+                start &= self._wait_t >= lim.takeoff_frame_wait_s
         if start.any():
             self._spool_from = np.where(start, self.u, self._spool_from)
             self._phase_t = np.where(start, 0.0, self._phase_t)

@@ -281,6 +281,11 @@ CONTROLLER: tuple[Param, ...] = (
        field="FlightLimits.landing_rate_mps"),
     _p("touchdown_s", "fused: time the touchdown conditions must hold", unit="s", lo=0.01, hi=10.0, read_only=True,
        field="FlightLimits.touchdown_s"),
+    _p("takeoff_frame_std_m", "fused, GPS alone: a take-off waits on the ground until the GPS home (the frame"
+       " zero) is known to this std (beside frame_samples)", unit="m", lo=0.001, hi=100.0, read_only=True,
+       field="FlightLimits.takeoff_frame_std_m"),
+    _p("takeoff_frame_wait_s", "fused: longest such wait (then it takes off in the frame it has)", unit="s",
+       lo=0.0, hi=600.0, read_only=True, field="FlightLimits.takeoff_frame_wait_s"),
     _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
        hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
     _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate in flight (at least"

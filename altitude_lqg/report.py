@@ -544,7 +544,7 @@ def _gps_minute_lines(minute: dict) -> list[str]:
         lines.append(
             f"| {label} | {_pct(m['stable_fraction'], 1)} | {_cm(m['own_rms_m_max'])} / {_cm(m['own_rms_m_p99'])} / "
             f"{_cm(m['own_rms_m_median'])} | {_cm(m['error_abs_max_m'])} | {_pct(m['within_error_bound_fraction'], 1)}"
-            f" | {_cm(m['frame_error_abs_max_m'])} / {_pct(m['frame_within_2sigma_fraction'], 1)} | "
+            f" | {_cm(m['frame_error_abs_max_m'])} / {_pct(m['frame_within_2sigma_fraction'], 2)} | "
             f"{_cm(m['drift_abs_max_m'])} | {_v(m['takeoff_s_max'], '.1f')} s |"
         )
     return lines

@@ -132,3 +132,24 @@ def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
     print(f"\nlanding from 2 m: {np.nanmax(landing_s):.2f} s (target {target:.2f} s), bounce {bounce.max():.3f} m")
     assert np.all(landing_s <= target)  # NaN (never landed) fails too
     assert bounce.max() <= 0.05 and stays.all() and idle.all()
+
+
+@pytest.mark.parametrize("sources", [("gps",), ("gps", "pressure")], ids=["gps_alone", "gps_and_barometer"])
+def test_gps_alone_takes_off_once_its_home_is_known(gains, sources) -> None:
+    """With GPS alone (1 m at 5 Hz) the take-off waits on the ground until the GPS home is known to
+    ``takeoff_frame_std_m`` (16 fixes: lift-off 3.2 s after the first fix, plus the spool-up), at most
+    ``takeoff_frame_wait_s``; with the barometer fused beside GPS it takes off at once."""
+    def lift_off_s(flight: FlightLimits) -> float:
+        res = simulate_fused(BOX.nominal, gains, 6.0, lambda t: 2.0 if t >= 0.5 else 0.0, sources=sources,
+                             reference="gps", seed=2, flight=flight, record_every=10)
+        return float(first_time(res.extra["phase"] == FLIGHT, res.t)[0])
+
+    lim = FlightLimits()
+    t_wait = lift_off_s(lim)
+    t_cap = lift_off_s(FlightLimits(takeoff_frame_wait_s=1.0))
+    print(f"\n{'+'.join(sources)}: lift-off at {t_wait:.2f} s (at most 1 s of waiting: {t_cap:.2f} s)")
+    if sources == ("gps",):
+        assert 3.2 + lim.spool_time_s <= t_wait <= 3.4 + lim.spool_time_s
+        assert t_cap == pytest.approx(1.5 + lim.spool_time_s, abs=0.02)
+    else:
+        assert t_wait == t_cap == pytest.approx(0.5 + lim.spool_time_s, abs=0.02)

@@ -79,9 +79,10 @@ def test_gps_alone_takes_off_and_hovers_the_corner_plants(procs, plant):
             f"{last['gps.velocity_applied']} velocity samples fused"
         )
         assert last["active_source"] == "gps" and last["phase"] == "flight" and int(last["gps.velocity_applied"]) > 150
-        # targets 1 m (plus the frame zero's 0.32 m) and 0.3 m; measured (lockstep, seed 1): heavy 0.546 /
-        # 0.089 m, light 0.506 / 0.104 m (the GPS home of 10 fixes: the hover sits 0.3-0.4 m low)
-        assert np.abs(hover - 2.0).max() <= 0.65 and hover.std() <= 0.13
+        # targets 1 m (plus the frame zero's 0.24 m: the take-off waits for takeoff_frame_std_m) and 0.3 m;
+        # measured (lockstep, seed 1): heavy 0.308 / 0.081 m, light 0.294 / 0.087 m (0.546 / 0.089 and 0.506 /
+        # 0.104 m with the 0.32 m home of the first fixes)
+        assert np.abs(hover - 2.0).max() <= 0.4 and hover.std() <= 0.11
     finally:
         obs.close()
 

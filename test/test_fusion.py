@@ -35,6 +35,32 @@ def test_frame_zero_is_the_ground_average_with_its_uncertainty(model: FusionMode
     assert f.z == 0.0 and f.v == 0.0
 
 
+@pytest.mark.parametrize("gps_only", [True, False], ids=["gps_alone", "with_precise_sources"])
+def test_lift_off_on_gps_alone_moves_the_frame_to_the_home(model: FusionModel, gps_only: bool) -> None:
+    """At lift-off the reference's bias is pinned and no estimate moves. With GPS alone the frame becomes
+    its home as estimated: z takes the home's uncertainty, and the barometer's bias (known against the
+    ground) is then relative to that frame. With precise sources the ground's z = 0 stays exact."""
+    rng = np.random.default_rng(5)
+    f = FusedFilter(model, "gps")
+    f.set_gps_only(gps_only)
+    for k in range(20 * 200):
+        if k % 200 == 0:
+            f.correct("gps", rng.normal(0.0, 1.0))
+        if k % 20 == 0:
+            f.correct("pressure", 3.0 + rng.normal(0.0, 0.05))
+        f.predict(0.0)
+    home_var, baro_var = f.bias_std_m("gps") ** 2, f.bias_std_m("pressure") ** 2
+    before = f.x.copy()
+    f.set_landed(False)
+    assert np.array_equal(f.x, before) and f.bias_std_m("gps") == 0.0
+    assert np.all(np.linalg.eigvalsh(f.p) > -1e-12)
+    if gps_only:
+        assert f.z_std_m() ** 2 == pytest.approx(home_var, rel=1e-9)
+        assert f.bias_std_m("pressure") ** 2 == pytest.approx(baro_var + home_var, rel=1e-9)
+    else:
+        assert f.z_std_m() == 0.0 and f.bias_std_m("pressure") ** 2 == pytest.approx(baro_var, rel=1e-9)
+
+
 def test_switching_the_reference_moves_no_estimate(model: FusionModel) -> None:
     rng = np.random.default_rng(4)
     f = FusedFilter(model, "pressure")

@@ -240,16 +240,19 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert m["limit_samples_max"] == 0  # never at an in-flight limit while airborne (was up to 38 at take-off)
     assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.1 %
     assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.07  # target 10 %; measured 6.3 %
-    assert 0.98 <= draws["GPS alone"]["stable_fraction"] < 0.99  # open (target 100 %); measured 98.4 %
+    # GPS alone's 10 s window of this scenario (no target: the minute of hover below is issue 9's): 99.3 %
+    assert 0.99 <= draws["GPS alone"]["stable_fraction"] < 1.0
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
-    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 16.7 cm over the
-    # 10 s window (target 0.3 m); its 1 m step overshoots 70 % (no target for this loop)
-    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.18
+    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 10.2 cm over the
+    # 10 s window (target 0.3 m); its 1 m step overshoots 57 % (no target for this loop)
+    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.11
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
-    # everywhere, the frame error within 2 sigma of the reported frame-zero std (0.378 m: 7 fixes) in 98.4 %
-    # (target 95 %); open: RMS about its own mean 0.345 m on the worst draw (target 0.3; 99th percentile
-    # 0.273, median 0.137: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz
-    # give), 1 draw of 1016 beyond 1 m + that std (1.53 m)
+    # everywhere, RMS about its own mean 0.285 m on the worst draw (target 0.3; 99th percentile 0.255,
+    # median 0.129: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz give),
+    # every draw within 1 m + the frame zero's std (0.229 m: the take-off waits for takeoff_frame_std_m);
+    # open by one draw: the frame error within 2 std in 94.98 % (target 95 %; the hover mean's error, home
+    # and wander, is 0.238 m std, for which 2 home std cover 94.6 %). Before the lift-off moved the frame
+    # to the GPS home: 0.345 m, 1 draw beyond the bound, 98.4 % (the hover had not reached the home's frame)
     # issue 10's 5 m steps (every source fused, barometer reference) on the corners and the 1000 draws: no
     # command at an in-flight limit, overshoot 0.5-0.8 % (target 10 %), the step up within 5 cm 0.3 s after
     # its trajectory (target 1 s); open: the step down within 5 cm only 3.4 s after its trajectory on the
@@ -269,9 +272,9 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     gm = d["gps_alone_minute"]
     assert gm["corners"]["stable_fraction"] == gm["all"]["stable_fraction"] == 1.0
     assert gm["all"]["draws"] == 1016 and gm["all"]["incomplete"] == 0
-    assert gm["corners"]["own_rms_m_max"] <= 0.24 and gm["corners"]["within_error_bound_fraction"] == 1.0
-    assert 0.3 < gm["all"]["own_rms_m_max"] <= 0.35 and gm["all"]["own_rms_m_p99"] <= 0.28
-    assert 0.998 <= gm["all"]["within_error_bound_fraction"] < 1.0
-    assert gm["all"]["frame_within_2sigma_fraction"] >= 0.98
-    assert 0.3 < gm["all"]["frame_std_m_max"] < 0.4
+    assert gm["corners"]["own_rms_m_max"] <= 0.2 and gm["corners"]["within_error_bound_fraction"] == 1.0
+    assert gm["all"]["own_rms_m_max"] <= 0.29 and gm["all"]["own_rms_m_p99"] <= 0.26
+    assert gm["all"]["within_error_bound_fraction"] == 1.0
+    assert 0.945 <= gm["all"]["frame_within_2sigma_fraction"] < 0.95
+    assert 0.2 < gm["all"]["frame_std_m_max"] <= 0.25
 
