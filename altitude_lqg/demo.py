@@ -78,8 +78,9 @@ class Scenario:
     switches: tuple[tuple[float, str], ...]  # (time, new source)
     end_s: float
     first_source: str
-    settle_window_s: float  # time allowed to settle after take-off and the step before a hover window
+    settle_window_s: float  # time allowed to settle after the step before a hover window
     switch_settle_s: float  # the same after a source switch (bumpless: short)
+    takeoff_settle_s: float  # the same after the take-off (its trajectory climbs at takeoff_accel_mps2)
 
     def setpoint(self, t: float) -> float:
         if t < self.takeoff_s:
@@ -90,7 +91,7 @@ class Scenario:
         """(source, start, end, setpoint) of the steady hover segments the summary reports RMS on."""
         first_switch = self.switches[0][0] if self.switches else self.end_s
         out = [
-            (self.first_source, self.takeoff_s + self.settle_window_s, self.step_s, self.hover_m),
+            (self.first_source, self.takeoff_s + self.takeoff_settle_s, self.step_s, self.hover_m),
             (self.first_source, self.step_s + self.settle_window_s, first_switch, self.step_to_m),
         ]
         ends = [t for t, _ in self.switches[1:]] + [self.end_s]
@@ -113,19 +114,20 @@ class Scenario:
 
 
 def make_scenario(first_source: str, short: bool) -> Scenario:
-    """The full Fig. 12 flight (65 s), or a short one (12 s, a 1 m step) for tests."""
+    """The full Fig. 12 flight (65 s), or a short one (17 s, a 1 m step) for tests."""
     others = [s for s in ("pressure", "slam", "gps") if s != first_source]
     if short:
         return Scenario(
             takeoff_s=0.5,
             hover_m=1.0,
-            step_s=3.5,
+            step_s=8.5,
             step_to_m=2.0,
-            switches=((7.0, others[0]), (9.5, others[1])),
-            end_s=12.0,
+            switches=((12.0, others[0]), (14.5, others[1])),
+            end_s=17.0,
             first_source=first_source,
             settle_window_s=2.0,
             switch_settle_s=1.0,
+            takeoff_settle_s=6.0,
         )
     return Scenario(
         takeoff_s=1.0,
@@ -137,6 +139,7 @@ def make_scenario(first_source: str, short: bool) -> Scenario:
         first_source=first_source,
         settle_window_s=5.0,
         switch_settle_s=2.0,
+        takeoff_settle_s=10.0,
     )
 
 

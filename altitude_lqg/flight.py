@@ -50,6 +50,7 @@ batch's filter is landed only while every vehicle is.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -95,6 +96,8 @@ class FlightLimits:
     # (1 m at 5 Hz: 16 fixes, 3.2 s), at most takeoff_frame_wait_s (then it flies the frame it has)
     takeoff_frame_std_m: float = 0.25
     takeoff_frame_wait_s: float = 10.0
+    # the take-off climb's acceleration limit (at most the trajectory's): d learns the trim at lift-off
+    takeoff_accel_mps2: float = 1.5
 
     def __post_init__(self) -> None:
         for name in ("idle_thrust", "min_flight_thrust", "max_flight_thrust"):
@@ -109,7 +112,14 @@ class FlightLimits:
             raise UserError(
                 f"idle_thrust {self.idle_thrust} must not exceed min_flight_thrust {self.min_flight_thrust}"
             )
-        for name in ("spool_time_s", "landing_rate_mps", "touchdown_s", "tracking_leash_m", "takeoff_frame_std_m"):
+        for name in (
+            "spool_time_s",
+            "landing_rate_mps",
+            "touchdown_s",
+            "tracking_leash_m",
+            "takeoff_frame_std_m",
+            "takeoff_accel_mps2",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise UserError(f"{name} must be positive, got {v!r}")
@@ -143,6 +153,8 @@ class FlightController:
         zero = 0.0 if self.n is None else np.zeros(self.n)
         self.traj = ReferenceTrajectory(trajectory or TrajectoryLimits(), gains.dt, zero)
         self._traj_limits = self.traj.limits
+        self._tko_limits = _takeoff(self._traj_limits, self.limits.takeoff_accel_mps2)
+        self._taking_off = False  # the take-off climb: its own acceleration limit until the plan arrives
         p = gains.plant
         self._m, self._zeta, self._tmax, self._g = p.m, p.zeta, p.tmax, p.g
         self._k = tuple(float(v) for v in gains.kd)
@@ -170,10 +182,12 @@ class FlightController:
 
     def set_trajectory_limits(self, limits: TrajectoryLimits) -> None:
         self._traj_limits = limits
-        self.traj.set_limits(limits)
+        self._tko_limits = _takeoff(limits, self.limits.takeoff_accel_mps2)
+        self.traj.set_limits(self._limits_now())
 
     def set_flight_limits(self, limits: FlightLimits) -> None:
         self.limits = limits
+        self._tko_limits = _takeoff(self._traj_limits, limits.takeoff_accel_mps2)
         self._roll_alpha = rolloff_alpha(limits.rolloff_hz, self._dt)
         self._plan.set_limits(self._traj_limits)  # a landing plan takes the new landing rate
 
@@ -221,7 +235,25 @@ class FlightController:
             u = self._tick_batch(np.full(self.n, float(sp)) if uniform else np.broadcast_to(sp, (self.n,)), uniform)
         self.filter.predict(self._design_input(u, self._sched), abs(self._plan.a))
         self._step_plan(setpoint_m)
+        if self._taking_off and self._plan.settled():
+            self._end_takeoff()
         return u
+
+    def _limits_now(self) -> TrajectoryLimits:
+        """The trajectory's limits in flight: the take-off climb's until its plan has arrived."""
+        return self._tko_limits if self._taking_off else self._traj_limits
+
+    def _start_takeoff(self) -> None:
+        # not with GPS alone: it learns the trim too slowly to lift a heavy vehicle on the gentler climb (the
+        # heaviest corner sat on the ground for 45 s while its estimate climbed)
+        self._taking_off = not self.filter.gps_only
+        self.traj.set_limits(self._limits_now())
+
+    def _end_takeoff(self) -> None:
+        self._taking_off = False
+        for tr in (self.traj, self._shared):  # a landing keeps its own limits
+            if tr is not None and tr.limits is self._tko_limits:
+                tr.set_limits(self._traj_limits)
 
     def _step_plan(self, setpoint_m: Value) -> None:
         """The plan: the trajectory the setpoints ask for, never kept on the leash (one for a batch)."""
@@ -236,11 +268,11 @@ class FlightController:
         # a batch flies one setpoint (the Monte Carlo); else the highest
         setpoint = setpoint_m if isinstance(setpoint_m, float) else float(np.max(setpoint_m))
         if setpoint > lim.takeoff_altitude_m:
-            if plan.limits is not self._traj_limits:
-                plan.set_limits(self._traj_limits)
+            if plan.limits is not self._limits_now():
+                plan.set_limits(self._limits_now())
             plan.step(setpoint)
         else:
-            if plan.limits is self._traj_limits:
+            if plan.limits is self._traj_limits or plan.limits is self._tko_limits:
                 plan.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
             plan.step(plan.r - LANDING_TARGET_BELOW_M)
 
@@ -308,6 +340,7 @@ class FlightController:
                 self.phase, self._phase_t = FLIGHT, 0.0
                 f.set_landed(False)
                 self.traj.reset(float(f.z))
+                self._start_takeoff()
             return self.u
         if self.phase == FLIGHT and setpoint <= lim.takeoff_altitude_m:
             self.phase, self._phase_t, self._touch_t = LANDING, 0.0, 0.0
@@ -316,7 +349,7 @@ class FlightController:
             self.traj.target = float(f.z) - LANDING_TARGET_BELOW_M
         elif self.phase == LANDING and setpoint > lim.takeoff_altitude_m:
             self.phase = FLIGHT
-            self.traj.set_limits(self._traj_limits)
+            self.traj.set_limits(self._limits_now())
         self.traj.step(None if self.phase == LANDING else setpoint)
         lo, hi = self.flight_bounds()
         tr = self.traj
@@ -438,6 +471,7 @@ class FlightController:
             self.traj.r = np.where(spooled, f.z, self.traj.r)
             self.traj.v = np.where(spooled, 0.0, self.traj.v)
             self.traj.a = np.where(spooled, 0.0, self.traj.a)
+            self._taking_off = not f.gps_only  # see _start_takeoff
         land = ((ph == FLIGHT) & ~high) | (ph == LANDING)
         new_land = (ph == FLIGHT) & ~high
         if new_land.any():
@@ -452,7 +486,7 @@ class FlightController:
         if (ph == LANDING).any():
             self.traj.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
         else:
-            self.traj.set_limits(self._traj_limits)
+            self.traj.set_limits(self._limits_now())
         self.traj.step(target)
         tr = self.traj
         ground = (ph == LANDED) | (ph == TAKEOFF)
@@ -499,6 +533,11 @@ def gain_ratio(u_hover: Value, u_trim: float) -> Value:
 def rolloff_alpha(rolloff_hz: float, dt: float) -> float:
     """Per-tick gain of the command roll-off u_roll += alpha (u_law - u_roll); 1 = no roll-off."""
     return 1.0 if rolloff_hz <= 0 else 1.0 - math.exp(-2.0 * math.pi * rolloff_hz * dt)
+
+
+def _takeoff(limits: TrajectoryLimits, accel_mps2: float) -> TrajectoryLimits:
+    """The take-off climb's limits: the trajectory's, with the acceleration at most ``accel_mps2``."""
+    return dataclasses.replace(limits, accel_mps2=min(limits.accel_mps2, accel_mps2))
 
 
 def _with_descent(limits: TrajectoryLimits, rate_mps: float) -> TrajectoryLimits:

@@ -44,11 +44,13 @@ from altitude_lqg.simulation import SimResult, simulate_fused
 class FusedScenario:
     takeoff_s: float = 1.0
     hover_m: float = 2.0
-    step_s: float = 22.0
+    # the 10 s hover window from 5 s after the take-off trajectory ends before the step: the slowest
+    # take-off of the 1016 draws (barometer alone, GPS with the barometer) ends 13.3 s in
+    step_s: float = 30.0
     step_m: float = 1.0
     step_down_s: float = math.inf  # back to hover_m (a step down as large as the step up)
-    land_s: float = 34.0
-    duration_s: float = 42.0
+    land_s: float = 42.0
+    duration_s: float = 50.0
     hover_delay_s: float = 5.0
     hover_window_s: float = 10.0
     trim_band_m: float = 0.05
@@ -297,7 +299,7 @@ def monte_carlo(
 
 # issue 10's 5 m steps: up at 22 s, down at 34 s (5 m at 1.5 m/s up, 1 m/s down take 4-6 s with the
 # acceleration), landing from the 2 m hover at 46 s
-STEPS_5M = FusedScenario(step_m=5.0, step_down_s=34.0, land_s=46.0, duration_s=54.0)
+STEPS_5M = FusedScenario(step_s=22.0, step_m=5.0, step_down_s=34.0, land_s=46.0, duration_s=54.0)
 
 
 def hover_scenario(window_s: float = 60.0) -> FusedScenario:

@@ -286,6 +286,9 @@ CONTROLLER: tuple[Param, ...] = (
        field="FlightLimits.takeoff_frame_std_m"),
     _p("takeoff_frame_wait_s", "fused: longest such wait (then it takes off in the frame it has)", unit="s",
        lo=0.0, hi=600.0, read_only=True, field="FlightLimits.takeoff_frame_wait_s"),
+    _p("takeoff_accel_mps2", "fused: the take-off climb's acceleration limit (at most max_accel_mps2), while the"
+       " trim is learnt at lift-off", unit="m/s^2", lo=0.01, hi=50.0, read_only=True,
+       field="FlightLimits.takeoff_accel_mps2"),
     _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
        hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
     _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate in flight (at least"

@@ -58,6 +58,7 @@
     touchdown_s: 0.3  # fused: time the touchdown conditions must hold [s] [read-only]
     takeoff_frame_std_m: 0.25  # fused, GPS alone: a take-off waits on the ground until the GPS home (the frame zero) is known to this std (beside frame_samples) [m] [read-only]
     takeoff_frame_wait_s: 10.0  # fused: longest such wait (then it takes off in the frame it has) [s] [read-only]
+    takeoff_accel_mps2: 1.5  # fused: the take-off climb's acceleration limit (at most max_accel_mps2), while the trim is learnt at lift-off [m/s^2] [read-only]
     rolloff_hz: 10.0  # fused: corner of the command roll-off inside the loop (0 = none) [Hz] [read-only]
     tracking_leash_m: 0.05  # fused: farthest the reference runs ahead of or behind the estimate in flight (at least 3 sigma of the estimate) [m] [read-only]
     pressure:

@@ -22,7 +22,7 @@ from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, comm
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
-DEMO_STEP = {"overshoot_pct": 0.50, "rise_time_s": 1.34, "settling_time_s": 1.73, "peak_m": 2.005}
+DEMO_STEP = {"overshoot_pct": 0.09, "rise_time_s": 1.41, "settling_time_s": 1.79, "peak_m": 2.001}
 DEMO_TOL = {"overshoot_pct": 0.1, "rise_time_s": 0.02, "settling_time_s": 0.02, "peak_m": 0.005}
 
 
@@ -95,7 +95,8 @@ def test_analyse_switch_shift_on_synthetic_flight() -> None:
     sc = make_scenario("pressure", short=True)
     t = np.arange(0, sc.end_s, 0.001)
     z = np.array([sc.setpoint(x) for x in t])
-    z[t >= 9.5] += 0.03  # a 3 cm shift after the first switch
+    t_sw = sc.switches[0][0]
+    z[t >= t_sw] += 0.03  # a 3 cm shift after the first switch
     u = np.full_like(t, 0.383)
     data = FlightData(
         truth=Series(t, z),
@@ -103,12 +104,12 @@ def test_analyse_switch_shift_on_synthetic_flight() -> None:
         estimate=Series(t, z),
         thrust=Series(t, u),
         setpoint=Series(t, np.array([sc.setpoint(x) for x in t])),
-        source_t=np.array([1.0, 9.6]),
+        source_t=np.array([1.0, t_sw + 0.1]),
         source=["pressure", "slam"],
         reference=Series(np.zeros(0), np.zeros(0)),
     )
     log = FlightLog(
-        t0_ns=0, wall_s=1.0, sim_s=sc.end_s, switches=[{"requested_s": 9.5, "done_s": 9.5, "source": "slam"}]
+        t0_ns=0, wall_s=1.0, sim_s=sc.end_s, switches=[{"requested_s": t_sw, "done_s": t_sw, "source": "slam"}]
     )
     figures = analyse(data, sc, log)
     sw = figures["switches"][0]

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
+from altitude_lqg.errors import UserError
 from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
 from altitude_lqg.fused_evaluation import arrival_time, first_time, settle_time
 from altitude_lqg.model import load_plant
@@ -24,7 +25,8 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     """Take-off to 2 m, a 5 m step up at 12 s and down at 24 s: in the steps no command at an in-flight
     limit, overshoot <= 10 % (5 % nominal), within 5 cm 1 s after the step up's trajectory ends. Open
     (issue 10), asserted as measured so that a change shows: after the step down one corner (heaviest,
-    fast motor, least drag) is within 5 cm only 2.8 s after the trajectory; the slow-motor corners climb at
+    fast motor, least drag) is within 5 cm only 1.13 s after the trajectory (2.8 s before the take-off's
+    own acceleration limit left it a better trim); the slow-motor corners climb at
     up to 1.81 m/s and descend at up to 1.22 m/s against the trajectory's 1.5 / 1.0 (their thrust lags the
     feedback's correction; a feed-forward lead of the design's motor lag changed it by 0.02 m/s)."""
     up_s, down_s, end_s = 12.0, 24.0, 36.0
@@ -57,7 +59,7 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     assert over_up[0] <= 0.05 and over_down[0] <= 0.05
     assert over_up.max() <= 0.10 and over_down.max() <= 0.10  # measured 0.6 %, 0.7 %
     assert np.all(settle_up <= 1.0)  # NaN (never settled) fails too; measured 0 s
-    assert np.all(settle_down <= 3.0) and np.sum(settle_down > 1.0) == 1  # open: target 1 s, measured 2.83 s
+    assert np.all(settle_down <= 1.2) and np.sum(settle_down > 1.0) == 1  # open: target 1 s, measured 1.13 s
     assert climb.max() <= traj.climb_rate_mps * 1.25 and descent.max() <= traj.descent_rate_mps * 1.25  # open
 
 
@@ -89,11 +91,12 @@ def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
 
 
 def test_the_heavy_corners_take_off_figures_are_one_noise_realisation(gains) -> None:
-    """Open (README): the report flies each corner with one noise stream. The eight heaviest corners (m 2.45)
-    with 16 noise streams each, every source fused: the slow-motor ones with the weaker motors put take-off
-    commands at the in-flight maximum in a quarter of the streams, and the fast-motor ones with little drag
-    settle within 5 cm up to 2.1 s after the take-off trajectory (targets: none; 1 s). Asserted as measured
-    so that a change shows."""
+    """The report flies each corner with one noise stream. The eight heaviest corners (m 2.45) with 16 noise
+    streams each, every source fused: no take-off command at the in-flight maximum and within 5 cm 1 s
+    after the take-off trajectory (issue 10's targets). With the take-off climbing at the trajectory's 3
+    m/s^2 (before ``takeoff_accel_mps2``) the slow-motor ones with the weaker motors put commands at the
+    maximum in a quarter of the streams, while d learnt the weight at lift-off, and the fast-motor ones
+    with little drag settled only 2.1 s after the trajectory."""
     heavy = [p for p in CORNERS if p.m == max(c.m for c in CORNERS)]
     n = 16
     plants = [p for p in heavy for _ in range(n)]
@@ -110,8 +113,8 @@ def test_the_heavy_corners_take_off_figures_are_one_noise_realisation(gains) -> 
         f"\nheavy corners x {n} noise streams: streams at the in-flight maximum {hits.tolist()}, within 5 cm "
         f"after the take-off up to {np.nanmax(trim):.2f} s"
     )
-    assert np.all(hits[~weak_slow] == 0) and np.all((2 <= hits[weak_slow]) & (hits[weak_slow] <= 6))  # 4, 4
-    assert np.all(np.isfinite(trim)) and 1.8 <= np.nanmax(trim) <= 2.3  # measured 2.06 s
+    assert weak_slow.sum() == 2 and np.all(hits == 0)  # was 4 and 4 streams on the weak slow ones
+    assert np.all(np.isfinite(trim)) and np.nanmax(trim) <= 0.9  # target 1 s; measured 0.78 s (was 2.06 s)
 
 
 def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
@@ -153,3 +156,28 @@ def test_gps_alone_takes_off_once_its_home_is_known(gains, sources) -> None:
         assert t_cap == pytest.approx(1.5 + lim.spool_time_s, abs=0.02)
     else:
         assert t_wait == t_cap == pytest.approx(0.5 + lim.spool_time_s, abs=0.02)
+
+
+def test_the_take_off_climbs_at_its_own_acceleration_and_the_steps_at_the_trajectorys(gains) -> None:
+    """The take-off trajectory accelerates at most at ``takeoff_accel_mps2`` until its plan arrives; a
+    later step has the trajectory's full acceleration (``max_accel_mps2``); never above the trajectory's."""
+    from altitude_lqg.flight import FlightController
+    from altitude_lqg.fusion import FusedFilter, FusionModel
+    from altitude_lqg.simulation import default_fusion_noise
+
+    model = FusionModel(gains.plant, gains.dt, default_fusion_noise())
+    traj = TrajectoryLimits()
+
+    def accelerations(lim: FlightLimits) -> tuple[float, float]:
+        ctl = FlightController(gains, FusedFilter(model, "pressure"), traj, lim)
+        acc = np.array([(ctl.tick(5.0 if k < 15000 else 6.0), ctl.traj.a)[1] for k in range(30000)])
+        return float(acc[:15000].max()), float(acc[15000:].max())
+
+    take_off, step = accelerations(FlightLimits())
+    as_trajectory, _ = accelerations(FlightLimits(takeoff_accel_mps2=9.0))
+    print(f"\ntake-off acceleration up to {take_off:.2f} m/s^2 ({as_trajectory:.2f} at the trajectory's), "
+          f"the step's {step:.2f}")
+    assert take_off <= FlightLimits().takeoff_accel_mps2 + 1e-9 and step > 1.9  # measured 1.38, 2.06
+    assert 1.9 < as_trajectory <= traj.accel_mps2 + 1e-9
+    with pytest.raises(UserError, match="takeoff_accel_mps2"):
+        FlightLimits(takeoff_accel_mps2=0.0)

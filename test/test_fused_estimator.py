@@ -235,9 +235,10 @@ def test_a_malformed_px4_variance_is_a_counted_rejection(gains) -> None:
 def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) -> None:
     """Table 1's heaviest corner from the ground on a 1 cm source alone. The ground holds the vehicle while
     its thrust is below its weight, which says only that the trim is off: d's uncertainty is kept from
-    collapsing until it lifts (hold_trim_uncertainty). On SLAM (30 Hz, 30 ms late) the model still runs
-    ahead of the vehicle at lift-off and gated samples are taken as model error (model_resets): the source
-    is not faulted and the frame is kept."""
+    collapsing until it lifts (hold_trim_uncertainty). The source is not faulted and the frame is kept. On
+    SLAM (30 Hz, 30 ms late) the model ran 0.1 m ahead of the vehicle at lift-off while the take-off climbed
+    at 3 m/s^2, and a gated sample was taken as model error (model_resets); the take-off's 1.5 m/s^2
+    (``takeoff_accel_mps2``) leaves the samples inside the gate."""
     cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
     f = Flight(HEAVY, FusedEstimator(gains, cfg), seed=2, sources=(source,))
     f.run(1.0, 0.0)
@@ -247,8 +248,8 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
     print(f"\n{source}: |z_hat - z| max {np.abs(err).max():.3f} m, z at 14 s {f.log['z'][-1]:.3f} m, "
           f"{st['model_resets']} model resets")
     assert st[f"{source}.faults"] == 0
-    assert st["model_resets"] == {"slam": 1, "px4": 0}[source]  # slam: 2 before d learnt the climb's drag error
-    assert np.abs(err).max() < {"slam": 0.11, "px4": 0.06}[source]  # measured: slam 0.097 m, px4 0.042 m
+    assert st["model_resets"] == 0  # slam: 1 at a 3 m/s^2 take-off, 2 before d learnt the climb's drag error
+    assert np.abs(err).max() < {"slam": 0.075, "px4": 0.04}[source]  # measured: slam 0.068 m, px4 0.034 m
     assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: +0.3 / +0.2 cm (was -2.6 / -1.6 cm)
 
 

@@ -42,8 +42,8 @@ def test_take_off_on_pressure_then_gps_holds_the_corner_plants(procs, plant):
             f"{np.sqrt(np.mean(err**2)):.3f} m; before {window(t, z, t_switch - 4.0, t_switch).mean():.3f} m; "
             f"{obs.diag[-1].values['model_resets']} model resets"
         )
-        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.010 / 0.005 m,
-        # light 0.010 / 0.005 m (the LTR estimator lands the heavy corner and flies the light one away here)
+        # issue 9's targets over ROS: 0.3 m and 0.1 m RMS; measured (lockstep, seed 1): heavy 0.012 / 0.007 m,
+        # light 0.008 / 0.003 m (the LTR estimator lands the heavy corner and flies the light one away here)
         assert np.abs(err).max() <= 0.015
         assert np.sqrt(np.mean(err**2)) <= 0.008
         last = obs.diag[-1].values
@@ -118,8 +118,9 @@ def test_px4_source_alone_on_the_heavy_corner(procs):
         )
         last = obs.diag[-1].values
         assert last["active_source"] == "px4" and last["px4.accepted"] != "0", last
-        # measured (lockstep): 1.3 cm (7.5 cm before the gain scheduling and the leash, 2.7 cm before d learnt a
-        # manoeuvre's drag error), 0.0 % (4.5 %, 1.0 %), 0.5 cm (3.6 cm, 1.0 cm)
+        # measured (lockstep): 0.7 cm (1.3 cm at a 3 m/s^2 take-off, 7.5 cm before the gain scheduling and the
+        # leash, 2.7 cm before d learnt a manoeuvre's drag error), 0.3 % (0.0 %, 4.5 %, 1.0 %), 0.3 cm (0.5 cm,
+        # 3.6 cm, 1.0 cm)
         assert np.abs(hover - 2.0).max() <= 0.02
         assert overshoot <= 0.01
         assert late <= 0.01

@@ -34,13 +34,14 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     scenario = demo.Scenario(
         takeoff_s=0.5,
         hover_m=2.0,
-        step_s=6.0,
+        step_s=9.0,
         step_to_m=5.0,
         switches=(),
-        end_s=17.0,
+        end_s=20.0,
         first_source="pressure",
         settle_window_s=2.0,
         switch_settle_s=1.0,
+        takeoff_settle_s=7.0,
     )
     out = tmp_path / "flight"
     out.mkdir()
@@ -63,9 +64,10 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
         f"warnings: {fit['warnings']}"
     )
     # the command times are the stamps of thrust_setpoint, so the data do not depend on machine load;
-    # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: 0.00 %,
-    # +1.9 %, +8.4 %: the fused default's smooth command excites the thrust lag less than the paper's loop
-    # did (+2.7 %); two fit windows, so both intervals are wide and flagged)
+    # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: -0.02 %,
+    # +1.4 %, -7.8 %: the fused default's smooth command excites the thrust lag less than the paper's loop
+    # did (+2.7 %); two fit windows, so both intervals are wide and flagged; a recorder that loses commands
+    # under load drops a window, and the fit of the one left is off)
     assert fit["input"] == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}, report
     assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
     assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.05, report
@@ -81,7 +83,7 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert gains.plant.tmax == pytest.approx(load_plant(plant_file).nominal.tmax)
 
     # fly the new gains over ROS on the same plant: hover at 2 m, then the 1 m step of the nodes issue
-    hover, step_t = 2.0, 8.0
+    hover, step_t = 2.0, 10.0  # the take-off (at most 1.5 m/s^2) arrives at 2 m by 8 s
     second = dataclasses.replace(scenario, step_s=step_t, step_to_m=hover + 1.0, end_s=step_t + 7.0)
     out2 = tmp_path / "flight2"
     out2.mkdir()
@@ -100,5 +102,5 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
             f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
             f"max |error| from 5 s after the step {settled:.3f} m"
         )
-    assert overshoot <= 0.025  # measured 1.7 % (the nodes issue's target: 10 %)
-    assert settled <= 0.02  # measured 1.3 cm (target: 10 cm)
+    assert overshoot <= 0.025  # measured 0.5 % (the nodes issue's target: 10 %)
+    assert settled <= 0.02  # measured 0.5 cm (target: 10 cm)

@@ -19,7 +19,7 @@ from altitude_lqg.simulation import simulate_fused
 
 BOX = load_plant()
 SOURCES = ("pressure", "gps", "slam")
-T_SWITCH, END, HOVER_M = 14.0, 34.0, 2.0
+T_SWITCH, END, HOVER_M = 17.0, 37.0, 2.0  # the take-off trajectory (at most 1.5 m/s^2) ends by 10 s
 
 
 def _setpoint(t: float) -> float:
@@ -55,11 +55,11 @@ def test_switching_the_reference_in_hover_moves_nothing(flights, a, b) -> None:
         f"(against the same flight unswitched), thrust step {step.max():.4f}, RMS about before {rms.max() * 100:.2f} cm"
     )
     # issue 9's targets: mean shift <= 5 cm, peak <= 10 cm, thrust step <= 0.02; after a switch to GPS
-    # 5 cm RMS about the hover before. Measured: the switch's own effect 0.0-0.64 cm mean, 0.0-0.73 cm peak
-    # (a switch between GPS and SLAM: none); the largest step is the hover's own (0.0020); the RMS about the
-    # hover before (2.7-2.9 cm; 3.8-4.0 cm before d learnt a manoeuvre's drag error) is the heavy corners
-    # still trimming after their take-off, not the switch
-    assert np.abs(shift).max() <= 0.008
-    assert np.abs(dz).max() <= 0.009
-    assert step.max() <= 0.0022
-    assert rms.max() <= 0.032
+    # 5 cm RMS about the hover before. Measured: the switch's own effect 0.0-0.54 cm mean, 0.0-0.68 cm peak
+    # (a switch between GPS and SLAM: none); the largest step is the hover's own (0.0018); the RMS about the
+    # hover before (1.8-2.1 cm; 2.7-2.9 cm at a 3 m/s^2 take-off, 3.8-4.0 cm before d learnt a manoeuvre's
+    # drag error) is the heavy corners still trimming after their take-off, not the switch
+    assert np.abs(shift).max() <= 0.006
+    assert np.abs(dz).max() <= 0.0075
+    assert step.max() <= 0.002
+    assert rms.max() <= 0.023

@@ -194,7 +194,7 @@ def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> N
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
     """What the README's fused tables claim, with bounds close to the measured values (the open targets
-    are stated as open there and here: GPS alone, the barometer alone's take-off limit samples)."""
+    are stated as open there and here: GPS alone, the settling after the take-off and the 5 m steps)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
     for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
@@ -203,49 +203,56 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
         m = rows[case]
         assert m["stable_fraction"] == 1.0
-        assert m["hover_own_rms_m_max"] <= 0.012  # target 5 cm (GPS reference); measured 1.1 cm
-        assert m["hover_rms_m_max"] <= 0.015  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.1-1.4 cm
-        assert m["frame_error_abs_max_m"] <= 0.015  # measured 0.8-1.3 cm
-        assert m["overshoot_max"] <= 0.025  # target 10 %; measured 2.2-2.3 %
-        assert m["takeoff_overshoot_max"] <= 0.014  # measured 0.9-1.2 %
+        assert m["hover_own_rms_m_max"] <= 0.008  # target 5 cm (GPS reference); measured 0.7 cm
+        assert m["hover_rms_m_max"] <= 0.013  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.0-1.2 cm
+        assert m["frame_error_abs_max_m"] <= 0.011  # measured 0.7-1.0 cm
+        assert m["overshoot_max"] <= 0.033  # target 10 %; measured 2.6-3.2 %
+        assert m["takeoff_overshoot_max"] <= 0.014  # measured 1.1-1.3 %
         assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0 s (never out)
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
     for case in ("GPS reference, barometer fused", "GPS reference, barometer and SLAM fused", "barometer alone",
                  "SLAM alone"):  # issue 10's noise cases (GPS with the barometer) and the default
         m = rows[case]
-        # targets 0.02, 0.01 SLAM alone; measured 0.0088-0.0099
-        assert m["u_std_max"] <= {"barometer alone": 0.0105, "GPS reference, barometer fused": 0.0102}.get(case, 0.0095)
-        assert m["u_step_max_max"] <= 0.0031  # target 0.02; measured 0.0020-0.0030
-        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.5-8.4 %
-        assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.6
-        if case != "GPS reference, barometer fused":
-            assert m["limit_samples_max"] == 0  # never at the in-flight limits while airborne
-    # open: with GPS the reference and only the barometer fused, the heavy slow-motor take-offs touch the
-    # in-flight maximum (25 commands on the corners, 65 over the draws; target none)
+        # targets 0.02, 0.01 SLAM alone; measured 0.0088-0.0106
+        assert m["u_std_max"] <= {"barometer alone": 0.011, "GPS reference, barometer fused": 0.011}.get(case, 0.0092)
+        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0019-0.0029
+        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.3-8.6 %
+        assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.4
+        # never at the in-flight limits while airborne (with GPS the reference and only the barometer fused:
+        # 25 take-off commands at the maximum while the take-off climbed at 3 m/s^2)
+        assert m["limit_samples_max"] == 0
     pg = rows["GPS reference, barometer fused"]
-    assert 0 < pg["limit_samples_max"] <= 30 and pg["hover_rms_m_max"] <= 0.04 and pg["overshoot_max"] <= 0.065
-    assert rows["barometer alone"]["overshoot_max"] <= 0.05  # target 10 % worst; measured 4.2 %
-    assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.075  # target 10 %; measured 6.5 %
+    assert pg["hover_rms_m_max"] <= 0.04 and pg["overshoot_max"] <= 0.085  # measured 3.7 cm, 8.0 %
+    assert rows["barometer alone"]["overshoot_max"] <= 0.06  # target 10 % worst; measured 5.6 %
+    assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.03  # target 10 %; measured 2.4 % (was 5.7 %)
     # the 16 corners and 1000 draws (issue 9 and 10's targets are over both)
     draws = {m["case"]: m for m in d["monte_carlo_draws"]}
     assert all(m["draws"] == 1016 for m in draws.values())
     for case, _, _ in report.FUSED_CASES[:3]:
         m = draws[case]
         assert m["stable_fraction"] == 1.0 and m["not_landed"] == 0
-        assert m["hover_own_rms_m_max"] <= 0.013 and m["hover_rms_m_max"] <= 0.015  # measured 1.2, 1.2-1.4 cm
-        assert m["overshoot_max"] <= 0.03 and m["takeoff_overshoot_max"] <= 0.017  # measured 2.2-2.8, 1.4-1.5 %
-        assert m["trim_s_max"] <= 0.7 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.6 s
+        assert m["hover_own_rms_m_max"] <= 0.01 and m["hover_rms_m_max"] <= 0.018  # measured 0.9-1.0, 1.1-1.7 cm
+        assert m["overshoot_max"] <= 0.033 and m["takeoff_overshoot_max"] <= 0.015  # measured 2.6-3.2, 1.3-1.4 %
+        assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.07 s
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
-        assert m["u_std_max"] <= 0.0095  # measured 0.0092
-        assert m["limit_samples_max"] == 0  # never at an in-flight limit while airborne (was up to 38 at take-off)
-    assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.1 %
-    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.07  # target 10 %; measured 6.3 %
-    # GPS alone's 10 s window of this scenario (no target: the minute of hover below is issue 9's): 99.3 %
+        assert m["u_std_max"] <= 0.0092 and m["u_hf_fraction_max"] <= 0.1  # measured 0.0090, 9.8 %
+    for m in draws.values():  # never at an in-flight limit while airborne, but with GPS alone (no target)
+        # (at a 3 m/s^2 take-off: up to 63 commands with the barometer alone, 65 with GPS and the barometer)
+        assert m["limit_samples_max"] == (195 if m["case"] == "GPS alone" else 0), m["case"]
+    for case in ("barometer alone", "SLAM alone", "GPS reference, barometer fused"):  # issue 10's noise cases
+        m = draws[case]  # targets 0.02 / 0.01 / 0.02, 0.02, 10 %: SLAM alone's 10 % met by 0.02 points
+        assert m["u_std_max"] <= 0.0115 and m["u_step_max_max"] <= 0.0036 and m["u_hf_fraction_max"] <= 0.1, case
+    assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.6 %
+    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.035  # target 10 %; measured 3.2 % (was 6.3 %)
+    # open: within 5 cm 1 s after the take-off trajectory (barometer alone 20.8 s, GPS with the barometer
+    # 21.1 s on the worst draw over a hover that lasts until the step at 30 s: the barometer's 5 cm noise)
+    assert 15 < draws["barometer alone"]["trim_s_max"] < 25
+    # GPS alone's 10 s window of this scenario (no target: the minute of hover below is issue 9's): 99.6 %
     assert 0.99 <= draws["GPS alone"]["stable_fraction"] < 1.0
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
-    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 10.2 cm over the
-    # 10 s window (target 0.3 m); its 1 m step overshoots 57 % (no target for this loop)
-    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.11
+    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 13.4 cm over the
+    # 10 s window (target 0.3 m); its 1 m step overshoots 68 % (no target for this loop)
+    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.14
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
     # everywhere, RMS about its own mean 0.285 m on the worst draw (target 0.3; 99th percentile 0.255,
     # median 0.129: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz give),
@@ -255,9 +262,9 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     # to the GPS home: 0.345 m, 1 draw beyond the bound, 98.4 % (the hover had not reached the home's frame)
     # issue 10's 5 m steps (every source fused, barometer reference) on the corners and the 1000 draws: no
     # command at an in-flight limit, overshoot 0.5-0.8 % (target 10 %), the step up within 5 cm 0.3 s after
-    # its trajectory (target 1 s); open: the step down within 5 cm only 3.4 s after its trajectory on the
-    # worst draw (0.6 s on the corners), the take-off climbs at up to 1.95 m/s, the descent at 1.20 m/s
-    # (the trajectory's 1.5 / 1.0 m/s; the slow motors' lag)
+    # its trajectory (target 1 s); open: the step down within 5 cm only 3.5 s after its trajectory on the
+    # worst draw (0.5 s on the corners), the steps climb at up to 1.80 m/s and descend at 1.20 m/s (the
+    # trajectory's 1.5 / 1.0 m/s; the slow motors' lag; the take-off climbed at 1.95 m/s at 3 m/s^2)
     for plants, st in d["steps_5m"].items():
         if plants == "scenario":
             continue
@@ -265,8 +272,8 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert st["limit_samples_max"] == 0 and st["overshoot_max"] <= 0.007, plants
         assert st["step_settle_s_max"] <= 0.4 and st["step_not_settled"] == 0, plants
         assert st["step_down_overshoot_max"] <= 0.009 and st["step_down_not_settled"] == 0, plants
-        assert 1.9 < st["climb_rate_mps_max"] <= 1.96 and 1.15 < st["descent_rate_mps_max"] <= 1.21, plants
-    assert 0.5 < d["steps_5m"]["corners"]["step_down_settle_s_max"] <= 0.7
+        assert 1.75 < st["climb_rate_mps_max"] <= 1.81 and 1.15 < st["descent_rate_mps_max"] <= 1.21, plants
+    assert 0.4 < d["steps_5m"]["corners"]["step_down_settle_s_max"] <= 0.6
     assert 3.0 < d["steps_5m"]["all"]["step_down_settle_s_max"] <= 3.5
     assert d["steps_5m"]["all"]["step_down_settle_over_1s"] == 7 and d["steps_5m"]["all"]["step_settle_over_1s"] == 0
     gm = d["gps_alone_minute"]
