@@ -268,8 +268,9 @@ class FlightController:
         # a batch flies one setpoint (the Monte Carlo); else the highest
         setpoint = setpoint_m if isinstance(setpoint_m, float) else float(np.max(setpoint_m))
         if setpoint > lim.takeoff_altitude_m:
-            if plan.limits is not self._limits_now():
-                plan.set_limits(self._limits_now())
+            now = self._limits_now()
+            if plan.limits is not now:
+                plan.set_limits(now)
             plan.step(setpoint)
         else:
             if plan.limits is self._traj_limits or plan.limits is self._tko_limits:
@@ -471,7 +472,7 @@ class FlightController:
             self.traj.r = np.where(spooled, f.z, self.traj.r)
             self.traj.v = np.where(spooled, 0.0, self.traj.v)
             self.traj.a = np.where(spooled, 0.0, self.traj.a)
-            self._taking_off = not f.gps_only  # see _start_takeoff
+            self._start_takeoff()
         land = ((ph == FLIGHT) & ~high) | (ph == LANDING)
         new_land = (ph == FLIGHT) & ~high
         if new_land.any():
