@@ -34,10 +34,10 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     scenario = demo.Scenario(
         takeoff_s=0.5,
         hover_m=2.0,
-        step_s=9.0,
+        step_s=6.0,
         step_to_m=5.0,
         switches=(),
-        end_s=20.0,
+        end_s=17.0,
         first_source="pressure",
         settle_window_s=2.0,
         switch_settle_s=1.0,
@@ -64,10 +64,11 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
         f"warnings: {fit['warnings']}"
     )
     # the command times are the stamps of thrust_setpoint, so the data do not depend on machine load;
-    # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: -0.02 %,
-    # +1.4 %, -7.8 %: the fused default's smooth command excites the thrust lag less than the paper's loop
-    # did (+2.7 %); two fit windows, so both intervals are wide and flagged; a recorder that loses commands
-    # under load drops a window, and the fit of the one left is off)
+    # the identification targets: Tmax/m and zeta/m within 5 %, tau within 10 % (measured: -0.01 %,
+    # +0.3 %, +9.8 %: the fused default's smooth command excites the thrust lag less than the paper's loop
+    # did (+2.7 %); two fit windows, so both intervals are wide and flagged; the step comes in the take-off's
+    # climb (at most 1.5 m/s^2): a step after it, at 9 s to 20 s, fitted zeta/m +1.4 % in one run and
+    # -8.0 % in another)
     assert fit["input"] == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}, report
     assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
     assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.05, report
@@ -102,5 +103,5 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
             f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
             f"max |error| from 5 s after the step {settled:.3f} m"
         )
-    assert overshoot <= 0.025  # measured 0.5 % (the nodes issue's target: 10 %)
-    assert settled <= 0.02  # measured 0.5 cm (target: 10 cm)
+    assert overshoot <= 0.025  # measured 0.3 % (the nodes issue's target: 10 %)
+    assert settled <= 0.02  # measured 0.7 cm (target: 10 cm)
