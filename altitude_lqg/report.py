@@ -273,13 +273,14 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
             r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
             out["monte_carlo_draws"].append({**case, **r["summary"]})
     if size.fused_draws:
-        # issue 10's 5 m steps (every source fused, the node's default reference) and issue 9's GPS-alone
-        # target, which is over a minute of hover
+        # issue 10's 5 m steps (every source fused, the node's default reference) and issue 9's GPS targets,
+        # which are over a minute of hover: GPS the reference with every source fused, and GPS alone
         steps = fused_monte_carlo(
             box, gains, ONBOARD_SOURCES, "pressure", size.fused_draws, size.seed, STEPS_5M, batch_size=512
         )
-        minute = hover_monte_carlo(box, gains, ("gps",), "gps", size.fused_draws, size.seed)
-        for key, r in (("steps_5m", steps), ("gps_alone_minute", minute)):
+        reference = hover_monte_carlo(box, gains, ONBOARD_SOURCES, "gps", size.fused_draws, size.seed)
+        alone = hover_monte_carlo(box, gains, ("gps",), "gps", size.fused_draws, size.seed)
+        for key, r in (("steps_5m", steps), ("gps_reference_minute", reference), ("gps_alone_minute", alone)):
             out[key] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
     return out
 
@@ -489,9 +490,8 @@ def render_fused(d: dict) -> str:
     steps = d.get("steps_5m")
     if steps:
         lines += ["", *_steps_5m_lines(steps)]
-    minute = d.get("gps_alone_minute")
-    if minute:
-        lines += ["", *_gps_minute_lines(minute)]
+    if d.get("gps_alone_minute"):
+        lines += ["", *_gps_minute_lines(d)]
     return "\n".join(lines)
 
 
@@ -527,26 +527,36 @@ def _over_1s(m: dict, key: str) -> str:
     return f" ({n} of {m['draws']} over 1 s)" if n else ""
 
 
-def _gps_minute_lines(minute: dict) -> list[str]:
-    a = minute["all"]
+def _gps_minute_lines(d: dict) -> list[str]:
+    """Issue 9's minute of hover with GPS the reference: every source fused (when the JSON has it) and GPS
+    alone, each with its own targets."""
+    alone = d["gps_alone_minute"]
+    a = alone["all"]
+    cases = [("GPS alone", alone)]
     lines = [
-        f"GPS alone (its fix and Doppler velocity; barometer and SLAM absent), a minute of hover "
-        f"(`evaluate --estimator fused --source gps --sources gps --hover-s 60`; 60 s from 5 s after the take-off "
-        f"trajectory). The frame zero averages the fixes on the ground: {_cm(a['frame_std_m_max'])} std as the "
-        f"filter reports it at lift-off. Targets: stable, RMS about its own mean <= 0.3 m, |z - setpoint| <= "
-        f"{a['error_bound_m']:g} m + that std, the frame error within 2 std in >= 95 % of draws:",
+        f"A minute of hover with GPS the reference (`evaluate --estimator fused --source gps [--sources gps] "
+        f"--hover-s 60`; 60 s from 5 s after the take-off trajectory). GPS alone flies its fix and Doppler "
+        f"velocity, the barometer and SLAM absent; its frame zero averages the fixes on the ground: "
+        f"{_cm(a['frame_std_m_max'])} std as the filter reports it at lift-off. Issue 9's targets: with every "
+        f"source fused, stable, RMS about its own mean <= 5 cm, the frame error within 2 std in >= 95 % of draws, "
+        f"no drift; GPS alone, stable, RMS about its own mean <= 0.3 m, |z - setpoint| <= {a['error_bound_m']:g} m"
+        f" + that std (its frame error within 2 std is shown, not a target):",
         "",
-        "| plants | stable | RMS about own mean: max / 99th pct / median | \\|z - setpoint\\| max | within "
+        "| case | plants | stable | RMS about own mean: max / 99th pct / median | \\|z - setpoint\\| max | within "
         "1 m + std | frame error max / within 2 std | drift (last 10 s - first 10 s) max | take-off (max) |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, m in _plant_rows(minute):
-        lines.append(
-            f"| {label} | {_pct(m['stable_fraction'], 1)} | {_cm(m['own_rms_m_max'])} / {_cm(m['own_rms_m_p99'])} / "
-            f"{_cm(m['own_rms_m_median'])} | {_cm(m['error_abs_max_m'])} | {_pct(m['within_error_bound_fraction'], 1)}"
-            f" | {_cm(m['frame_error_abs_max_m'])} / {_pct(m['frame_within_2sigma_fraction'], 2)} | "
-            f"{_cm(m['drift_abs_max_m'])} | {_v(m['takeoff_s_max'], '.1f')} s |"
-        )
+    if d.get("gps_reference_minute"):
+        cases.insert(0, ("GPS reference, barometer and SLAM fused", d["gps_reference_minute"]))
+    for case, minute in cases:
+        for label, m in _plant_rows(minute):
+            lines.append(
+                f"| {case} | {label} | {_pct(m['stable_fraction'], 1)} | {_cm(m['own_rms_m_max'])} / "
+                f"{_cm(m['own_rms_m_p99'])} / {_cm(m['own_rms_m_median'])} | {_cm(m['error_abs_max_m'])} | "
+                f"{_pct(m['within_error_bound_fraction'], 1)} | {_cm(m['frame_error_abs_max_m'])} / "
+                f"{_pct(m['frame_within_2sigma_fraction'], 2)} | {_cm(m['drift_abs_max_m'])} | "
+                f"{_v(m['takeoff_s_max'], '.1f')} s |"
+            )
     return lines
 
 
