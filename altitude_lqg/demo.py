@@ -137,7 +137,7 @@ def make_scenario(first_source: str, short: bool) -> Scenario:
         switches=((30.0, others[0]), (45.0, others[1])),
         end_s=65.0,
         first_source=first_source,
-        settle_window_s=5.0,
+        settle_window_s=7.0,  # the 5 m step's reference cruises at 1.2 m/s (rate_margin): arrives 5.2 s after
         switch_settle_s=2.0,
         takeoff_settle_s=10.0,
     )

@@ -23,10 +23,12 @@ filter and the gains the design loop on every Table 1 corner (``fused_analysis``
 without it, Table 1's heaviest corner (44 % more weight) responds to each correction a third more
 weakly than the filter predicts, which overshot the 1 m step by 20 % on the barometer.
 
-The leash (``tracking_leash_m``, never tighter than 3 sigma of the estimate): a vehicle that cannot
-follow its trajectory (a heavy one that is still learning its trim at lift-off) is not left behind by
-it; the trajectory waits instead of leaving a position error to the slow position loop and the
-integrator (the take-off of Table 1's heaviest corner lagged 0.5 m, then crept in over 8 s).
+The leash (``tracking_leash_m``, never tighter than 3 sigma of the estimate), while the reference moves:
+a vehicle that cannot follow its trajectory (a heavy one that is still learning its trim at lift-off) is
+not left behind by it; the trajectory waits instead of leaving a position error to the slow position
+loop and the integrator (the take-off of Table 1's heaviest corner lagged 0.5 m, then crept in over 8 s).
+At rest (in hover) the leash is ``hover_leash_m`` (5 cm): the estimate's noise does not move the
+reference, and a vehicle pushed away returns along the trajectory.
 
 Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
 
@@ -71,6 +73,9 @@ LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the g
 AT_REST_MPS = 0.05
 AT_REST_MPS2 = 0.05
 LEASH_SIGMAS = 3.0  # the reference's leash is never tighter than this many of the estimate's std
+# below this estimated height the ground may still hold a vehicle in flight: the trim's uncertainty is held
+# (FusedFilter.hold_trim_uncertainty); it was the leash's 5 cm until the leash became 2 cm
+GROUND_HOLD_M = 0.05
 GAIN_RATIO_LIMITS = (0.5, 2.0)  # learnt hover command over the design's: beyond, the trim is not a plant
 # the spool-up ends below the learnt hover command, so a vehicle lighter than the estimate (Table 1's
 # lightest needs 7 % less than the design trim) does not lift off while the filter still holds it landed
@@ -91,7 +96,14 @@ class FlightLimits:
     landing_rate_mps: float = 0.7
     touchdown_s: float = 0.3
     rolloff_hz: float = 10.0  # corner of the command's first-order roll-off (0 = none); part of the analysed loop
-    tracking_leash_m: float = 0.05  # farthest the reference runs from the estimate in flight [m]
+    # farthest the reference runs from the estimate in a manoeuvre [m]: a vehicle that lags its trajectory
+    # arrives at most this far from the setpoint, and the design's slow position pole (kv / kz, 3.8 s) takes
+    # seconds to remove what is left (at 0.05, 7 of 1016 draws were not within 5 cm 1 s after a 5 m step
+    # down; at 0.02, 1; at 0.015 and 0.01, none)
+    tracking_leash_m: float = 0.015
+    # the same at rest (in hover): wide enough that the estimate's noise does not move the reference, and a
+    # vehicle pushed away (a payload, a gust) returns along the trajectory, not on the slow position pole
+    hover_leash_m: float = 0.05
     # with GPS alone a take-off waits on the ground until the GPS home (the frame zero) is known to this std
     # (1 m at 5 Hz: 16 fixes, 3.2 s), at most takeoff_frame_wait_s (then it flies the frame it has)
     takeoff_frame_std_m: float = 0.25
@@ -117,6 +129,7 @@ class FlightLimits:
             "landing_rate_mps",
             "touchdown_s",
             "tracking_leash_m",
+            "hover_leash_m",
             "takeoff_frame_std_m",
             "takeoff_accel_mps2",
         ):
@@ -286,10 +299,15 @@ class FlightController:
         u_h, c = sched
         return (u_h - self._u_trim) + (u - u_h) / c
 
-    def _leash(self) -> float:
-        """How far the reference may be from the estimate in flight (module docstring); never tighter than
-        the estimate's own uncertainty, so noise does not drag the reference about."""
-        return max(self.limits.tracking_leash_m, LEASH_SIGMAS * self.filter.z_std_m())
+    def _leash(self, moving: Value) -> Value:
+        """How far the reference may be from the estimate in flight (module docstring): ``tracking_leash_m``
+        while it moves, ``hover_leash_m`` at rest; never tighter than the estimate's own uncertainty, so
+        noise does not drag the reference about."""
+        lim = self.limits
+        floor = LEASH_SIGMAS * self.filter.z_std_m()
+        if isinstance(moving, np.ndarray):
+            return np.maximum(np.where(moving, lim.tracking_leash_m, lim.hover_leash_m), floor)
+        return max(lim.tracking_leash_m if moving else lim.hover_leash_m, floor)
 
     def filter_input(self, u: Value) -> Value:
         """The filter's input for an applied command ``u``: its deviation in the design model's units
@@ -356,9 +374,9 @@ class FlightController:
         tr = self.traj
         z, v = float(f.z), float(f.v)
         if self.phase == FLIGHT:
-            leash = self._leash()
+            leash = self._leash(bool(_moving(tr.v, tr.a)))
             tr.r = z + min(max(tr.r - z, -leash), leash)
-            if z < lim.tracking_leash_m:
+            if z < GROUND_HOLD_M:
                 f.hold_trim_uncertainty()
         u_cmd, u = self._law(z, v, float(f.thrust_dev_n), float(f.disturbance_n), tr.r, tr.v, tr.a, lo, hi)
         if self.phase == FLIGHT:
@@ -410,7 +428,7 @@ class FlightController:
 
     def _hold_trim_on_ground(self, flying) -> None:
         """The trim's uncertainty kept while the ground may still hold a vehicle in flight (fusion.py)."""
-        if (flying & (self.filter.z < self.limits.tracking_leash_m)).any():
+        if (flying & (self.filter.z < GROUND_HOLD_M)).any():
             self.filter.hold_trim_uncertainty()
 
     def _tick_batch_flying(self, setpoint: np.ndarray, uniform: bool) -> np.ndarray:
@@ -426,10 +444,10 @@ class FlightController:
             self._unshare()
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
-        leash = self._leash()
+        leash = self._leash(_moving(v_r, a_r))
         if (np.abs(r - f.z) > leash).any():
             self._unshare()  # a vehicle off its leash: each its own trajectory from here
-            self._keep_on_leash(leash, True)
+            self._keep_on_leash(self._leash(_moving(self.traj.v, self.traj.a)), True)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         self._hold_trim_on_ground(True)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
@@ -495,7 +513,7 @@ class FlightController:
             tr.r = np.where(ground, f.z, tr.r)
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
-        self._keep_on_leash(self._leash(), ph == FLIGHT)
+        self._keep_on_leash(self._leash(_moving(tr.v, tr.a)), ph == FLIGHT)
         self._hold_trim_on_ground(ph == FLIGHT)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
         flying = (ph == FLIGHT) & (np.abs(tr.v) < AT_REST_MPS) & (np.abs(tr.a) < AT_REST_MPS2)
@@ -520,6 +538,14 @@ class FlightController:
         self.phase = ph
         self.u, self.u_cmd = u, u_cmd
         return u
+
+
+def _moving(v_r: Value, a_r: Value) -> Value:
+    """The reference is in a manoeuvre (not at rest): it keeps the tight leash. In hover a leash that tight
+    moved the reference with the estimate's noise (10.7 % of the command above 10 Hz over 1016 draws at
+    2 cm, every source fused); with none, a payload picked up in hover was left to the slow position pole
+    (not within 5 cm 6 s after it)."""
+    return (abs(v_r) >= AT_REST_MPS) | (abs(a_r) >= AT_REST_MPS2)
 
 
 def gain_ratio(u_hover: Value, u_trim: float) -> Value:
@@ -548,4 +574,5 @@ def _with_descent(limits: TrajectoryLimits, rate_mps: float) -> TrajectoryLimits
         accel_mps2=limits.accel_mps2,
         jerk_mps3=limits.jerk_mps3,
         pole_rad_s=limits.pole,
+        rate_margin=0.0,
     )

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from altitude_lqg.errors import UserError
+from altitude_lqg.trajectory import MAX_RATE_MARGIN
 
 SOURCE_NAMES = ("pressure", "gps", "slam", "px4")  # = sensors.SOURCES (not imported: sensors imports this module)
 CORE: Any = object()  # default: the core field's default
@@ -267,6 +268,9 @@ CONTROLLER: tuple[Param, ...] = (
        field="TrajectoryLimits.accel_mps2"),
     _p("max_jerk_mps3", "fused: trajectory jerk limit", unit="m/s^3", lo=0.01, hi=1000.0, read_only=True,
        field="TrajectoryLimits.jerk_mps3"),
+    _p("rate_margin", "fused: the trajectory cruises at (1 - rate_margin) of max_climb_rate_mps and"
+       " max_descent_rate_mps (Table 1's slow motors overshoot the reference's rate by up to 20 %)", lo=0.0,
+       hi=MAX_RATE_MARGIN, read_only=True, field="TrajectoryLimits.rate_margin"),
     _p("idle_thrust", "fused: command on the ground (spool-up idle)", lo=0.0, hi=1.0, read_only=True,
        field="FlightLimits.idle_thrust"),
     _p("min_flight_thrust", "fused: lowest command in flight (attitude authority)", lo=0.0, hi=1.0, read_only=True,
@@ -291,9 +295,11 @@ CONTROLLER: tuple[Param, ...] = (
        field="FlightLimits.takeoff_accel_mps2"),
     _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
        hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
-    _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate in flight (at least"
-       " 3 sigma of the estimate)", unit="m", lo=0.001, hi=100.0, read_only=True,
+    _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate while it moves (at"
+       " least 3 sigma of the estimate)", unit="m", lo=0.001, hi=100.0, read_only=True,
        field="FlightLimits.tracking_leash_m"),
+    _p("hover_leash_m", "fused: the same with the reference at rest (in hover)", unit="m", lo=0.001, hi=100.0,
+       read_only=True, field="FlightLimits.hover_leash_m"),
     _p(
         "{s}.rate_hz",
         "{s} sample rate the observer assumes",

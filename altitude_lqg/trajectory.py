@@ -33,6 +33,7 @@ import numpy as np
 from altitude_lqg.errors import UserError
 
 Value = float | np.ndarray
+MAX_RATE_MARGIN = 0.9  # the reference keeps at least a tenth of each rate limit
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,13 @@ class TrajectoryLimits:
 
     ``pole_rad_s`` 0 takes the fastest pole that keeps braking from the larger rate inside the
     acceleration limit (p = 3 a_max / (2 v_max), at most 3 rad/s).
+
+    The rates are the vehicle's limits: the reference cruises at ``1 - rate_margin`` of them. A vehicle
+    tracks the reference's rate with an overshoot, which Table 1's slow motors make 20 % (the filter's thrust
+    model has the design's lag, 0.049 s; on a 0.119 s motor the thrust it believes gone is still there
+    as the acceleration ends): 1.80 / 1.20 m/s against 1.5 / 1.0 over 1016 plants with no margin, 1.46 /
+    0.96 m/s with 0.2 (``evaluate``'s 5 m steps). The pole keeps the limits', so a trajectory that does
+    not reach the cruise rate is the same with any margin.
     """
 
     climb_rate_mps: float = 1.5
@@ -48,14 +56,26 @@ class TrajectoryLimits:
     accel_mps2: float = 3.0
     jerk_mps3: float = 15.0
     pole_rad_s: float = 0.0
+    rate_margin: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("climb_rate_mps", "descent_rate_mps", "accel_mps2", "jerk_mps3"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise UserError(f"trajectory limit {name} must be positive, got {v!r}")
+        if not (isinstance(self.rate_margin, (int, float)) and 0.0 <= self.rate_margin <= MAX_RATE_MARGIN):
+            raise UserError(f"trajectory rate_margin must be in [0, {MAX_RATE_MARGIN:g}], got {self.rate_margin!r}")
         if not (math.isfinite(self.pole_rad_s) and self.pole_rad_s >= 0):
             raise UserError(f"trajectory pole_rad_s must be >= 0, got {self.pole_rad_s!r}")
+
+    @property
+    def cruise_climb_mps(self) -> float:
+        """The rate the reference climbs at: the limit less the margin (the vehicle's tracking overshoot)."""
+        return self.climb_rate_mps * (1.0 - self.rate_margin)
+
+    @property
+    def cruise_descent_mps(self) -> float:
+        return self.descent_rate_mps * (1.0 - self.rate_margin)
 
     @property
     def pole(self) -> float:
@@ -99,11 +119,12 @@ class ReferenceTrajectory:
         lim = self.limits
         p = lim.pole
         kp, kv, ka = p / 3.0, p, 3.0 * p
-        v_des = _clip(kp * (self.target - self.r), -lim.descent_rate_mps, lim.climb_rate_mps)
+        up_mps, down_mps = lim.cruise_climb_mps, lim.cruise_descent_mps
+        v_des = _clip(kp * (self.target - self.r), -down_mps, up_mps)
         a_des = _clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
         # the acceleration from which the jerk limit can still stop at the rate limit: no rate overshoot
-        up = math.sqrt(2.0 * lim.jerk_mps3 * max(lim.climb_rate_mps - self.v, 0.0))
-        down = math.sqrt(2.0 * lim.jerk_mps3 * max(lim.descent_rate_mps + self.v, 0.0))
+        up = math.sqrt(2.0 * lim.jerk_mps3 * max(up_mps - self.v, 0.0))
+        down = math.sqrt(2.0 * lim.jerk_mps3 * max(down_mps + self.v, 0.0))
         a_des = _clip(a_des, -down, up)
         j = _clip(ka * (a_des - self.a), -lim.jerk_mps3, lim.jerk_mps3)
         dt = self.dt
@@ -123,12 +144,13 @@ class ReferenceTrajectory:
         lim = self.limits
         p = lim.pole
         kp, kv, ka = p / 3.0, p, 3.0 * p
+        up_mps, down_mps = lim.cruise_climb_mps, lim.cruise_descent_mps
         mn, mx, r, v, a = np.minimum, np.maximum, self.r, self.v, self.a
         amax, jmax = lim.accel_mps2, lim.jerk_mps3
-        v_des = mn(mx(kp * (self.target - r), -lim.descent_rate_mps), lim.climb_rate_mps)
+        v_des = mn(mx(kp * (self.target - r), -down_mps), up_mps)
         a_des = mn(mx(kv * (v_des - v), -amax), amax)
-        up = np.sqrt(2.0 * jmax * mx(lim.climb_rate_mps - v, 0.0))
-        down = np.sqrt(2.0 * jmax * mx(lim.descent_rate_mps + v, 0.0))
+        up = np.sqrt(2.0 * jmax * mx(up_mps - v, 0.0))
+        down = np.sqrt(2.0 * jmax * mx(down_mps + v, 0.0))
         a_des = mn(mx(a_des, -down), up)
         j = mn(mx(ka * (a_des - a), -jmax), jmax)
         dt = self.dt

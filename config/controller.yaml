@@ -49,6 +49,7 @@
     max_descent_rate_mps: 1.0  # fused: trajectory descent rate [m/s] [read-only]
     max_accel_mps2: 3.0  # fused: trajectory acceleration limit [m/s^2] [read-only]
     max_jerk_mps3: 15.0  # fused: trajectory jerk limit [m/s^3] [read-only]
+    rate_margin: 0.2  # fused: the trajectory cruises at (1 - rate_margin) of max_climb_rate_mps and max_descent_rate_mps (Table 1's slow motors overshoot the reference's rate by up to 20 %) [read-only]
     idle_thrust: 0.1  # fused: command on the ground (spool-up idle) [read-only]
     min_flight_thrust: 0.12  # fused: lowest command in flight (attitude authority) [read-only]
     max_flight_thrust: 0.9  # fused: highest command in flight (attitude headroom) [read-only]
@@ -60,7 +61,8 @@
     takeoff_frame_wait_s: 10.0  # fused: longest such wait (then it takes off in the frame it has) [s] [read-only]
     takeoff_accel_mps2: 1.5  # fused: the take-off climb's acceleration limit (at most max_accel_mps2), while the trim is learnt at lift-off [m/s^2] [read-only]
     rolloff_hz: 10.0  # fused: corner of the command roll-off inside the loop (0 = none) [Hz] [read-only]
-    tracking_leash_m: 0.05  # fused: farthest the reference runs ahead of or behind the estimate in flight (at least 3 sigma of the estimate) [m] [read-only]
+    tracking_leash_m: 0.015  # fused: farthest the reference runs ahead of or behind the estimate while it moves (at least 3 sigma of the estimate) [m] [read-only]
+    hover_leash_m: 0.05  # fused: the same with the reference at rest (in hover) [m] [read-only]
     pressure:
       rate_hz: 50.0  # pressure sample rate the observer assumes [Hz]
       noise_std_m: 0.05  # pressure altitude noise std [m]

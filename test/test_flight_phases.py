@@ -22,13 +22,12 @@ def gains():
 
 
 def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
-    """Take-off to 2 m, a 5 m step up at 12 s and down at 24 s: in the steps no command at an in-flight
-    limit, overshoot <= 10 % (5 % nominal), within 5 cm 1 s after the step up's trajectory ends. Open
-    (issue 10), asserted as measured so that a change shows: after the step down one corner (heaviest,
-    fast motor, least drag) is within 5 cm only 1.13 s after the trajectory (2.8 s before the take-off's
-    own acceleration limit left it a better trim); the slow-motor corners climb at
-    up to 1.81 m/s and descend at up to 1.22 m/s against the trajectory's 1.5 / 1.0 (their thrust lags the
-    feedback's correction; a feed-forward lead of the design's motor lag changed it by 0.02 m/s)."""
+    """Take-off to 2 m, a 5 m step up at 12 s and down at 24 s (issue 10's targets): in the steps no command
+    at an in-flight limit, overshoot <= 10 % (5 % nominal), within 5 cm 1 s after each step's trajectory
+    ends, climb and descent within the trajectory's 1.5 / 1.0 m/s. The reference cruises at 80 % of them
+    (``rate_margin``), the slow motors' overshoot of the reference's rate (the next test), and keeps within
+    2 cm of the estimate (``tracking_leash_m``): at 5 cm one heavy corner arrived 5 cm behind and was within
+    5 cm only 1.37 s after the step down's trajectory."""
     up_s, down_s, end_s = 12.0, 24.0, 36.0
     plants = [BOX.nominal, *CORNERS]
 
@@ -59,15 +58,16 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     assert over_up[0] <= 0.05 and over_down[0] <= 0.05
     assert over_up.max() <= 0.10 and over_down.max() <= 0.10  # measured 0.6 %, 0.7 %
     assert np.all(settle_up <= 1.0)  # NaN (never settled) fails too; measured 0 s
-    assert np.all(settle_down <= 1.2) and np.sum(settle_down > 1.0) == 1  # open: target 1 s, measured 1.13 s
-    assert climb.max() <= traj.climb_rate_mps * 1.25 and descent.max() <= traj.descent_rate_mps * 1.25  # open
+    assert np.all(settle_down <= 1.0)  # measured 0 s
+    assert climb.max() <= traj.climb_rate_mps and descent.max() <= traj.descent_rate_mps  # measured 1.46, 0.97
 
 
 def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
-    """What the 5 m steps' open climb rate is (README): the slow-motor corners (tau 0.119 s against the
-    design's 0.049) climb above the trajectory's 1.5 m/s because the filter's thrust model lags less than
-    their motors; the same plants flown with a design for their own tau, or on a gentler trajectory
-    (1.5 m/s^2), climb within 5 % of it."""
+    """Why the reference cruises below the climb limit (``rate_margin``, README): with no margin the
+    slow-motor corners (tau 0.119 s against the design's 0.049) climb above the trajectory's 1.5 m/s
+    because the filter's thrust model lags less than their motors; the same plants flown with a design for
+    their own tau, or on a gentler trajectory (1.5 m/s^2), climb within 5 % of it; with the default margin
+    within the limit."""
     import dataclasses
 
     slow = [p for p in CORNERS if p.tau > 0.1]
@@ -78,16 +78,20 @@ def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:
         return res.v[:, res.t >= 12.0].max(axis=1)
 
     nominal = design(BOX.nominal, FUSED_WEIGHTS)
-    as_designed = climb(slow, nominal)
+    full = TrajectoryLimits(rate_margin=0.0)
+    as_designed = climb(slow, nominal, full)
     assert len({p.tau for p in slow}) == 1  # Table 1's slow corners share one tau: one design for them
-    own_tau = climb(slow, design(dataclasses.replace(BOX.nominal, tau=slow[0].tau), FUSED_WEIGHTS))
-    gentle = climb(slow, nominal, TrajectoryLimits(accel_mps2=1.5))
+    own_tau = climb(slow, design(dataclasses.replace(BOX.nominal, tau=slow[0].tau), FUSED_WEIGHTS), full)
+    gentle = climb(slow, nominal, TrajectoryLimits(accel_mps2=1.5, rate_margin=0.0))
+    margin = climb(slow, nominal)
     print(
         f"\nslow-motor corners, 5 m step: climb {as_designed.max():.3f} m/s with the design's tau, "
-        f"{own_tau.max():.3f} with their own, {gentle.max():.3f} at 1.5 m/s^2"
+        f"{own_tau.max():.3f} with their own, {gentle.max():.3f} at 1.5 m/s^2, {margin.max():.3f} with the "
+        "default rate margin"
     )
     assert as_designed.max() > 1.7  # measured 1.755
     assert own_tau.max() <= 1.59 and gentle.max() <= 1.54  # measured 1.570, 1.521
+    assert margin.max() <= 1.45  # measured 1.422
 
 
 def test_the_heavy_corners_take_off_figures_are_one_noise_realisation(gains) -> None:

@@ -194,7 +194,7 @@ def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> N
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
     """What the README's fused tables claim, with bounds close to the measured values (the open targets
-    are stated as open there and here: GPS alone, the settling after the take-off and the 5 m steps)."""
+    are stated as open there and here: GPS alone, and the settling after the take-off with the barometer alone)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
     for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
@@ -235,16 +235,16 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert m["overshoot_max"] <= 0.033 and m["takeoff_overshoot_max"] <= 0.015  # measured 2.6-3.2, 1.3-1.4 %
         assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.07 s
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
-        assert m["u_std_max"] <= 0.0092 and m["u_hf_fraction_max"] <= 0.1  # measured 0.0090, 9.8 %
+        assert m["u_std_max"] <= 0.0092 and m["u_hf_fraction_max"] <= 0.1  # measured 0.0090, 9.8-9.95 %
     for m in draws.values():  # never at an in-flight limit while airborne, but with GPS alone (no target)
         # (at a 3 m/s^2 take-off: up to 63 commands with the barometer alone, 65 with GPS and the barometer)
-        assert m["limit_samples_max"] == (195 if m["case"] == "GPS alone" else 0), m["case"]
+        assert m["limit_samples_max"] == (162 if m["case"] == "GPS alone" else 0), m["case"]
     for case in ("barometer alone", "SLAM alone", "GPS reference, barometer fused"):  # issue 10's noise cases
-        m = draws[case]  # targets 0.02 / 0.01 / 0.02, 0.02, 10 %: SLAM alone's 10 % met by 0.02 points
+        m = draws[case]  # targets 0.02 / 0.01 / 0.02, 0.02, 10 %: measured 9.6-9.8 % above 10 Hz
         assert m["u_std_max"] <= 0.0115 and m["u_step_max_max"] <= 0.0036 and m["u_hf_fraction_max"] <= 0.1, case
     assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.6 %
     assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.035  # target 10 %; measured 3.2 % (was 6.3 %)
-    # open: within 5 cm 1 s after the take-off trajectory (barometer alone 20.8 s, GPS with the barometer
+    # open: within 5 cm 1 s after the take-off trajectory (barometer alone 21.0 s, GPS with the barometer
     # 21.1 s on the worst draw over a hover that lasts until the step at 30 s: the barometer's 5 cm noise)
     assert 15 < draws["barometer alone"]["trim_s_max"] < 25
     # GPS alone's 10 s window of this scenario (no target: the minute of hover below is issue 9's): 99.6 %
@@ -254,29 +254,27 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     # 10 s window (target 0.3 m); its 1 m step overshoots 68 % (no target for this loop)
     assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.14
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
-    # everywhere, RMS about its own mean 0.285 m on the worst draw (target 0.3; 99th percentile 0.255,
+    # everywhere, RMS about its own mean 0.284 m on the worst draw (target 0.3; 99th percentile 0.253,
     # median 0.129: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz give),
     # every draw within 1 m + the frame zero's std (0.229 m: the take-off waits for takeoff_frame_std_m);
-    # the frame error within 2 std in 94.98 %, shown but not a GPS-alone target (the issue's 95 % is the GPS
+    # the frame error within 2 std in 94.78 %, shown but not a GPS-alone target (the issue's 95 % is the GPS
     # reference's with every source fused, below; the hover mean's error, home and wander, is 0.238 m std,
     # for which 2 home std cover 94.6 %). Before the lift-off moved the frame to the GPS home: 0.345 m, 1
     # draw beyond the bound, 98.4 % (the hover had not reached the home's frame)
     # issue 10's 5 m steps (every source fused, barometer reference) on the corners and the 1000 draws: no
-    # command at an in-flight limit, overshoot 0.5-0.8 % (target 10 %), the step up within 5 cm 0.3 s after
-    # its trajectory (target 1 s); open: the step down within 5 cm only 3.5 s after its trajectory on the
-    # worst draw (0.5 s on the corners), the steps climb at up to 1.80 m/s and descend at 1.20 m/s (the
-    # trajectory's 1.5 / 1.0 m/s; the slow motors' lag; the take-off climbed at 1.95 m/s at 3 m/s^2)
+    # command at an in-flight limit, overshoot 0.4-0.7 % (target 10 %), both steps within 5 cm as their
+    # trajectories end (target 1 s), climb and descent at up to 1.46 / 0.96 m/s (targets 1.5 / 1.0: the
+    # reference cruises at 80 % of them, rate_margin). Before the margin and the 1.5 cm leash: 1.80 / 1.20
+    # m/s, and 7 of 1016 step-downs within 5 cm only up to 3.5 s after their trajectory
     for plants, st in d["steps_5m"].items():
         if plants == "scenario":
             continue
         assert st["stable_fraction"] == 1.0 and st["not_landed"] == 0, plants
         assert st["limit_samples_max"] == 0 and st["overshoot_max"] <= 0.007, plants
-        assert st["step_settle_s_max"] <= 0.4 and st["step_not_settled"] == 0, plants
-        assert st["step_down_overshoot_max"] <= 0.009 and st["step_down_not_settled"] == 0, plants
-        assert 1.75 < st["climb_rate_mps_max"] <= 1.81 and 1.15 < st["descent_rate_mps_max"] <= 1.21, plants
-    assert 0.4 < d["steps_5m"]["corners"]["step_down_settle_s_max"] <= 0.6
-    assert 3.0 < d["steps_5m"]["all"]["step_down_settle_s_max"] <= 3.5
-    assert d["steps_5m"]["all"]["step_down_settle_over_1s"] == 7 and d["steps_5m"]["all"]["step_settle_over_1s"] == 0
+        assert st["step_settle_s_max"] <= 0.1 and st["step_not_settled"] == 0, plants
+        assert st["step_down_overshoot_max"] <= 0.008 and st["step_down_not_settled"] == 0, plants
+        assert st["step_down_settle_s_max"] <= 0.1 and st["step_down_settle_over_1s"] == 0, plants
+        assert 1.4 < st["climb_rate_mps_max"] <= 1.47 and 0.9 < st["descent_rate_mps_max"] <= 0.97, plants
     gm = d["gps_alone_minute"]
     assert gm["corners"]["stable_fraction"] == gm["all"]["stable_fraction"] == 1.0
     assert gm["all"]["draws"] == 1016 and gm["all"]["incomplete"] == 0
@@ -286,14 +284,14 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     assert 0.945 <= gm["all"]["frame_within_2sigma_fraction"] < 0.95
     assert 0.2 < gm["all"]["frame_std_m_max"] <= 0.25
     # issue 9's GPS reference with every source fused over a minute (`evaluate --estimator fused --source gps
-    # --hover-s 60`): stable, RMS about its own mean 0.60 cm on the worst draw (target 5 cm), |z - setpoint|
-    # 2.5 cm, the frame error (1.0 cm at most) within 2 std in every draw (the reported std is the GPS
-    # home's, 0.378 m from 7 fixes: a loose test), drift 0.74 cm
+    # --hover-s 60`): stable, RMS about its own mean 0.50 cm on the worst draw (target 5 cm), |z - setpoint|
+    # 2.3 cm, the frame error (0.85 cm at most) within 2 std in every draw (the reported std is the GPS
+    # home's, 0.378 m from 7 fixes: a loose test), drift 0.54 cm
     gr = d["gps_reference_minute"]
     for plants in ("corners", "all"):
         assert gr[plants]["stable_fraction"] == 1.0 and gr[plants]["incomplete"] == 0, plants
-        assert gr[plants]["own_rms_m_max"] <= 0.007 and gr[plants]["error_abs_max_m"] <= 0.03, plants
+        assert gr[plants]["own_rms_m_max"] <= 0.006 and gr[plants]["error_abs_max_m"] <= 0.025, plants
         assert gr[plants]["frame_within_2sigma_fraction"] == 1.0, plants
-        assert gr[plants]["frame_error_abs_max_m"] <= 0.011 and gr[plants]["drift_abs_max_m"] <= 0.008, plants
+        assert gr[plants]["frame_error_abs_max_m"] <= 0.01 and gr[plants]["drift_abs_max_m"] <= 0.007, plants
     assert gr["all"]["draws"] == 1016
 

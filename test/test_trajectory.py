@@ -56,3 +56,23 @@ def test_batch_equals_scalar() -> None:
 def test_non_positive_limits_are_refused(field: str) -> None:
     with pytest.raises(UserError, match=field):
         TrajectoryLimits(**{field: 0.0})
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.2, 0.5])
+def test_the_reference_cruises_at_the_limits_less_the_margin(margin: float) -> None:
+    """A long step climbs at (1 - rate_margin) of the climb limit and descends likewise; the pole (so a step
+    too short to reach the cruise rate) is the limits', whatever the margin."""
+    lim = TrajectoryLimits(rate_margin=margin)
+    up = fly(lambda t: 20.0, 20.0, lim)
+    down = fly(lambda t: -20.0, 30.0, lim)
+    assert up["v"].max() == pytest.approx(lim.climb_rate_mps * (1 - margin), rel=1e-4)
+    assert down["v"].min() == pytest.approx(-lim.descent_rate_mps * (1 - margin), rel=1e-4)
+    assert lim.pole == TrajectoryLimits(rate_margin=0.0).pole
+    short = fly(lambda t: 0.3, 5.0, lim)
+    assert np.array_equal(short["r"], fly(lambda t: 0.3, 5.0, TrajectoryLimits(rate_margin=0.0))["r"])
+
+
+@pytest.mark.parametrize("margin", [-0.1, 0.95, float("nan")])
+def test_a_rate_margin_outside_its_range_is_refused(margin: float) -> None:
+    with pytest.raises(UserError, match="rate_margin"):
+        TrajectoryLimits(rate_margin=margin)
