@@ -252,3 +252,52 @@ def test_readme_states_the_demo_step_figures() -> None:
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     row = next(ln for ln in text.splitlines() if ln.startswith("| 1 m step in the short demo"))
     assert f"{DEMO_STEP['overshoot_pct']:.1f} % overshoot" in row and f"{DEMO_STEP['settling_time_s']:.2f} s" in row
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_real_time_flight_meets_the_command_quality_targets(tmp_path: Path) -> None:
+    """Issue 10 over ROS 2 in real time (the controller's 1 kHz wall-clock timer), nominal plant: take-off to
+    2 m, a 5 m step, the reference moved to SLAM. The take-off and the step overshoot <= 5 % with no command
+    at an in-flight limit while airborne; in hover the command's std is <= 0.02 on the barometer and <= 0.01 on
+    SLAM, its largest step <= 0.02. What `demo --realtime` shows (README), in a shorter flight."""
+    from altitude_lqg import demo
+    from altitude_lqg.flight_log import read_flight
+
+    sc = demo.Scenario(
+        takeoff_s=0.5,
+        hover_m=2.0,
+        step_s=11.0,  # the take-off's trajectory arrives about 7.2 s after its setpoint
+        step_to_m=7.0,
+        switches=((22.0, "slam"),),  # the step's reference cruises at 1.2 m/s: it arrives after 5.2 s
+        end_s=28.0,
+        first_source="pressure",
+        settle_window_s=7.0,
+        switch_settle_s=1.0,
+        takeoff_settle_s=7.0,
+    )
+    out = tmp_path / "flight"
+    out.mkdir()
+    log = demo.fly(sc, out, demo.parse_args(["--realtime"]))
+    fig = analyse(read_flight(out / "bag", log.t0_ns), sc, log)
+    rate = fig["controller_rate"]
+    print(f"\nreal time: controller {rate['tick_rate_hz_wall']} Hz, recorder lost {rate['recorder_lost']}")
+    for name in ("takeoff", "step"):
+        m = fig[name]
+        print(f"{name}: overshoot {m['overshoot_pct']:.2f} %, command {m['u_min_airborne']:.3f} to "
+              f"{m['u_max_airborne']:.3f}")
+        assert m["peak_m"] > 0.9 * (sc.hover_m if name == "takeoff" else sc.step_to_m), m
+        assert m["overshoot_pct"] <= 5.0 and m["limit_samples"] == 0, m  # measured 0.4-0.6 %, 0 (demo)
+    assert fig["switches"] and all(s["successful"] for s in fig["switches"])
+    measured = {}
+    for h in fig["hover"]:
+        if h["u_std"] is None:  # the recorder fell behind in this window (reported, as in the demo)
+            print(f"hover on {h['source']} from {h['from_s']} s: no series of commands in the bag")
+            continue
+        print(f"hover on {h['source']} from {h['from_s']} s: u std {h['u_std']:.4f}, largest step "
+              f"{h['u_step_max']:.4f}, {100 * h['u_hf_fraction']:.1f} % above 10 Hz")
+        limit = {"pressure": 0.02, "slam": 0.01}[h["source"]]
+        assert h["u_std"] <= limit and h["u_step_max"] <= 0.02, h  # measured 0.0056-0.0060, 0.0014 (demo)
+        measured[h["source"]] = h["u_std"]
+    assert set(measured) == {"pressure", "slam"}, fig["hover"]

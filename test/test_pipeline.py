@@ -26,6 +26,9 @@ SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, an
 
 @pytest.mark.ros
 @pytest.mark.slow
+# alone (conftest.py): its recorder must keep up with the 1 kHz lockstep flight; beside another ROS test it
+# lost commands and identify found the flight split into stretches too short to fit (a clean CI run)
+@pytest.mark.realtime
 def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from altitude_lqg import demo
     from altitude_lqg.vehicle import plant_from
