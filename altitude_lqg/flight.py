@@ -299,15 +299,15 @@ class FlightController:
         u_h, c = sched
         return (u_h - self._u_trim) + (u - u_h) / c
 
-    def _leash(self, moving: Value) -> Value:
+    def _leash(self, at_rest: Value) -> Value:
         """How far the reference may be from the estimate in flight (module docstring): ``tracking_leash_m``
-        while it moves, ``hover_leash_m`` at rest; never tighter than the estimate's own uncertainty, so
-        noise does not drag the reference about."""
+        while it moves, ``hover_leash_m`` at rest (:func:`_at_rest`); never tighter than the estimate's own
+        uncertainty, so noise does not drag the reference about."""
         lim = self.limits
         floor = LEASH_SIGMAS * self.filter.z_std_m()
-        if isinstance(moving, np.ndarray):
-            return np.maximum(np.where(moving, lim.tracking_leash_m, lim.hover_leash_m), floor)
-        return max(lim.tracking_leash_m if moving else lim.hover_leash_m, floor)
+        if isinstance(at_rest, np.ndarray):
+            return np.maximum(np.where(at_rest, lim.hover_leash_m, lim.tracking_leash_m), floor)
+        return max(lim.hover_leash_m if at_rest else lim.tracking_leash_m, floor)
 
     def filter_input(self, u: Value) -> Value:
         """The filter's input for an applied command ``u``: its deviation in the design model's units
@@ -373,14 +373,15 @@ class FlightController:
         lo, hi = self.flight_bounds()
         tr = self.traj
         z, v = float(f.z), float(f.v)
+        at_rest = _at_rest(tr.v, tr.a)  # the leash's and the integrator's (the leash moves r only)
         if self.phase == FLIGHT:
-            leash = self._leash(bool(_moving(tr.v, tr.a)))
+            leash = self._leash(at_rest)
             tr.r = z + min(max(tr.r - z, -leash), leash)
             if z < GROUND_HOLD_M:
                 f.hold_trim_uncertainty()
         u_cmd, u = self._law(z, v, float(f.thrust_dev_n), float(f.disturbance_n), tr.r, tr.v, tr.a, lo, hi)
         if self.phase == FLIGHT:
-            if abs(tr.v) < AT_REST_MPS and abs(tr.a) < AT_REST_MPS2:
+            if at_rest:
                 self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
         else:  # landing: the trim is d's; an integrator would wind up against the ground
             touching = tr.r < float(f.z) - TOUCHDOWN_GAP_M and u <= lo + TOUCHDOWN_THRUST_BAND
@@ -444,14 +445,14 @@ class FlightController:
             self._unshare()
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
-        leash = self._leash(_moving(v_r, a_r))
+        at_rest = _at_rest(v_r, a_r)  # the leash's and the integrator's (unsharing and the leash keep v, a)
+        leash = self._leash(at_rest)
         if (np.abs(r - f.z) > leash).any():
             self._unshare()  # a vehicle off its leash: each its own trajectory from here
-            self._keep_on_leash(self._leash(_moving(self.traj.v, self.traj.a)), True)
+            self._keep_on_leash(leash, True)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
         self._hold_trim_on_ground(True)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
-        at_rest = (np.abs(v_r) < AT_REST_MPS) & (np.abs(a_r) < AT_REST_MPS2)
         if not isinstance(at_rest, np.ndarray):  # the shared trajectory's
             if at_rest:
                 self.x_i = self.x_i + dt * ((r - f.z) + self._aw * (u - u_cmd))
@@ -513,10 +514,11 @@ class FlightController:
             tr.r = np.where(ground, f.z, tr.r)
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
-        self._keep_on_leash(self._leash(_moving(tr.v, tr.a)), ph == FLIGHT)
+        at_rest = _at_rest(tr.v, tr.a)
+        self._keep_on_leash(self._leash(at_rest), ph == FLIGHT)
         self._hold_trim_on_ground(ph == FLIGHT)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
-        flying = (ph == FLIGHT) & (np.abs(tr.v) < AT_REST_MPS) & (np.abs(tr.a) < AT_REST_MPS2)
+        flying = (ph == FLIGHT) & at_rest
         self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)
         touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
         self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
@@ -540,12 +542,12 @@ class FlightController:
         return u
 
 
-def _moving(v_r: Value, a_r: Value) -> Value:
-    """The reference is in a manoeuvre (not at rest): it keeps the tight leash. In hover a leash that tight
-    moved the reference with the estimate's noise (10.7 % of the command above 10 Hz over 1016 draws at
-    2 cm, every source fused); with none, a payload picked up in hover was left to the slow position pole
-    (not within 5 cm 6 s after it)."""
-    return (abs(v_r) >= AT_REST_MPS) | (abs(a_r) >= AT_REST_MPS2)
+def _at_rest(v_r: Value, a_r: Value) -> Value:
+    """The reference is at rest (not in a manoeuvre): the integrator integrates, and the leash is the hover's.
+    In hover the manoeuvres' tight leash moved the reference with the estimate's noise (10.7 % of the
+    command above 10 Hz over 1016 draws at 2 cm, every source fused); with none, a payload picked up in
+    hover was left to the slow position pole (not within 5 cm 6 s after it)."""
+    return (abs(v_r) < AT_REST_MPS) & (abs(a_r) < AT_REST_MPS2)
 
 
 def gain_ratio(u_hover: Value, u_trim: float) -> Value:
