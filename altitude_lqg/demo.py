@@ -13,13 +13,13 @@ command, the controller and the recorder on sim time): the flight does not depen
 only its wall duration does (the scenario's events take effect within a few ms of simulated time).
 ``--realtime`` runs everything on the wall clock instead, as a vehicle would fly.
 
-Afterwards the bag is read back (rosbags) and DIR gets ``bag/`` (rosbag2, sqlite3 unless
-``--storage mcap``), ``flight.png`` (reference, estimate and true altitude; thrust; active source),
+Afterwards the bag is read back (rosbags) and DIR gets ``bag/`` (rosbag2, mcap unless
+``--storage sqlite3``), ``flight.png`` (reference, estimate and true altitude; thrust; active source),
 ``step.png`` (the 5 m step), ``switches.png``, ``summary.md`` / ``summary.json`` (overshoot, settling,
 hover RMS per source, switch shifts, achieved controller rate, messages lost) and ``logs/``.
 
     altitude-lqg demo [--out DIR] [--source pressure|gps|slam] [--lockstep|--realtime] [--short]
-                      [--plant-draw nominal|random] [--seed N] [--storage sqlite3|mcap] [--domain-id N]
+                      [--plant-draw nominal|random] [--seed N] [--storage mcap|sqlite3] [--domain-id N]
 
 All processes keep DDS on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in the ROS domain of
 ``--domain-id``, else of ROS_DOMAIN_ID, else 42; two demos at once need two domains.
@@ -315,7 +315,7 @@ def parse_args(argv: list[str]):
     parser.add_argument("--short", action="store_true", help="a shortened scenario (12 s, a 1 m step) for tests")
     parser.add_argument("--plant-draw", choices=("nominal", "random"), default="nominal", help="simulated plant")
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant draw and the sensor noise")
-    parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
     parser.add_argument("--domain-id", type=int, help="ROS domain of all processes (default: ROS_DOMAIN_ID or 42)")
     parser.add_argument("--gains", help="gains file for the controller (from `design`; default: design at start-up)")
     args = parser.parse_args(argv)

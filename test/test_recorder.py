@@ -61,6 +61,24 @@ def test_bag_writer_rejects_bad_paths(tmp_path: Path) -> None:
         import_message_type("no_such_pkg/msg/Thing")
 
 
+def test_default_storage_is_mcap_and_sqlite3_stays_an_option(tmp_path: Path) -> None:
+    """rosbag2's default storage since Iron is mcap: `record` writes it unless told --storage sqlite3."""
+    from altitude_lqg.nodes.recorder_node import parse_args
+
+    assert parse_args(["-o", str(tmp_path / "a")]).storage == "mcap"
+    assert parse_args(["-o", str(tmp_path / "b"), "--storage", "sqlite3"]).storage == "sqlite3"
+    for name, storage, suffix in (("default", None, ".mcap"), ("sqlite", "sqlite3", ".db3")):
+        writer = BagWriter(tmp_path / name) if storage is None else BagWriter(tmp_path / name, storage)
+        writer.add_topic("/a", "std_msgs/msg/Float64")
+        writer.write("/a", 1, bytes([0, 1, 0, 0]) + bytes(8), None)
+        writer.close()
+        meta = yaml.safe_load((tmp_path / name / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert meta["storage_identifier"] == (storage or "mcap")
+        assert [p.suffix for p in (tmp_path / name).iterdir() if p.suffix in (".mcap", ".db3")] == [suffix]
+        with AnyReader([tmp_path / name]) as reader:
+            assert reader.message_count == 1
+
+
 def test_sequence_gaps_count_lost_messages(tmp_path: Path) -> None:
     writer = BagWriter(tmp_path / "bag", "mcap")
     writer.add_topic("/a", "std_msgs/msg/Float64")

@@ -1,4 +1,4 @@
-"""`record`: topics -> an ordinary rosbag2 bag (sqlite3 or mcap), since `ros2 bag` is not installable here.
+"""`record`: topics -> an ordinary rosbag2 bag (mcap or sqlite3), since `ros2 bag` is not installable here.
 
 Raw (serialized) subscriptions, so no message is deserialized; message types come from the ROS graph
 and the graph is polled so that topics appearing later are recorded too. Each message is stamped with
@@ -12,7 +12,7 @@ written to the metadata's custom_data. In real time the sensor, thrust and groun
 (``REALTIME_STREAMS``) are subscribed best effort, so a lossy link loses messages instead of stalling
 them; other topics match their publishers' reliability.
 
-    altitude-lqg record -o BAG [--storage sqlite3|mcap] [--topics T ...] [--all] [--duration S]
+    altitude-lqg record -o BAG [--storage mcap|sqlite3] [--topics T ...] [--all] [--duration S]
                         [--use-sim-time] [--ros-args ...]
 """
 
@@ -36,6 +36,8 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.procs import OneLineArgumentParser, run_command, strip_ros_args
 
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+# rosbag2's default storage since Iron (``ros2 bag record`` writes mcap unless told -s sqlite3)
+DEFAULT_STORAGE = "mcap"
 LOST_KEY = "altitude_lqg.lost_messages"  # custom_data in metadata.yaml: JSON {topic: messages lost}
 
 # What a flight of the controller and simulator nodes publishes (relative names, resolved in the
@@ -90,7 +92,7 @@ class BagWriter:
     which carries their definitions (written into the bag as ``ros2 bag`` does).
     """
 
-    def __init__(self, path: str | Path, storage: str = "sqlite3") -> None:
+    def __init__(self, path: str | Path, storage: str = DEFAULT_STORAGE) -> None:
         self.path = Path(path)
         if storage not in STORAGES:
             raise UserError(f"unknown storage '{storage}' (one of: {', '.join(STORAGES)})")
@@ -226,7 +228,12 @@ class StopFlag:
 def parse_args(argv: list[str]):
     parser = OneLineArgumentParser(prog="record", description=__doc__.split("\n\n")[0])
     parser.add_argument("-o", "--output", required=True, help="bag directory to create (must not exist)")
-    parser.add_argument("--storage", choices=sorted(STORAGES), default="sqlite3", help="storage plugin")
+    parser.add_argument(
+        "--storage",
+        choices=sorted(STORAGES),
+        default=DEFAULT_STORAGE,
+        help=f"storage plugin (default {DEFAULT_STORAGE}, as ros2 bag since Iron)",
+    )
     parser.add_argument("--topics", nargs="+", metavar="T", help=f"topics (default: {' '.join(DEFAULT_TOPICS)})")
     parser.add_argument("--all", action="store_true", help="record every (non-hidden) topic of the graph")
     parser.add_argument(
