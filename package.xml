@@ -5,7 +5,11 @@
   <version>0.1.0</version>
   <description>Robust LQG/LTR altitude controller for a quadrocopter (Rhein and Messnarz): controller and plant simulator nodes, identification from rosbag2 recordings, robustness and Monte Carlo analysis.</description>
   <maintainer email="maintainers@altitude-lqg.org">altitude_lqg maintainers</maintainer>
-  <license>Apache-2.0</license>
+  <license file="LICENSE">Apache-2.0</license>
+
+  <url type="website">https://altitude-lqg.org</url>
+  <url type="repository">https://altitude-lqg.org/altitude_lqg.git</url>
+  <url type="bugtracker">https://altitude-lqg.org/altitude_lqg/issues</url>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -1,10 +1,16 @@
 """ament_python package: `colcon build` installs lib/altitude_lqg/<exe>; `pip install .` gives `altitude-lqg`."""
 
+import xml.etree.ElementTree as ET
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "altitude_lqg"
+# package.xml is the one place of the version (and the URLs): colcon, rosdep and bloom read it, setup.py follows
+MANIFEST = ET.parse(Path(__file__).resolve().parent / "package.xml").getroot()
+VERSION = MANIFEST.findtext("version", "").strip()
+URLS = {u.get("type", "website"): (u.text or "").strip() for u in MANIFEST.findall("url")}
 
 # Each command is both a `ros2 run altitude_lqg <name>` executable and `altitude-lqg <name>`.
 COMMANDS = {
@@ -22,11 +28,11 @@ COMMANDS = {
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version=VERSION,
     packages=find_packages(exclude=["test", "test.*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
-        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE, ["package.xml", "LICENSE", "CHANGELOG.rst"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
         ("share/" + PACKAGE + "/launch", glob("launch/*.py")),
     ],
@@ -36,8 +42,11 @@ setup(
     maintainer_email="maintainers@altitude-lqg.org",
     description="Robust LQG/LTR altitude controller for a quadrocopter, with ROS 2 nodes",
     license="Apache-2.0",
+    url=URLS.get("website", ""),
+    project_urls={k.capitalize(): v for k, v in URLS.items() if k != "website"},
     python_requires=">=3.11",
-    tests_require=["pytest"],
+    # colcon test runs pytest for a package with a pytest test dependency (extras_require: ROS 2's template)
+    extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [f"{name} = {target}" for name, target in COMMANDS.items()]
         + ["altitude-lqg = altitude_lqg.cli:main"],
