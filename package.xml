@@ -27,13 +27,22 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-control-pip</exec_depend>
+  <!-- pip keys of ros/rosdistro (rosdep/python.yaml): rosdep installs them with pip -->
+  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- no key in ros/rosdistro yet: the package's own rosdep source, rosdep/altitude_lqg.yaml (README) -->
+  <exec_depend>python3-pyulog-pip</exec_depend>
   <!-- px4_bridge only (optional: the bridge exits 2 with one line without it); build px4_msgs as PX4 documents -->
   <exec_depend condition="$ALQ_WITH_PX4 == 1">px4_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-catkin-pkg</test_depend>
+  <!-- the linter colcon test runs (test/test_lint.py) -->
+  <test_depend>python3-ruff-pip</test_depend>
+  <!-- test_colcon.py and test_rosdep.py run colcon and rosdep themselves -->
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>python3-rosdep</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
