@@ -8,10 +8,13 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TEXT_FILES = [*ROOT.glob("altitude_lqg/**/*.py"), *ROOT.glob("docs/*.md"), ROOT / "README.md"]
 
 
+@pytest.mark.smoke
 def test_every_cited_markdown_file_exists():
     """Docstrings and docs cite pages of this repository only (they once cited a paper-notes.md it lacks)."""
     missing = []

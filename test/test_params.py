@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GAINS = design(PlantParams(), rate_hz=1000.0)
 
 
+@pytest.mark.smoke
 def test_generated_files_are_up_to_date():
     for path, text in params.generated_files(ROOT).items():
         assert path.read_text() == text, f"{path} is out of date: python -m altitude_lqg.params --write"

@@ -38,6 +38,7 @@ MODULE_KEYS = {
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
     "catkin_pkg": "python3-catkin-pkg",
+    "ruff": "python3-ruff-pip",
 }
 # what the tests run as programs, beside what they import
 TEST_PROGRAM_KEYS = {
