@@ -72,10 +72,19 @@ def stream_subscription_qos(lockstep: bool) -> Any:
 
 
 def qos_overrides() -> Any:
-    """rclpy's standard QoS overriding: read-only parameters ``qos_overrides.<topic>.subscription.*``."""
+    """rclpy's standard QoS overriding: read-only parameters ``qos_overrides.<topic>.subscription.*`` and
+    ``qos_overrides.<topic>.publisher.*`` (reliability, depth, history, durability), for every endpoint."""
     from rclpy.qos_overriding_options import QoSOverridingOptions
 
     return QoSOverridingOptions.with_default_policies()
+
+
+def endpoint_qos(profile: Any) -> Any:
+    """A copy of ``profile`` for one endpoint: rclpy's QoS overriding writes a topic's overrides into the
+    profile it is given, so a profile shared by several endpoints carried one topic's override to the others."""
+    import copy
+
+    return copy.copy(profile)
 
 
 def reliable_qos(depth: int = QOS_DEPTH) -> Any:

@@ -8,8 +8,8 @@ one with the reason, leaving the node unchanged; the post-set callback hands it 
 ``AltitudeEstimator.reconfigure``, which applies only what changed.
 
 QoS: in real time the sensor subscriptions are best effort with a short history (a lost sample is a
-gap, not a stall of in-order delivery); in lockstep reliable. Both can be overridden with rclpy's
-``qos_overrides.<topic>.subscription.*`` parameters.
+gap, not a stall of in-order delivery); in lockstep reliable. Every subscription and publisher can be
+overridden with rclpy's ``qos_overrides.<topic>.{subscription,publisher}.*`` parameters.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from altitude_lqg.nodes.common import (
     TickTiming,
     clock_qos,
     declare_spec,
+    endpoint_qos,
     qos_overrides,
     reliable_qos,
     s_to_stamp,
@@ -53,8 +54,9 @@ from altitude_lqg.sensors import px4_std_reason
 class AltitudeControllerNode(Node):
     """Node ``altitude_controller``: the estimator and controller core on ROS topics and parameters."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_kwargs: Any) -> None:
+        """``node_kwargs``: rclpy Node keywords (a test's own ``context``)."""
+        super().__init__(NODE_NAME, **node_kwargs)
         self._spec = params.node_params("controller")
         self._values: dict[str, Any] = params.defaults("controller")
         self.estimator: AltitudeEstimator | FusedEstimator | None = None
@@ -123,12 +125,19 @@ class AltitudeControllerNode(Node):
             (PoseWithCovarianceStamped, v["px4_topic"], self._on_px4, sensor_qos),
             (Float64, "altitude_setpoint", self._on_setpoint, qos),
         ):
-            self.create_subscription(msg_type, topic, shutdown_safe(callback), profile, qos_overriding_options=over)
-        self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", stream_qos(self.lockstep))
-        self.setpoint_pub = self.create_publisher(Vector3Stamped, "thrust_setpoint", stream_qos(self.lockstep))
-        self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
-        self.state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self.create_subscription(
+                msg_type, topic, shutdown_safe(callback), endpoint_qos(profile), qos_overriding_options=over
+            )
+        stream = stream_qos(self.lockstep)
+
+        def pub(msg_type: Any, topic: str, profile: Any) -> Any:  # qos_overrides.<topic>.publisher.* too
+            return self.create_publisher(msg_type, topic, endpoint_qos(profile), qos_overriding_options=over)
+
+        self.thrust_pub = pub(Float64, "thrust_cmd", stream)
+        self.setpoint_pub = pub(Vector3Stamped, "thrust_setpoint", stream)
+        self.estimate_pub = pub(Odometry, "altitude_estimate", qos)
+        self.state_pub = pub(Float64MultiArray, "controller_state", qos)
+        self.diag_pub = pub(DiagnosticArray, "/diagnostics", 10)
         self._estimate_period = 1.0 / float(v["estimate_rate_hz"])
         self._diag_period = 1.0 / float(v["diagnostics_rate_hz"])
         assert self.estimator is not None

@@ -26,6 +26,7 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.model import PARAMETER_NAMES
 from altitude_lqg.nodes.common import (
     declare_spec,
+    endpoint_qos,
     qos_overrides,
     reliable_qos,
     s_to_stamp,
@@ -150,8 +151,9 @@ class CommandHold:
 class PlantSimulatorNode(Node):
     """Node ``plant_simulator``."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_kwargs: Any) -> None:
+        """``node_kwargs``: rclpy Node keywords (a test's own ``context``)."""
+        super().__init__(NODE_NAME, **node_kwargs)
         self._values: dict[str, Any] = params.defaults("simulator")
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -185,7 +187,9 @@ class PlantSimulatorNode(Node):
         self._rt_t0: float | None = None
         self._rt_t0_wall = 0.0
         if self.lockstep:
-            self.clock_pub = self.create_publisher(Clock, "/clock", reliable_qos(10))
+            self.clock_pub = self.create_publisher(
+                Clock, "/clock", reliable_qos(10), qos_overriding_options=qos_overrides()
+            )
             self._watchdog = self.create_timer(0.05, shutdown_safe(self._lockstep_watchdog))
         else:
             self._rt_timer = self.create_timer(1.0 / rate, shutdown_safe(self._realtime_step))
@@ -199,31 +203,36 @@ class PlantSimulatorNode(Node):
     def _make_topics(self) -> None:
         g = self.get_parameter
         qos = reliable_qos()
+        over = qos_overrides()  # qos_overrides.<topic>.publisher.* for every publisher, .subscription.* below
+
+        def pub(msg_type: Any, topic: str, profile: Any = qos) -> Any:
+            return self.create_publisher(msg_type, topic, endpoint_qos(profile), qos_overriding_options=over)
+
         self.slam_odometry = g("slam_msg_type").value == "odometry"
         self.pubs = {
-            "pressure": self.create_publisher(FluidPressure, g("pressure_topic").value, qos),
-            "gps": self.create_publisher(NavSatFix, g("gps_topic").value, qos),
-            "slam": self.create_publisher(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value, qos),
-            "px4": self.create_publisher(PoseWithCovarianceStamped, g("px4_topic").value, qos),
+            "pressure": pub(FluidPressure, g("pressure_topic").value),
+            "gps": pub(NavSatFix, g("gps_topic").value),
+            "slam": pub(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value),
+            "px4": pub(PoseWithCovarianceStamped, g("px4_topic").value),
         }
-        self.gps_velocity_pub = self.create_publisher(TwistStamped, g("gps_velocity_topic").value, qos)
-        self.gt_pub = self.create_publisher(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.gps_velocity_pub = pub(TwistStamped, g("gps_velocity_topic").value)
+        self.gt_pub = pub(Odometry, g("ground_truth_topic").value, stream_qos(self.lockstep))
+        self.diag_pub = pub(DiagnosticArray, "/diagnostics", 10)
         cmd_qos = stream_subscription_qos(self.lockstep)
         self.thrust_sub = self.create_subscription(
             Float64,
             g("thrust_topic").value,
             shutdown_safe(self._on_thrust),
-            cmd_qos,
-            qos_overriding_options=qos_overrides(),
+            endpoint_qos(cmd_qos),
+            qos_overriding_options=over,
         )
         if not self.lockstep:  # lockstep steps once per thrust_cmd; the stamped companion is for real time
             self.create_subscription(
                 Vector3Stamped,
                 g("thrust_setpoint_topic").value,
                 shutdown_safe(self._on_thrust_stamped),
-                cmd_qos,
-                qos_overriding_options=qos_overrides(),
+                endpoint_qos(cmd_qos),
+                qos_overriding_options=over,
             )
 
     # -- parameters --------------------------------------------------------------------------
