@@ -8,12 +8,14 @@
 Arguments: thrust_model_factor (PX4 THR_MDL_FAC as the vehicle flies it), engage_on_start (switch to
 offboard and arm by itself once the setpoint stream has warmed up; default false), horizontal_hold
 (a level attitude setpoint holds NO horizontal position; default false), rate_hz (setpoint rate),
-gains_file (controller gains from `design`, '' = designed at start-up), namespace.
+gains_file (controller gains from `design`, '' = designed at start-up), namespace, use_sim_time (both
+nodes on /clock, e.g. a PX4 SITL that publishes it; default false), params_file (a parameters file for
+both nodes, sections ``px4_bridge:`` / ``altitude_controller:`` or ``/**:``; default none), log_level.
 The controller flies PX4's own fused altitude (px4/altitude, source px4) as its only source. Without
 ros2 launch (pip-only): the two `altitude-lqg` command lines in docs/px4.md.
 """
 
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -22,8 +24,55 @@ from launch import LaunchDescription
 PACKAGE = "altitude_lqg"
 
 
-def generate_launch_description() -> LaunchDescription:
+def _nodes(context: object) -> list[Node]:
+    """Both nodes; params_file is known here (an empty one adds no file)."""
     namespace = LaunchConfiguration("namespace")
+    use_sim_time = LaunchConfiguration("use_sim_time")
+    log_level = ["--log-level", LaunchConfiguration("log_level")]
+    path = LaunchConfiguration("params_file").perform(context)
+    user = [path] if path else []
+    return [
+        Node(
+            package=PACKAGE,
+            executable="px4_bridge",
+            name="px4_bridge",
+            namespace=namespace,
+            output="screen",
+            ros_arguments=log_level,
+            parameters=[
+                *user,
+                {
+                    "thrust_model_factor": LaunchConfiguration("thrust_model_factor"),
+                    "engage_on_start": LaunchConfiguration("engage_on_start"),
+                    "horizontal_hold": LaunchConfiguration("horizontal_hold"),
+                    "rate_hz": LaunchConfiguration("rate_hz"),
+                    "use_sim_time": use_sim_time,
+                },
+            ],
+        ),
+        Node(
+            package=PACKAGE,
+            executable="controller",
+            name="altitude_controller",
+            namespace=namespace,
+            output="screen",
+            ros_arguments=log_level,
+            parameters=[
+                *user,
+                {
+                    "gains_file": LaunchConfiguration("gains_file"),
+                    # PX4's fused estimate is the only source: never fused again with raw sensors
+                    # (the fallback order names sources that never arrive here: px4 timing out
+                    # leaves none, and the controller descends in its failsafe)
+                    "sensor_source": "px4",
+                    "use_sim_time": use_sim_time,
+                },
+            ],
+        ),
+    ]
+
+
+def generate_launch_description() -> LaunchDescription:
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -38,36 +87,13 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument("rate_hz", default_value="100.0", description="attitude setpoint rate [Hz]"),
             DeclareLaunchArgument("gains_file", default_value="", description="gains from `design` ('' = design)"),
             DeclareLaunchArgument("namespace", default_value="", description="namespace of both nodes"),
-            Node(
-                package=PACKAGE,
-                executable="px4_bridge",
-                name="px4_bridge",
-                namespace=namespace,
-                output="screen",
-                parameters=[
-                    {
-                        "thrust_model_factor": LaunchConfiguration("thrust_model_factor"),
-                        "engage_on_start": LaunchConfiguration("engage_on_start"),
-                        "horizontal_hold": LaunchConfiguration("horizontal_hold"),
-                        "rate_hz": LaunchConfiguration("rate_hz"),
-                    }
-                ],
+            DeclareLaunchArgument("use_sim_time", default_value="false", description="both nodes on /clock time"),
+            DeclareLaunchArgument(
+                "params_file", default_value="", description="parameters file for both nodes (by node name, or /**)"
             ),
-            Node(
-                package=PACKAGE,
-                executable="controller",
-                name="altitude_controller",
-                namespace=namespace,
-                output="screen",
-                parameters=[
-                    {
-                        "gains_file": LaunchConfiguration("gains_file"),
-                        # PX4's fused estimate is the only source: never fused again with raw sensors
-                        # (the fallback order names sources that never arrive here: px4 timing out
-                        # leaves none, and the controller descends in its failsafe)
-                        "sensor_source": "px4",
-                    }
-                ],
+            DeclareLaunchArgument(
+                "log_level", default_value="info", description="log level of both nodes: debug|info|warn|error|fatal"
             ),
+            OpaqueFunction(function=_nodes),
         ]
     )

@@ -44,6 +44,10 @@ def _stub_modules() -> dict[str, types.ModuleType]:
             return str(self.args[0])
 
     class LaunchConfiguration(_Recorded):
+        def perform(self, context: object) -> str:
+            return str(context.launch_configurations[str(self.args[0])])  # type: ignore[attr-defined]
+
+    class OpaqueFunction(_Recorded):
         pass
 
     class PathJoinSubstitution(_Recorded):
@@ -60,6 +64,7 @@ def _stub_modules() -> dict[str, types.ModuleType]:
     mods["launch_ros.substitutions"] = types.ModuleType("launch_ros.substitutions")
     mods["launch"].LaunchDescription = LaunchDescription
     mods["launch.actions"].DeclareLaunchArgument = DeclareLaunchArgument
+    mods["launch.actions"].OpaqueFunction = OpaqueFunction
     mods["launch.substitutions"].LaunchConfiguration = LaunchConfiguration
     mods["launch.substitutions"].PathJoinSubstitution = PathJoinSubstitution
     mods["launch_ros.actions"].Node = Node
@@ -105,6 +110,25 @@ def _arguments(desc, mods, given: dict[str, str] | None = None) -> dict[str, obj
     return args
 
 
+def _nodes(desc, mods, args: dict[str, object]) -> list[object]:
+    """The Node actions, OpaqueFunctions called as launch calls them (a context holding the arguments)."""
+    context = types.SimpleNamespace(launch_configurations=args)
+    out = []
+    for e in desc.entities:
+        if isinstance(e, mods["launch.actions"].OpaqueFunction):
+            out += list(e.kwargs["function"](context))
+        else:
+            out.append(e)
+    return [n for n in out if isinstance(n, mods["launch_ros.actions"].Node)]
+
+
+def _log_level(node, args, mods) -> str:
+    """The --log-level a node is given (ros_arguments), resolved."""
+    ros = [str(_resolve(a, args, mods)) for a in node.kwargs.get("ros_arguments", [])]
+    assert ros[:1] == ["--log-level"] and len(ros) == 2, ros
+    return ros[1]
+
+
 def _node_params(node, args, mods) -> tuple[list[Path], dict[str, object]]:
     files, overrides = [], {}
     for entry in node.kwargs["parameters"]:
@@ -118,20 +142,40 @@ def _node_params(node, args, mods) -> tuple[list[Path], dict[str, object]]:
 def test_declares_the_arguments_of_the_issue(description) -> None:
     desc, mods = description
     args = _arguments(desc, mods)
-    for name in ("sensor_source", "plant_draw", "seed", "lockstep", "use_sim_time"):
+    for name in ("sensor_source", "plant_draw", "seed", "lockstep", "use_sim_time", "params_file", "log_level"):
         assert name in args
     assert args["sensor_source"] == "pressure" and args["plant_draw"] == "nominal"
     assert args["use_sim_time"] == args["lockstep"] == "false"
+    assert args["params_file"] == "" and args["log_level"] == "info"
+
+
+def test_params_file_and_log_level_reach_both_nodes(description) -> None:
+    desc, mods = description
+    default = _arguments(desc, mods)
+    for node in _nodes(desc, mods, default):
+        files, _ = _node_params(node, default, mods)
+        assert [f.parent for f in files] == [ROOT / "config"]  # no user file unless given
+        assert _log_level(node, default, mods) == "info"
+    given = _arguments(desc, mods, {"params_file": "/tmp/mine.yaml", "log_level": "debug"})
+    nodes = _nodes(desc, mods, given)
+    assert len(nodes) == 2
+    for node in nodes:
+        files, _ = _node_params(node, given, mods)
+        # after the packaged defaults (it overrides them), before the launch arguments' own overrides
+        assert files[-1] == Path("/tmp/mine.yaml") and files[0].parent == ROOT / "config"
+        entries = node.kwargs["parameters"]
+        assert isinstance(entries[-1], dict) and entries[-2] == "/tmp/mine.yaml"
+        assert _log_level(node, given, mods) == "debug"
 
 
 def test_nodes_executables_and_parameter_files_exist(description) -> None:
     desc, mods = description
-    nodes = [e for e in desc.entities if isinstance(e, mods["launch_ros.actions"].Node)]
+    args = _arguments(desc, mods, {"sensor_source": "slam", "lockstep": "true", "seed": "7"})
+    nodes = _nodes(desc, mods, args)
     by_exe = {n.kwargs["executable"]: n for n in nodes}
     assert set(by_exe) == {"controller", "plant_simulator"}
     assert by_exe["controller"].kwargs["name"] == "altitude_controller"
     setup_text = (ROOT / "setup.py").read_text()
-    args = _arguments(desc, mods, {"sensor_source": "slam", "lockstep": "true", "seed": "7"})
     for exe, node in by_exe.items():
         assert node.kwargs["package"] == "altitude_lqg"
         assert exe in COMMANDS and f'"{exe}":' in setup_text  # a console script, so `ros2 run` finds it
@@ -168,17 +212,31 @@ def test_nodes_accept_the_launch_parameters(description, tmp_path: Path) -> None
     from altitude_lqg.procs import ProcessSet, command, ros_args
 
     desc, mods = description
-    args = _arguments(desc, mods, {"lockstep": "true", "sensor_source": "slam", "seed": "3"})
-    nodes = [e for e in desc.entities if isinstance(e, mods["launch_ros.actions"].Node)]
-    started = {"plant_simulator": r"plant m=", "controller": r"altitude controller at"}
+    # a user's parameters file with a section per node, and a log level, as `ros2 launch` passes them
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(
+        "altitude_controller:\n  ros__parameters:\n    source_priority: [gps, pressure]\n"
+        "plant_simulator:\n  ros__parameters:\n    initial_altitude_m: 1.5\n"
+    )
+    args = _arguments(
+        desc, mods, {"lockstep": "true", "sensor_source": "slam", "seed": "3", "params_file": str(mine),
+                     "log_level": "debug"}
+    )
+    nodes = _nodes(desc, mods, args)
+    # the start-up lines show the user file's values (over config/'s) reached each node
+    started = {"plant_simulator": r"plant m=.*z0=1\.50 m", "controller": r"fallback order \['gps', 'pressure'\]"}
     with ProcessSet(tmp_path / "logs") as procs:
         running = []
         for node in nodes:
             files, overrides = _node_params(node, args, mods)
+            assert len(files) == 2 and files[1] == mine
             argv = ros_args(overrides, params_file=files[0], node_name=node.kwargs["name"])
+            at = argv.index("--params-file") + 2  # the user's file after config/'s, as launch orders them
+            argv[at:at] = ["--params-file", str(files[1]), "--log-level", _log_level(node, args, mods)]
             running.append((procs.start(node.kwargs["executable"], command(node.kwargs["executable"], *argv)), node))
         for proc, node in running:
             assert proc.wait_for_log(started[node.kwargs["executable"]], 60), proc.log_text()
+            assert proc.wait_for_log(r"\[DEBUG\]", 10), proc.log_text()[-2000:]  # log_level:=debug
         # in lockstep the simulator starts its clock once the controller is there: the pair flies
         sim = next(p for p, n in running if n.kwargs["executable"] == "plant_simulator")
         assert sim.wait_for_log("starting the clock", 60), sim.log_text()

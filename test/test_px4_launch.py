@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_launch_file import _arguments, _node_params, _stub_modules
+from test_launch_file import _arguments, _log_level, _node_params, _nodes, _stub_modules
 
 from altitude_lqg.cli import COMMANDS
 from altitude_lqg.nodes.controller_node import parameter_table
@@ -33,10 +33,11 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     desc, mods = description
     args = _arguments(desc, mods, {"thrust_model_factor": "0.3"})
     assert args["engage_on_start"] == "false" and args["horizontal_hold"] == "false"  # nothing unasked
-    nodes = {n.kwargs["executable"]: n for n in desc.entities if isinstance(n, mods["launch_ros.actions"].Node)}
+    nodes = {n.kwargs["executable"]: n for n in _nodes(desc, mods, args)}
     assert set(nodes) == {"px4_bridge", "controller"} and all(exe in COMMANDS for exe in nodes)
     _, bridge = _node_params(nodes["px4_bridge"], args, mods)
     _, ctl = _node_params(nodes["controller"], args, mods)
+    assert bridge.pop("use_sim_time") is False and ctl.pop("use_sim_time") is False  # rclpy's own parameter
     assert set(bridge) <= {p.name for p in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
     assert set(ctl) <= {n for n, _, _ in parameter_table()}
     # the controller's px4 source on the bridge's px4/altitude, flown alone
@@ -45,3 +46,17 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_topic"]
     assert defaults("controller")["px4_topic"] == bridge_out and "px4_topic" not in ctl
     assert ctl["sensor_source"] == "px4", ctl
+
+
+def test_px4_launch_takes_use_sim_time_params_file_and_log_level(description) -> None:
+    desc, mods = description
+    default = _arguments(desc, mods)
+    assert (default["use_sim_time"], default["params_file"], default["log_level"]) == ("false", "", "info")
+    args = _arguments(desc, mods, {"use_sim_time": "true", "params_file": "/tmp/px4.yaml", "log_level": "warn"})
+    nodes = _nodes(desc, mods, args)
+    assert len(nodes) == 2
+    for node in nodes:
+        files, overrides = _node_params(node, args, mods)
+        assert files == [Path("/tmp/px4.yaml")] and overrides["use_sim_time"] is True
+        assert _log_level(node, args, mods) == "warn"
+    assert all(_node_params(n, default, mods)[0] == [] for n in _nodes(desc, mods, default))
