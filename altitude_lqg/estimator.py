@@ -466,3 +466,29 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
 
     def rejected_total(self) -> int:
         return sum(sum(s.rejected.values()) for s in self.sources.values())
+
+    def estimate_variances(self) -> tuple[float, float]:
+        """(z [m^2], z' [(m/s)^2]) as the active source's observer design expects them: the steady-state error
+        covariance just before a correction (what it grows to between samples) of that observer with its
+        design noise (the LTR intensity and ``noise_std_m``), from the discrete Lyapunov equation of its error
+        dynamics with the gain it flies; cached per gain. inf before the first measurement and with no source."""
+        if not self.initialised or self.active is None:
+            return math.inf, math.inf
+        import scipy.linalg
+
+        from altitude_lqg.design import _van_loan, design_continuous
+
+        src = self.sources[self.active]
+        g, scale = src.gain, src.settings.spec.input_noise_scale
+        cache: dict[tuple, tuple[float, float]] = self.__dict__.setdefault("_variance_cache", {})
+        key = (g.l, g.period_s, g.noise_std_m, scale)
+        if key not in cache:
+            d = design_continuous(self.gains.plant, self.gains.weights)
+            phi, qd = _van_loan(d.a, d.weights.mu**2 * d.weights.qn + scale * (d.b @ d.b.T), g.period_s)
+            gain = np.array(g.l).reshape(3, 1)
+            # e[k+1] = phi (I - L C) e[k] - phi L v[k] + w[k], v ~ noise_std_m^2, w ~ Qd
+            a_err = phi @ (np.eye(3) - gain @ d.c)
+            drive = g.noise_std_m**2 * (phi @ gain @ gain.T @ phi.T) + qd
+            p = scipy.linalg.solve_discrete_lyapunov(a_err, drive)
+            cache[key] = (float(p[0, 0]), float(p[1, 1]))
+        return cache[key]

@@ -468,6 +468,14 @@ class FusedEstimator(SetpointMixin):
     def rejected_total(self) -> int:
         return sum(sum(v.rejected.values()) for v in self.valid.values())
 
+    def estimate_variances(self) -> tuple[float, float]:
+        """(z [m^2], z' [(m/s)^2]): the variances of the altitude and climb rate in the filter's covariance P
+        (0 on the ground, where the filter holds both at 0; growing while it dead-reckons)."""
+        from altitude_lqg.fusion import V, Z
+
+        p = self.filter.p
+        return float(p[Z, Z]), float(p[V, V])
+
 
 def _contradicted(others: list[tuple[_Health, float]], z_meas: float, r_m2: float, gate: float, now_s: float) -> bool:
     """Another healthy source's recent altitude (its health, its noise variance) disagrees beyond the

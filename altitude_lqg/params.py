@@ -32,6 +32,7 @@ from altitude_lqg.errors import UserError
 from altitude_lqg.trajectory import MAX_RATE_MARGIN
 
 SOURCE_NAMES = ("pressure", "gps", "slam", "px4")  # = sensors.SOURCES (not imported: sensors imports this module)
+SLAM_MSG_TYPES = ("pose", "odometry", "pose_with_covariance")
 CORE: Any = object()  # default: the core field's default
 
 
@@ -50,6 +51,7 @@ class Param:
     field: str = ""
     source: str = ""  # set when ``{s}`` is expanded
     source_defaults: tuple[tuple[str, Any], ...] = ()  # per-source exceptions to ``default``
+    frame: str = ""  # "id": a tf2 frame id (no leading '/', no spaces, not empty); "prefix": may be empty
 
     @property
     def integer(self) -> bool:
@@ -87,7 +89,9 @@ CONTROLLER: tuple[Param, ...] = (
     _p("gps_velocity_topic", "GPS vertical velocity (geometry_msgs/TwistStamped, twist.linear.z up, stamped as the"
        " fix)", default="sensors/gps/velocity", read_only=True),
     _p("slam_topic", "SLAM pose topic", default="slam/pose", read_only=True),
-    _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
+    _p("slam_msg_type", "message type on slam_topic: geometry_msgs/PoseStamped, nav_msgs/Odometry or"
+       " geometry_msgs/PoseWithCovarianceStamped (the last two: a positive pose covariance[14] is that sample's"
+       " variance)", default="pose", choices=SLAM_MSG_TYPES, read_only=True),
     _p(
         "px4_topic",
         "PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, "
@@ -235,7 +239,13 @@ CONTROLLER: tuple[Param, ...] = (
         read_only=True,
     ),
     _p("diagnostics_rate_hz", "/diagnostics rate", default=2.0, unit="Hz", lo=0.1, hi=100.0, read_only=True),
-    _p("frame_id", "frame_id of altitude_estimate", default="odom", read_only=True),
+    _p("frame_prefix", "prepended to every frame id the node publishes (several vehicles: 'uav1/')", default="",
+       read_only=True, frame="prefix"),
+    _p("frame_id", "frame_id of altitude_estimate (its pose's frame)", default="odom", read_only=True, frame="id"),
+    _p("child_frame_id", "the vehicle's frame: child_frame_id of altitude_estimate, whose twist is in it (the"
+       " estimate's orientation is the identity, so its axes are frame_id's: twist.linear.z is the vertical rate;"
+       " name a gravity-aligned frame of the vehicle if its base_link tilts in tf), and thrust_setpoint's frame",
+       default="base_link", read_only=True, frame="id"),
     # -- the fused estimator and the flight controller (estimator: fused); read-only: set at start-up
     _p(
         "estimator",
@@ -308,7 +318,10 @@ CONTROLLER: tuple[Param, ...] = (
         hi=10000.0,
         field="SensorSpec.rate_hz",
     ),
-    _p("{s}.noise_std_m", "{s} altitude noise std", unit="m", lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
+    _p("{s}.noise_std_m", "{s} altitude noise std; a sample whose message carries a positive variance (FluidPressure"
+       " variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that"
+       " instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this)", unit="m",
+       lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
     _p(
         "{s}.input_noise_scale",
         "{s} observer LTR input-noise weight (1 = full recovery)",
@@ -454,8 +467,15 @@ SIMULATOR: tuple[Param, ...] = (
         hi=10000.0,
         read_only=True,
     ),
-    _p("frame_id", "frame_id of ground_truth and slam/pose", default="odom", read_only=True),
-    _p("slam_msg_type", "message type on slam_topic", default="pose", choices=("pose", "odometry"), read_only=True),
+    _p("frame_prefix", "prepended to every frame id the node publishes (several vehicles: 'uav1/')", default="",
+       read_only=True, frame="prefix"),
+    _p("frame_id", "frame_id of ground_truth, slam/pose and px4/altitude", default="odom", read_only=True, frame="id"),
+    _p("child_frame_id", "the vehicle's frame: child_frame_id of ground_truth (and of slam/pose as Odometry)",
+       default="base_link", read_only=True, frame="id"),
+    _p("pressure.frame_id", "frame_id of the barometer's FluidPressure", default="baro", read_only=True, frame="id"),
+    _p("gps.frame_id", "frame_id of the GPS fixes and their velocity", default="gps", read_only=True, frame="id"),
+    _p("slam_msg_type", "message type on slam_topic (odometry and pose_with_covariance carry the noise variance in"
+       " pose covariance[14])", default="pose", choices=SLAM_MSG_TYPES, read_only=True),
     _p("thrust_topic", "thrust command subscription (std_msgs/Float64)", default="thrust_cmd", read_only=True),
     _p(
         "thrust_setpoint_topic",
@@ -583,6 +603,8 @@ def by_name(node: str) -> dict[str, Param]:
 
 def check_value(label: str, value: Any, p: Param) -> None:
     """Range / choices of ``p`` on ``value`` (a sequence: each element); raises UserError naming ``label``."""
+    if p.frame:
+        check_frame(label, value, prefix=p.frame == "prefix")
     if p.choices:
         items = list(value) if isinstance(value, (list, tuple)) else [value]
         for v in items:
@@ -594,6 +616,15 @@ def check_value(label: str, value: Any, p: Param) -> None:
             raise UserError(f"{label} must be in [{p.lo:g}, {p.hi:g}], got {value!r}")
         if p.integer and not float(value).is_integer():
             raise UserError(f"{label} must be a whole number, got {value!r}")
+
+
+def check_frame(label: str, value: Any, prefix: bool = False) -> None:
+    """A tf2 frame id (or a prefix of one, which may be empty): no leading '/', no whitespace, not empty."""
+    if not isinstance(value, str):
+        raise UserError(f"{label} must be a string, got {value!r}")
+    if (not value and not prefix) or value.startswith("/") or any(c.isspace() for c in value):
+        what = "a frame prefix ('' or like 'uav1/')" if prefix else "a frame id (like 'base_link'), not empty"
+        raise UserError(f"{label} must be {what}, with no leading '/' and no spaces; got {value!r}")
 
 
 @functools.cache

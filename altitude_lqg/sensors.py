@@ -18,6 +18,7 @@ The stateful ``*Converter`` classes put the three together for the node, one mes
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -241,6 +242,44 @@ def px4_std_reason(variance_m2: float) -> str | None:
     if variance_m2 < 0.0 or variance_m2 > MAX_ABS_ALTITUDE_M**2:
         return "out_of_range"
     return None
+
+
+def sample_std_m(variance_m2: float) -> float | str | None:
+    """A message's altitude variance [m^2] as that sample's noise std [m]: positive -> its root; 0 (a
+    publisher that leaves it empty) -> None (the source's ``noise_std_m``); NaN/Inf, negative or absurd -> the
+    rejection reason (the sample is malformed)."""
+    reason = px4_std_reason(variance_m2)
+    if reason is not None:
+        return reason
+    return math.sqrt(variance_m2) if variance_m2 > 0.0 else None
+
+
+# sensor_msgs/NavSatFix position_covariance_type values whose covariance is measured, not made up
+NAVSAT_COVARIANCE_KNOWN = (2, 3)  # COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_KNOWN
+
+
+def navsat_altitude_variance_m2(covariance_type: int, position_covariance: Sequence[float]) -> float:
+    """The altitude (up) variance [m^2] of a NavSatFix: ``position_covariance[8]`` (ENU) when its type says it
+    is known, else 0 (unknown or approximated: the source's ``noise_std_m`` applies)."""
+    if covariance_type not in NAVSAT_COVARIANCE_KNOWN or len(position_covariance) != 9:
+        return 0.0
+    return float(position_covariance[8])
+
+
+def pressure_altitude_scale_m_per_pa(pressure_pa: float, reference_pa: float = ISA_P0_PA) -> float:
+    """|dz/dp| of the ISA conversion at ``pressure_pa`` [m/Pa] (about 0.083 m/Pa at sea level): a pressure
+    std [Pa] times this is the altitude std [m] (the conversion is linear over a sample's noise)."""
+    scale = ISA_T0_K / ISA_LAPSE_K_PER_M
+    return scale * _ISA_EXP / ISA_P0_PA * (pressure_pa / ISA_P0_PA) ** (_ISA_EXP - 1.0)
+
+
+def pressure_sample_std_m(pressure_pa: float, variance_pa2: float) -> float | str | None:
+    """FluidPressure's ``variance`` [Pa^2] as the sample's altitude noise std [m] (see :func:`sample_std_m`)."""
+    if not math.isfinite(variance_pa2) or variance_pa2 < 0.0:
+        return "non_finite" if not math.isfinite(variance_pa2) else "out_of_range"
+    if variance_pa2 == 0.0 or pressure_reason(pressure_pa) is not None:
+        return None  # no variance given; a bad pressure is rejected by its own rule
+    return sample_std_m(variance_pa2 * pressure_altitude_scale_m_per_pa(pressure_pa) ** 2)
 
 
 class SlamConverter:

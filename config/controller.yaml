@@ -13,7 +13,7 @@
     gps_topic: "sensors/gps"  # NavSatFix topic [read-only]
     gps_velocity_topic: "sensors/gps/velocity"  # GPS vertical velocity (geometry_msgs/TwistStamped, twist.linear.z up, stamped as the fix) [read-only]
     slam_topic: "slam/pose"  # SLAM pose topic [read-only]
-    slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
+    slam_msg_type: "pose"  # message type on slam_topic: geometry_msgs/PoseStamped, nav_msgs/Odometry or geometry_msgs/PoseWithCovarianceStamped (the last two: a positive pose covariance[14] is that sample's variance) (pose, odometry, pose_with_covariance) [read-only]
     px4_topic: "px4/altitude"  # PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, covariance[14] = epv^2, stamp = PX4's sample time) [read-only]
     reference_pressure_pa: 0.0  # pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa) [Pa] [read-only]
     gps_home_samples: 10  # GPS fixes averaged for the home altitude [read-only]
@@ -36,7 +36,9 @@
     u_max: 1.0  # highest thrust command [read-only]
     estimate_rate_hz: 50.0  # altitude_estimate / controller_state rate [Hz] [read-only]
     diagnostics_rate_hz: 2.0  # /diagnostics rate [Hz] [read-only]
-    frame_id: "odom"  # frame_id of altitude_estimate [read-only]
+    frame_prefix: ""  # prepended to every frame id the node publishes (several vehicles: 'uav1/') [read-only]
+    frame_id: "odom"  # frame_id of altitude_estimate (its pose's frame) [read-only]
+    child_frame_id: "base_link"  # the vehicle's frame: child_frame_id of altitude_estimate, whose twist is in it (the estimate's orientation is the identity, so its axes are frame_id's: twist.linear.z is the vertical rate; name a gravity-aligned frame of the vehicle if its base_link tilts in tf), and thrust_setpoint's frame [read-only]
     estimator: "fused"  # fused (every healthy source in one filter, sensor_source = the height reference) or ltr (the paper's observer on the active source) (fused, ltr) [read-only]
     force_noise_n: 0.05  # fused: white force noise on the vertical motion [N s^0.5] [read-only]
     disturbance_rw_n: 0.03  # fused: random walk of the disturbance (trim) state [N/s^0.5] [read-only]
@@ -65,7 +67,7 @@
     hover_leash_m: 0.05  # fused: the same with the reference at rest (in hover) [m] [read-only]
     pressure:
       rate_hz: 50.0  # pressure sample rate the observer assumes [Hz]
-      noise_std_m: 0.05  # pressure altitude noise std [m]
+      noise_std_m: 0.05  # pressure altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
       input_noise_scale: 1.0e-05  # pressure observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.2  # pressure timeout -> fallback [s]
       offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
@@ -75,7 +77,7 @@
       freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     gps:
       rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
-      noise_std_m: 1.0  # gps altitude noise std [m]
+      noise_std_m: 1.0  # gps altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
       input_noise_scale: 1.0e-07  # gps observer LTR input-noise weight (1 = full recovery)
       velocity_noise_std_mps: 0.1  # fused: noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused) [m/s] [read-only]
       timeout_s: 1.0  # gps timeout -> fallback [s]
@@ -86,7 +88,7 @@
       freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     slam:
       rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
-      noise_std_m: 0.01  # slam altitude noise std [m]
+      noise_std_m: 0.01  # slam altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
       input_noise_scale: 1.0e-05  # slam observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.3  # slam timeout -> fallback [s]
       offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
@@ -96,7 +98,7 @@
       freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     px4:
       rate_hz: 100.0  # px4 sample rate the observer assumes [Hz]
-      noise_std_m: 0.01  # px4 altitude noise std [m]
+      noise_std_m: 0.01  # px4 altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
       input_noise_scale: 1.0e-05  # px4 observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.3  # px4 timeout -> fallback [s]
       offset_time_constant_s: 2.0  # px4 offset averaging window for bumpless switching [s]

@@ -24,8 +24,10 @@
     home_latitude_deg: 47.0707  # GPS latitude reported [deg] [read-only]
     home_longitude_deg: 15.4395  # GPS longitude reported [deg] [read-only]
     ground_truth_rate_hz: 100.0  # ground_truth publication rate (0 = every control period) [Hz] [read-only]
-    frame_id: "odom"  # frame_id of ground_truth and slam/pose [read-only]
-    slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
+    frame_prefix: ""  # prepended to every frame id the node publishes (several vehicles: 'uav1/') [read-only]
+    frame_id: "odom"  # frame_id of ground_truth, slam/pose and px4/altitude [read-only]
+    child_frame_id: "base_link"  # the vehicle's frame: child_frame_id of ground_truth (and of slam/pose as Odometry) [read-only]
+    slam_msg_type: "pose"  # message type on slam_topic (odometry and pose_with_covariance carry the noise variance in pose covariance[14]) (pose, odometry, pose_with_covariance) [read-only]
     thrust_topic: "thrust_cmd"  # thrust command subscription (std_msgs/Float64) [read-only]
     thrust_setpoint_topic: "thrust_setpoint"  # stamped thrust command subscription (geometry_msgs/Vector3Stamped), preferred in real time [read-only]
     ground_truth_topic: "ground_truth"  # true state publication [read-only]
@@ -43,6 +45,7 @@
       turbulence_length_m: 10.0  # Dryden scale length L [m] [read-only]
       airspeed_mps: 5.0  # speed carrying the turbulence past the vehicle [m/s] [read-only]
     pressure:
+      frame_id: "baro"  # frame_id of the barometer's FluidPressure [read-only]
       enabled: true  # publish the pressure sensor
       rate_hz: 50.0  # pressure sample rate [Hz]
       noise_std_m: 0.05  # pressure white altitude noise std [m]
@@ -53,6 +56,7 @@
       bias_m: 0.0  # fault injection: pressure altitude offset [m]
       frozen: false  # fault injection: pressure repeats its last value
     gps:
+      frame_id: "gps"  # frame_id of the GPS fixes and their velocity [read-only]
       enabled: true  # publish the gps sensor
       rate_hz: 5.0  # gps sample rate [Hz]
       noise_std_m: 1.0  # gps white altitude noise std [m]

@@ -21,6 +21,24 @@ from altitude_lqg.params import Param
 QOS_DEPTH = 50
 
 
+# The variance given to an entry of a covariance that is not estimated (x, y, the orientation, the horizontal
+# and angular rates of an altitude-only estimate), as robot_localization's users expect: large (1e6 m^2, a
+# 1 km std), not 0, which would claim perfect knowledge. [m^2, rad^2, (m/s)^2 or (rad/s)^2 by entry]
+UNKNOWN_VARIANCE = 1e6
+
+
+def diagonal_covariance(z_var: float = UNKNOWN_VARIANCE) -> list[float]:
+    """A row-major 6x6 covariance (x, y, z, rotation about x, y, z) that knows only the z entry (index 14):
+    ``z_var`` there (inf, NaN or more than :data:`UNKNOWN_VARIANCE`: that), UNKNOWN_VARIANCE on the rest of
+    the diagonal."""
+    out = [0.0] * 36
+    for i in range(6):
+        out[7 * i] = UNKNOWN_VARIANCE
+    z_var = float(z_var)
+    out[14] = z_var if math.isfinite(z_var) and z_var <= UNKNOWN_VARIANCE else UNKNOWN_VARIANCE
+    return out
+
+
 def shutdown_safe(callback: Callable[..., Any]) -> Callable[..., Any]:
     """The callback, ending quietly when SIGINT shuts the context down mid-call (publish then raises),
     or lands in it (rclpy chains to Python's handler: KeyboardInterrupt; the spin loop then ends)."""

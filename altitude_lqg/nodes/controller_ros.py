@@ -37,6 +37,7 @@ from altitude_lqg.nodes.common import (
     TickTiming,
     clock_qos,
     declare_spec,
+    diagonal_covariance,
     endpoint_qos,
     qos_overrides,
     reliable_qos,
@@ -48,7 +49,7 @@ from altitude_lqg.nodes.common import (
 )
 from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
 from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS
-from altitude_lqg.sensors import px4_std_reason
+from altitude_lqg.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
 
 
 class AltitudeControllerNode(Node):
@@ -116,7 +117,9 @@ class AltitudeControllerNode(Node):
         sensor_qos = stream_subscription_qos(self.lockstep)
         over = qos_overrides()
         # sensor subscriptions first: in one executor pass they are served before /clock (lockstep order)
-        slam_type = Odometry if v["slam_msg_type"] == "odometry" else PoseStamped
+        slam_type = {"pose": PoseStamped, "odometry": Odometry, "pose_with_covariance": PoseWithCovarianceStamped}[
+            v["slam_msg_type"]
+        ]
         for msg_type, topic, callback, profile in (
             (FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos),
             (NavSatFix, v["gps_topic"], self._on_gps, sensor_qos),
@@ -143,12 +146,14 @@ class AltitudeControllerNode(Node):
         assert self.estimator is not None
         self._thrust_msg = Float64(data=float(self.estimator.u))
         self._stamped_msg = Vector3Stamped()
-        self._stamped_msg.header.frame_id = "base_link"
+        prefix = v["frame_prefix"]
+        self.frame_id = prefix + v["frame_id"]
+        self.child_frame_id = prefix + v["child_frame_id"]
+        self._stamped_msg.header.frame_id = self.child_frame_id
         self._state_msg = Float64MultiArray()
         self._state_msg.layout.dim = [
             MultiArrayDimension(label=",".join(STATE_LABELS), size=len(STATE_LABELS), stride=len(STATE_LABELS))
         ]
-        self.frame_id = v["frame_id"]
 
     # -- parameters ----------------------------------------------------------------------------
 
@@ -216,11 +221,25 @@ class AltitudeControllerNode(Node):
         elif reason is not None and reason != "initialising":
             self.get_logger().warning(f"{source} sample rejected: {reason}", throttle_duration_sec=2.0)
 
+    # A positive variance in the message is that sample's noise (the fused estimator weighs it so; the LTR
+    # observer's gains are fixed per source and ignore it); 0 or absent: the source's noise_std_m. A malformed
+    # variance (a reason) rejects the sample, counted, before its value reaches the converter (a first
+    # pressure or GPS fix sets the frame).
+
     def _on_pressure(self, msg: FluidPressure) -> None:
-        self._submit("pressure", self.conv_pressure(float(msg.fluid_pressure)), msg.header.stamp)
+        pressure = float(msg.fluid_pressure)
+        std = pressure_sample_std_m(pressure, float(msg.variance))
+        if isinstance(std, str):
+            self._submit("pressure", std, msg.header.stamp)
+            return
+        self._submit("pressure", self.conv_pressure(pressure), msg.header.stamp, std)
 
     def _on_gps(self, msg: NavSatFix) -> None:
-        self._submit("gps", self.conv_gps(int(msg.status.status), float(msg.altitude)), msg.header.stamp)
+        std = sample_std_m(navsat_altitude_variance_m2(int(msg.position_covariance_type), msg.position_covariance))
+        if isinstance(std, str):
+            self._submit("gps", std, msg.header.stamp)
+            return
+        self._submit("gps", self.conv_gps(int(msg.status.status), float(msg.altitude)), msg.header.stamp, std)
 
     def _on_gps_velocity(self, msg: TwistStamped) -> None:
         # the LTR estimator flies the altitude alone (and so does gps.velocity_noise_std_mps 0)
@@ -232,17 +251,21 @@ class AltitudeControllerNode(Node):
             self.get_logger().warning(f"gps velocity sample rejected: {reason}", throttle_duration_sec=2.0)
 
     def _on_slam(self, msg: Any) -> None:
-        pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-        self._submit("slam", self.conv_slam(float(pose.position.z)), msg.header.stamp)
+        # PoseStamped: pose.position; Odometry and PoseWithCovarianceStamped: pose.pose and pose.covariance
+        with_cov = hasattr(msg.pose, "covariance")
+        pose = msg.pose.pose if with_cov else msg.pose
+        std = sample_std_m(float(msg.pose.covariance[14])) if with_cov else None
+        if isinstance(std, str):
+            self._submit("slam", std, msg.header.stamp)
+            return
+        self._submit("slam", self.conv_slam(float(pose.position.z)), msg.header.stamp, std)
 
     def _on_px4(self, msg: PoseWithCovarianceStamped) -> None:
-        variance = float(msg.pose.covariance[14])
-        bad = px4_std_reason(variance)
-        if bad is not None:
-            self._submit("px4", bad, msg.header.stamp)  # counted as the malformed sample it is
+        # epv^2 as each sample's noise, as the px4_bridge publishes it
+        std = sample_std_m(float(msg.pose.covariance[14]))
+        if isinstance(std, str):
+            self._submit("px4", std, msg.header.stamp)  # counted as the malformed sample it is
             return
-        # epv^2 as each sample's noise; 0 (a publisher that leaves it empty): px4.noise_std_m
-        std = math.sqrt(variance) if variance > 0.0 else None
         self._submit("px4", self.conv_px4(float(msg.pose.pose.position.z)), msg.header.stamp, std)
 
     def _on_setpoint(self, msg: Float64) -> None:
@@ -311,10 +334,16 @@ class AltitudeControllerNode(Node):
         m = Odometry()
         s_to_stamp(now, m.header.stamp)
         m.header.frame_id = self.frame_id
-        m.child_frame_id = "base_link"
+        m.child_frame_id = self.child_frame_id
         m.pose.pose.position.z = z
         m.pose.pose.orientation.w = 1.0
         m.twist.twist.linear.z = v
+        # the estimator's own variances of z and z' (index 14: z, linear z); the entries it does not estimate,
+        # and an estimate it cannot vouch for (LTR before its first sample or without a source: inf), get
+        # UNKNOWN_VARIANCE
+        var_z, var_v = e.estimate_variances()
+        m.pose.covariance = diagonal_covariance(var_z)
+        m.twist.covariance = diagonal_covariance(var_v)
         self.estimate_pub.publish(m)
         self._state_msg.data = [
             z,

@@ -25,7 +25,9 @@ from altitude_lqg import params
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import PARAMETER_NAMES
 from altitude_lqg.nodes.common import (
+    UNKNOWN_VARIANCE,
     declare_spec,
+    diagonal_covariance,
     endpoint_qos,
     qos_overrides,
     reliable_qos,
@@ -36,7 +38,7 @@ from altitude_lqg.nodes.common import (
     stream_subscription_qos,
 )
 from altitude_lqg.nodes.simulator_node import NODE_NAME
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec
+from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_scale_m_per_pa
 from altitude_lqg.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from
 
 # source -> the SensorSpec fields its parameters <s>.<field> set (node_params gives each its source, a
@@ -167,7 +169,10 @@ class PlantSimulatorNode(Node):
         plant = self.vehicle.params
         self.u = plant.u_trim if self.vehicle.z > 0 else 0.0
         self.hold = CommandHold(self.u, float(g("command_timeout_s").value), g("command_timeout_action").value)
-        self.frame_id = g("frame_id").value
+        prefix = g("frame_prefix").value
+        self.frame_id = prefix + g("frame_id").value
+        self.child_frame_id = prefix + g("child_frame_id").value
+        self.sensor_frames = {s: prefix + g(f"{s}.frame_id").value for s in ("pressure", "gps")}
         self.lat = float(g("home_latitude_deg").value)
         self.lon = float(g("home_longitude_deg").value)
         gt_rate = float(g("ground_truth_rate_hz").value)
@@ -208,11 +213,14 @@ class PlantSimulatorNode(Node):
         def pub(msg_type: Any, topic: str, profile: Any = qos) -> Any:
             return self.create_publisher(msg_type, topic, endpoint_qos(profile), qos_overriding_options=over)
 
-        self.slam_odometry = g("slam_msg_type").value == "odometry"
+        self.slam_msg_type = g("slam_msg_type").value
+        slam_type = {"pose": PoseStamped, "odometry": Odometry, "pose_with_covariance": PoseWithCovarianceStamped}[
+            self.slam_msg_type
+        ]
         self.pubs = {
             "pressure": pub(FluidPressure, g("pressure_topic").value),
             "gps": pub(NavSatFix, g("gps_topic").value),
-            "slam": pub(Odometry if self.slam_odometry else PoseStamped, g("slam_topic").value),
+            "slam": pub(slam_type, g("slam_topic").value),
             "px4": pub(PoseWithCovarianceStamped, g("px4_topic").value),
         }
         self.gps_velocity_pub = pub(TwistStamped, g("gps_velocity_topic").value)
@@ -290,7 +298,7 @@ class PlantSimulatorNode(Node):
             self.pubs[s.source].publish(sample_message(s, stamp, self))
             if s.velocity_mps is not None:  # the GPS fix's Doppler velocity, stamped alike
                 vel = TwistStamped()
-                vel.header.frame_id = "gps"
+                vel.header.frame_id = self.sensor_frames["gps"]
                 vel.twist.linear.z = s.velocity_mps
                 s_to_stamp(stamp, vel.header.stamp)
                 self.gps_velocity_pub.publish(vel)
@@ -298,7 +306,7 @@ class PlantSimulatorNode(Node):
             m = Odometry()
             s_to_stamp(stamp_base, m.header.stamp)
             m.header.frame_id = self.frame_id
-            m.child_frame_id = "base_link"
+            m.child_frame_id = self.child_frame_id
             m.pose.pose.position.z = v.z
             m.pose.pose.orientation.w = 1.0
             m.twist.twist.linear.z = v.v
@@ -436,36 +444,40 @@ class PlantSimulatorNode(Node):
 
 
 def sample_message(s: Sample, stamp: float, node: PlantSimulatorNode) -> Any:
-    """The ROS message of sensor sample ``s`` as ``node`` publishes it (frame, GPS position, SLAM type)."""
+    """The ROS message of sensor sample ``s`` as ``node`` publishes it (frames, GPS position, SLAM type), each
+    with the variance of its own simulated noise (the white noise: drift and dropouts are not in it)."""
+    sd = node.vehicle.sensors[s.source].spec.noise_std_m
     if s.source == "pressure":
         m = FluidPressure()
-        m.header.frame_id = "baro"
+        m.header.frame_id = node.sensor_frames["pressure"]
         m.fluid_pressure = s.value
-        m.variance = 0.0
+        # the altitude noise as a pressure noise at this pressure (linear over the noise: dp/dz)
+        m.variance = (sd / pressure_altitude_scale_m_per_pa(s.value, node.vehicle.reference_pressure_pa)) ** 2
     elif s.source == "gps":
         m = NavSatFix()
-        m.header.frame_id = "gps"
+        m.header.frame_id = node.sensor_frames["gps"]
         m.status.status = NavSatStatus.STATUS_FIX
         m.status.service = NavSatStatus.SERVICE_GPS
         m.latitude = node.lat
         m.longitude = node.lon
         m.altitude = s.value
-        sd = node.vehicle.sensors["gps"].spec.noise_std_m
-        m.position_covariance = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, sd * sd]
+        # ENU; the horizontal position is not simulated (the fix stays at home): a large variance for it
+        m.position_covariance = [UNKNOWN_VARIANCE, 0.0, 0.0, 0.0, UNKNOWN_VARIANCE, 0.0, 0.0, 0.0, sd * sd]
         m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
-    elif s.source == "px4":
-        m = PoseWithCovarianceStamped()  # as the px4_bridge publishes PX4's altitude
+    elif s.source == "px4" or node.slam_msg_type == "pose_with_covariance":
+        m = PoseWithCovarianceStamped()  # px4: as the px4_bridge publishes PX4's altitude (covariance[14] = epv^2)
         m.header.frame_id = node.frame_id
         m.pose.pose.position.z = s.value
         m.pose.pose.orientation.w = 1.0
-        sd = node.vehicle.sensors["px4"].spec.noise_std_m
-        m.pose.covariance[14] = sd * sd
-    elif node.slam_odometry:
+        m.pose.covariance = diagonal_covariance(z_var=sd * sd)
+    elif node.slam_msg_type == "odometry":
         m = Odometry()
         m.header.frame_id = node.frame_id
-        m.child_frame_id = "base_link"
+        m.child_frame_id = node.child_frame_id
         m.pose.pose.position.z = s.value
         m.pose.pose.orientation.w = 1.0
+        m.pose.covariance = diagonal_covariance(z_var=sd * sd)
+        m.twist.covariance = diagonal_covariance()
     else:
         m = PoseStamped()
         m.header.frame_id = node.frame_id
