@@ -50,9 +50,11 @@ USAGE = "\n".join(
         "    overriding, for every subscription and publisher (read-only, at start-up)",
         "Topics: sub altitude_setpoint (std_msgs/Float64, m above the start point), sensors/pressure",
         "  (sensor_msgs/FluidPressure), sensors/gps (sensor_msgs/NavSatFix), slam/pose (geometry_msgs/",
-        "  PoseStamped or nav_msgs/Odometry), /clock (lockstep); pub thrust_cmd (std_msgs/Float64, [0, 1]),",
+        "  PoseStamped, nav_msgs/Odometry or geometry_msgs/PoseWithCovarianceStamped), /clock (lockstep); a",
+        "  positive variance in a message is that sample's noise; pub thrust_cmd (std_msgs/Float64, [0, 1]),",
         "  thrust_setpoint (geometry_msgs/Vector3Stamped, vector.z = thrust_cmd, stamp = the tick's time),",
-        "  altitude_estimate (nav_msgs/Odometry), controller_state (std_msgs/Float64MultiArray),",
+        "  altitude_estimate (nav_msgs/Odometry, with the z and z' variances), controller_state",
+        "  (std_msgs/Float64MultiArray),",
         "  /diagnostics (diagnostic_msgs/DiagnosticArray).",
         "Switch the source in flight: ros2 param set /altitude_controller sensor_source gps",
     ]
