@@ -18,7 +18,7 @@ fi
 if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
-stamp="$venv/.installed-$(sha1sum "$req" requirements.txt setup.py | sha1sum | cut -c1-12)"
+stamp="$venv/.installed-$(sha1sum "$req" requirements.txt setup.py package.xml | sha1sum | cut -c1-12)"  # package.xml: the version
 if [ ! -f "$stamp" ]; then
   "$venv/bin/pip" install -q --upgrade pip
   "$venv/bin/pip" install -q -r "$req"
