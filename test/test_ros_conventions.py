@@ -74,13 +74,7 @@ def test_a_subscription_override_stays_on_its_topic() -> None:
 # -- helpers driving a lockstep controller in this process ---------------------------------------------------
 
 def _stamp(t_s: float) -> Any:
-    from builtin_interfaces.msg import Time
-
-    from altitude_lqg.nodes.common import s_to_stamp
-
-    stamp = Time()
-    s_to_stamp(t_s, stamp)
-    return stamp
+    return rclpy.time.Time(nanoseconds=round(t_s * 1e9)).to_msg()
 
 
 def _tick(ctl: Any, t_s: float) -> None:

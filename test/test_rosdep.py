@@ -135,7 +135,8 @@ def test_every_third_party_import_is_declared() -> None:
     released = _released_packages()
     for dirs, declared, kind in ((("altitude_lqg", "launch"), run, "exec_depend"), (("test",), test, "test_depend")):
         imports = _third_party_imports(*dirs)
-        assert "pyulog" in imports or kind == "test_depend"  # the scan sees the lazy imports inside functions
+        if kind == "exec_depend":
+            assert {"pyulog", "launch_ros"} <= set(imports)  # the scan sees imports inside functions, launch/
         for module, files in sorted(imports.items()):
             key = MODULE_KEYS.get(module, module)
             assert key in declared, f"{module} (imported by {sorted(files)[0]}) needs <{kind}>{key}</{kind}>"
