@@ -161,9 +161,14 @@ def test_readme_rosdep_step_resolves_every_key_on_noble(tmp_path: Path) -> None:
     assert rosdep.is_file(), "rosdep is a test requirement (requirements-test.txt)"
     home = tmp_path / "home"
     ws = home / "ws"
-    (ws / "src" / "altitude_lqg").mkdir(parents=True)
-    for name in ("package.xml", "rosdep"):
-        (shutil.copytree if (ROOT / name).is_dir() else shutil.copy2)(ROOT / name, ws / "src" / "altitude_lqg" / name)
+    src = ws / "src" / "altitude_lqg"
+    listed = subprocess.run(  # the checkout as a clone gives it (test/px4_msgs/package.xml inside it too)
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT, capture_output=True,
+        timeout=60, check=True,
+    ).stdout.decode()
+    for name in (f for f in listed.split("\0") if f and (ROOT / f).is_file()):
+        (src / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, src / name)
     sources = tmp_path / "sources.list.d"
     env = {
         **os.environ,
