@@ -41,10 +41,16 @@ Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
                over ``spool_time_s``
     2 flight   the control law; the command stays in [min_flight_thrust, max_flight_thrust]
     3 landing  a setpoint at or below ``takeoff_altitude_m``: the reference descends at
-               ``landing_rate_mps``; touchdown when the reference is ``TOUCHDOWN_GAP_M`` below the estimate
-               (the ground holds the vehicle) while the command sits at the in-flight minimum (within
-               ``TOUCHDOWN_THRUST_BAND``) for ``touchdown_s``: in the air that command would drop the vehicle
-               onto the reference within a fraction of a second -> landed, with the disturbance learnt in flight
+               ``landing_rate_mps``; touchdown is a staged detection (as PX4's land detector): ground
+               contact (the reference ``TOUCHDOWN_GAP_M`` below the estimate while the command sits at the
+               in-flight minimum, within ``TOUCHDOWN_THRUST_BAND``: the commanded descent is not followed),
+               the estimated vertical speed within ``TOUCHDOWN_SPEED_MPS`` and no vertical movement (the
+               altitude estimate within ``TOUCHDOWN_STILL_M`` of where the window began), and a low
+               height (below ``TOUCHDOWN_HEIGHT_M`` in the frame), all held for ``touchdown_s`` -> landed, with
+               the disturbance learnt in flight. The filter fuses "on the ground" as measurements (z = 0 and
+               z' = 0 with their own noise), so the estimate and the biases take their Kalman shares, before it
+               holds z = z' = 0. A command held at the floor in the air drops the vehicle: its speed is neither
+               small nor steady, and it never lands there.
 
 Vectorised like the filter: each vehicle of a batch has its own phase (arrays of shape (n,)); the
 batch's filter is landed only while every vehicle is.
@@ -60,18 +66,30 @@ import numpy as np
 
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.errors import UserError
-from altitude_lqg.fusion import FusedFilter
+from altitude_lqg.fusion import MOTION, FusedFilter
 from altitude_lqg.trajectory import ReferenceTrajectory, TrajectoryLimits
 
 PHASES = ("landed", "takeoff", "flight", "landing")
 LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
 TOUCHDOWN_THRUST_BAND = 0.01
+TOUCHDOWN_SPEED_MPS = 0.3  # PX4's LNDMC_Z_VEL_MAX is 0.5
+TOUCHDOWN_STILL_M = 0.05  # a vehicle falling at the floor command moves 0.3 m in the 0.3 s window
+TOUCHDOWN_HEIGHT_M = 1.0
 LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
 # the integrator integrates only while the reference is at rest: in a manoeuvre the feed-forward and d
 # carry the vehicle, and a slow integrator wound up by a take-off lag takes tens of seconds to unwind
 AT_REST_MPS = 0.05
 AT_REST_MPS2 = 0.05
+# hysteresis: the reference counts as at rest again only below half those (else the integrator and the leash
+# toggled with the trajectory's last creep)
+REST_HYSTERESIS = 0.5
+# the leash shrinks from the hover's to the manoeuvre's at most this fast [m/s] as the reference leaves rest:
+# snapping it pulled the reference by up to 3.5 cm at once
+LEASH_SHRINK_MPS = 0.1
+# the gain ratio c follows the learnt trim through this low-pass [s]: d also carries gusts and, in a
+# manoeuvre, the motor-lag and drag errors, which are no change of the plant's input gain
+GAIN_SCHEDULE_TIME_CONSTANT_S = 0.5
 LEASH_SIGMAS = 3.0  # the reference's leash is never tighter than this many of the estimate's std
 # below this estimated height the ground may still hold a vehicle in flight: the trim's uncertainty is held
 # (FusedFilter.hold_trim_uncertainty); it was the leash's 5 cm until the leash became 2 cm
@@ -182,6 +200,7 @@ class FlightController:
         self._roll_alpha = rolloff_alpha(self.limits.rolloff_hz, self._dt)
         self._phase_t = zero + 0.0  # time in the phase [s]
         self._touch_t = zero + 0.0
+        self._touch_z = zero + 0.0  # the altitude estimate as the touchdown window began
         self._wait_t = zero + 0.0  # time a take-off has waited for the frame zero [s]
         self._d_flight = zero + 0.0  # disturbance learnt in flight, kept through landing
         self._spool_from = zero + self.limits.idle_thrust
@@ -190,6 +209,10 @@ class FlightController:
         # the plan's acceleration grows d's random walk (FusionNoise.drag_uncertainty_n_s_per_m): from the
         # setpoints, not the leashed reference, so a batch's vehicles share it as they share the covariance
         self._plan = ReferenceTrajectory(self.traj.limits, gains.dt, 0.0)
+        self._rest = zero == 0.0  # the reference at rest (with hysteresis: _update_rest)
+        self._leash_now = zero + self.limits.hover_leash_m  # the leash as it shrinks towards the manoeuvre's
+        self._d_sched = zero + 0.0  # the low-passed disturbance the gain ratio follows
+        self._sched_alpha = 1.0 - math.exp(-self._dt / GAIN_SCHEDULE_TIME_CONSTANT_S)
 
     # -- configuration ---------------------------------------------------------------------------
 
@@ -224,12 +247,16 @@ class FlightController:
             return np.full(self.n, self._shared.r)
         return self.traj.r
 
-    def frame_ready(self) -> bool:
-        """The height reference's frame zero is known well enough to take off (``takeoff_frame_std_m``)."""
+    def frame_ready(self) -> Value:
+        """The height reference's frame zero is known well enough to take off (``takeoff_frame_std_m``), per
+        vehicle; precise sources hold the ground's frame (their biases are learnt against z = 0)."""
         f = self.filter
-        if not f.gps_only:  # precise sources hold the ground's frame: their biases are learnt against z = 0
-            return True
-        return f.bias_known[f.reference] and f.frame_std_m() <= self.limits.takeoff_frame_std_m
+        gps = f.gps_class
+        if not np.any(gps):
+            return True if self.n is None else np.ones(self.n, dtype=bool)
+        known = f.bias_known[np.arange(f.ref.size), f.ref - MOTION]
+        ok = ~np.asarray(gps) | (known & (np.asarray(f.frame_std_m()) <= self.limits.takeoff_frame_std_m))
+        return bool(ok[0]) if self.n is None else ok
 
     def hover_command(self) -> Value:
         """The command that holds hover with the estimated disturbance (the learnt trim)."""
@@ -237,15 +264,29 @@ class FlightController:
 
     # -- the tick --------------------------------------------------------------------------------
 
-    def tick(self, setpoint_m: Value) -> Value:
-        """Command for this tick (the filter already fused this tick's samples); predicts the filter."""
-        self._sched = self._schedule(self.filter.disturbance_n)  # d does not change within the tick
+    def tick(self, setpoint_m: Value, override: Value | None = None, override_u: Value | None = None) -> Value:
+        """Command for this tick (the filter already fused this tick's samples); predicts the filter.
+
+        ``override`` (per vehicle) / ``override_u``: the command flown instead of the law's (the estimator's
+        failsafe); the law's state follows it (bumpless when the law takes over again), its integrator holds."""
+        d = self.filter.disturbance_n
+        self._d_sched = self._d_sched + self._sched_alpha * (d - self._d_sched)
+        self._sched = self._schedule(d, self._d_sched)  # d does not change within the tick
+        x_i = self.x_i
         if self.n is None:
             u = self._tick_one(float(setpoint_m))
+            if override:
+                u = self.u = self.u_cmd = self.u_roll = float(override_u)  # type: ignore[arg-type]
+                self.x_i = x_i
         else:
             sp = np.asarray(setpoint_m, dtype=float)
             uniform = sp.ndim == 0  # one setpoint for the batch (the Monte Carlo)
             u = self._tick_batch(np.full(self.n, float(sp)) if uniform else np.broadcast_to(sp, (self.n,)), uniform)
+            if override is not None:
+                m = np.asarray(override, dtype=bool)
+                u = np.where(m, override_u, u)
+                self.u, self.u_cmd, self.u_roll = u, np.where(m, u, self.u_cmd), np.where(m, u, self.u_roll)
+                self.x_i = np.where(m, x_i, self.x_i)
         self.filter.predict(self._design_input(u, self._sched), abs(self._plan.a))
         self._step_plan(setpoint_m)
         if self._taking_off and self._plan.settled():
@@ -259,7 +300,7 @@ class FlightController:
     def _start_takeoff(self) -> None:
         # not with GPS alone: it learns the trim too slowly to lift a heavy vehicle on the gentler climb (the
         # heaviest corner sat on the ground for 45 s while its estimate climbed)
-        self._taking_off = not self.filter.gps_only
+        self._taking_off = not np.any(self.filter.gps_class)
         self.traj.set_limits(self._limits_now())
 
     def _end_takeoff(self) -> None:
@@ -290,10 +331,12 @@ class FlightController:
                 plan.set_limits(_with_descent(self._traj_limits, lim.landing_rate_mps))
             plan.step(plan.r - LANDING_TARGET_BELOW_M)
 
-    def _schedule(self, d: Value) -> tuple[Value, Value]:
-        """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring)."""
+    def _schedule(self, d: Value, d_slow: Value | None = None) -> tuple[Value, Value]:
+        """(learnt hover command u_h, input-gain ratio c) from the disturbance estimate (module docstring); c
+        from its low-passed value ``d_slow`` when given."""
         u_h = self._u_trim - d / self._tmax
-        return u_h, gain_ratio(u_h, self._u_trim)
+        u_slow = u_h if d_slow is None else self._u_trim - d_slow / self._tmax
+        return u_h, gain_ratio(u_slow, self._u_trim)
 
     def _design_input(self, u: Value, sched: tuple[Value, Value]) -> Value:
         u_h, c = sched
@@ -305,15 +348,28 @@ class FlightController:
         uncertainty, so noise does not drag the reference about."""
         lim = self.limits
         floor = LEASH_SIGMAS * self.filter.z_std_m()
-        if isinstance(at_rest, np.ndarray):
-            return np.maximum(np.where(at_rest, lim.hover_leash_m, lim.tracking_leash_m), floor)
-        return max(lim.hover_leash_m if at_rest else lim.tracking_leash_m, floor)
+        shrunk = self._leash_now - LEASH_SHRINK_MPS * self._dt
+        if self.n is not None:
+            target = np.where(at_rest, lim.hover_leash_m, lim.tracking_leash_m)
+            self._leash_now = np.where(target < self._leash_now, np.maximum(target, shrunk), target)
+            return np.maximum(self._leash_now, floor)
+        target = lim.hover_leash_m if at_rest else lim.tracking_leash_m
+        self._leash_now = max(target, shrunk) if target < self._leash_now else target
+        return max(self._leash_now, floor)
+
+    def _update_rest(self, v_r: Value, a_r: Value) -> Value:
+        """The reference at rest, with hysteresis (:func:`_at_rest`; back at rest only below ``REST_HYSTERESIS``
+        of the thresholds)."""
+        rest = _at_rest(v_r, a_r, np.where(self._rest, 1.0, REST_HYSTERESIS) if self.n is not None
+                        else (1.0 if self._rest else REST_HYSTERESIS))
+        self._rest = rest if self.n is None or isinstance(rest, np.ndarray) else np.full(self.n, rest)
+        return rest
 
     def filter_input(self, u: Value) -> Value:
         """The filter's input for an applied command ``u``: its deviation in the design model's units
         (module docstring); for whoever predicts the filter outside :meth:`tick` (a late tick, the
         failsafe)."""
-        return self._design_input(u, self._schedule(self.filter.disturbance_n))
+        return self._design_input(u, self._schedule(self.filter.disturbance_n, self._d_sched))
 
     def _law(self, z, v, t_dev, d, r, v_r, a_r, lo, hi):
         kz, kv, kt, ki = self._k
@@ -323,12 +379,14 @@ class FlightController:
         # first-order roll-off of the command inside the analysed loop: each sample's correction would
         # otherwise step the thrust (50 Hz barometer -> power above 10 Hz)
         law = u_h + c * (t_ref / self._tmax - feedback)
-        self.u_roll = self.u_roll + self._roll_alpha * (law - self.u_roll)
-        u_cmd = self.u_roll
+        u_cmd = self.u_roll + self._roll_alpha * (law - self.u_roll)
         if isinstance(u_cmd, np.ndarray):
             u = np.fmin(np.fmax(u_cmd, lo), hi)  # fmax takes lo for a NaN: never fly one
         else:
             u = lo if u_cmd != u_cmd else min(max(u_cmd, lo), hi)
+        # the roll-off's state is the command flown: it does not wind up past the limits (the anti-windup of
+        # the integrator still sees u - u_cmd)
+        self.u_roll = u
         return u_cmd, u
 
     def flight_bounds(self) -> tuple[float, float]:
@@ -357,7 +415,7 @@ class FlightController:
             self.u = self.u_cmd = self.u_roll = self._spool_from + frac * (target - self._spool_from)
             if frac >= 1.0:
                 self.phase, self._phase_t = FLIGHT, 0.0
-                f.set_landed(False)
+                f.set_landed(False, gps_home=f.gps_class)
                 self.traj.reset(float(f.z))
                 self._start_takeoff()
             return self.u
@@ -373,7 +431,7 @@ class FlightController:
         lo, hi = self.flight_bounds()
         tr = self.traj
         z, v = float(f.z), float(f.v)
-        at_rest = _at_rest(tr.v, tr.a)  # the leash's and the integrator's (the leash moves r only)
+        at_rest = self._update_rest(tr.v, tr.a)  # the leash's and the integrator's (the leash moves r only)
         if self.phase == FLIGHT:
             leash = self._leash(at_rest)
             tr.r = z + min(max(tr.r - z, -leash), leash)
@@ -384,7 +442,10 @@ class FlightController:
             if at_rest:
                 self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
         else:  # landing: the trim is d's; an integrator would wind up against the ground
-            touching = tr.r < float(f.z) - TOUCHDOWN_GAP_M and u <= lo + TOUCHDOWN_THRUST_BAND
+            z, v = float(f.z), float(f.v)
+            if self._touch_t == 0.0:
+                self._touch_z = z
+            touching = bool(_touching(tr.r, z, v, self._touch_z, u, lo))
             self._touch_t = self._touch_t + dt if touching else 0.0
             if self._touch_t >= lim.touchdown_s:
                 self._touchdown_one()
@@ -396,7 +457,7 @@ class FlightController:
         f = self.filter
         self.phase, self._phase_t = LANDED, 0.0
         f.x[..., 3] = self._d_flight
-        f.set_landed(True)
+        f.touch_down(True)
         self.traj.set_limits(self._traj_limits)
         self.traj.reset(0.0)
 
@@ -429,8 +490,9 @@ class FlightController:
 
     def _hold_trim_on_ground(self, flying) -> None:
         """The trim's uncertainty kept while the ground may still hold a vehicle in flight (fusion.py)."""
-        if (flying & (self.filter.z < GROUND_HOLD_M)).any():
-            self.filter.hold_trim_uncertainty()
+        low = flying & (self.filter.z < GROUND_HOLD_M)
+        if low.any():
+            self.filter.hold_trim_uncertainty(low)
 
     def _tick_batch_flying(self, setpoint: np.ndarray, uniform: bool) -> np.ndarray:
         """The common case of a Monte Carlo batch: every vehicle in flight, none landing."""
@@ -445,13 +507,13 @@ class FlightController:
             self._unshare()
             self.traj.step(setpoint)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
-        at_rest = _at_rest(v_r, a_r)  # the leash's and the integrator's (unsharing and the leash keep v, a)
+        at_rest = self._update_rest(v_r, a_r)  # the leash's and the integrator's (unsharing and the leash keep v, a)
         leash = self._leash(at_rest)
         if (np.abs(r - f.z) > leash).any():
             self._unshare()  # a vehicle off its leash: each its own trajectory from here
             self._keep_on_leash(leash, True)
             r, v_r, a_r = self.traj.r, self.traj.v, self.traj.a
-        self._hold_trim_on_ground(True)
+        self._hold_trim_on_ground(np.ones(self.n, dtype=bool))
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, r, v_r, a_r, lo, hi)
         if not isinstance(at_rest, np.ndarray):  # the shared trajectory's
             if at_rest:
@@ -470,8 +532,7 @@ class FlightController:
         start = (ph == LANDED) & high
         if start.any():
             self._wait_t = np.where(start, self._wait_t + dt, 0.0)
-            if not self.frame_ready():
-                start &= self._wait_t >= lim.takeoff_frame_wait_s
+            start &= self.frame_ready() | (self._wait_t >= lim.takeoff_frame_wait_s)
         if start.any():
             self._spool_from = np.where(start, self.u, self._spool_from)
             self._phase_t = np.where(start, 0.0, self._phase_t)
@@ -486,8 +547,7 @@ class FlightController:
         else:
             spooled = spooling
         if spooled.any():
-            if f.landed and (spooled | (ph != LANDED)).all():
-                f.set_landed(False)
+            f.set_landed(f.landed_mask & ~spooled, gps_home=f.gps_class)
             self.traj.r = np.where(spooled, f.z, self.traj.r)
             self.traj.v = np.where(spooled, 0.0, self.traj.v)
             self.traj.a = np.where(spooled, 0.0, self.traj.a)
@@ -514,13 +574,16 @@ class FlightController:
             tr.r = np.where(ground, f.z, tr.r)
             tr.v = np.where(ground, 0.0, tr.v)
             tr.a = np.where(ground, 0.0, tr.a)
-        at_rest = _at_rest(tr.v, tr.a)
+        at_rest = self._update_rest(tr.v, tr.a)
         self._keep_on_leash(self._leash(at_rest), ph == FLIGHT)
         self._hold_trim_on_ground(ph == FLIGHT)
         u_cmd, u = self._law(f.z, f.v, f.thrust_dev_n, f.disturbance_n, tr.r, tr.v, tr.a, lo, hi)
         flying = (ph == FLIGHT) & at_rest
         self.x_i = np.where(flying, self.x_i + dt * ((tr.r - f.z) + self._aw * (u - u_cmd)), self.x_i)
-        touching = (ph == LANDING) & (tr.r < f.z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
+        landing = ph == LANDING
+        if landing.any():
+            self._touch_z = np.where(self._touch_t == 0.0, f.z, self._touch_z)
+        touching = landing & _touching(tr.r, f.z, f.v, self._touch_z, u, lo)
         self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
         down = touching & (self._touch_t >= lim.touchdown_s)
         if down.any():
@@ -534,20 +597,29 @@ class FlightController:
             self.u_roll = np.where(on_ground, u, self.u_roll)
         if spooled.any():
             ph = np.where(spooled, FLIGHT, ph)
-        if (ph == LANDED).all() and not f.landed:
-            f.x[:, 3] = self._d_flight
-            f.set_landed(True)
+        touched = down if down.any() else None
+        if touched is not None:
+            f.x[touched, 3] = self._d_flight[touched]
+            f.touch_down(touched)
         self.phase = ph
         self.u, self.u_cmd = u, u_cmd
         return u
 
 
-def _at_rest(v_r: Value, a_r: Value) -> Value:
+def _touching(r: Value, z: Value, v: Value, z0: Value, u: Value, lo: float) -> Value:
+    """The touchdown conditions of one tick (module docstring: flight phase 3); ``z0`` the altitude estimate as
+    the window began."""
+    contact = (r < z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
+    still = (abs(v) < TOUCHDOWN_SPEED_MPS) & (abs(z - z0) < TOUCHDOWN_STILL_M)
+    return contact & still & (z < TOUCHDOWN_HEIGHT_M)
+
+
+def _at_rest(v_r: Value, a_r: Value, scale: Value = 1.0) -> Value:
     """The reference is at rest (not in a manoeuvre): the integrator integrates, and the leash is the hover's.
     In hover the manoeuvres' tight leash moved the reference with the estimate's noise (10.7 % of the
     command above 10 Hz over 1016 draws at 2 cm, every source fused); with none, a payload picked up in
     hover was left to the slow position pole (not within 5 cm 6 s after it)."""
-    return (abs(v_r) < AT_REST_MPS) & (abs(a_r) < AT_REST_MPS2)
+    return (abs(v_r) < scale * AT_REST_MPS) & (abs(a_r) < scale * AT_REST_MPS2)
 
 
 def gain_ratio(u_hover: Value, u_trim: float) -> Value:

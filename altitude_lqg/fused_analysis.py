@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 import control
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.flight import FlightLimits, rolloff_alpha
@@ -37,7 +38,7 @@ from altitude_lqg.fusion import (
     continuous_equivalent_gain,
     velocity_sources,
 )
-from altitude_lqg.model import PlantParams
+from altitude_lqg.model import PlantParams, linear_plant
 from altitude_lqg.robustness import (
     held_loop_monodromy,
     loop_closed_matrix,
@@ -46,6 +47,12 @@ from altitude_lqg.robustness import (
     zoh_plant_ss,
 )
 from altitude_lqg.sensors import SensorSpec
+
+
+# the filter's force model analysed: (schedule class, None for the sources' own; adaptation level, 0 calm .. 1 fastest)
+Setting = tuple[str | None, float]
+CALM: Setting = (None, 0.0)
+FASTEST: Setting = (None, 1.0)
 
 
 def _kept(sources: Sequence[str], reference: str) -> list[int]:
@@ -66,16 +73,18 @@ def fused_controller_matrices(
     reference: str,
     scale: float = 1.0,
     rolloff_hz: float = FlightLimits.rolloff_hz,
+    setting: Setting = CALM,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(Ak, Bk (n, channels), Ck, Dk) of the fused controller from the sources' altitudes (then the vertical
     velocity of those that report one, :func:`~altitude_lqg.fusion.velocity_sources`) to -u.
 
     As :class:`~altitude_lqg.flight.FlightController` flies it: the law u_h + c (deviation) with ``scale``
     = c (:func:`gain_ratio`), through the first-order command roll-off at ``rolloff_hz``, the filter given
-    (u_h - u_trim) + (u - u_h) / c. States: the filter's prior, x_I, the roll-off's last command."""
+    (u_h - u_trim) + (u - u_h) / c. States: the filter's prior, x_I, the roll-off's last command. ``setting``:
+    the filter's schedule class (None: the sources') and adaptation level (0 calm, 1 the fastest)."""
     keep = _kept(sources, reference)
     n = len(keep)
-    gain = continuous_equivalent_gain(model, tuple(sources), reference)[keep]
+    gain = continuous_equivalent_gain(model, tuple(sources), reference, *setting)[keep]
     with_v = velocity_sources(model, sources)
     h = np.zeros((len(sources) + len(with_v), N_STATES))
     for i, s in enumerate(sources):
@@ -126,10 +135,17 @@ def measured_plant(plant: PlantParams, dt: float, model: FusionModel, sources: S
 
 
 def fused_loop(
-    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plant: PlantParams
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plant: PlantParams,
+    setting: Setting = CALM,
 ) -> control.StateSpace:
     """L(z) at the plant input: every source reads the plant's altitude (and speed); the law scaled for ``plant``."""
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
+    a, b, c, d = fused_controller_matrices(
+        gains, model, sources, reference, gain_ratio(gains, plant), setting=setting
+    )
     k = control.ss(a, b, c, d, gains.dt)
     return k * measured_plant(plant, gains.dt, model, sources)
 
@@ -141,6 +157,7 @@ def corner_margins(
     reference: str,
     plants: Sequence[PlantParams],
     command_rate_hz: float | None = None,
+    setting: Setting = CALM,
 ) -> list[tuple[float, float, float]]:
     """(upper gain margin dB, lower gain margin dB, phase margin deg) of the fused loop on each plant.
 
@@ -150,25 +167,30 @@ def corner_margins(
     """
     if command_rate_hz is None or sample_schedule(gains.rate_hz, command_rate_hz)[0] == 1:
         return [
-            margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p)), True)
+            margins_from_closed_loop(loop_closed_matrix(fused_loop(gains, model, sources, reference, p, setting)), True)
             for p in plants
         ]
     out = []
     for p in plants:
-        ctl = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, p))
+        ctl = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, p), setting=setting)
         g = measured_plant(p, gains.dt, model, sources)  # the lifting takes one input, any number of outputs
         out.append(margins_from_closed_loop(held_loop_monodromy(ctl, g, gains.rate_hz, command_rate_hz), True))
     return out
 
 
 def slowest_decay_rate(
-    gains: DigitalGains, model: FusionModel, sources: Sequence[str], reference: str, plants: Sequence[PlantParams]
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plants: Sequence[PlantParams],
+    setting: Setting = CALM,
 ) -> float:
     """Decay rate [1/s] of the slowest closed-loop mode over ``plants`` (negative: unstable): how fast the
     loop settles a position error or learns a trim, the tracking side of the design trade-off."""
     worst = np.inf
     for p in plants:
-        a_cl = loop_closed_matrix(fused_loop(gains, model, sources, reference, p))(1.0)
+        a_cl = loop_closed_matrix(fused_loop(gains, model, sources, reference, p, setting))(1.0)
         radius = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
         worst = min(worst, -np.log(max(radius, 1e-300)) / gains.dt)
     return float(worst)
@@ -181,6 +203,7 @@ def command_noise_std(
     reference: str,
     plant: PlantParams,
     sensors: Mapping[str, SensorSpec],
+    setting: Setting = CALM,
 ) -> float:
     """Std of the thrust command from the sources' measurement noise in hover (closed loop, linear).
 
@@ -188,7 +211,30 @@ def command_noise_std(
     (sigma^2 rate_ctrl / rate_s), the same equivalence the analysed filter uses; the law scaled for
     ``plant`` as flown (:func:`gain_ratio`).
     """
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant))
+    acl, bn, ccl, dcl = _closed_loop(gains, model, sources, reference, plant, setting)
+    if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
+        return float("inf")
+    rate = 1.0 / gains.dt
+    var = [sensors[s].noise_std_m ** 2 * rate / sensors[s].rate_hz for s in sources]
+    var += [
+        sensors[s].velocity_noise_std_mps ** 2 * rate / sensors[s].rate_hz for s in velocity_sources(model, sources)
+    ]
+    w = np.diag(var)
+    x = scipy.linalg.solve_discrete_lyapunov(acl, bn @ w @ bn.T)
+    return float(np.sqrt(ccl @ x @ ccl + dcl @ w @ dcl))
+
+
+def _closed_loop(
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plant: PlantParams,
+    setting: Setting = CALM,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B_noise, c_u, d_u) of the linear closed loop, states [plant, controller]: the measurement noise
+    channels in, the command out (u = c_u x + d_u noise)."""
+    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant), setting=setting)
     gp = measured_plant(plant, gains.dt, model, sources)
     pa, pb, pc = np.asarray(gp.A), np.asarray(gp.B), np.asarray(gp.C)
     # u = -(c xk + d (y_true + noise)), y_true = pc xp (one row per channel)
@@ -203,13 +249,32 @@ def command_noise_std(
     bn[npl:] = b
     ccl = np.hstack([-(d @ pc)[0], -c[0]])
     dcl = -d[0]
-    if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
-        return float("inf")
-    rate = 1.0 / gains.dt
-    var = [sensors[s].noise_std_m ** 2 * rate / sensors[s].rate_hz for s in sources]
-    var += [
-        sensors[s].velocity_noise_std_mps ** 2 * rate / sensors[s].rate_hz for s in velocity_sources(model, sources)
-    ]
-    w = np.diag(var)
-    x = scipy.linalg.solve_discrete_lyapunov(acl, bn @ w @ bn.T)
-    return float(np.sqrt(ccl @ x @ ccl + dcl @ w @ dcl))
+    return acl, bn, ccl, dcl
+
+
+def gust_response(
+    gains: DigitalGains,
+    model: FusionModel,
+    sources: Sequence[str],
+    reference: str,
+    plant: PlantParams,
+    wind_mps: np.ndarray,
+    setting: Setting = CALM,
+) -> np.ndarray:
+    """The linear loop's altitude deviation [m] per tick under the vertical wind ``wind_mps`` [m/s] (per tick,
+    from hover at rest): the drag force zeta w on the plant, with the force model ``setting`` held (for the
+    adaptive filter this bounds the flown response between its calm and fastest settings)."""
+    acl, _, _, _ = _closed_loop(gains, model, sources, reference, plant, setting)
+    dt = gains.dt
+    a3, _, _ = linear_plant(plant)
+    bw = np.array([0.0, plant.zeta / plant.m, 0.0])
+    big = np.zeros((4, 4))
+    big[:3, :3] = a3 * dt
+    big[:3, 3] = bw * dt
+    gw = scipy.linalg.expm(big)[:3, 3]  # the wind held over a tick
+    b = np.zeros((acl.shape[0], 1))
+    b[:3, 0] = gw
+    c = np.zeros((1, acl.shape[0]))
+    c[0, 0] = 1.0
+    _, y, _ = scipy.signal.dlsim((acl, b, c, np.zeros((1, 1)), dt), np.asarray(wind_mps, dtype=float)[:, None])
+    return y[:, 0]

@@ -7,6 +7,7 @@ controller rate for n vehicles at once (Monte Carlo draws share the time grid, n
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -15,8 +16,10 @@ import numpy as np
 
 from altitude_lqg.controller import DigitalController
 from altitude_lqg.design import DigitalGains, ObserverGain, sensor_observer_gain
-from altitude_lqg.flight import FlightController, FlightLimits
-from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusedFilter, FusionModel, FusionNoise, SourceNoise
+from altitude_lqg.estimator import EstimatorConfig
+from altitude_lqg.flight import FlightLimits
+from altitude_lqg.fused_estimator import FusedCore, FusedSettings
+from altitude_lqg.fusion import DEFAULT_BIAS_RW, FusionNoise, SourceNoise
 from altitude_lqg.model import NonlinearPlant, PlantParams
 from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel, SensorSpec
 from altitude_lqg.trajectory import TrajectoryLimits
@@ -171,6 +174,9 @@ def simulate(
     return SimResult(t=t_rec, r=r_rec, **out, saturated_s=saturated_ticks * dt)
 
 
+SampleHook = Callable[[str, float, np.ndarray], "np.ndarray | None"]
+
+
 def simulate_fused(
     plants: PlantParams | list[PlantParams],
     gains: DigitalGains,
@@ -180,7 +186,8 @@ def simulate_fused(
     sources: Sequence[str] = ("pressure", "gps", "slam"),
     reference: str = "pressure",
     sensors: dict[str, SensorSpec] | None = None,
-    noise: FusionNoise | None = None,
+    fused: FusedSettings | None = None,
+    config: EstimatorConfig | None = None,
     seed: int = 0,
     noise_seeds: Sequence[Sequence[int]] | None = None,
     wind: Callable[[float], np.ndarray | float] | None = None,
@@ -190,16 +197,25 @@ def simulate_fused(
     flight: FlightLimits | None = None,
     z0_m: float = 0.0,
     reference_switches: Sequence[tuple[float, str]] = (),
+    sample_hook: SampleHook | None = None,
+    plant_changes: Sequence[tuple[float, list[PlantParams]]] = (),
 ) -> SimResult:
-    """Fly ``plants`` with the fused estimator and the flight controller, every listed source present.
+    """Fly ``plants`` with the controller node's fused estimator (:class:`~altitude_lqg.fused_estimator.FusedCore`,
+    every vehicle its own covariance, gating, faults, fallback and adaptation), every listed source present.
 
     ``reference_switches``: (time [s], source) at which the height reference moves to that source (the
-    node's ``sensor_source`` set in flight; the filter pins the new reference's bias).
+    node's ``sensor_source`` set in flight). ``fused`` / ``config``: the estimator's settings (default: the
+    node's defaults, with ``trajectory`` and ``flight`` if given); the sources' measurement models are
+    ``sensors`` (the simulated sensors' specs), as the node's parameters would state them.
+    ``sample_hook(source, t, y)``: the sample every vehicle's sensor delivers at t, changed (a fault: an
+    offset, an outlier) or None (dropped). ``plant_changes``: (time [s], plants) from which the vehicles
+    are those plants (a payload picked up: the state is kept).
 
     The vehicles start on the ground (landed, idle) unless ``z0_m`` > 0 (in hover there, airborne).
     Each source's samples come from its own noise stream per vehicle (``noise_seeds[i] + [source
-    index]``), released after the source's latency and fused with it. The batch shares the sample times,
-    so it shares the filter's covariance (see ``fusion.py``).
+    index]``), released after the source's latency and fused with it. ``extra`` holds per vehicle the
+    trajectory (r_traj), the phase, d_hat and the adaptation level w (n, k), and the frame zero's std at
+    lift-off and the estimator's counts (gated samples, faults, model and frame resets, fallbacks) (n,).
     """
     plist = [plants] if isinstance(plants, PlantParams) else list(plants)
     n = len(plist)
@@ -211,10 +227,19 @@ def simulate_fused(
     seeds = noise_seeds or [[seed, i] for i in range(n)]
     if len(seeds) != n:
         raise ValueError(f"noise_seeds has {len(seeds)} entries for {n} plants")
-    model = FusionModel(gains.plant, dt, noise or default_fusion_noise(specs))
-    filt = FusedFilter(model, reference, n)
-    filt.set_gps_only(set(sources) == {"gps"})
-    ctl = FlightController(gains, filt, trajectory, flight)
+    cfg = config or EstimatorConfig()
+    cfg = cfg.with_(
+        sensor_source=reference,
+        sources={s: dataclasses.replace(cfg.sources[s], spec=specs[s]) for s in cfg.sources},
+    )
+    fs = fused or FusedSettings()
+    fs = dataclasses.replace(
+        fs,
+        trajectory=trajectory or fs.trajectory,
+        flight=flight or fs.flight,
+        initial_altitude_m=max(z0_m, 0.0),
+    )
+    core = FusedCore(gains, cfg, fs, n)
     sens = {
         s: AltitudeSensorModel(
             specs[s],
@@ -227,19 +252,18 @@ def simulate_fused(
         )
         for k, s in enumerate(sources)
     }
-    with_velocity = [s for s in sources if specs[s].velocity_noise_std_mps > 0]
+    with_velocity = [s for s in sources if specs[s].velocity_noise_std_mps > 0 and core.model.r_velocity[s] > 0]
     age = {s: round(specs[s].latency_s / dt) for s in sources}
     force_rng = PerDrawNoise([[*map(int, sd), 99] for sd in seeds], seed)
     plant = NonlinearPlant(plist, dt)
     hover = np.array([p.m * p.g for p in plist])
     if z0_m > 0:
         plant.reset(z=z0_m, thrust_n=hover)
-        ctl.start_airborne(z0_m)
     else:
         plant.reset(z=0.0, thrust_n=np.zeros(n))
     steps = round(duration_s / dt)
     k_rec = (steps + record_every - 1) // record_every
-    keys = ("z", "v", "thrust_n", "u", "z_hat", "wind_mps", "r", "phase", "d_hat")
+    keys = ("z", "v", "thrust_n", "u", "z_hat", "wind_mps", "r", "phase", "d_hat", "w")
     out = {key: np.empty((k_rec, n)) for key in keys}  # rows per record (contiguous writes), (n, k) at the end
     t_rec = np.empty(k_rec)
     sp_rec = np.empty(k_rec)
@@ -248,23 +272,31 @@ def simulate_fused(
     for _, source in switches:
         if source not in sources:
             raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
-    frame_std = filt.frame_std_m()
-    lifted = False  # a landing later must not report the pinned frame's zero std
+    changes = sorted(plant_changes, key=lambda c: c[0])
+    ctl, filt = core.flight, core.filter
     for k in range(steps):
         t = k * dt
-        if filt.landed and not lifted:  # the frame zero's uncertainty at lift-off (pinned then: FusedFilter)
-            frame_std = filt.frame_std_m()
-        lifted = lifted or not filt.landed
         while switches and t >= switches[0][0]:
-            filt.set_reference(switches.pop(0)[1])
+            core.request(switches.pop(0)[1])
+        while changes and t >= changes[0][0]:
+            state = plant.state.copy()
+            plant = NonlinearPlant(list(changes.pop(0)[1]), dt)
+            plant.state = state
+            force_to_v = dt / np.array([p.m for p in plant.params])
         for s in sources:
             y = sens[s].step(t, plant.state[:, 0], plant.state[:, 1])
-            if y is not None:
-                filt.correct(s, y, age[s])
-                if s in with_velocity:
-                    filt.correct_velocity(s, sens[s].velocity, age[s])
+            if y is None:
+                continue
+            if sample_hook is not None:
+                y = sample_hook(s, t, y)
+                if y is None:
+                    continue
+            core.arrived(s, t)
+            core.apply(s, y, age[s], t)
+            if s in with_velocity:
+                core.apply_velocity(s, sens[s].velocity, age[s], t)
         sp = setpoint(t)
-        u = ctl.tick(sp)
+        u = core.step(t, sp)
         w = 0.0 if wind is None else wind(t)
         state = plant.step(u, w)
         if process_noise_n > 0:
@@ -282,13 +314,17 @@ def simulate_fused(
             out["r"][j] = ctl.reference_m
             out["phase"][j] = ctl.phase
             out["d_hat"][j] = filt.disturbance_n
+            out["w"][j] = core.adaptation.w
     for key in keys:
         out[key] = np.ascontiguousarray(out[key].T)
+    extra = {"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"], "w": out["w"],
+             "frame_std_m": core.frame_std.copy()}
+    extra.update({f"count_{key}": v.astype(float) for key, v in core.counts().items()})
     return SimResult(
         t=t_rec,
         r=sp_rec,
         **{k: out[k] for k in ("z", "v", "thrust_n", "u", "z_hat", "wind_mps")},
-        extra={"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"], "frame_std_m": np.full(n, frame_std)},
+        extra=extra,
     )
 
 
