@@ -1,41 +1,42 @@
-"""PX4-specific pieces of the `px4_bridge`, free of ROS: thrust curve, attitude, clocks, offboard handshake.
+"""PX4-specific pieces of the `px4_bridge`, free of ROS: thrust curve, attitude, local position, parameters.
 
-- PX4's normalised thrust ``c`` in [0, 1] gives a thrust fraction ``(1 - f) c + f c^2``
-  (``THR_MDL_FAC`` = f); the controller commands the thrust fraction ``u``, so the bridge sends
-  :func:`inverse_thrust_curve` (u, f).
+- Thrust: PX4's output driver maps its normalised thrust setpoint ``c`` to the motor signal through the
+  inverse of the ``THR_MDL_FAC`` curve, so on a vehicle whose THR_MDL_FAC matches its motors ``c`` is
+  already linear in thrust. What is left is a *residual* curvature r (``thrust_model_factor``, 0 on a
+  tuned vehicle): thrust fraction ``(1 - r) c + r c^2``. The controller commands the thrust fraction
+  ``u``, so the bridge sends :func:`inverse_thrust_curve` (u, r), which is u itself for r = 0.
 - Quaternions are PX4's: Hamilton, ``[w, x, y, z]``, rotating the FRD body frame into NED.
-- PX4 stamps are microseconds since PX4's boot; :class:`Px4ClockMapper` maps them to ROS time with
-  the smallest offset between reception time and stamp seen in a sliding window (the transport only
-  ever adds delay, so the smallest offset is the closest to the true one).
+- PX4 stamps are in PX4's clock (since boot) or, with UXRCE_DDS_SYNCT on, already in the agent's:
+  :class:`~altitude_lqg.px4_time.Px4ClockMapper` maps either to ROS time.
 - :class:`LocalPositionInput` turns PX4's local position into the altitude sample the bridge publishes
   (stamped at PX4's sample time, resets undone); :func:`attitude_setpoint` is the attitude and
   normalised thrust sent for a thrust command (level, or tilted by :class:`HorizontalHold`).
 - :data:`BRIDGE_PARAMETERS` is the one table of the bridge's parameters (:class:`BridgeConfig` validates).
-- :class:`OffboardLink` is the offboard state machine: stream setpoints while ``thrust_cmd`` is fresh,
-  switch to offboard and arm only on request, after the stream has run for a warm-up time, and stop
-  streaming when ``thrust_cmd`` goes quiet so that PX4's own offboard-loss failsafe takes over.
+- The offboard state machine (streaming, engagement, staleness, PX4's answers, the loss action, the
+  yaw latch) is :mod:`altitude_lqg.px4_link`.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from altitude_lqg.errors import UserError
 from altitude_lqg.params import Param
 
-# PX4 constants used on the wire (px4_msgs VehicleCommand / VehicleStatus)
-VEHICLE_CMD_DO_SET_MODE = 176
-VEHICLE_CMD_COMPONENT_ARM_DISARM = 400
-PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6.0
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1.0
-NAVIGATION_STATE_OFFBOARD = 14
-NAVIGATION_STATE_AUTO_LAND = 18
-ARMING_STATE_DISARMED = 1
-ARMING_STATE_ARMED = 2
+# PX4 constants used on the wire are defined with the link; re-exported for the fake PX4 and the tests
+from altitude_lqg.px4_link import ARMING_STATE_ARMED as ARMING_STATE_ARMED
+from altitude_lqg.px4_link import ARMING_STATE_DISARMED as ARMING_STATE_DISARMED
+from altitude_lqg.px4_link import NAVIGATION_STATE_AUTO_LAND as NAVIGATION_STATE_AUTO_LAND
+from altitude_lqg.px4_link import NAVIGATION_STATE_AUTO_LOITER as NAVIGATION_STATE_AUTO_LOITER
+from altitude_lqg.px4_link import NAVIGATION_STATE_OFFBOARD as NAVIGATION_STATE_OFFBOARD
+from altitude_lqg.px4_link import ON_THRUST_LOSS, YAW_MODES, LinkConfig, YawLatch
+from altitude_lqg.px4_link import VEHICLE_CMD_COMPONENT_ARM_DISARM as VEHICLE_CMD_COMPONENT_ARM_DISARM
+from altitude_lqg.px4_link import VEHICLE_CMD_DO_SET_MODE as VEHICLE_CMD_DO_SET_MODE
+from altitude_lqg.px4_time import Px4ClockMapper
+
 GRAVITY = 9.81
 
 
@@ -103,48 +104,6 @@ def body_z_in_ned(q: Sequence[float]) -> tuple[float, float, float]:
     """The body z-axis (FRD: down) expressed in NED; thrust acts along minus this vector."""
     w, x, y, z = (float(v) for v in q)
     return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
-
-
-# -- PX4 time --------------------------------------------------------------------------------------
-
-
-class Px4ClockMapper:
-    """PX4 microseconds since boot -> ROS time [s]: ros = px4_us * 1e-6 + offset.
-
-    ``observe(px4_us, received_s)`` feeds a message's PX4 ``timestamp`` and its reception time; the
-    offset is the smallest (received - stamp) over the last ``window`` observations. A stamp that jumps
-    back by more than ``reboot_s`` (PX4 rebooted) restarts the estimate.
-    """
-
-    def __init__(self, window: int = 200, reboot_s: float = 1.0) -> None:
-        self.window = int(window)
-        self.reboot_s = float(reboot_s)
-        self._offsets: deque[float] = deque(maxlen=self.window)
-        self._last_px4_s = -math.inf
-        self.resets = 0
-
-    @property
-    def ready(self) -> bool:
-        return bool(self._offsets)
-
-    @property
-    def offset_s(self) -> float:
-        return min(self._offsets) if self._offsets else math.nan
-
-    def observe(self, px4_us: int, received_s: float) -> None:
-        px4_s = px4_us * 1e-6
-        if px4_s < self._last_px4_s - self.reboot_s:
-            self._offsets.clear()
-            self.resets += 1
-        self._last_px4_s = px4_s
-        self._offsets.append(received_s - px4_s)
-
-    def to_ros(self, px4_us: int) -> float:
-        return px4_us * 1e-6 + self.offset_s
-
-    def to_px4_us(self, ros_s: float) -> int:
-        """A ROS time as a PX4 stamp (for the stamps of messages sent to PX4); 0 before the first observation."""
-        return max(0, round((ros_s - self.offset_s) * 1e6)) if self._offsets else 0
 
 
 # -- local position --------------------------------------------------------------------------------
@@ -265,132 +224,6 @@ def attitude_setpoint(
     return q, inverse_thrust_curve(u, thrust_model_factor)
 
 
-# -- offboard state machine --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    thrust_timeout_s: float = 0.2
-    warmup_s: float = 1.0
-    retry_s: float = 0.5
-    max_retries: int = 10
-
-
-@dataclass
-class Command:
-    """A VehicleCommand to send: command id and param1/param2."""
-
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-
-
-# MAV_CMD_DO_SET_MODE with the custom-mode flag and PX4 main mode OFFBOARD
-OFFBOARD_MODE_COMMAND = Command(
-    VEHICLE_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_CUSTOM_MAIN_MODE_OFFBOARD
-)
-
-
-@dataclass
-class OffboardLink:
-    """Streaming, engagement (offboard + arm on request) and the thrust_cmd timeout, as named conditions.
-
-    ``step(now)`` returns whether to send setpoints this tick and the commands to send. Times in
-    seconds on one clock (the node's).
-    """
-
-    config: LinkConfig = field(default_factory=LinkConfig)
-    last_thrust_s: float = -math.inf
-    stream_since_s: float | None = None
-    nav_state: int | None = None
-    arming_state: int | None = None
-    engage_requested: bool = False
-    disarm_requested: bool = False
-    _next_try_s: float = -math.inf
-    _tries: int = 0
-    events: list[str] = field(default_factory=list)
-    timeouts: int = 0
-
-    def on_thrust(self, now: float) -> None:
-        self.last_thrust_s = now
-
-    def on_status(self, nav_state: int, arming_state: int) -> None:
-        if (nav_state, arming_state) != (self.nav_state, self.arming_state):
-            self.events.append(f"PX4 status: nav_state {nav_state}, arming_state {arming_state}")
-        self.nav_state, self.arming_state = int(nav_state), int(arming_state)
-
-    @property
-    def engaged(self) -> bool:
-        return self.nav_state == NAVIGATION_STATE_OFFBOARD and self.arming_state == ARMING_STATE_ARMED
-
-    def status(self) -> tuple[bool, str]:
-        """(healthy, one line) for the diagnostics: not healthy while no fresh thrust_cmd is streamed."""
-        if self.stream_since_s is None:
-            return False, "no fresh thrust_cmd: not streaming setpoints"
-        if self.engaged:
-            return True, "offboard, armed: flying thrust_cmd"
-        return True, "streaming setpoints, not engaged"
-
-    def request_engage(self) -> str:
-        self.engage_requested = True
-        self.disarm_requested = False
-        self._tries = 0
-        self._next_try_s = -math.inf
-        return "offboard and arm requested; sent once the setpoint stream has warmed up"
-
-    def request_disarm(self) -> str:
-        self.disarm_requested = True
-        self.engage_requested = False
-        self._tries = 0
-        self._next_try_s = -math.inf
-        return "disarm requested"
-
-    def step(self, now: float) -> tuple[bool, list[Command]]:
-        thrust_fresh = now - self.last_thrust_s <= self.config.thrust_timeout_s
-        if not thrust_fresh:
-            if self.stream_since_s is not None:
-                self.timeouts += 1
-                self.events.append(
-                    f"thrust_cmd silent for more than {self.config.thrust_timeout_s:g} s: offboard setpoints "
-                    "stopped, PX4's offboard-loss failsafe takes over"
-                )
-                if self.engage_requested and not self.engaged:
-                    self.events.append("pending offboard/arm request cancelled")
-                self.engage_requested = False
-            self.stream_since_s = None
-            return False, self._disarm_commands(now)
-        if self.stream_since_s is None:
-            self.stream_since_s = now
-            self.events.append("thrust_cmd fresh: streaming offboard setpoints")
-        commands = self._disarm_commands(now)
-        stream_warm = now - self.stream_since_s >= self.config.warmup_s
-        if self.engage_requested and stream_warm and now >= self._next_try_s:
-            if self.engaged:
-                self.engage_requested = False
-                self.events.append("PX4 in offboard and armed")
-            elif self._tries >= self.config.max_retries:
-                self.engage_requested = False
-                self.events.append(f"PX4 did not enter offboard/armed after {self._tries} tries; giving up")
-            else:
-                self._tries += 1
-                self._next_try_s = now + self.config.retry_s
-                if self.nav_state != NAVIGATION_STATE_OFFBOARD:
-                    commands.append(OFFBOARD_MODE_COMMAND)
-                if self.arming_state != ARMING_STATE_ARMED:
-                    commands.append(Command(VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0))
-        return True, commands
-
-    def _disarm_commands(self, now: float) -> list[Command]:
-        if not self.disarm_requested or now < self._next_try_s:
-            return []
-        if self.arming_state == ARMING_STATE_DISARMED or self._tries >= self.config.max_retries:
-            self.disarm_requested = False
-            return []
-        self._tries += 1
-        self._next_try_s = now + self.config.retry_s
-        return [Command(VEHICLE_CMD_COMPONENT_ARM_DISARM, 0.0)]
-
-
 # -- bridge parameters --------------------------------------------------------------------------------
 
 # The one table of the px4_bridge's parameters, in the spec form of the other nodes (params.Param: the
@@ -402,15 +235,54 @@ def _p(name: str, default: object, description: str, **kw: Any) -> Param:
 
 
 RO = {"read_only": True}
+OPTIONAL_TOPICS = ("altitude_topic", "altitude_pose_topic", "state_topic")  # '' = not published
 BRIDGE_PARAMETERS: tuple[Param, ...] = (
     _p("rate_hz", 100.0, "attitude setpoint rate [Hz]", lo=20.0, hi=250.0, **RO),
-    _p("thrust_timeout_s", 0.2, "no thrust_cmd this long: stop the setpoints (PX4 failsafe) [s]", lo=0.01, hi=10.0),
-    _p("thrust_model_factor", 0.0, "PX4 THR_MDL_FAC of the vehicle: thrust ~ (1-f) c + f c^2", lo=0.0, hi=1.0),
+    _p("thrust_timeout_s", 0.2, "no thrust_cmd this long: stop the setpoints (on_thrust_loss) [s]", lo=0.01, hi=10.0),
+    _p(
+        "on_thrust_loss",
+        "stop_stream",
+        "when the stream stops while PX4 flies it: stop_stream (PX4's COM_OF_LOSS_T, then COM_OBL_RC_ACT), "
+        "hold or land (that mode commanded at once)",
+        choices=ON_THRUST_LOSS,
+    ),
+    _p(
+        "thrust_model_factor",
+        0.0,
+        "residual thrust curvature r after PX4's THR_MDL_FAC linearisation: thrust ~ (1-r) c + r c^2 "
+        "(0: PX4's setpoint linear in thrust; identify reports it)",
+        lo=0.0,
+        hi=1.0,
+    ),
+    _p("status_timeout_s", 1.0, "vehicle_status older than this: not engaged, diagnostics ERROR [s]", lo=0.05, hi=10.0),
+    _p("attitude_timeout_s", 0.1, "vehicle_attitude older than this: yaw stale, no setpoints [s]", lo=0.01, hi=5.0),
+    _p(
+        "local_position_timeout_s",
+        0.1,
+        "vehicle_local_position older than this: altitude stale, no setpoints [s]",
+        lo=0.01,
+        hi=5.0,
+    ),
+    _p(
+        "yaw_mode",
+        "latch",
+        "setpoint yaw: latch (the vehicle's, held from the moment PX4 flies the setpoints) or fixed (yaw_setpoint_deg)",
+        choices=YAW_MODES,
+    ),
+    _p("yaw_setpoint_deg", 0.0, "the yaw setpoint of yaw_mode fixed (NED, from north) [deg]", lo=-180.0, hi=180.0),
     _p("engage_on_start", False, "switch PX4 to offboard and arm once the setpoint stream has warmed up", **RO),
     _p("engage_warmup_s", 1.0, "setpoint stream time before the offboard switch [s]", lo=0.1, hi=30.0),
     _p("command_retry_s", 0.5, "resend offboard/arm commands after [s]", lo=0.05, hi=10.0),
     _p("command_retries", 10, "tries before an offboard/arm request gives up", lo=1, hi=1000),
-    _p("target_system", 1, "MAVLink system id of the PX4 vehicle", lo=0, hi=255),
+    _p(
+        "service_wait_s",
+        5.0,
+        "~/engage and ~/disarm wait this long (wall time) for PX4's answer before they reply [s]",
+        lo=0.0,
+        hi=60.0,
+    ),
+    _p("px4_namespace", "", "PX4's topic namespace (px4_1, ...: /px4_1/fmu/...); prefixes every /fmu topic", **RO),
+    _p("target_system", 1, "MAVLink system id of the PX4 vehicle (its MAV_SYS_ID)", lo=0, hi=255),
     _p("target_component", 1, "MAVLink component id of PX4", lo=0, hi=255),
     _p("source_system", 1, "our MAVLink system id in commands", lo=0, hi=255),
     _p("source_component", 1, "our MAVLink component id in commands", lo=0, hi=65535),
@@ -421,6 +293,13 @@ BRIDGE_PARAMETERS: tuple[Param, ...] = (
     _p("thrust_topic", "thrust_cmd", "std_msgs/Float64 thrust command in [0, 1]", **RO),
     _p("altitude_topic", "px4/altitude", "geometry_msgs/PoseWithCovarianceStamped altitude out ('' = off)", **RO),
     _p("altitude_pose_topic", "px4/altitude_pose", "geometry_msgs/PoseStamped altitude out ('' = off)", **RO),
+    _p(
+        "state_topic",
+        "px4/state",
+        "std_msgs/Float64MultiArray PX4 state for the controller: engaged, armed, landed, nav_state, "
+        "thrust_flown ('' = off)",
+        **RO,
+    ),
     _p("frame_id", "odom", "frame_id of the altitude messages", **RO),
     _p("offboard_control_mode_topic", "/fmu/in/offboard_control_mode", "px4_msgs/OffboardControlMode topic", **RO),
     _p(
@@ -438,10 +317,18 @@ BRIDGE_PARAMETERS: tuple[Param, ...] = (
         **RO,
     ),
     _p("status_topic", "/fmu/out/vehicle_status_v4", "px4_msgs/VehicleStatus topic (PX4 1.15: vehicle_status)", **RO),
+    _p(
+        "command_ack_topic",
+        "/fmu/out/vehicle_command_ack_v1",
+        "px4_msgs/VehicleCommandAck topic (PX4 1.15: vehicle_command_ack)",
+        **RO,
+    ),
+    _p("land_detected_topic", "/fmu/out/vehicle_land_detected", "px4_msgs/VehicleLandDetected topic", **RO),
+    _p("timesync_topic", "/fmu/out/timesync_status", "px4_msgs/TimesyncStatus topic (UXRCE_DDS_SYNCT on)", **RO),
     _p("lockstep", False, "simulation lockstep: relay /clock to the controller, acknowledge each tick", **RO),
     _p("clock_topic", "/clock", "lockstep: the simulator's clock", **RO),
-    _p("lockstep_clock_topic", "/px4_bridge/clock", "lockstep: the clock relayed to the controller", **RO),
-    _p("lockstep_ack_topic", "/px4_bridge/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
+    _p("lockstep_clock_topic", "~/clock", "lockstep: the clock relayed to the controller", **RO),
+    _p("lockstep_ack_topic", "~/lockstep_ack", "lockstep: per-tick acknowledgement", **RO),
     # longer than Fast DDS's 3 s heartbeat period: a sample a stopped (or starved) controller missed is
     # repaired within one period, and a wait shorter than that turns a stall into a lost controller
     _p("lockstep_thrust_wait_s", 10.0, "lockstep: wall time a tick waits for thrust_cmd [s]", lo=0.01, hi=60.0),
@@ -477,8 +364,12 @@ class BridgeConfig:
             elif isinstance(default, str):
                 if not isinstance(v, str):
                     raise UserError(f"{name} must be a string, got {v!r}")
-                if name.endswith("_topic") and not v and name not in ("altitude_topic", "altitude_pose_topic"):
+                if name.endswith("_topic") and not v and name not in OPTIONAL_TOPICS:
                     raise UserError(f"{name} must not be empty")
+                if p.choices and v not in p.choices:
+                    raise UserError(f"{name} must be one of {', '.join(p.choices)}, got {v!r}")
+                if name == "px4_namespace" and not _valid_namespace(v):
+                    raise UserError(f"px4_namespace must be a name like px4_1 (letters, digits, _), got {v!r}")
             out[name] = v
         unknown = set(out) - {p.name for p in BRIDGE_PARAMETERS}
         if unknown:
@@ -488,6 +379,13 @@ class BridgeConfig:
     def __getitem__(self, name: str) -> object:
         return self.values[name]
 
+    def topic(self, name: str) -> str:
+        """The topic of parameter ``name``; PX4's /fmu topics under ``px4_namespace`` (PX4's multi-vehicle
+        prefix: /px4_1/fmu/...), the bridge's own names as they are (the node's namespace applies)."""
+        t = str(self.values[name])
+        ns = str(self.values["px4_namespace"]).strip("/")
+        return f"/{ns}{t}" if ns and t.startswith("/fmu/") else t
+
     @property
     def link(self) -> LinkConfig:
         v = self.values
@@ -496,7 +394,14 @@ class BridgeConfig:
             warmup_s=float(v["engage_warmup_s"]),  # type: ignore[arg-type]
             retry_s=float(v["command_retry_s"]),  # type: ignore[arg-type]
             max_retries=int(v["command_retries"]),  # type: ignore[call-overload]
+            on_thrust_loss=str(v["on_thrust_loss"]),
+            status_timeout_s=float(v["status_timeout_s"]),  # type: ignore[arg-type]
+            attitude_timeout_s=float(v["attitude_timeout_s"]),  # type: ignore[arg-type]
+            local_position_timeout_s=float(v["local_position_timeout_s"]),  # type: ignore[arg-type]
         )
+
+    def yaw_latch(self) -> YawLatch:
+        return YawLatch(str(self.values["yaw_mode"]), math.radians(float(self.values["yaw_setpoint_deg"])))  # type: ignore[arg-type]
 
     def hold(self) -> HorizontalHold:
         v = self.values
@@ -505,3 +410,8 @@ class BridgeConfig:
             kd=float(v["hold_kd"]),  # type: ignore[arg-type]
             max_tilt_rad=math.radians(float(v["hold_max_tilt_deg"])),  # type: ignore[arg-type]
         )
+
+
+def _valid_namespace(ns: str) -> bool:
+    parts = ns.strip("/").split("/") if ns.strip("/") else []
+    return all(p and (p[0].isalpha() or p[0] == "_") and all(ch.isalnum() or ch == "_" for ch in p) for p in parts)

@@ -314,9 +314,10 @@ DEFAULT_SENSORS: dict[str, SensorSpec] = {
         dropout_s=0.5,
         input_noise_scale=1e-5,
     ),
-    # PX4's fused estimate as the px4_bridge publishes it (100 Hz, the sample time as stamp); the noise
+    # PX4's fused estimate as the px4_bridge publishes it (50 Hz: PX4 sends vehicle_local_position at
+    # 50 Hz over uXRCE-DDS, dds_topics.yaml; the sample time as stamp); the noise
     # is what a sample without a variance is assumed to carry (the node takes epv^2 from each message)
-    "px4": SensorSpec("px4", rate_hz=100.0, noise_std_m=0.01, input_noise_scale=1e-5),
+    "px4": SensorSpec("px4", rate_hz=50.0, noise_std_m=0.01, input_noise_scale=1e-5),
 }
 
 

@@ -3,12 +3,16 @@
     ros2 launch altitude_lqg px4.launch.py                          # stream setpoints, engage on request
     ros2 service call /px4_bridge/engage std_srvs/srv/Trigger       # then: offboard + arm
     ros2 topic pub --once /altitude_setpoint std_msgs/msg/Float64 "{data: 2.0}"
-    ros2 launch altitude_lqg px4.launch.py thrust_model_factor:=0.3 horizontal_hold:=true
+    ros2 launch altitude_lqg px4.launch.py horizontal_hold:=true
+    ros2 launch altitude_lqg px4.launch.py namespace:=uav1 px4_namespace:=px4_1 target_system:=2
 
-Arguments: thrust_model_factor (PX4 THR_MDL_FAC as the vehicle flies it), engage_on_start (switch to
+Arguments: thrust_model_factor (the residual thrust curvature left after PX4's THR_MDL_FAC
+linearisation: 0 on a tuned vehicle; `identify` reports it), engage_on_start (switch to
 offboard and arm by itself once the setpoint stream has warmed up; default false), horizontal_hold
 (a level attitude setpoint holds NO horizontal position; default false), rate_hz (setpoint rate),
-gains_file (controller gains from `design`, '' = designed at start-up), namespace.
+gains_file (controller gains from `design`, '' = designed at start-up), namespace (of both nodes),
+px4_namespace (PX4's /fmu prefix of this vehicle: px4_1, ... in a multi-vehicle SITL; '' = /fmu),
+target_system (the vehicle's MAV_SYS_ID: PX4 ignores commands for another system).
 The controller flies PX4's own fused altitude (px4/altitude, source px4) as its only source. Without
 ros2 launch (pip-only): the two `altitude-lqg` command lines in docs/px4.md.
 """
@@ -27,7 +31,9 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription(
         [
             DeclareLaunchArgument(
-                "thrust_model_factor", default_value="0.0", description="PX4 THR_MDL_FAC of the vehicle, in [0, 1]"
+                "thrust_model_factor",
+                default_value="0.0",
+                description="residual thrust curvature after PX4's THR_MDL_FAC, in [0, 1] (0: PX4's setpoint linear)",
             ),
             DeclareLaunchArgument(
                 "engage_on_start", default_value="false", description="offboard + arm once the stream has warmed up"
@@ -38,6 +44,10 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument("rate_hz", default_value="100.0", description="attitude setpoint rate [Hz]"),
             DeclareLaunchArgument("gains_file", default_value="", description="gains from `design` ('' = design)"),
             DeclareLaunchArgument("namespace", default_value="", description="namespace of both nodes"),
+            DeclareLaunchArgument(
+                "px4_namespace", default_value="", description="PX4's /fmu topic prefix (px4_1, ...; '' = /fmu)"
+            ),
+            DeclareLaunchArgument("target_system", default_value="1", description="MAV_SYS_ID of the vehicle"),
             Node(
                 package=PACKAGE,
                 executable="px4_bridge",
@@ -50,6 +60,8 @@ def generate_launch_description() -> LaunchDescription:
                         "engage_on_start": LaunchConfiguration("engage_on_start"),
                         "horizontal_hold": LaunchConfiguration("horizontal_hold"),
                         "rate_hz": LaunchConfiguration("rate_hz"),
+                        "px4_namespace": LaunchConfiguration("px4_namespace"),
+                        "target_system": LaunchConfiguration("target_system"),
                     }
                 ],
             ),

@@ -20,10 +20,7 @@ from altitude_lqg.px4 import (
     AltitudeTracker,
     BridgeConfig,
     HorizontalHold,
-    LinkConfig,
     LocalPositionInput,
-    OffboardLink,
-    Px4ClockMapper,
     attitude_setpoint,
     body_z_in_ned,
     check_thrust_model_factor,
@@ -34,7 +31,9 @@ from altitude_lqg.px4 import (
     tilt_cosine,
     yaw_of,
 )
+from altitude_lqg.px4_link import LinkConfig, OffboardLink, YawLatch
 from altitude_lqg.px4_lockstep import MAX_START_RESENDS, LockstepRelay, Watchdog
+from altitude_lqg.px4_time import Px4ClockMapper
 
 
 @pytest.mark.parametrize("f", [0.0, 1e-12, 0.3, 0.7, 1.0])
@@ -82,6 +81,7 @@ def test_quaternions_yaw_tilt_and_body_axis() -> None:
 
 
 def test_clock_mapper_takes_the_smallest_delay_and_restarts_on_reboot() -> None:
+    """UXRCE_DDS_SYNCT off: PX4's stamps count from its boot; mapped with the smallest reception offset."""
     rng = np.random.default_rng(1)
     offset = 1000.25  # ROS time - PX4 time [s]
     m = Px4ClockMapper(window=100)
@@ -91,12 +91,54 @@ def test_clock_mapper_takes_the_smallest_delay_and_restarts_on_reboot() -> None:
         delay = 0.0005 + rng.exponential(0.002)
         m.observe(px4_us, px4_us * 1e-6 + offset + delay)
     assert m.offset_s == pytest.approx(offset + 0.0005, abs=1e-4)
-    # the constant part of the delay (0.5 ms) stays in the mapping: only PX4's timesync could tell it
+    # the constant part of the delay (0.5 ms) stays in the mapping: without PX4's timesync nothing tells it
     assert m.to_ros(7_000_000) == pytest.approx(7.0 + offset + 0.0005, abs=1e-4)
     assert m.to_px4_us(7.0 + offset + 0.0005) == pytest.approx(7_000_000, abs=100)
+    assert not m.synced(8.0 + offset) and "no PX4 timesync_status" in m.describe(8.0 + offset)
     # PX4 reboots: its clock starts again near 0 and the offset is re-learnt at once
     m.observe(200_000, 2000.0)
     assert m.resets == 1 and m.offset_s == pytest.approx(2000.0 - 0.2)
+
+
+def test_clock_mapper_uses_synchronised_stamps_as_they_are() -> None:
+    """Issue 27, item 9: UXRCE_DDS_SYNCT on: PX4's stamps are already the agent's clock (ROS time), with
+    the transport delay removed by PX4's timesync; the minimum offset would add its constant part back."""
+    rng = np.random.default_rng(2)
+    synced, mapped = Px4ClockMapper(), Px4ClockMapper()
+    errors = {"synced": [], "mapped": []}
+    for k in range(400):
+        t_sample = 100.0 + 0.02 * k  # ROS time of the sample
+        stamp_us = round(t_sample * 1e6) + 150  # PX4's residual timesync error: 150 us
+        received = t_sample + 0.003 + rng.exponential(0.001)  # 3 ms of transport (serial link), at least
+        if k % 5 == 0:
+            synced.on_timesync(received)  # timesync_status at 10 Hz
+        for name, m in (("synced", synced), ("mapped", mapped)):
+            m.observe(stamp_us, received)
+            if k > 50:
+                errors[name].append(m.to_ros(stamp_us) - t_sample)
+    assert synced.synced(received) and "timesync on" in synced.describe(received)
+    assert np.max(np.abs(errors["synced"])) < 2e-4  # PX4's own 150 us
+    assert np.min(errors["mapped"]) > 2.5e-3  # the constant 3 ms of delay stays in
+    # timesync_status stops (PX4 restarted without it): back to the mapping by reception
+    assert not synced.synced(received + 2.0)
+    # synchronised to another clock (the agent's system time, the bridge on use_sim_time): mapped
+    sim = Px4ClockMapper()
+    sim.on_timesync(5.0)
+    sim.observe(1_765_000_000_000_000, 5.001)
+    assert not sim.synced(5.001) and "another clock" in sim.describe(5.001)
+    assert sim.to_ros(1_765_000_000_000_000) == pytest.approx(5.001)
+
+
+def test_clock_mapper_follows_a_step_of_the_offset() -> None:
+    """A clock that steps back by less than a reboot (PX4 re-synchronised, the agent restarted) is followed
+    within step_samples messages, not after the window has emptied of the old offsets."""
+    m = Px4ClockMapper(window=200, step_s=0.05, step_samples=10)
+    for k in range(200):
+        m.observe(1_000_000 + 20_000 * k, 50.0 + 0.02 * k)
+    assert m.offset_s == pytest.approx(49.0)
+    for k in range(200, 215):  # PX4's stamps are now 0.3 s behind
+        m.observe(1_000_000 + 20_000 * k - 300_000, 50.0 + 0.02 * k)
+    assert m.steps == 1 and m.offset_s == pytest.approx(49.3)
 
 
 def test_altitude_tracker_undoes_vertical_resets() -> None:
@@ -205,18 +247,34 @@ def test_horizontal_hold_tilts_against_the_offset_at_any_yaw() -> None:
     assert roll == pytest.approx(-math.radians(5)) and pitch == 0.0
 
 
-def link_at(warmup_s: float = 1.0) -> OffboardLink:
-    return OffboardLink(LinkConfig(thrust_timeout_s=0.2, warmup_s=warmup_s, retry_s=0.5, max_retries=3))
+def link_at(warmup_s: float = 1.0, **kw: object) -> OffboardLink:
+    return OffboardLink(LinkConfig(thrust_timeout_s=0.2, warmup_s=warmup_s, retry_s=0.5, max_retries=3, **kw))
 
 
-def run(link: OffboardLink, t0: float, t1: float, dt: float = 0.01, thrust: bool = True) -> list[tuple[float, int]]:
+def run(
+    link: OffboardLink,
+    t0: float,
+    t1: float,
+    dt: float = 0.01,
+    thrust: bool = True,
+    px4: bool = True,
+    status: tuple[int, int] | None = None,
+) -> list[tuple[float, int]]:
+    """Step the link from t0 to t1; ``px4``: PX4's attitude and local position arrive every step;
+    ``status``: PX4's (nav_state, arming_state) arrives every step too."""
     sent = []
     for k in range(round((t1 - t0) / dt)):
         t = t0 + k * dt
         if thrust:
             link.on_thrust(t)
+        if px4:
+            link.on_attitude(t)
+            link.on_position(t)
+        if status is not None:
+            link.on_status(*status, t)
         stream, cmds = link.step(t)
-        assert stream == (thrust or t - link.last_thrust_s <= 0.2)
+        fresh_px4 = px4 or (link.fresh("vehicle_attitude", t) and link.fresh("vehicle_local_position", t))
+        assert stream == ((thrust or t - link.last_thrust_s <= 0.2) and fresh_px4)
         sent += [(t, c.command) for c in cmds]
     return sent
 
@@ -235,11 +293,11 @@ def test_link_engages_after_the_warmup_and_stops_retrying_once_engaged() -> None
     assert [c for _, c in sent] == [VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_COMPONENT_ARM_DISARM]
     assert sent[0][0] == pytest.approx(1.0)
     # PX4 switched but did not arm yet: the retry sends the arm command only
-    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED)
-    sent = run(link, 1.2, 1.6)
+    sent = run(link, 1.2, 1.6, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED))
     assert [c for _, c in sent] == [VEHICLE_CMD_COMPONENT_ARM_DISARM]
-    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED)
-    assert run(link, 1.6, 4.0) == [] and link.engaged and not link.engage_requested
+    assert run(link, 1.6, 4.0, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED)) == []
+    assert link.is_engaged(4.0) and not link.engage_requested
+    assert link.outcomes[link.request_id] == (True, "PX4 in offboard and armed")
 
 
 def test_link_gives_up_after_the_retries() -> None:
@@ -248,6 +306,7 @@ def test_link_gives_up_after_the_retries() -> None:
     sent = run(link, 0.0, 5.0)
     assert len(sent) == 2 * 3 and not link.engage_requested
     assert any("giving up" in e for e in link.events)
+    assert link.outcomes[1][0] is False and "after 3 tries" in link.outcomes[1][1]
 
 
 def test_link_stops_streaming_on_thrust_timeout_and_cancels_a_pending_request() -> None:
@@ -258,24 +317,117 @@ def test_link_stops_streaming_on_thrust_timeout_and_cancels_a_pending_request() 
     streaming = []
     for k in range(100):
         t = 1.0 + k * 0.01
+        link.on_attitude(t)
+        link.on_position(t)
         stream, cmds = link.step(t)
         assert cmds == []
         streaming.append((t, stream))
     stops = [t for t, s in streaming if not s]
     assert stops[0] == pytest.approx(last + 0.2, abs=0.011) and all(not s for t, s in streaming if t >= stops[0])
     assert not link.engage_requested and link.timeouts == 1
+    assert link.outcomes[1][0] is False and "cancelled" in link.outcomes[1][1]
     # thrust_cmd returns: streaming again, but no engagement without a new request
     assert run(link, 3.0, 6.0) == [] and link.stream_since_s == 3.0
 
 
 def test_link_disarms_on_request() -> None:
     link = link_at()
-    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED)
+    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED, 0.0)
     link.request_disarm()
     sent = run(link, 0.0, 0.3)
     assert [c for _, c in sent] == [VEHICLE_CMD_COMPONENT_ARM_DISARM]
-    link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED)
-    assert run(link, 0.3, 2.0) == []
+    assert run(link, 0.3, 2.0, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_DISARMED)) == []
+    assert link.outcomes[link.request_id] == (True, "PX4 disarmed")
+
+
+def test_link_stale_px4_topics_stop_the_stream_and_are_errors() -> None:
+    """Issue 27, item 5: stale attitude or local position stop the stream, stale status is not engaged."""
+    link = link_at(status_timeout_s=1.0, attitude_timeout_s=0.1, local_position_timeout_s=0.1)
+    run(link, 0.0, 2.0, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED))
+    assert link.is_engaged(2.0) and link.status(2.0)[0] == 0
+    # local position stops (PX4's estimator, or the link): the stream stops 0.1 s later, an error
+    streams = []
+    for k in range(30):
+        t = 2.0 + k * 0.01
+        link.on_thrust(t)
+        link.on_attitude(t)
+        link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED, t)
+        streams.append((t, link.step(t)[0]))
+    stopped = min(t for t, s in streams if not s)
+    assert stopped == pytest.approx(2.0 + 0.1, abs=0.011)
+    level, text = link.status(2.3)
+    assert level == 2 and "vehicle_local_position" in text
+    assert link.topics["vehicle_local_position"].stale_events == 1
+    # PX4's status stops: not engaged after status_timeout_s, whatever its last message said
+    assert link.is_engaged(2.9) and not link.is_engaged(3.31)
+    assert not link.vehicle_state(3.31).engaged
+
+
+def test_link_loss_actions_command_hold_or_land_at_once() -> None:
+    """Issue 27, item 4: hold / land command that mode in the tick the stream stops; stop_stream sends nothing."""
+    for action, sub_mode in (("stop_stream", None), ("hold", 3.0), ("land", 6.0)):
+        link = link_at(on_thrust_loss=action)
+        run(link, 0.0, 2.0, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED))
+        sent: list[tuple[float, object]] = []
+        for k in range(100):
+            t = 2.0 + k * 0.01
+            link.on_attitude(t)
+            link.on_position(t)
+            link.on_status(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED, t)
+            sent += [(t, c) for c in link.step(t)[1]]
+        if sub_mode is None:
+            assert sent == [] and link.losses == 1
+            continue
+        t_first, cmd = sent[0]
+        assert t_first == pytest.approx(link.last_thrust_s + 0.2, abs=0.011)
+        assert (cmd.command, cmd.param2, cmd.param3) == (VEHICLE_CMD_DO_SET_MODE, 4.0, sub_mode)
+        assert len(sent) == 2  # retried after retry_s while PX4 has not switched
+        link.on_status(4 if action == "hold" else 18, ARMING_STATE_ARMED, 3.1)
+        assert link.step(3.6)[1] == [] and link.loss_pending is None
+
+
+def test_link_reports_refusals_with_the_result_code() -> None:
+    """Issue 27, item 7: a refused arm ends the engage request with PX4's result code."""
+    link = link_at(warmup_s=0.1)
+    link.request_engage()
+    sent = run(link, 0.0, 0.2)
+    assert VEHICLE_CMD_COMPONENT_ARM_DISARM in [c for _, c in sent]
+    link.on_ack(VEHICLE_CMD_DO_SET_MODE, 0, 0.15)  # accepted: nothing to report
+    assert link.refusals == 0
+    link.on_ack(VEHICLE_CMD_COMPONENT_ARM_DISARM, 1, 0.15)
+    assert link.refusals == 1 and not link.engage_requested
+    assert link.outcomes[1] == (False, "PX4 refused COMPONENT_ARM_DISARM: TEMPORARILY_REJECTED (result 1)")
+    assert "last refusal" in link.status(0.2)[1]
+    link.on_ack(VEHICLE_CMD_COMPONENT_ARM_DISARM, 5, 0.2)  # in progress: not a refusal
+    link.on_ack(511, 2, 0.2)  # a command this bridge never sent: not its answer
+    assert link.refusals == 1
+
+
+def test_yaw_latch_holds_the_yaw_it_had_when_px4_took_the_setpoints() -> None:
+    """Issue 27, item 6: while engaged the setpoint's yaw is not re-read from the attitude."""
+    latch = YawLatch("latch")
+    assert latch.yaw(0.3, engaged=False) == 0.3 and latch.yaw(0.5, engaged=False) == 0.5  # follows before
+    assert latch.yaw(0.5, engaged=True) == 0.5
+    assert latch.yaw(0.9, engaged=True) == 0.5  # a yaw disturbance does not move the setpoint
+    assert latch.yaw(1.1, engaged=False) == 1.1 and latch.yaw(1.2, engaged=True) == 1.2  # re-latched at re-entry
+    fixed = YawLatch("fixed", math.radians(-90.0))
+    assert fixed.yaw(0.4, engaged=True) == pytest.approx(-math.pi / 2) and fixed.yaw(2.0, engaged=False) < 0
+
+
+def test_vehicle_state_tells_the_controller_what_px4_flies() -> None:
+    link = link_at()
+    run(link, 0.0, 1.0, status=(2, ARMING_STATE_DISARMED))
+    s = link.vehicle_state(1.0)
+    assert not s.engaged and s.thrust_flown == 0.0  # disarmed: the motors are off
+    run(link, 1.0, 2.0, status=(2, ARMING_STATE_ARMED))
+    s = link.vehicle_state(2.0)
+    assert not s.engaged and s.armed and math.isnan(s.thrust_flown)  # PX4's own mode: its thrust is not known
+    link.thrust_flown = 0.42
+    run(link, 2.0, 2.5, status=(NAVIGATION_STATE_OFFBOARD, ARMING_STATE_ARMED))
+    s = link.vehicle_state(2.5)
+    assert s.engaged and s.thrust_flown == 0.42 and s.nav_state == NAVIGATION_STATE_OFFBOARD
+    link.on_land_detected(True)
+    assert link.vehicle_state(2.5).landed
 
 
 def test_bridge_config_validates_every_parameter() -> None:

@@ -121,22 +121,26 @@ def start_flight(
     procs: ProcessSet,
     fake: dict[str, object] | None = None,
     bridge: dict[str, object] | None = None,
+    ctl: dict[str, object] | None = None,
 ) -> None:
-    fp: dict[str, object] = {"thrust_model_factor": 0.3, "seed": 3}
+    # the motors' true curvature 0.3, PX4's THR_MDL_FAC set to match: its setpoint is linear in thrust
+    fp: dict[str, object] = {"motor_curvature": 0.3, "thr_mdl_fac": 0.3, "seed": 3}
     fp.update(fake or {})
     bp: dict[str, object] = {
         "lockstep": True,
-        "thrust_model_factor": 0.3,
+        "thrust_model_factor": 0.0,  # the residual curvature: none left
         "rate_hz": RATE_HZ,
         "thrust_timeout_s": THRUST_TIMEOUT_S,
+        "service_wait_s": 0.0,  # the run is paused at the calls: reply at once
     }
     bp.update(bridge or {})
     cp: dict[str, object] = {
         "lockstep": True,
         "use_sim_time": True,
-        "sensor_source": "px4",  # px4/altitude: PX4's estimate, its epv^2 and sample time, 100 Hz
+        "sensor_source": "px4",  # px4/altitude: PX4's estimate, its epv^2 and sample time, 50 Hz
         "source_priority": ["px4"],  # flying through PX4 there is no other source to fall back to
     }
+    cp.update(ctl or {})
     procs.start("fake_px4", node_argv_path(FAKE, fp))
     procs.start("bridge", node_argv(BRIDGE_MODULE, bp))
     procs.start("ctl", node_argv(CTL_MODULE, cp, remap={"/clock": "/px4_bridge/clock"}))
@@ -181,7 +185,7 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
     try:
         with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
             # an EKF height reset of +0.8 m at 7 s, in hover: the bridge keeps the altitude continuous
-            start_flight(procs, fake={"z_reset_at_s": 7.0, "z_reset_m": 0.8})
+            start_flight(procs, fake={"z_reset_at_s": 7.0, "z_reset_m": 0.8, "offboard_loss_action": "land"})
             # -- handshake: the stream runs, nothing is armed or switched without a request
             obs.run_px4_to(2.0, procs)
             s = obs.last()
@@ -223,11 +227,14 @@ def test_handshake_takeoff_step_and_thrust_loss(tmp_path: Path, px4_environment:
             )
             assert np.abs(hover - 2.0).max() < 0.1
             assert overshoot <= 0.10
-            # px4/altitude: PX4's sample time in ROS time (samples every 10 ms from 0), epv^2, no step at the reset
+            # px4/altitude: PX4's sample time in ROS time (samples every 20 ms from 0, each 5 ms older than its
+            # message; PX4's timesync leaves 300 us), epv^2, no step at the reset
             with obs._px4_lock:
                 alt = np.array(obs.altitude)
-            assert len(alt) > 0.9 * STOP_S * 100
-            assert np.abs(alt[:, 0] - np.round(alt[:, 0] / 0.01) * 0.01).max() < 2e-6
+            assert len(alt) > 0.9 * STOP_S * 50
+            alt = alt[alt[:, 0] > 0.01]  # (the first sample, at 0, cannot be older than the clock)
+            sample_t = alt[:, 0] + 0.005 - 300e-6  # UXRCE_DDS_SYNCT on: PX4's stamps as they are
+            assert np.abs(sample_t - np.round(sample_t / 0.02) * 0.02).max() < 2e-6
             np.testing.assert_allclose(alt[:, 2], 0.01**2, rtol=1e-6)
             assert np.abs(np.diff(alt[:, 1])).max() < 0.08 and obs.last()["z_resets"] == 1
             assert late.max() <= 0.10

@@ -45,3 +45,19 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_topic"]
     assert defaults("controller")["px4_topic"] == bridge_out and "px4_topic" not in ctl
     assert ctl["sensor_source"] == "px4", ctl
+
+
+def test_px4_launch_namespaces_a_vehicle(description) -> None:
+    """Issue 27, item 10: PX4's topic prefix and the vehicle's system id are launch arguments of the bridge."""
+    desc, mods = description
+    args = _arguments(desc, mods, {"px4_namespace": "px4_1", "target_system": "2", "namespace": "uav1"})
+    nodes = {n.kwargs["executable"]: n for n in desc.entities if isinstance(n, mods["launch_ros.actions"].Node)}
+    _, bridge = _node_params(nodes["px4_bridge"], args, mods)
+    assert bridge["px4_namespace"] == "px4_1" and bridge["target_system"] == 2
+    defaults = _arguments(desc, mods)
+    assert defaults["px4_namespace"] == "" and defaults["target_system"] == "1"
+    from altitude_lqg.px4 import BridgeConfig
+
+    cfg = BridgeConfig.from_values({p.name: p.default for p in BRIDGE_PARAMETERS} | bridge)
+    assert cfg.topic("local_position_topic") == "/px4_1/fmu/out/vehicle_local_position_v1"
+    assert cfg.topic("thrust_topic") == "thrust_cmd"  # the bridge's own topics: the node's namespace

@@ -1,17 +1,23 @@
 """`px4_bridge` (node `px4_bridge`): flies the altitude controller's thrust_cmd on a PX4 vehicle over uXRCE-DDS.
 
 - thrust_cmd (std_msgs/Float64, thrust fraction in [0, 1]) -> at ``rate_hz``: OffboardControlMode
-  (attitude = true) and VehicleAttitudeSetpoint with q_d level at the current yaw and
-  thrust_body = [0, 0, -c], c = inverse thrust curve (THR_MDL_FAC) of the command.
+  (attitude = true) and VehicleAttitudeSetpoint with q_d level at the latched yaw (``yaw_mode``) and
+  thrust_body = [0, 0, -c], c = inverse of the residual thrust curve (``thrust_model_factor``, 0 when
+  PX4's THR_MDL_FAC matches the motors) of the command.
   A LEVEL ATTITUDE SETPOINT HOLDS NO HORIZONTAL POSITION: the vehicle drifts with the wind unless
   ``horizontal_hold`` is on (a small position loop on local x/y giving roll/pitch).
 - PX4's fused local position -> px4/altitude (geometry_msgs/PoseWithCovarianceStamped: z = altitude
-  up, resets undone, covariance[14] = epv^2, stamp = ROS time of timestamp_sample) and
-  px4/altitude_pose (geometry_msgs/PoseStamped) for the controller's pose input.
+  up, resets undone, covariance[14] = epv^2, stamp = ROS time of timestamp_sample, with PX4's clock
+  mapped whether UXRCE_DDS_SYNCT is on or off) and px4/altitude_pose (geometry_msgs/PoseStamped).
+- PX4's state -> px4/state (std_msgs/Float64MultiArray [engaged, armed, landed, nav_state,
+  thrust_flown]) for the controller, which does not integrate while PX4 does not fly its commands.
 - Offboard and arming only on request (service ~/engage, or engage_on_start), after the setpoint
-  stream has warmed up; ~/disarm disarms. If thrust_cmd stops for longer than thrust_timeout_s the
-  bridge stops sending offboard setpoints and PX4's offboard-loss failsafe (COM_OF_LOSS_T,
-  COM_OBL_RC_ACT) takes over; a returning thrust_cmd resumes the stream but does not re-engage.
+  stream has warmed up; ~/disarm disarms. The services reply with PX4's answer (vehicle_command_ack:
+  a refusal with PX4's result code), waiting at most ``service_wait_s``. The stream runs while
+  thrust_cmd, PX4's attitude and its local position are fresh; when it stops while PX4 flies it,
+  ``on_thrust_loss`` decides: PX4's offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT), or hold /
+  land commanded at once. A returning thrust_cmd resumes the stream but does not re-engage.
+- Several vehicles: ``px4_namespace`` (PX4's px4_1, ... prefix of /fmu) and ``target_system``.
 
 Lockstep (simulation only, ``lockstep: true``): per /clock tick of the simulator the bridge publishes
 the altitude samples that arrived, relays the clock to the controller (``lockstep_clock_topic``;
@@ -19,14 +25,16 @@ start the controller with ``-r /clock:=/px4_bridge/clock``), waits for its thrus
 setpoints that are due and acknowledges the tick (``lockstep_ack_topic``, std_msgs/UInt64MultiArray
 [t_ns, setpoints, control modes, commands sent]) so that the simulator can step.
 
-    altitude-lqg px4_bridge [--ros-args -p thrust_model_factor:=0.3 -p engage_on_start:=true ...]
+    altitude-lqg px4_bridge [--ros-args -p engage_on_start:=true -p on_thrust_loss:=land ...]
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
@@ -37,18 +45,30 @@ from altitude_lqg.px4 import (
     BRIDGE_PARAMETERS,
     AltitudeSample,
     BridgeConfig,
-    Command,
     LocalPositionInput,
-    OffboardLink,
     attitude_setpoint,
     yaw_of,
 )
+from altitude_lqg.px4_link import Command, OffboardLink, VehicleState
 from altitude_lqg.px4_lockstep import LockstepRelay, Watchdog
 
 NODE_NAME = "px4_bridge"
 # parameters that may change in flight; the rest are read-only
-MUTABLE = ("thrust_timeout_s", "thrust_model_factor", "engage_warmup_s", "command_retry_s", "command_retries")
+MUTABLE = (
+    "thrust_timeout_s",
+    "thrust_model_factor",
+    "engage_warmup_s",
+    "command_retry_s",
+    "command_retries",
+    "on_thrust_loss",
+    "status_timeout_s",
+    "attitude_timeout_s",
+    "local_position_timeout_s",
+)
 MUTABLE_HOLD = ("horizontal_hold", "hold_kp", "hold_kd", "hold_max_tilt_deg")
+MUTABLE_YAW = ("yaw_mode", "yaw_setpoint_deg")
+STATE_LABELS = ("engaged", "armed", "landed", "nav_state", "thrust_flown")
+STATE_PERIOD_S = 0.02  # px4/state at least this often (and on every change)
 MISSING_PX4_MSGS = (
     "px4_msgs is not installed: build it in your ROS workspace as PX4 documents "
     "(https://docs.px4.io/main/en/ros2/user_guide), or run scripts/build_px4_msgs.sh and use "
@@ -66,9 +86,12 @@ Parameters (docs/px4.md documents each):
     + ", ".join(p.name for p in BRIDGE_PARAMETERS)
     + """
 Topics: sub thrust_cmd, /fmu/out/vehicle_attitude, /fmu/out/vehicle_local_position_v1,
-  /fmu/out/vehicle_status_v4; pub /fmu/in/offboard_control_mode, /fmu/in/vehicle_attitude_setpoint_v1,
-  /fmu/in/vehicle_command, px4/altitude, px4/altitude_pose, /diagnostics.
-Services: ~/engage (std_srvs/Trigger: offboard + arm), ~/disarm (std_srvs/Trigger).
+  /fmu/out/vehicle_status_v4, /fmu/out/vehicle_command_ack_v1, /fmu/out/vehicle_land_detected,
+  /fmu/out/timesync_status; pub /fmu/in/offboard_control_mode, /fmu/in/vehicle_attitude_setpoint_v1,
+  /fmu/in/vehicle_command, px4/altitude, px4/altitude_pose, px4/state, /diagnostics
+  (/fmu under px4_namespace).
+Services: ~/engage (std_srvs/Trigger: offboard + arm), ~/disarm (std_srvs/Trigger); both reply with
+  PX4's answer (a refusal with its result code) within service_wait_s.
 A level attitude setpoint holds no horizontal position: see horizontal_hold.
 With the controller:
   altitude-lqg px4_bridge &
@@ -77,21 +100,30 @@ With the controller:
 )
 
 
+PX4_TYPES = (
+    "OffboardControlMode",
+    "VehicleAttitude",
+    "VehicleAttitudeSetpoint",
+    "VehicleCommand",
+    "VehicleCommandAck",
+    "VehicleLandDetected",
+    "VehicleLocalPosition",
+    "VehicleStatus",
+    "TimesyncStatus",
+)
+
+
 def import_px4_msgs() -> SimpleNamespace:
     """The px4_msgs classes the bridge uses; UserError (one line) when px4_msgs is missing or unusable."""
     try:
-        from px4_msgs.msg import (
-            OffboardControlMode,
-            VehicleAttitude,
-            VehicleAttitudeSetpoint,
-            VehicleCommand,
-            VehicleLocalPosition,
-            VehicleStatus,
-        )
+        import px4_msgs.msg as msgs
     except ImportError as err:
         raise UserError(f"{MISSING_PX4_MSGS} ({err})") from None
-    classes = (OffboardControlMode, VehicleAttitude, VehicleAttitudeSetpoint, VehicleCommand, VehicleLocalPosition)
-    for cls in (*classes, VehicleStatus):
+    missing = [name for name in PX4_TYPES if not hasattr(msgs, name)]
+    if missing:
+        raise UserError(f"px4_msgs found but without {', '.join(missing)} (a px4_msgs older than the bridge needs)")
+    classes = [getattr(msgs, name) for name in PX4_TYPES]
+    for cls in classes:
         try:
             # the C type support loads here; without the library path it fails (ImportError or rclpy's own)
             cls.__class__.__import_type_support__()
@@ -100,14 +132,7 @@ def import_px4_msgs() -> SimpleNamespace:
             raise UserError(f"px4_msgs found but its type support does not load: {why}") from None
         if getattr(cls, "_TYPE_SUPPORT", None) is None:
             raise UserError(f"px4_msgs found but the type support of {cls.__name__} did not load")
-    return SimpleNamespace(
-        OffboardControlMode=OffboardControlMode,
-        VehicleAttitude=VehicleAttitude,
-        VehicleAttitudeSetpoint=VehicleAttitudeSetpoint,
-        VehicleCommand=VehicleCommand,
-        VehicleLocalPosition=VehicleLocalPosition,
-        VehicleStatus=VehicleStatus,
-    )
+    return SimpleNamespace(**dict(zip(PX4_TYPES, classes, strict=True)))
 
 
 def px4_in_qos() -> Any:
@@ -181,6 +206,7 @@ def vehicle_command(px4: SimpleNamespace, cmd: Command, c: BridgeConfig, stamp_u
         command=int(cmd.command),
         param1=float(cmd.param1),
         param2=float(cmd.param2),
+        param3=float(cmd.param3),
         target_system=int(c["target_system"]),  # type: ignore[call-overload]
         target_component=int(c["target_component"]),  # type: ignore[call-overload]
         source_system=int(c["source_system"]),  # type: ignore[call-overload]
@@ -208,19 +234,19 @@ def startup_line(c: BridgeConfig) -> str:
     lockstep, hold = bool(c["lockstep"]), bool(c["horizontal_hold"])
     return (
         f"px4_bridge at {float(c['rate_hz']):g} Hz ({'lockstep' if lockstep else 'timer'}), "  # type: ignore[arg-type]
-        f"setpoints on {c['attitude_setpoint_topic']}, THR_MDL_FAC {float(c['thrust_model_factor']):g}, "  # type: ignore[arg-type]
+        f"setpoints on {c.topic('attitude_setpoint_topic')}, residual thrust curvature "
+        f"{float(c['thrust_model_factor']):g}, on_thrust_loss {c['on_thrust_loss']}, yaw {c['yaw_mode']}, "  # type: ignore[arg-type]
         f"horizontal hold {'on' if hold else 'OFF (a level attitude holds no position)'}, "
         f"engage {'on start' if c['engage_on_start'] else 'on request (~/engage)'}"
     )
 
 
-def diagnostic_array(node: Node, link: OffboardLink, values: dict[str, str]) -> Any:
-    """The bridge's /diagnostics message: the link's status line and ``values``."""
+def diagnostic_array(node: Node, level: int, text: str, values: dict[str, str]) -> Any:
+    """The bridge's /diagnostics message: its level (0 OK, 1 WARN, 2 ERROR), status line and ``values``."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-    healthy, text = link.status()
     status = DiagnosticStatus(
-        level=DiagnosticStatus.OK if healthy else DiagnosticStatus.WARN,
+        level=bytes([level]) if isinstance(DiagnosticStatus.OK, bytes) else level,
         name=f"{node.get_fully_qualified_name()}: PX4 bridge",
         message=text,
         hardware_id="px4",
@@ -231,18 +257,72 @@ def diagnostic_array(node: Node, link: OffboardLink, values: dict[str, str]) -> 
     return arr
 
 
-class Px4BridgeNode(Node):
-    """thrust_cmd -> PX4 attitude setpoints; PX4 local position -> px4/altitude; offboard handshake."""
+def state_message(state: VehicleState, msg: Any) -> Any:
+    """px4/state: [engaged, armed, landed, nav_state, thrust_flown] (1/0 flags; thrust NaN when unknown)."""
+    msg.data = [
+        1.0 if state.engaged else 0.0,
+        1.0 if state.armed else 0.0,
+        1.0 if state.landed else 0.0,
+        float(state.nav_state),
+        float(state.thrust_flown),
+    ]
+    return msg
 
-    def __init__(self, px4: SimpleNamespace | None = None) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from std_msgs.msg import Float64
+
+class ServiceThread:
+    """~/engage and ~/disarm on a node of their own, spun in a thread: a reply waits for PX4's answer
+    (``service_wait_s`` of wall time) while the bridge's executor goes on serving PX4 and the lockstep."""
+
+    def __init__(self, bridge: Px4BridgeNode) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
-        from altitude_lqg.nodes.common import declare_spec, shutdown_safe, stream_qos
+        self.node = rclpy.create_node(f"{NODE_NAME}_services", namespace=bridge.get_namespace())
+        base = bridge.get_fully_qualified_name()
+        self.node.create_service(Trigger, f"{base}/engage", lambda req, resp: bridge.answer(resp, "engage"))
+        self.node.create_service(Trigger, f"{base}/disarm", lambda req, resp: bridge.answer(resp, "disarm"))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, name="px4_bridge_services", daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        import rclpy
+
+        while rclpy.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except Exception:  # the context went down under us at shutdown
+                break
+
+
+def locked(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Run a bridge method under its lock and wake a waiting service reply afterwards."""
+
+    def wrapper(self: Px4BridgeNode, *args: Any) -> Any:
+        with self.cond:
+            out = method(self, *args)
+            self.cond.notify_all()
+            return out
+
+    wrapper.__name__ = method.__name__
+    return wrapper
+
+
+class Px4BridgeNode(Node):
+    """thrust_cmd -> PX4 attitude setpoints; PX4 local position -> px4/altitude; PX4 state -> px4/state;
+    offboard handshake. Every callback that touches the link runs under ``cond`` (the service thread waits
+    on it for PX4's answers)."""
+
+    def __init__(self, px4: SimpleNamespace | None = None) -> None:
+        from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+        from altitude_lqg.nodes.common import declare_spec, reliable_qos, shutdown_safe, stream_qos
 
         self.px4 = px4 if px4 is not None else import_px4_msgs()
         super().__init__(NODE_NAME)
+        self.cond = threading.Condition(threading.RLock())
         defaults = {p.name: p.default for p in BRIDGE_PARAMETERS}
         self._values: dict[str, Any] = dict(defaults)
         # validate before declaring, so that -p and --params-file overrides are validated too
@@ -253,6 +333,7 @@ class Px4BridgeNode(Node):
         self.cfg = BridgeConfig.from_values(self._values)
         c = self.cfg
         self.link = OffboardLink(c.link)
+        self.yaw_latch = c.yaw_latch()
         self.hold = c.hold()
         self.hold_on = bool(c["horizontal_hold"])
         self.thrust_model_factor = float(c["thrust_model_factor"])  # type: ignore[arg-type]
@@ -262,24 +343,46 @@ class Px4BridgeNode(Node):
         self.u = math.nan
         self.yaw = math.nan
         self.pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (NED) when xy_valid
-        self.counts = {"setpoints": 0, "control_modes": 0, "commands": 0, "altitude": 0, "z_invalid": 0}
+        self.counts = {
+            "setpoints": 0,
+            "control_modes": 0,
+            "commands": 0,
+            "altitude": 0,
+            "z_invalid": 0,
+            "acks": 0,
+            "acks_for_others": 0,
+        }
         self._next_setpoint_t = -math.inf
         self.frame_id = str(c["frame_id"])
+        self.system_mismatch = ""
 
         px4 = self.px4
         qin, qout = px4_in_qos(), px4_out_qos()
-        self.ocm_pub = self.create_publisher(px4.OffboardControlMode, str(c["offboard_control_mode_topic"]), qin)
-        self.sp_pub = self.create_publisher(px4.VehicleAttitudeSetpoint, str(c["attitude_setpoint_topic"]), qin)
-        self.cmd_pub = self.create_publisher(px4.VehicleCommand, str(c["vehicle_command_topic"]), qin)
+        t = c.topic
+        self.ocm_pub = self.create_publisher(px4.OffboardControlMode, t("offboard_control_mode_topic"), qin)
+        self.sp_pub = self.create_publisher(px4.VehicleAttitudeSetpoint, t("attitude_setpoint_topic"), qin)
+        self.cmd_pub = self.create_publisher(px4.VehicleCommand, t("vehicle_command_topic"), qin)
         self.alt_pub, self.pose_pub = altitude_publishers(self, c)
-        self.create_subscription(px4.VehicleAttitude, str(c["attitude_topic"]), self._on_attitude, qout)
-        self.create_subscription(px4.VehicleLocalPosition, str(c["local_position_topic"]), self._on_position, qout)
-        self.create_subscription(px4.VehicleStatus, str(c["status_topic"]), self._on_status, qout)
+        state_topic = str(c["state_topic"])
+        self.state_pub = self.create_publisher(Float64MultiArray, state_topic, reliable_qos()) if state_topic else None
+        self._state_msg = Float64MultiArray()
+        self._state_msg.layout.dim = [
+            MultiArrayDimension(label=",".join(STATE_LABELS), size=len(STATE_LABELS), stride=len(STATE_LABELS))
+        ]
+        self._last_state: tuple[Any, ...] | None = None
+        self._last_state_t = -math.inf
+        sub = self.create_subscription
+        sub(px4.VehicleAttitude, t("attitude_topic"), shutdown_safe(self._on_attitude), qout)
+        sub(px4.VehicleLocalPosition, t("local_position_topic"), shutdown_safe(self._on_position), qout)
+        sub(px4.VehicleStatus, t("status_topic"), shutdown_safe(self._on_status), qout)
+        sub(px4.VehicleCommandAck, t("command_ack_topic"), shutdown_safe(self._on_ack), qout)
+        sub(px4.VehicleLandDetected, t("land_detected_topic"), shutdown_safe(self._on_land_detected), qout)
+        sub(px4.TimesyncStatus, t("timesync_topic"), shutdown_safe(self._on_timesync), qout)
         self.thrust_sub = self.create_subscription(
             Float64, str(c["thrust_topic"]), shutdown_safe(self._on_thrust), stream_qos(self.lockstep)
         )
-        self.create_service(Trigger, "~/engage", self._srv_engage)
-        self.create_service(Trigger, "~/disarm", self._srv_disarm)
+        from diagnostic_msgs.msg import DiagnosticArray
+
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0 / float(c["diagnostics_rate_hz"]), shutdown_safe(self._publish_diagnostics))  # type: ignore[arg-type]
 
@@ -294,6 +397,7 @@ class Px4BridgeNode(Node):
             self.create_timer(self.period_s, shutdown_safe(self._on_timer))
         if c["engage_on_start"]:
             self.get_logger().info(self.link.request_engage())
+        self.service_thread = ServiceThread(self)
         self.get_logger().info(startup_line(c))
 
     def _create_lockstep(self, c: BridgeConfig) -> None:
@@ -313,6 +417,7 @@ class Px4BridgeNode(Node):
     def _validate(self, params: list[Any]) -> Any:
         return validation_result(self._values, params)
 
+    @locked
     def _apply(self, params: list[Any]) -> None:
         for p in params:
             if p.name in self._values:
@@ -322,27 +427,36 @@ class Px4BridgeNode(Node):
         self.cfg = BridgeConfig.from_values(self._values)
         names = {p.name for p in params}
         if names & set(MUTABLE):
-            self.link.config = self.cfg.link
+            self.link.set_config(self.cfg.link)
             self.thrust_model_factor = float(self.cfg["thrust_model_factor"])  # type: ignore[arg-type]
         if names & set(MUTABLE_HOLD):
             ref = self.hold.ref
             self.hold = self.cfg.hold()
             self.hold.ref = ref if self.hold_on and bool(self.cfg["horizontal_hold"]) else None
             self.hold_on = bool(self.cfg["horizontal_hold"])
+        if names & set(MUTABLE_YAW):
+            latched = self.yaw_latch.latched
+            self.yaw_latch = self.cfg.yaw_latch()
+            self.yaw_latch.latched = latched
         self.get_logger().info(f"parameters set: {', '.join(sorted(names))}")
 
-    # -- services ----------------------------------------------------------------------------------
+    # -- services (their own thread: ServiceThread) ------------------------------------------------
 
-    def _srv_engage(self, request: Any, response: Any) -> Any:
-        response.message = self.link.request_engage()
-        response.success = True
-        self.get_logger().info(response.message)
-        return response
-
-    def _srv_disarm(self, request: Any, response: Any) -> Any:
-        response.message = self.link.request_disarm()
-        response.success = True
-        self.get_logger().info(response.message)
+    def answer(self, response: Any, kind: str) -> Any:
+        """~/engage or ~/disarm: request it, then wait (``service_wait_s``) for PX4's answer to reply with."""
+        with self.cond:
+            text = self.link.request_engage() if kind == "engage" else self.link.request_disarm()
+            rid = self.link.request_id
+            self.get_logger().info(text)
+            self._log_events()
+            wait_s = float(self.cfg["service_wait_s"])  # type: ignore[arg-type]
+            self.cond.wait_for(lambda: rid in self.link.outcomes, timeout=wait_s)
+            outcome = self.link.outcomes.get(rid)
+        if outcome is None:
+            response.success = True  # not refused: still pending (the log and diagnostics follow it)
+            response.message = f"{text}; no answer from PX4 within {wait_s:g} s, still pending" if wait_s else text
+        else:
+            response.success, response.message = outcome[0], outcome[1]
         return response
 
     # -- inputs ------------------------------------------------------------------------------------
@@ -350,6 +464,7 @@ class Px4BridgeNode(Node):
     def _now(self) -> float:
         return self._t if self.lockstep else self.get_clock().now().nanoseconds * 1e-9
 
+    @locked
     def _on_thrust(self, msg: Any) -> None:
         u = float(msg.data)
         if not math.isfinite(u):
@@ -360,20 +475,57 @@ class Px4BridgeNode(Node):
         if self.lockstep and self.relay.on_thrust(time.monotonic()):
             self._finish_tick()
 
+    @locked
     def _on_attitude(self, msg: Any) -> None:
         q = [float(v) for v in msg.q]
         if all(math.isfinite(v) for v in q) and any(q):
             self.yaw = yaw_of(q)
+            self.link.on_attitude(self._now())
 
+    @locked
     def _on_status(self, msg: Any) -> None:
-        self.link.on_status(int(msg.nav_state), int(msg.arming_state))
+        sys_id = int(getattr(msg, "system_id", 0))
+        self.link.on_status(int(msg.nav_state), int(msg.arming_state), self._now(), sys_id)
+        target = int(self.cfg["target_system"])  # type: ignore[call-overload]
+        mismatch = (
+            f"PX4 reports system id {sys_id}, target_system is {target}: PX4 ignores this bridge's commands"
+            if target != 0 and sys_id != 0 and sys_id != target
+            else ""
+        )
+        if mismatch and mismatch != self.system_mismatch:
+            self.get_logger().error(mismatch)
+        self.system_mismatch = mismatch
         self._log_events()
+        self._maybe_publish_state(self._now())
+
+    @locked
+    def _on_land_detected(self, msg: Any) -> None:
+        self.link.on_land_detected(bool(msg.landed))
+        self._log_events()
+        self._maybe_publish_state(self._now())
+
+    @locked
+    def _on_ack(self, msg: Any) -> None:
+        c = self.cfg
+        if int(msg.target_system) != int(c["source_system"]) or int(msg.target_component) != int(c["source_component"]):  # type: ignore[call-overload]
+            self.counts["acks_for_others"] += 1  # another sender's command (a ground station, another bridge)
+            return
+        self.counts["acks"] += 1
+        self.link.on_ack(int(msg.command), int(msg.result), self._now())
+        for line in self.link.events:
+            self.get_logger().warning(line) if "refused" in line else self.get_logger().info(line)
+        self.link.events.clear()
+
+    @locked
+    def _on_timesync(self, msg: Any) -> None:
+        self.position.clock_map.on_timesync(self._now())
 
     def _on_position(self, msg: Any) -> None:
         if self.lockstep:
             self._pending_positions.append(msg)  # published at the simulator's tick (see module doc)
         else:
-            self._handle_position(msg, self._now())
+            with self.cond:
+                self._handle_position(msg, self._now())
 
     def _handle_position(self, msg: Any, now: float) -> None:
         self.pos = self.position.horizontal(msg)
@@ -382,6 +534,7 @@ class Px4BridgeNode(Node):
             self.counts["z_invalid"] += 1
             self.get_logger().warning("PX4 local position: z not valid, no altitude sent", throttle_duration_sec=2.0)
             return
+        self.link.on_position(now)
         alt_msg, pose_msg = altitude_messages(sample, self.frame_id)
         if self.alt_pub is not None:
             self.alt_pub.publish(alt_msg)
@@ -391,8 +544,19 @@ class Px4BridgeNode(Node):
 
     # -- output ------------------------------------------------------------------------------------
 
+    @locked
     def _on_timer(self) -> None:
         self._tick(self._now())
+
+    def _maybe_publish_state(self, now: float) -> None:
+        if self.state_pub is None:
+            return
+        state = self.link.vehicle_state(now)
+        key = (state.engaged, state.armed, state.landed, state.nav_state, state.thrust_flown)
+        if key == self._last_state and now - self._last_state_t < STATE_PERIOD_S:
+            return
+        self._last_state, self._last_state_t = key, now
+        self.state_pub.publish(state_message(state, self._state_msg))
 
     def _tick(self, now: float) -> None:
         if now < self._next_setpoint_t:
@@ -405,32 +569,36 @@ class Px4BridgeNode(Node):
             )
             return
         stream, commands = self.link.step(now)
-        stamp_us = max(0, round(now * 1e6))  # ROS time, as px4_ros_com stamps (PX4's timesync maps it)
+        stamp_us = max(0, round(now * 1e6))  # ROS time, as px4_ros_com stamps (PX4 maps it, clamped to its now)
         for cmd in commands:
             self._send_command(cmd, stamp_us)
         if stream and math.isfinite(self.u):
-            self._send_setpoint(stamp_us)
+            self._send_setpoint(stamp_us, self.link.is_engaged(now))
         else:
             self.hold.reset()  # PX4 flies meanwhile: hold where the vehicle is when the stream resumes
+            self.yaw_latch.latched = None
         self._log_events()
+        self._maybe_publish_state(now)
 
-    def _send_setpoint(self, stamp_us: int) -> None:
+    def _send_setpoint(self, stamp_us: int, engaged: bool) -> None:
         px4 = self.px4
         hold = self.hold if self.hold_on else None
-        q, c = attitude_setpoint(self.u, self.yaw, self.pos, hold, self.thrust_model_factor)
+        yaw = self.yaw_latch.yaw(self.yaw, engaged)
+        q, c = attitude_setpoint(self.u, yaw, self.pos, hold, self.thrust_model_factor)
         sp = px4.VehicleAttitudeSetpoint(timestamp=stamp_us)
         sp.q_d = [float(v) for v in q]
         sp.thrust_body = [0.0, 0.0, -float(c)]
         sp.yaw_sp_move_rate = math.nan
         self.ocm_pub.publish(px4.OffboardControlMode(timestamp=stamp_us, attitude=True))
         self.sp_pub.publish(sp)
+        self.link.thrust_flown = self.u  # the vertical thrust fraction PX4 flies while engaged
         self.counts["control_modes"] += 1
         self.counts["setpoints"] += 1
 
     def _send_command(self, cmd: Command, stamp_us: int) -> None:
         self.cmd_pub.publish(vehicle_command(self.px4, cmd, self.cfg, stamp_us))
         self.counts["commands"] += 1
-        self.get_logger().info(f"VehicleCommand {cmd.command} ({cmd.param1:g}, {cmd.param2:g}) sent")
+        self.get_logger().info(f"VehicleCommand {cmd.name} ({cmd.param1:g}, {cmd.param2:g}, {cmd.param3:g}) sent")
 
     def _log_events(self) -> None:
         for line in self.link.events:
@@ -439,6 +607,7 @@ class Px4BridgeNode(Node):
 
     # -- lockstep (the counting is px4_lockstep.LockstepRelay's) -------------------------------------
 
+    @locked
     def _on_clock(self, msg: Any) -> None:
         from altitude_lqg.nodes.common import stamp_to_s
 
@@ -450,6 +619,7 @@ class Px4BridgeNode(Node):
         for m in self._pending_positions:
             self._handle_position(m, t)
         self._pending_positions.clear()
+        self._maybe_publish_state(t)  # the controller's tick t sees PX4's state of t
         self._pending_clock = msg
         if self.relay.on_clock(self._controller_ready):
             self._relay()
@@ -464,6 +634,7 @@ class Px4BridgeNode(Node):
         if finish_now:
             self._finish_tick()
 
+    @locked
     def _lockstep_watchdog(self) -> None:
         action = self.relay.watchdog(time.monotonic(), self._controller_ready)
         if action is Watchdog.RELAY:
@@ -488,22 +659,46 @@ class Px4BridgeNode(Node):
 
     # -- diagnostics -------------------------------------------------------------------------------
 
-    def diagnostics_values(self) -> dict[str, str]:
+    def diagnostics_values(self, now: float) -> dict[str, str]:
         link = self.link
+
+        def age(name: str) -> str:
+            a = now - link.topics[name].last_s
+            return f"{a:.3f}" if math.isfinite(a) else "never"
+
+        state = link.vehicle_state(now)
         return {
             **{k: str(v) for k, v in self.counts.items()},
             "streaming": str(link.stream_since_s is not None),
-            "engaged": str(link.engaged),
+            "engaged": str(state.engaged),
+            "armed": str(state.armed),
+            "landed": str(state.landed),
             "nav_state": str(link.nav_state),
             "arming_state": str(link.arming_state),
+            "px4_system_id": str(link.system_id),
             "thrust_timeouts": str(link.timeouts),
+            "losses": str(link.losses),
+            "on_thrust_loss": str(self.cfg["on_thrust_loss"]),
+            "refusals": str(link.refusals),
+            "last_refusal": link.last_refusal,
+            **{f"{name}.age_s": age(name) for name in link.topics},
+            **{f"{name}.stale_events": str(t.stale_events) for name, t in link.topics.items()},
+            "px4_clock": self.position.clock_map.describe(now),
+            "px4_timesync": str(self.position.clock_map.synced(now)),
             "px4_clock_offset_s": f"{self.position.clock_map.offset_s:.6f}",
+            "px4_clock_steps": str(self.position.clock_map.steps),
             "z_resets": str(self.position.altitude.resets),
             "horizontal_hold": str(self.hold_on),
+            "yaw_setpoint_rad": f"{self.yaw_latch.latched:.4f}" if self.yaw_latch.latched is not None else "follows",
         }
 
+    @locked
     def _publish_diagnostics(self) -> None:
-        self.diag_pub.publish(diagnostic_array(self, self.link, self.diagnostics_values()))
+        now = self._now()
+        level, text = self.link.status(now)
+        if self.system_mismatch:
+            level, text = 2, self.system_mismatch
+        self.diag_pub.publish(diagnostic_array(self, level, text, self.diagnostics_values(now)))
 
 
 def make_node() -> Px4BridgeNode:
