@@ -120,6 +120,9 @@ class FlightData:
     rejected_samples: int = 0
     warnings: list[str] = field(default_factory=list)
     info: dict = field(default_factory=dict)  # what was read and how (PX4 logs: topics, thrust curve)
+    # (n,) altitude samples the recorded command describes (None: all); a PX4 log: PX4 flew the logged
+    # setpoints there (offboard, armed, not landed for a bridge bag; not landed for a ULog)
+    valid_y: np.ndarray | None = None
 
 
 def regularise_command_times(log_time_s: np.ndarray) -> tuple[np.ndarray, float]:
@@ -592,6 +595,8 @@ def airborne_part(data: FlightData) -> Airborne:
         # one level all through: no take-off or landing in the record. Airborne (a recording started
         # in hover) if the motors run, on the ground if the command is at idle.
         mask = known & (float(np.median(u_at_y)) > IDLE_THRUST)
+        if data.valid_y is not None:
+            mask &= data.valid_y
         if not mask.any():
             raise UserError(
                 f"bag {bag}: never airborne (altitude flat within {np.ptp(z_smooth):.2f} m, thrust command at idle)"
@@ -607,6 +612,8 @@ def airborne_part(data: FlightData) -> Airborne:
         # lowest level this way, which costs data but no accuracy
         ground = float(np.percentile(z_smooth[known], 1.0))
         mask = airborne_mask(data.t_y, z_smooth, ground + height) & known
+        if data.valid_y is not None:
+            mask &= data.valid_y  # where PX4 flew the logged command (px4_logs)
         if not mask.any():
             raise UserError(
                 f"bag {bag}: never airborne (smoothed altitude never more than {height:.2f} m above the "
@@ -674,10 +681,13 @@ class StartPoint:
     x_scale: list[float]
 
 
-def initial_guess(problem: _Problem, data: FlightData, air: Airborne, g: float, prior: PlantParams) -> StartPoint:
-    """Step 3: a from the hover trim (a u_trim = g), b from the prior, tau from a coarse scan."""
+def initial_guess(
+    problem: _Problem, data: FlightData, air: Airborne, g: float, prior: PlantParams, a_start: float | None = None
+) -> StartPoint:
+    """Step 3: a from the hover trim (a u_trim = g) unless ``a_start`` gives it (a PX4 log's hover thrust
+    estimate), b from the prior, tau from a coarse scan."""
     u_air = np.interp(data.t_y[air.mask], problem.t_grid, problem.u_grid)
-    a0 = g / max(float(np.median(u_air)), 1e-3)
+    a0 = g / max(float(np.median(u_air)), 1e-3) if a_start is None or not math.isfinite(a_start) else a_start
     a0 = min(max(a0, g * 1.05), g * 50)
     b0 = min(max(prior.zeta / prior.m, B_BOUNDS[0] * 2), B_BOUNDS[1] / 2)
     lower = [math.log(TAU_BOUNDS[0]), g * 1.0001, B_BOUNDS[0]]
@@ -821,8 +831,11 @@ def fit_flight(
     window_s: float | None = None,
     keep_trace: bool = False,
     normalise: bool = True,
+    tmax_over_m_start: float | None = None,
 ) -> FlightFit:
     """Fit (tau, Tmax/m, zeta/m) to one flight; mass_kg scales them to (m, Tmax, zeta).
+
+    ``tmax_over_m_start``: where the fit of Tmax/m starts (default: g over the median airborne command).
 
     ``normalise``: divide the z' and z'' terms of J by the noise gain of their smoothing filter, so
     alpha1 and alpha2 weigh terms of equal measurement noise (False: the paper's raw units).
@@ -839,7 +852,7 @@ def fit_flight(
         warnings.append(air.warning)
     windows, n_win, short = fit_windows(data, air, window_s, warnings)
     problem = _Problem(data, windows, air.period_s, air.sg_len, alpha1, alpha2, g, normalise)
-    start = initial_guess(problem, data, air, g, prior)
+    start = initial_guess(problem, data, air, g, prior, tmax_over_m_start)
     best = least_squares_fit(problem, start, data.bag)
     groups = windows.shape[0]
     ci = cluster_robust_intervals(best, cluster_labels(problem, short), groups, g)

@@ -35,7 +35,7 @@ from altitude_lqg.identification import (
     summarize,
 )
 from altitude_lqg.model import load_plant
-from altitude_lqg.px4_logs import PX4_SOURCES, THRUST_MODEL_PARAM, is_px4_bag, is_ulog, load_px4_flight
+from altitude_lqg.px4_logs import PX4_SOURCES, fit_px4_flight, is_px4_bag, is_ulog, read_px4
 from altitude_lqg.sensors import SOURCES
 
 PROG = "identify"
@@ -103,8 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--thrust-model-factor",
         type=_unit_interval,
         metavar="F",
-        help=f"PX4 only: thrust curve factor {THRUST_MODEL_PARAM} in [0, 1] (thrust ~ (1 - F) u + F u^2); "
-        "default: the ULog's parameter, else 0",
+        help="PX4 only: the residual thrust curvature F in [0, 1] left after PX4's THR_MDL_FAC linearisation "
+        "(thrust ~ (1 - F) c + F c^2 of PX4's setpoint c; the bridge's thrust_model_factor); default: estimated "
+        "where the flight's thrust spans enough, else 0 (said in the report)",
     )
     p.add_argument(
         "--alpha1",
@@ -134,9 +135,19 @@ def _report(fits: list[FlightFit], summary: dict) -> str:
         if "format" in f.info:
             lines.append(
                 f"  {f.info['format']}: thrust {f.info['thrust_topic']}, altitude {f.info['altitude_topic']}, tilt "
-                f"{f.info['attitude_topic'] or 'none'}; {THRUST_MODEL_PARAM} = {f.info['thrust_model_factor']:g} "
+                f"{f.info['attitude_topic'] or 'none'}; windows where {f.info['windows_from']}; {f.info['clock']}"
+            )
+            lines.append(
+                f"  residual thrust curvature (thrust_model_factor) r = {f.info['thrust_model_factor']:.3f} "
                 f"({f.info['thrust_model_from']})"
             )
+            if f.info.get("thr_mdl_fac_note"):
+                lines.append(f"  {f.info['thr_mdl_fac_note']}")
+            if "hover_thrust_estimate" in f.info:
+                lines.append(
+                    f"  PX4's hover thrust estimate {f.info['hover_thrust_estimate']:.3f}: g / thrust = "
+                    f"{f.info['tmax_over_m_from_hover_thrust']:.3f} m/s^2 ({100 * f.info['hover_thrust_check']:+.1f} %)"
+                )
         elif f.info:
             lines.append(f"  thrust {f.info['thrust_topic']} (command times: {f.info['command_times']})")
         if f.short_flight:
@@ -195,10 +206,17 @@ def run(args: argparse.Namespace) -> int:
 
     for i, bag in enumerate(args.bags, 1):
         say(f"[{i}/{n}] {bag}: reading")
+        fit_kw = dict(
+            mass_from=mass_from,
+            alpha1=args.alpha1,
+            alpha2=args.alpha2,
+            prior=plant_file.nominal,
+            keep_trace=plot_dir is not None,
+        )
         if is_ulog(bag) or is_px4_bag(bag):
-            data = load_px4_flight(
-                bag, args.source, args.thrust_topic, args.altitude_topic, args.attitude_topic, args.thrust_model_factor
-            )
+            sig = read_px4(bag, args.source, args.thrust_topic, args.altitude_topic, args.attitude_topic)
+            say(f"[{i}/{n}] {bag}: fitting {sig.source} altitude and the thrust curvature")
+            fit = fit_px4_flight(sig, mass, args.thrust_model_factor, g=g, **fit_kw)
         else:
             if args.source in PX4_SOURCES or args.attitude_topic or args.thrust_model_factor is not None:
                 raise UserError(
@@ -206,17 +224,8 @@ def run(args: argparse.Namespace) -> int:
                     "--thrust-model-factor apply to PX4 logs only"
                 )
             data = load_flight(bag, args.source, args.thrust_topic, args.altitude_topic)
-        say(f"[{i}/{n}] {bag}: fitting {data.source} altitude")
-        fit = fit_flight(
-            data,
-            mass,
-            mass_from=mass_from,
-            g=g,
-            alpha1=args.alpha1,
-            alpha2=args.alpha2,
-            prior=plant_file.nominal,
-            keep_trace=plot_dir is not None,
-        )
+            say(f"[{i}/{n}] {bag}: fitting {data.source} altitude")
+            fit = fit_flight(data, mass, g=g, **fit_kw)  # type: ignore[arg-type]
         for w in fit.warnings:
             print(f"{PROG}: warning: {bag}: {w}", file=sys.stderr)
         if plot_dir is not None:

@@ -69,11 +69,15 @@ def climb_descent_reference(
 
 
 class _RecordingController:
-    """Wraps the digital controller and keeps every measurement it is corrected with, by tick."""
+    """Wraps the digital controller and keeps every measurement it is corrected with, by tick; with
+    ``hold_ticks`` > 1 the plant gets the command of every hold_ticks-th tick, held (a bridge that passes
+    the latest command on at a lower rate: the controller's observer still predicts with its own)."""
 
-    def __init__(self, ctl: DigitalController) -> None:
+    def __init__(self, ctl: DigitalController, hold_ticks: int = 1) -> None:
         self.ctl = ctl
         self.tick = 0
+        self.hold_ticks = max(1, int(hold_ticks))
+        self.held: np.ndarray | float = 0.0
         self.samples: list[tuple[int, np.ndarray]] = []
 
     def correct(self, y: np.ndarray, gain: ObserverGain) -> np.ndarray:
@@ -82,8 +86,10 @@ class _RecordingController:
 
     def update(self, r: np.ndarray | float) -> np.ndarray:
         u = self.ctl.update(r)
+        if self.tick % self.hold_ticks == 0:
+            self.held = np.array(u, dtype=float, copy=True)
         self.tick += 1
-        return u
+        return self.held if self.hold_ticks > 1 else u
 
     @property
     def z(self) -> np.ndarray:
@@ -117,11 +123,13 @@ def simulate_flights(
     process_noise_n: float = 0.0,
     z0_m: float = 0.0,
     sensor: SensorSpec | None = None,
+    command_hold_ticks: int = 1,
 ) -> list[SyntheticFlight]:
     """Fly each plant of ``plants`` (one batch, one time grid, independent noise) with the controller
     designed for the nominal plant, ``source`` in the loop, all sensors at their default noise.
     ``z0_m`` > 0 starts in hover at that altitude (a recording started in flight). ``sensor``
-    replaces the default spec of the source in the loop (recorded under ``source``)."""
+    replaces the default spec of the source in the loop (recorded under ``source``).
+    ``command_hold_ticks``: the plant flies every n-th command, held (the px4_bridge's setpoint rate)."""
     if source not in ONBOARD_SOURCES:
         raise ValueError(f"source must be one of {ONBOARD_SOURCES}, got {source!r}")
     plist = list(plants)
@@ -130,7 +138,7 @@ def simulate_flights(
     reference = reference or climb_descent_reference(duration_s)
     ctl = DigitalController(gains, batch=n)
     ctl.reset(z=z0_m, thrust_n=gains.hover_thrust_n if z0_m > 0 else None)
-    rec = _RecordingController(ctl)
+    rec = _RecordingController(ctl, command_hold_ticks)
     res = simulate(
         plist,
         gains,
