@@ -44,6 +44,11 @@ brakes to a slow descent (``failsafe_descent_mps``) on the dead-reckoned velocit
 gate), gating pauses for ``gate_settle_s`` and control resumes. Before the first measurement the
 output ramps from trim to ``u_trim - failsafe_margin`` (on the ground the vehicle stays there).
 
+Hold (:meth:`AltitudeEstimator.set_hold`, from the px4_bridge's PX4 state): while PX4 does not fly the
+commands the observer is corrected and predicted with the thrust flown (else the learnt hover command),
+the integrator does not integrate and the reference waits at the estimate; on release the integrator is
+set so that the law's command equals the thrust flown (bumpless), and the reference moves on from there.
+
 Each tick advances the observer and integrator over the measured time since the last tick (whole
 design periods, the previous command held) and corrects each queued sample at its stamp on the way,
 so a late or starved timer neither slows the model down nor meets a burst of samples with a stale
@@ -264,6 +269,10 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
         self.active_residual_m = 0.0  # latest accepted innovation of the active source
         self.nonfinite_guard = 0
         self.resyncs = 0
+        self.held = False  # PX4 does not fly the commands (set_hold)
+        self._hold_u: float | None = None
+        self._release = False  # the first tick after a hold: bumpless start
+        self.holds = 0
         self.events: list[str] = []  # human-readable log lines for the node to emit, drained by it
         self.clock = TickClock(gains.dt, self.events)
 
@@ -311,6 +320,21 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
         return changed
 
     # -- inputs ----------------------------------------------------------------------------------
+
+    def set_hold(self, held: bool, applied_u: float | None = None) -> None:
+        """PX4 flies the vehicle, not these commands (``held``), with the thrust fraction ``applied_u`` when
+        known (None or NaN: not known, the learnt hover command is assumed). Takes effect at the next tick."""
+        held = bool(held)
+        if held != self.held:
+            self.holds += held
+            self._release = not held
+            self.events.append(
+                "PX4 does not fly the commands: holding (no integration)"
+                if held
+                else "PX4 flies the commands again: control resumes from the thrust it flew"
+            )
+        self.held = held
+        self._hold_u = float(applied_u) if applied_u is not None and math.isfinite(applied_u) else None
 
     def submit(
         self, source: str, value: float | str, stamp_s: float, now_s: float, std_m: float | None = None
@@ -371,11 +395,15 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
                 self._apply(self.sources[name], y, now_s)
         self._select(now_s)
         self._advance_reference(dt)
-        if self.active is None or not self.initialised:
+        if self.held and self.active is not None and self.initialised:
+            u, sat = self._tick_held(periods), False
+        elif self.active is None or not self.initialised:
             u = self._failsafe(now_s, 1)
             sat = False
         else:
             self._fs_since = None
+            if self._release:
+                self._bumpless_start()
             u = self.ctl.update(self._r_m)
             sat = self.ctl.u_cmd != u
             ctl = self.ctl
@@ -398,6 +426,26 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
 
     def _clip(self, u: float) -> float:
         return min(max(u, self.config.u_min), self.config.u_max)
+
+    def _tick_held(self, periods: int) -> float:
+        """A tick while PX4 flies (set_hold): the observer predicted with the thrust flown, no integration,
+        the reference at the estimate; the command is the thrust flown."""
+        ctl = self.ctl
+        flown = self.u_hover if self._hold_u is None else self._hold_u
+        u = self._clip(flown)
+        self._hold(flown, periods, integrate=False)
+        ctl.r_filtered = float(ctl.z)
+        self._r_m = float(ctl.z) if self.config.max_climb_rate_mps > 0 else self._r_m
+        ctl.u = ctl.u_cmd = u
+        return u
+
+    def _bumpless_start(self) -> None:
+        """On release: the integrator that makes the law give the last command at the estimate's altitude."""
+        self._release = False
+        ctl, (kz, kv, kt, ki) = self.ctl, (float(k) for k in self.gains.kd)
+        if ki != 0.0:
+            rf = float(ctl.z)
+            ctl.x_i = (float(self.gains.u_trim) - self.u - kz * (ctl.z - rf) - kv * ctl.v - kt * ctl.dt_n) / ki
 
     def status(self, now_s: float) -> dict[str, object]:
         """Everything the diagnostics report, as plain values."""
@@ -427,6 +475,8 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
             "u_hover": self.u_hover,
             "multi_period_ticks": self.clock.multi_period_ticks,
             "clock_jumps": self.clock.clock_jumps,
+            "px4_hold": self.held,
+            "holds": self.holds,
         }
         for name, s in self.sources.items():
             age = now_s - s.last_arrival

@@ -26,6 +26,12 @@ there would move the frame by that error). Such a sample is applied with the fil
 uncertainty opened up (``model_resets``, :meth:`~altitude_lqg.fusion.FusedFilter.open_motion_uncertainty`).
 
 Take-off needs the reference's frame zero: ``frame_samples`` samples of it averaged on the ground.
+
+Hold (:meth:`FusedEstimator.set_hold`, from the px4_bridge's PX4 state): while PX4 does not fly this
+controller's commands (not engaged yet, a pilot's mode, PX4's failsafe) the samples are still fused, the
+filter is predicted with the thrust flown when known (else the learnt hover command: PX4 holds the
+vehicle), the reference waits at the estimate, the integrator and the flight phase stand still, and the
+command is the thrust flown; on release the law starts from it through the command's roll-off.
 """
 
 from __future__ import annotations
@@ -151,6 +157,9 @@ class FusedEstimator(SetpointMixin):
         self.failsafe_entries = 0
         self.setpoints_rejected = 0
         self.setpoints_clamped = 0
+        self.held = False  # PX4 does not fly the commands (set_hold)
+        self._hold_u: float | None = None
+        self.holds = 0
         if self.fused.initial_altitude_m > 0:
             self.flight.start_airborne(self.fused.initial_altitude_m)
             # hovering there until a setpoint arrives (a setpoint of 0 would land it)
@@ -192,6 +201,21 @@ class FusedEstimator(SetpointMixin):
         return changed
 
     # -- inputs ----------------------------------------------------------------------------------
+
+    def set_hold(self, held: bool, applied_u: float | None = None) -> None:
+        """PX4 flies the vehicle, not these commands (``held``), with the thrust fraction ``applied_u``
+        when known (None or NaN: not known; PX4 holds the vehicle on its hover thrust). Takes effect at
+        the next tick; see the module docstring."""
+        held = bool(held)
+        if held != self.held:
+            self.holds += held
+            self.events.append(
+                "PX4 does not fly the commands: holding (no integration, no phase change)"
+                if held
+                else "PX4 flies the commands again: control resumes from the thrust it flew"
+            )
+        self.held = held
+        self._hold_u = float(applied_u) if applied_u is not None and math.isfinite(applied_u) else None
 
     def submit(
         self, source: str, value: float | str, stamp_s: float, now_s: float, std_m: float | None = None
@@ -245,7 +269,9 @@ class FusedEstimator(SetpointMixin):
             self._apply_velocity(source, v, stamp, now_s)
         self._select(now_s)
         self.filter.set_gps_only(not any(self._healthy(s, now_s) for s in SOURCES if s != "gps"))
-        if self.active is None and self.flight.phase != LANDED:
+        if self.held:
+            u = self._tick_held()
+        elif self.active is None and self.flight.phase != LANDED:
             # nothing lost before the first sample of a start in the air: hold the state and the hover
             # command (dead-reckoning a descent would move the frame the first sample then anchors)
             u = self._failsafe(now_s) if self._seen_sample else self._await_first_sample()
@@ -263,6 +289,20 @@ class FusedEstimator(SetpointMixin):
             failsafe=self.active is None and self._seen_sample,
             saturated=self.flight.u_cmd != u,
         )
+        return u
+
+    def _tick_held(self) -> float:
+        """A tick while PX4 flies (set_hold): the command is the thrust flown (idle on the ground), the
+        filter predicted with it, the reference at the estimate, x_I and the phase as they are."""
+        fl = self.flight
+        lo, hi = fl.flight_bounds()
+        if fl.phase == LANDED:
+            u = min(max(fl.limits.idle_thrust, self.config.u_min), self.config.u_max)
+        else:
+            u = min(max(float(fl.hover_command()) if self._hold_u is None else self._hold_u, lo), hi)
+            fl.traj.reset(float(self.filter.z))  # no step of the reference on release
+        fl.u = fl.u_cmd = fl.u_roll = u  # the roll-off starts from it on release
+        self.filter.predict(fl.filter_input(u if self._hold_u is None else self._hold_u))
         return u
 
     def _can_take_off(self) -> bool:
@@ -444,6 +484,8 @@ class FusedEstimator(SetpointMixin):
             "phase": self.phase,
             "disturbance_n": float(f.disturbance_n),
             "model_resets": self.model_resets,
+            "px4_hold": self.held,
+            "holds": self.holds,
             "frame_std_m": self._frame_std_m if self.flight.phase != LANDED else f.frame_std_m(),
             "z_std_m": f.z_std_m(),
         }

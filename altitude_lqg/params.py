@@ -96,6 +96,22 @@ CONTROLLER: tuple[Param, ...] = (
         read_only=True,
     ),
     _p(
+        "px4_state_topic",
+        "PX4's state from px4_bridge (std_msgs/Float64MultiArray [engaged, armed, landed, nav_state, "
+        "thrust_flown]): while PX4 does not fly the commands the estimator holds (no integration, no phase "
+        "change; '' = off)",
+        default="px4/state",
+        read_only=True,
+    ),
+    _p(
+        "px4_state_timeout_s",
+        "px4_state_topic silent this long after it has spoken: held (the bridge is gone)",
+        default=0.5,
+        unit="s",
+        lo=0.05,
+        hi=10.0,
+    ),
+    _p(
         "reference_pressure_pa",
         "pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa)",
         default=0.0,

@@ -15,6 +15,8 @@
     slam_topic: "slam/pose"  # SLAM pose topic [read-only]
     slam_msg_type: "pose"  # message type on slam_topic (pose, odometry) [read-only]
     px4_topic: "px4/altitude"  # PX4 altitude topic (geometry_msgs/PoseWithCovarianceStamped, as px4_bridge publishes: z up, covariance[14] = epv^2, stamp = PX4's sample time) [read-only]
+    px4_state_topic: "px4/state"  # PX4's state from px4_bridge (std_msgs/Float64MultiArray [engaged, armed, landed, nav_state, thrust_flown]): while PX4 does not fly the commands the estimator holds (no integration, no phase change; '' = off) [read-only]
+    px4_state_timeout_s: 0.5  # px4_state_topic silent this long after it has spoken: held (the bridge is gone) [s]
     reference_pressure_pa: 0.0  # pressure at altitude 0 (0 = first sample, else within the valid pressures from 1000 Pa) [Pa] [read-only]
     gps_home_samples: 10  # GPS fixes averaged for the home altitude [read-only]
     gate_sigma: 6.0  # innovation gate, multiples of the innovation std
@@ -95,7 +97,7 @@
       latency_s: 0.03  # fused: slam latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     px4:
-      rate_hz: 100.0  # px4 sample rate the observer assumes [Hz]
+      rate_hz: 50.0  # px4 sample rate the observer assumes [Hz]
       noise_std_m: 0.01  # px4 altitude noise std [m]
       input_noise_scale: 1.0e-05  # px4 observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.3  # px4 timeout -> fallback [s]

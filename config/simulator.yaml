@@ -75,7 +75,7 @@
       frozen: false  # fault injection: slam repeats its last value
     px4:
       enabled: false  # publish the px4 sensor
-      rate_hz: 100.0  # px4 sample rate [Hz]
+      rate_hz: 50.0  # px4 sample rate [Hz]
       noise_std_m: 0.01  # px4 white altitude noise std [m]
       latency_s: 0.0  # px4 delay of each sample [s]
       drift_std_m_per_sqrt_s: 0.0  # px4 random-walk bias [m/sqrt(s)]

@@ -249,7 +249,8 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
           f"{st['model_resets']} model resets")
     assert st[f"{source}.faults"] == 0
     assert st["model_resets"] == 0  # slam: 1 at a 3 m/s^2 take-off, 2 before d learnt the climb's drag error
-    assert np.abs(err).max() < {"slam": 0.075, "px4": 0.04}[source]  # measured: slam 0.068 m, px4 0.034 m
+    # measured: slam 0.068 m, px4 0.047 m (at PX4's 50 Hz, issue 27; 0.034 m at 100 Hz)
+    assert np.abs(err).max() < {"slam": 0.075, "px4": 0.05}[source]
     assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: +0.3 / +0.2 cm (was -2.6 / -1.6 cm)
 
 

@@ -91,6 +91,7 @@ class AltitudeControllerNode(Node):
         self.conv_slam = SlamConverter()
         self.conv_px4 = SlamConverter()
         self._make_topics(v)
+        self._px4_state: tuple[float, bool, float] | None = None  # arrival, engaged, thrust flown
         self._next_estimate = -math.inf
         self._next_diag = -math.inf
         self._last_tick_t: float | None = None
@@ -124,6 +125,8 @@ class AltitudeControllerNode(Node):
             (Float64, "altitude_setpoint", self._on_setpoint, qos),
         ):
             self.create_subscription(msg_type, topic, shutdown_safe(callback), profile, qos_overriding_options=over)
+        if v["px4_state_topic"]:
+            self.create_subscription(Float64MultiArray, v["px4_state_topic"], shutdown_safe(self._on_px4_state), qos)
         self.thrust_pub = self.create_publisher(Float64, "thrust_cmd", stream_qos(self.lockstep))
         self.setpoint_pub = self.create_publisher(Vector3Stamped, "thrust_setpoint", stream_qos(self.lockstep))
         self.estimate_pub = self.create_publisher(Odometry, "altitude_estimate", qos)
@@ -236,6 +239,24 @@ class AltitudeControllerNode(Node):
         std = math.sqrt(variance) if variance > 0.0 else None
         self._submit("px4", self.conv_px4(float(msg.pose.pose.position.z)), msg.header.stamp, std)
 
+    def _on_px4_state(self, msg: Float64MultiArray) -> None:
+        """px4_bridge's [engaged, armed, landed, nav_state, thrust_flown]: held while PX4 does not fly us."""
+        data = list(msg.data)
+        if len(data) < 5:
+            self.get_logger().warning(f"px4 state with {len(data)} values rejected (5 expected)",
+                                      throttle_duration_sec=2.0)
+            return
+        self._px4_state = (self._now(), data[0] > 0.5, float(data[4]))
+
+    def _apply_px4_state(self, now: float) -> None:
+        st = self._px4_state
+        if st is None:
+            return  # no px4_bridge: nothing to hold for
+        arrived, engaged, flown = st
+        stale = now - arrived > float(self._values["px4_state_timeout_s"])
+        assert self.estimator is not None
+        self.estimator.set_hold(stale or not engaged, None if stale else flown)
+
     def _on_setpoint(self, msg: Float64) -> None:
         assert self.estimator is not None
         reason = self.estimator.set_setpoint(float(msg.data))
@@ -274,6 +295,7 @@ class AltitudeControllerNode(Node):
         self._last_tick_t = now
         est = self.estimator
         assert est is not None
+        self._apply_px4_state(now)
         u = float(est.tick(now))
         self._thrust_msg.data = u
         self._stamped_msg.vector.z = u
