@@ -534,7 +534,9 @@ def bridge_alive(procs: ProcessSet) -> bool:
 @pytest.mark.slow
 def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environment: dict[str, str]) -> None:
     """The horizontal hold; with UXRCE_DDS_SYNCT off (PX4's stamps since its boot, mapped by reception
-    time: issue 27, item 9), and PX4's z turning invalid (the altitude stale: the stream stops)."""
+    time: issue 27, item 9), PX4's THR_MDL_FAC wrong (0 on motors of curvature 0.3) and not corrected
+    (thrust_model_factor 0: the controller's learnt trim absorbs it, issue 27, item 1), and PX4's z
+    turning invalid (the altitude stale: the stream stops)."""
     force = np.array([0.4, -0.3])  # N, from 4 s
     kp = 0.8
     obs = Px4Observer()
@@ -547,6 +549,7 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
                     "disturbance_start_s": 4.0,
                     "z_invalid_from_s": 20.0,
                     "timesync": False,
+                    "thr_mdl_fac": 0.0,
                 },
                 bridge={"horizontal_hold": True, "hold_kp": kp, "hold_kd": 1.6, "engage_on_start": True},
             )
@@ -567,7 +570,10 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
             assert before < 0.01
             np.testing.assert_allclose(end, expected, rtol=0.05, atol=0.005)
             assert drift < 0.01
-            assert np.abs(z[t > 10.0] - 2.0).max() < 0.1  # the tilt keeps its vertical share
+            hover = z[t > 10.0]
+            print(f"THR_MDL_FAC wrong, not corrected: hover mean {hover.mean():.3f} m, max |e| "
+                  f"{np.abs(hover - 2.0).max():.3f} m")
+            assert np.abs(hover - 2.0).max() < 0.1  # the tilt keeps its vertical share
             _, _, d = obs.last_bridge_diag()
             assert d["px4_timesync"] == "False" and "no PX4 timesync_status" in d["px4_clock"], d
             # boot-time stamps mapped exactly (no transport delay in lockstep): the sample grid, 5 ms old
@@ -591,18 +597,20 @@ def test_horizontal_hold_against_a_horizontal_force(tmp_path: Path, px4_environm
 @pytest.mark.slow
 def test_two_vehicles_side_by_side(tmp_path: Path, px4_environment: dict[str, str]) -> None:
     """Issue 27, item 10: two fake PX4s (px4_1 and px4_2, system ids 2 and 3, each its own lockstep clock),
-    two bridges and two controllers in namespaces uav1 and uav2; each flies its own vehicle."""
-    vehicles = {"uav1": ("px4_1", 2, 2.0), "uav2": ("px4_2", 3, 1.5)}
+    two bridges and two controllers in namespaces uav1 and uav2; each flies its own vehicle. uav1 has
+    THR_MDL_FAC right (0.3 on motors of curvature 0.3), uav2 wrong (0) with the bridge's
+    thrust_model_factor at the residual 0.3 that identify finds (issue 27, item 1)."""
+    vehicles = {"uav1": ("px4_1", 2, 2.0, 0.3, 0.0), "uav2": ("px4_2", 3, 1.5, 0.0, 0.3)}
     observers = {ns: Px4Observer(f"/{ns}", clock_topic=f"/{ns}/clock") for ns in vehicles}
     try:
         with ProcessSet(log_dir(tmp_path), env=px4_environment) as procs:
-            for ns, (px4_ns, sys_id, _) in vehicles.items():
+            for ns, (px4_ns, sys_id, _, thr_mdl_fac, residual) in vehicles.items():
                 ack = f"/{ns}/px4_bridge/lockstep_ack"
                 fake = {"px4_namespace": px4_ns, "system_id": sys_id, "clock_topic": f"/{ns}/clock",
-                        "lockstep_ack_topic": ack, "seed": sys_id}
+                        "lockstep_ack_topic": ack, "seed": sys_id, "thr_mdl_fac": thr_mdl_fac}
                 procs.start(f"fake_{ns}", node_argv_path(FAKE, fake, ns=f"/{ns}"))
                 bridge = {"lockstep": True, "px4_namespace": px4_ns, "target_system": sys_id,
-                          "clock_topic": f"/{ns}/clock", "engage_on_start": True}
+                          "clock_topic": f"/{ns}/clock", "engage_on_start": True, "thrust_model_factor": residual}
                 procs.start(f"bridge_{ns}", node_argv(BRIDGE_MODULE, bridge, ns=f"/{ns}"))
                 ctl = {"lockstep": True, "use_sim_time": True, "sensor_source": "px4", "source_priority": ["px4"]}
                 procs.start(f"ctl_{ns}", node_argv(CTL_MODULE, ctl, ns=f"/{ns}",
@@ -621,7 +629,8 @@ def test_two_vehicles_side_by_side(tmp_path: Path, px4_environment: dict[str, st
                 s = obs.last()
                 hover = z[t > 7.0]
                 print(f"\n{ns}: nav_state {s['nav_state']:.0f}, hover {hover.mean():.3f} m (setpoint "
-                      f"{vehicles[ns][2]}), {s['commands']:.0f} commands, {s['ignored_commands']:.0f} ignored")
+                      f"{vehicles[ns][2]}, THR_MDL_FAC {vehicles[ns][3]}, thrust_model_factor {vehicles[ns][4]}), "
+                      f"{s['commands']:.0f} commands, {s['ignored_commands']:.0f} ignored")
                 assert s["nav_state"] == 14 and s["arming_state"] == ARMING_STATE_ARMED
                 assert s["ignored_commands"] == 0 and s["commands"] == 2
                 assert np.abs(hover - vehicles[ns][2]).max() < 0.1
