@@ -323,6 +323,9 @@ def test_handshake_takeoff_pilot_step_and_thrust_loss(tmp_path: Path, px4_enviro
             assert np.all(nav == NAVIGATION_STATE_POSCTL) and np.ptp(x_i) < 1e-9, (nav, np.ptp(x_i))
             with obs._px4_lock:
                 ps = np.array([(tt, *dd) for tt, dd in obs.px4_state])
+            # PX4's land detector in px4/state: landed before the take-off, airborne in hover
+            assert np.all(ps[(ps[:, 0] > 0.5) & (ps[:, 0] < 2.0), 3] == 1.0)
+            assert np.all(ps[(ps[:, 0] > 8.0) & (ps[:, 0] < PILOT_S[0]), 3] == 0.0)
             in_pilot = (ps[:, 0] > PILOT_S[0] + 0.05) & (ps[:, 0] < PILOT_S[1] - 0.01)
             assert np.all(ps[in_pilot, 1] == 0.0) and np.all(np.isnan(ps[in_pilot, 5]))  # PX4's thrust unknown
             # the hand-back: PX4's last thrust of its own against the first the bridge's stream makes it fly

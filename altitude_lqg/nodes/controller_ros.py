@@ -92,6 +92,7 @@ class AltitudeControllerNode(Node):
         self.conv_px4 = SlamConverter()
         self._make_topics(v)
         self._px4_state: tuple[float, bool, float] | None = None  # arrival, engaged, thrust flown
+        self.px4_state_rejected = 0
         self._next_estimate = -math.inf
         self._next_diag = -math.inf
         self._last_tick_t: float | None = None
@@ -242,8 +243,9 @@ class AltitudeControllerNode(Node):
     def _on_px4_state(self, msg: Float64MultiArray) -> None:
         """px4_bridge's [engaged, armed, landed, nav_state, thrust_flown]: held while PX4 does not fly us."""
         data = list(msg.data)
-        if len(data) < 5:
-            self.get_logger().warning(f"px4 state with {len(data)} values rejected (5 expected)",
+        if len(data) < 5 or not all(math.isfinite(v) for v in data[:4]):
+            self.px4_state_rejected += 1
+            self.get_logger().warning(f"px4 state {data!r} rejected (5 values expected, the first 4 finite)",
                                       throttle_duration_sec=2.0)
             return
         self._px4_state = (self._now(), data[0] > 0.5, float(data[4]))
@@ -349,6 +351,7 @@ class AltitudeControllerNode(Node):
         out.update(self.timing.values(time.monotonic()))
         out["clock.repeats"] = str(self.clock_repeats)
         out["clock.backwards"] = str(self.clock_backwards)
+        out["px4_state.rejected"] = str(self.px4_state_rejected)
         return out
 
     def _publish_diagnostics(self, now: float) -> None:
