@@ -48,7 +48,6 @@ from altitude_lqg.robustness import (
 )
 from altitude_lqg.sensors import SensorSpec
 
-
 # the filter's force model analysed: (schedule class, None for the sources' own; adaptation level, 0 calm .. 1 fastest)
 Setting = tuple[str | None, float]
 CALM: Setting = (None, 0.0)

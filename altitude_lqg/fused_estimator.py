@@ -29,6 +29,12 @@ the filter's latency buffer (``max_measurement_age_s``, at most 10 s) is refused
 within its timeout, is not faulted and its bias is known; a faulted source serves again after
 ``recovery_s``, its bias re-anchored at its first sample then. Take-off needs the reference's frame zero:
 ``frame_samples`` samples of it averaged on the ground.
+
+Hold (:meth:`FusedEstimator.set_hold`, from the px4_bridge's PX4 state): while PX4 does not fly this
+controller's commands (not engaged yet, a pilot's mode, PX4's failsafe) the samples are still fused, the
+filter is predicted with the thrust flown when known (else the learnt hover command: PX4 holds the
+vehicle), the reference waits at the estimate, the integrator and the flight phase stand still, and the
+command is the thrust flown; on release the law starts from it through the command's roll-off.
 """
 
 from __future__ import annotations
@@ -46,20 +52,27 @@ from altitude_lqg.estimator_common import SetpointMixin, TickClock
 from altitude_lqg.flight import LANDED, PHASES, FlightController, FlightLimits
 from altitude_lqg.fusion import (
     BIAS,
-    D,
-    Z,
     DEFAULT_BIAS_RW,
     DEFAULT_SCHEDULE,
     SCHEDULE_CLASSES,
-    V,
+    D,
     ForceModel,
     FusedFilter,
     FusionModel,
     FusionNoise,
     SourceNoise,
+    V,
+    Z,
     steady_state,
 )
-from altitude_lqg.innovation_monitor import FAULT, FRAME_RESET, MODEL_ERROR, VERDICTS, InnovationMonitor, MonitorSettings
+from altitude_lqg.innovation_monitor import (
+    FAULT,
+    FRAME_RESET,
+    MODEL_ERROR,
+    VERDICTS,
+    InnovationMonitor,
+    MonitorSettings,
+)
 from altitude_lqg.sensors import SOURCES
 from altitude_lqg.trajectory import TrajectoryLimits
 from altitude_lqg.validation import REASONS, SampleValidator
@@ -422,11 +435,19 @@ class FusedCore:
                 self._fast_floor[cls] = (float(p[V, V]), float(p[D, D]))
         return self._fast_floor[cls]
 
-    def step(self, now_s: float, setpoint_m: float | np.ndarray, extra_periods: int = 0) -> np.ndarray:
+    def step(
+        self,
+        now_s: float,
+        setpoint_m: float | np.ndarray,
+        extra_periods: int = 0,
+        held: bool = False,
+        held_u: float | None = None,
+    ) -> np.ndarray:
         """Select, schedule, control: the command of every vehicle (finite, within [u_min, u_max]).
 
         ``extra_periods``: design periods before this one that were not ticked (a late tick: the plant held
-        the last command meanwhile)."""
+        the last command meanwhile). ``held``: PX4 flies, not these commands (:meth:`FusedEstimator.set_hold`;
+        one vehicle), with the thrust fraction ``held_u`` when known."""
         f, fl = self.filter, self.flight
         for _ in range(extra_periods):
             f.predict(fl.filter_input(fl.u))
@@ -435,6 +456,8 @@ class FusedCore:
         if changed:
             self._select(now_s, self._healthy)
         self._schedule(self._healthy, now_s, changed)
+        if held:
+            return self._step_held(held_u)
         phase = self.phase
         none = self.active == NONE
         u_over = None
@@ -478,6 +501,22 @@ class FusedCore:
                                   self.config.u_max), u)
             self._event(bad, "non-finite estimate: failsafe command")
         return u
+
+    def _step_held(self, applied_u: float | None) -> np.ndarray:
+        """A tick while PX4 flies: the command is the thrust flown (idle on the ground), the filter predicted
+        with it, the reference at the estimate (no step on release), x_I and the phase as they are."""
+        if self.n is not None:
+            raise ValueError("a hold is one vehicle's (the node's), not a batch's")
+        f, fl = self.filter, self.flight
+        lo, hi = fl.flight_bounds()
+        if fl.phase == LANDED:
+            u = min(max(fl.limits.idle_thrust, self.config.u_min), self.config.u_max)
+        else:
+            u = min(max(float(fl.hover_command()) if applied_u is None else applied_u, lo), hi)
+            fl.traj.reset(float(f.z))
+        fl.u = fl.u_cmd = fl.u_roll = u  # the roll-off starts from it on release
+        f.predict(fl.filter_input(u if applied_u is None else applied_u))
+        return np.array([u])
 
     def _can_take_off(self) -> np.ndarray:
         act = self.active
@@ -539,6 +578,9 @@ class FusedEstimator(SetpointMixin):
         self.ticks = 0
         self.setpoints_rejected = 0
         self.setpoints_clamped = 0
+        self.held = False  # PX4 does not fly the commands (set_hold)
+        self._hold_u: float | None = None
+        self.holds = 0
         if self.fused.initial_altitude_m > 0:
             # hovering there until a setpoint arrives (a setpoint of 0 would land it)
             self._setpoint_m = min(max(self.fused.initial_altitude_m, cfg.min_altitude_m), cfg.max_altitude_m)
@@ -609,6 +651,21 @@ class FusedEstimator(SetpointMixin):
 
     # -- inputs ----------------------------------------------------------------------------------
 
+    def set_hold(self, held: bool, applied_u: float | None = None) -> None:
+        """PX4 flies the vehicle, not these commands (``held``), with the thrust fraction ``applied_u``
+        when known (None or NaN: not known; PX4 holds the vehicle on its hover thrust). Takes effect at
+        the next tick; see the module docstring."""
+        held = bool(held)
+        if held != self.held:
+            self.holds += held
+            self.events.append(
+                "PX4 does not fly the commands: holding (no integration, no phase change)"
+                if held
+                else "PX4 flies the commands again: control resumes from the thrust it flew"
+            )
+        self.held = held
+        self._hold_u = float(applied_u) if applied_u is not None and math.isfinite(applied_u) else None
+
     def submit(
         self, source: str, value: float | str, stamp_s: float, now_s: float, std_m: float | None = None
     ) -> str | None:
@@ -667,7 +724,7 @@ class FusedEstimator(SetpointMixin):
         pending_v, self._pending_v = self._pending_v, []
         for source, v, stamp in pending_v:
             core.apply_velocity(source, v, self._age_ticks(source, stamp, now_s), now_s)
-        u = float(core.step(now_s, self._setpoint_m, periods - 1)[0])
+        u = float(core.step(now_s, self._setpoint_m, periods - 1, self.held, self._hold_u)[0])
         self.u = u
         self.info = TickInfo(
             u=u,
@@ -747,6 +804,8 @@ class FusedEstimator(SetpointMixin):
             "schedule_class": SCHEDULE_CLASSES[int(f.cls[0])],
             "frame_std_m": float(f.frame_std_m()) if landed else float(core.frame_std[0]),
             "z_std_m": float(f.state_std(0)),
+            "px4_hold": self.held,
+            "holds": self.holds,
         }
         healthy = core.healthy(now_s)
         mon = core.monitor.counts

@@ -197,7 +197,7 @@ class FusionModel:
         self.plant = plant
         self.dt = float(dt)
         self.noise = noise
-        self.max_age_ticks = int(math.ceil(min(max_age_s, MAX_BUFFER_S) / dt - 1e-9))
+        self.max_age_ticks = math.ceil(min(max_age_s, MAX_BUFFER_S) / dt - 1e-9)
         a3, b3, _ = linear_plant(plant)
         a = np.zeros((N_STATES, N_STATES))
         a[:3, :3] = a3
@@ -558,12 +558,14 @@ class FusedFilter:
         th = mdl.noise.thrust_noise_n**2
         if flying.all():
             phi = tab["phi"][m]
-            q = self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m] + q_dist[:, None, None] * tab["dist"][m]
+            q = (self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m]
+                 + q_dist[:, None, None] * tab["dist"][m])
             mm = phi @ p[:, :MOTION, :MOTION] @ phi.T + q
             mb = phi @ p[:, :MOTION, MOTION:]
         else:
             phi = np.where(flying[:, None, None], tab["phi"][m], tab["gphi"][m])
-            qf = self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m] + q_dist[:, None, None] * tab["dist"][m]
+            qf = (self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m]
+                  + q_dist[:, None, None] * tab["dist"][m])
             q = np.where(flying[:, None, None], qf, th * tab["gthrust"][m])
             mm = phi @ p[:, :MOTION, :MOTION] @ np.swapaxes(phi, 1, 2) + q
             mb = phi @ p[:, :MOTION, MOTION:]

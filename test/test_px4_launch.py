@@ -60,3 +60,20 @@ def test_px4_launch_takes_use_sim_time_params_file_and_log_level(description) ->
         assert files == [Path("/tmp/px4.yaml")] and overrides["use_sim_time"] is True
         assert _log_level(node, args, mods) == "warn"
     assert all(_node_params(n, default, mods)[0] == [] for n in _nodes(desc, mods, default))
+
+
+def test_px4_launch_namespaces_a_vehicle(description) -> None:
+    """Issue 27, item 10: PX4's topic prefix and the vehicle's system id are launch arguments of the bridge."""
+    desc, mods = description
+    args = _arguments(desc, mods, {"px4_namespace": "px4_1", "target_system": "2", "namespace": "uav1"})
+    nodes = {n.kwargs["executable"]: n for n in _nodes(desc, mods, args)}
+    _, bridge = _node_params(nodes["px4_bridge"], args, mods)
+    assert bridge["px4_namespace"] == "px4_1" and bridge["target_system"] == 2
+    bridge.pop("use_sim_time")  # rclpy's own parameter
+    defaults = _arguments(desc, mods)
+    assert defaults["px4_namespace"] == "" and defaults["target_system"] == "1"
+    from altitude_lqg.px4 import BridgeConfig
+
+    cfg = BridgeConfig.from_values({p.name: p.default for p in BRIDGE_PARAMETERS} | bridge)
+    assert cfg.topic("local_position_topic") == "/px4_1/fmu/out/vehicle_local_position_v1"
+    assert cfg.topic("thrust_topic") == "thrust_cmd"  # the bridge's own topics: the node's namespace
