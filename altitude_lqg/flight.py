@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -189,6 +190,8 @@ class FlightController:
         p = gains.plant
         self._m, self._zeta, self._tmax, self._g = p.m, p.zeta, p.tmax, p.g
         self._k = tuple(float(v) for v in gains.kd)
+        self._ktab: np.ndarray | None = None  # the LQR gain per schedule class (set_class_gains)
+        self._k_cls: np.ndarray | None = None  # the classes _k was taken for
         self._aw = float(gains.anti_windup_gain)
         self._dt = float(gains.dt)
         self._u_trim = float(gains.u_trim)
@@ -215,6 +218,23 @@ class FlightController:
         self._sched_alpha = 1.0 - math.exp(-self._dt / GAIN_SCHEDULE_TIME_CONSTANT_S)
 
     # -- configuration ---------------------------------------------------------------------------
+
+    def set_class_gains(self, kd: Sequence[np.ndarray] | None) -> None:
+        """The LQR gain per schedule class (rows in SCHEDULE_CLASSES order; the filter's ``cls`` picks a
+        vehicle's); None: ``gains.kd`` for every class."""
+        self._ktab = None if kd is None else np.array([np.asarray(k, dtype=float) for k in kd])
+        self._k_cls = None
+        if self._ktab is None:
+            self._k = tuple(float(v) for v in self.gains.kd)
+
+    def _gains_now(self) -> None:
+        """Take the LQR gain of each vehicle's schedule class (only when a class changed)."""
+        cls = self.filter.cls
+        if self._k_cls is not None and np.array_equal(cls, self._k_cls):
+            return
+        self._k_cls = cls.copy()
+        k = self._ktab[cls]  # type: ignore[index]
+        self._k = tuple(float(v) for v in k[0]) if self.n is None else tuple(k[:, j] for j in range(4))
 
     def set_trajectory_limits(self, limits: TrajectoryLimits) -> None:
         self._traj_limits = limits
@@ -269,6 +289,8 @@ class FlightController:
 
         ``override`` (per vehicle) / ``override_u``: the command flown instead of the law's (the estimator's
         failsafe); the law's state follows it (bumpless when the law takes over again), its integrator holds."""
+        if self._ktab is not None:
+            self._gains_now()
         d = self.filter.disturbance_n
         self._d_sched = self._d_sched + self._sched_alpha * (d - self._d_sched)
         self._sched = self._schedule(d, self._d_sched)  # d does not change within the tick

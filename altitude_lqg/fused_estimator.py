@@ -39,12 +39,13 @@ command is the thrust flown; on release the law starts from it through the comma
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from altitude_lqg.design import DigitalGains
+from altitude_lqg.design import DigitalGains, design
 from altitude_lqg.disturbance_adaptation import AdaptationSettings, DisturbanceAdaptation
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import EstimatorConfig, TickInfo, check_source
@@ -81,6 +82,9 @@ MAX_ABS_VERTICAL_SPEED_MPS = 100.0  # a reported vertical velocity beyond this i
 DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
 # the source each schedule class is designed with alone (its fastest setting's steady state opens the filter)
 CLASS_SOURCE = {"precise": "slam", "barometer": "pressure", "gps": "gps"}
+# The LQR position weight q_z per schedule class (0: the flown gains' own): a precise source makes a stiff
+# position loop cheap in command noise (a gust's peak falls with it), the barometer's 5 cm do not
+DEFAULT_POSITION_WEIGHT = {"precise": 30.0, "barometer": 0.0, "gps": 0.0}
 NONE = -1  # no height reference (every source lost)
 _TRUE = np.ones(1, dtype=bool)
 
@@ -92,6 +96,7 @@ class FusedSettings:
     thrust_noise_n: float = FusionNoise.thrust_noise_n
     drag_uncertainty_n_s_per_m: float = FusionNoise.drag_uncertainty_n_s_per_m
     schedule: dict[str, ForceModel] = field(default_factory=lambda: dict(DEFAULT_SCHEDULE))
+    position_weight: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_POSITION_WEIGHT))
     adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
     bias_rw_m_per_sqrt_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_BIAS_RW))
     latency_s: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_LATENCY_S))
@@ -111,8 +116,20 @@ class FusedSettings:
             raise UserError(f"frame_samples must be >= 1, got {self.frame_samples}")
         if not (math.isfinite(self.initial_altitude_m) and self.initial_altitude_m >= 0):
             raise UserError(f"initial_altitude_m must be >= 0, got {self.initial_altitude_m!r}")
-        if set(self.schedule) != set(SCHEDULE_CLASSES):
-            raise UserError(f"the force schedule must name exactly {', '.join(SCHEDULE_CLASSES)}")
+        if set(self.schedule) != set(SCHEDULE_CLASSES) or set(self.position_weight) != set(SCHEDULE_CLASSES):
+            raise UserError(f"the force schedule and position weights must name exactly {', '.join(SCHEDULE_CLASSES)}")
+        for name, q in self.position_weight.items():
+            if not (math.isfinite(q) and q >= 0):
+                raise UserError(f"{name}_position_weight must be >= 0 (0: the gains' own), got {q!r}")
+
+    def class_gains(self, gains: DigitalGains) -> dict[str, DigitalGains]:
+        """The gains each schedule class flies: ``gains`` with the LQR redone at the class's position weight
+        (the plant, the other weights and the rate kept; 0: ``gains`` as they are)."""
+        out = {}
+        for cls in SCHEDULE_CLASSES:
+            q = self.position_weight[cls]
+            out[cls] = gains if q <= 0 or q == gains.weights.q_z else class_design(gains, q)
+        return out
 
     def noise(self, config: EstimatorConfig) -> FusionNoise:
         return FusionNoise(
@@ -136,6 +153,12 @@ class FusedSettings:
             gate_max_consecutive=config.gate_max_consecutive,
             height_reset_s=self.height_reset_s,
         )
+
+
+def class_design(gains: DigitalGains, q_z: float) -> DigitalGains:
+    """``gains`` with the discrete LQR redone at position weight ``q_z`` (everything else as designed)."""
+    redone = design(gains.plant, dataclasses.replace(gains.weights, q_z=q_z), gains.rate_hz)
+    return dataclasses.replace(gains, kd=redone.kd, k_continuous=redone.k_continuous, weights=redone.weights)
 
 
 def _idx(source: str) -> int:
@@ -166,6 +189,8 @@ class FusedCore:
         self.requested = check_source(config.sensor_source)
         self.filter = FusedFilter(self.model, self.requested, n)
         self.flight = FlightController(gains, self.filter, fused.trajectory, fused.flight, config.u_min, config.u_max)
+        cg = fused.class_gains(gains)
+        self.flight.set_class_gains([cg[c].kd for c in SCHEDULE_CLASSES])
         self.monitor = InnovationMonitor(fused.monitor(config), nn)
         self.adaptation = DisturbanceAdaptation(fused.adaptation, nn)
         self.last_arrival = dict.fromkeys(SOURCES, -math.inf)

@@ -401,6 +401,11 @@ class FusedFilter:
         self.cls = c.copy()
         self.manoeuvre = man.copy()
 
+    def use_class(self, name: str, w: Value = 0.0) -> None:
+        """Fly the force model of schedule class ``name`` at adaptation level ``w`` (every vehicle)."""
+        qf, qd = self.model.noise.schedule[name].intensities(w)
+        self.set_noise(SCHEDULE_CLASSES.index(name), qf, qd, self.manoeuvre)
+
     def set_reference(self, source: str, mask: Value | bool | None = None) -> None:
         """Make ``source`` the height reference of the selected vehicles: pin its bias (conditioning; no
         estimate moves)."""
@@ -499,6 +504,11 @@ class FusedFilter:
         self.sync()
         idx = np.arange(self._n)
         return self._out(np.sqrt(np.maximum(self.p[idx, self.ref, self.ref], 0.0)))
+
+    def covariance(self) -> np.ndarray:
+        """The error covariance now: (8, 8) for one vehicle, (n, 8, 8) for a batch (a copy)."""
+        self.sync()
+        return self.p[0].copy() if self.n is None else self.p.copy()
 
     def bias_std_m(self, source: str) -> Value:
         self.sync()

@@ -271,19 +271,46 @@ CONTROLLER: tuple[Param, ...] = (
         choices=("fused", "ltr"),
         read_only=True,
     ),
-    _p("force_noise_n", "fused: white force noise on the vertical motion", unit="N s^0.5", lo=0.0, hi=1e3,
-       read_only=True, field="FusedSettings.force_noise_n"),
-    _p("disturbance_rw_n", "fused: random walk of the disturbance (trim) state", unit="N/s^0.5", lo=0.0, hi=1e3,
-       read_only=True, field="FusedSettings.disturbance_rw_n"),
+    _p("force_noise_n", "fused: calm-air white force noise on the vertical motion with a precise source (SLAM,"
+       " px4) healthy", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.precise.force_noise_n"),
+    _p("disturbance_rw_n", "fused: calm-air random walk of the disturbance (trim) state with a precise source"
+       " healthy", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.precise.disturbance_rw_n"),
+    _p("barometer_force_noise_n", "fused: calm-air white force noise with the barometer the most precise healthy"
+       " source", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.barometer.force_noise_n"),
+    _p("barometer_disturbance_rw_n", "fused: calm-air disturbance random walk with the barometer the most precise"
+       " healthy source", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True,
+       field="ForceModel.barometer.disturbance_rw_n"),
+    _p("fast_force_noise_n", "fused: the adaptation's fastest white force noise (a gust: the precise and the"
+       " barometer classes)", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True,
+       field="ForceModel.fast.fast_force_noise_n"),
+    _p("fast_disturbance_rw_n", "fused: the adaptation's fastest disturbance random walk (the stiffer, the smaller"
+       " a gust's peak and the noisier the command in it)", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True,
+       field="ForceModel.fast.fast_disturbance_rw_n"),
     _p("thrust_noise_n", "fused: white noise on the thrust lag", unit="N s^0.5", lo=0.0, hi=1e4, read_only=True,
        field="FusedSettings.thrust_noise_n"),
     _p("drag_uncertainty_n_s_per_m", "fused: drag uncertainty; in a manoeuvre the disturbance's random walk grows"
        " by it times the planned acceleration", unit="N s/m", lo=0.0, hi=1e3, read_only=True,
        field="FusedSettings.drag_uncertainty_n_s_per_m"),
-    _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source", unit="N/s^0.5",
-       lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_disturbance_rw_n"),
-    _p("gps_only_force_noise_n", "fused: white force noise while GPS is the only source", unit="N s^0.5",
-       lo=0.0, hi=1e3, read_only=True, field="FusedSettings.gps_only_force_noise_n"),
+    _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source (not adapted)",
+       unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.gps.disturbance_rw_n"),
+    _p("gps_only_force_noise_n", "fused: white force noise while GPS is the only source (not adapted)",
+       unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.gps.force_noise_n"),
+    _p("precise_position_weight", "fused: LQR position weight q_z flown with a precise source healthy (0: the"
+       " gains' own; stiffer: a gust's peak falls, the command's noise grows; docs/nodes.md)", lo=0.0, hi=1e6,
+       read_only=True, field="PositionWeight.precise"),
+    _p("barometer_position_weight", "fused: the same with the barometer the most precise healthy source",
+       lo=0.0, hi=1e6, read_only=True, field="PositionWeight.barometer"),
+    _p("adaptation", "fused: adapt the force model to the innovations (calm air quiet, fast in a gust); false:"
+       " the calm setting always", read_only=True, field="AdaptationSettings.enabled"),
+    _p("adaptation_threshold", "fused: innovation evidence (in sigmas of its own noise) above which the force"
+       " model leaves the calm setting", lo=0.5, hi=100.0, read_only=True, field="AdaptationSettings.threshold"),
+    _p("adaptation_full", "fused: evidence at which the fastest setting is flown", lo=0.6, hi=200.0,
+       read_only=True, field="AdaptationSettings.full"),
+    _p("adaptation_release_s", "fused: time constant of the return to the calm setting once the evidence is gone",
+       unit="s", lo=0.01, hi=1e3, read_only=True, field="AdaptationSettings.release_s"),
+    _p("height_reset_s", "fused: a height reference failing the gate this long with no source to contradict it"
+       " is reset to (EKF2's reset after a sustained failure)", unit="s", lo=0.05, hi=1e3, read_only=True,
+       field="FusedSettings.height_reset_s"),
     _p("frame_samples", "fused: reference samples averaged on the ground before take-off (frame zero)", lo=1,
        hi=100000, read_only=True, field="FusedSettings.frame_samples"),
     _p("initial_altitude_m", "fused: start in the air at this altitude (0 = on the ground)", unit="m", lo=0.0,
@@ -571,6 +598,17 @@ def _core_default(field_name: str, source: str) -> Any:
         value = getattr(default_sources()[source], attr)
     elif cls == "SensorSpec":
         value = getattr(DEFAULT_SENSORS[source], attr)
+    elif cls in ("ForceModel", "AdaptationSettings", "PositionWeight"):
+        from altitude_lqg.fused_estimator import FusedSettings
+
+        settings = FusedSettings()
+        if cls == "ForceModel":
+            group, name = attr.split(".")
+            value = getattr(settings.schedule["precise" if group == "fast" else group], name)
+        elif cls == "AdaptationSettings":
+            value = getattr(settings.adaptation, attr)
+        else:
+            value = settings.position_weight[attr]
     elif cls in ("FusedSettings", "TrajectoryLimits", "FlightLimits"):
         from altitude_lqg.fused_estimator import FusedSettings
 

@@ -80,7 +80,7 @@ def test_fused_variances_are_p_and_grow_while_dead_reckoning() -> None:
     est = FusedEstimator(gains, EstimatorConfig(), FusedSettings(initial_altitude_m=2.0))
     t = _fly(est, "pressure", 3.0, 0.02)
     var_z, var_v = est.estimate_variances()
-    assert (var_z, var_v) == (est.filter.p[Z, Z], est.filter.p[V, V])
+    assert (var_z, var_v) == tuple(est.filter.covariance()[[Z, V], [Z, V]])
     assert var_z == pytest.approx(est.status(t)["z_std_m"] ** 2)
     assert 0 < var_z < 0.05**2 and var_v > 0
     for k in range(1, 1500):  # no sample for 1.5 s: the filter predicts, its P grows

@@ -42,7 +42,6 @@ def test_lift_off_on_gps_alone_moves_the_frame_to_the_home(model: FusionModel, g
     ground) is then relative to that frame. With precise sources the ground's z = 0 stays exact."""
     rng = np.random.default_rng(5)
     f = FusedFilter(model, "gps")
-    f.set_gps_only(gps_only)
     for k in range(20 * 200):
         if k % 200 == 0:
             f.correct("gps", rng.normal(0.0, 1.0))
@@ -51,9 +50,9 @@ def test_lift_off_on_gps_alone_moves_the_frame_to_the_home(model: FusionModel, g
         f.predict(0.0)
     home_var, baro_var = f.bias_std_m("gps") ** 2, f.bias_std_m("pressure") ** 2
     before = f.x.copy()
-    f.set_landed(False)
+    f.set_landed(False, gps_home=gps_only)
     assert np.array_equal(f.x, before) and f.bias_std_m("gps") == 0.0
-    assert np.all(np.linalg.eigvalsh(f.p) > -1e-12)
+    assert np.all(np.linalg.eigvalsh(f.covariance()) > -1e-12)
     if gps_only:
         assert f.z_std_m() ** 2 == pytest.approx(home_var, rel=1e-9)
         assert f.bias_std_m("pressure") ** 2 == pytest.approx(baro_var + home_var, rel=1e-9)
@@ -78,7 +77,7 @@ def test_switching_the_reference_moves_no_estimate(model: FusionModel) -> None:
         f.set_reference(ref)
         assert np.array_equal(f.x, before)
         assert f.bias_std_m(ref) == 0.0
-        assert np.all(np.linalg.eigvalsh(f.p) > -1e-12)
+        assert np.all(np.linalg.eigvalsh(f.covariance()) > -1e-12)
 
 
 def test_a_late_sample_fused_at_its_stamp_beats_one_fused_as_new(model: FusionModel) -> None:
@@ -89,7 +88,7 @@ def test_a_late_sample_fused_at_its_stamp_beats_one_fused_as_new(model: FusionMo
     for age in (0, 100):
         f = FusedFilter(model, "slam")
         f.set_landed(False)
-        f.x[1] = 1.0
+        f.x[:, 1] = 1.0
         for k in range(4000):
             if k % 33 == 0 and k >= 100:
                 f.correct("slam", (k - 100) * DT, age_ticks=age)
@@ -115,7 +114,7 @@ def test_batch_filter_equals_the_single_one(model: FusionModel) -> None:
         batch.predict(np.full(3, du))
         for fl in single:
             fl.predict(du)
-    assert np.allclose(batch.x, np.array([fl.x for fl in single]), atol=1e-12)
+    assert np.allclose(batch.x, np.array([fl.x[0] for fl in single]), atol=1e-12)
 
 
 def test_nominal_take_off_hover_and_step_on_the_barometer() -> None:
@@ -150,8 +149,8 @@ def test_a_sample_with_its_own_variance_gets_the_kalman_weight_of_that_variance(
                 f.correct("px4", 0.0)
             f.predict(0.0)
         e, std, h = f.innovation("px4", 0.05, 0, r)
-        assert std**2 == pytest.approx(float(h @ f.p @ h) + (model.r["px4"] if r is None else r), rel=1e-9)
-        expected = float((f.p @ h)[0]) * float(e) / std**2
+        assert std**2 == pytest.approx(float(h @ f.covariance() @ h) + (model.r["px4"] if r is None else r), rel=1e-9)
+        expected = float((f.covariance() @ h)[0]) * float(e) / std**2
         z0 = float(f.z)
         f.update(e, std, h)
         moves[r] = float(f.z) - z0
@@ -168,7 +167,7 @@ def test_a_late_velocity_sample_is_compared_with_the_estimate_at_its_stamp(model
 
     f = FusedFilter(model, "gps")
     f.set_landed(False)
-    f.x[1] = 1.0
+    f.x[:, 1] = 1.0
     then = []
     for k in range(300):
         then.append(float(f.v))
@@ -191,9 +190,9 @@ def test_gps_alone_in_flight_knows_z_to_what_its_fix_and_doppler_give(model: Fus
     sigma_v sigma_z T (0.141 m std); the filter's own is that (the README's GPS-alone minute: its hover
     wanders by this much about its own mean, 13.7 cm in the median over the draws)."""
     f = FusedFilter(model, "gps")
-    f.set_gps_only(True)
+    f.use_class("gps")
     f.correct("gps", 0.0)
-    f.set_landed(False)
+    f.set_landed(False, gps_home=True)
     for k in range(60_000):  # a minute in flight
         if k % 200 == 0:
             f.correct("gps", 0.0)

@@ -49,7 +49,8 @@ def config_from(values: dict[str, object]) -> EstimatorConfig:
     return EstimatorConfig(sources=sources, **top)  # type: ignore[arg-type]
 
 
-FUSED_CLASSES = ("FusedSettings", "TrajectoryLimits", "FlightLimits")
+FUSED_CLASSES = ("FusedSettings", "TrajectoryLimits", "FlightLimits", "ForceModel", "AdaptationSettings",
+                 "PositionWeight")
 
 
 def fused_from(values: dict[str, object]) -> FusedSettings:
@@ -68,9 +69,22 @@ def fused_from(values: dict[str, object]) -> FusedSettings:
     climb = float(values["max_climb_rate_mps"])  # type: ignore[arg-type]
     if climb > 0:
         parts["TrajectoryLimits"]["climb_rate_mps"] = climb
+    base = FusedSettings()
+    per_class: dict[str, dict[str, object]] = {c: {} for c in base.schedule}
+    for key, value in parts["ForceModel"].items():
+        group, name = key.split(".")
+        for c in ("precise", "barometer") if group == "fast" else (group,):
+            per_class[c][name] = value
+            if group == "gps":  # GPS alone does not adapt: its fastest setting is its calm one
+                per_class[c]["fast_" + name] = value
+    schedule = {c: replace(base.schedule[c], **kw) for c, kw in per_class.items()}  # type: ignore[arg-type]
+    weights = {**base.position_weight, **parts["PositionWeight"]}
     return FusedSettings(
         trajectory=TrajectoryLimits(**parts["TrajectoryLimits"]),  # type: ignore[arg-type]
         flight=FlightLimits(**parts["FlightLimits"]),  # type: ignore[arg-type]
+        schedule=schedule,
+        position_weight=weights,  # type: ignore[arg-type]
+        adaptation=replace(base.adaptation, **parts["AdaptationSettings"]),  # type: ignore[arg-type]
         **parts["FusedSettings"],  # type: ignore[arg-type]
     )
 
