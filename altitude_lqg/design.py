@@ -15,7 +15,7 @@ with variance mu^2 Rn0 / dt, i.e. the continuous measurement noise intensity Rn.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import control
 import numpy as np
@@ -295,6 +295,23 @@ def digital_gains(
 def design(plant: PlantParams, weights: DesignWeights | None = None, rate_hz: float = DEFAULT_RATE_HZ) -> DigitalGains:
     """Continuous LQG/LTR design of ``plant`` and its digital form at ``rate_hz``."""
     return digital_gains(design_continuous(plant, weights), rate_hz)
+
+
+_REDONE: dict[tuple, DigitalGains] = {}
+
+
+def with_position_weight(gains: DigitalGains, q_z: float) -> DigitalGains:
+    """``gains`` with the discrete LQR redone at position weight ``q_z``, the plant, the other weights and
+    the rate as designed (0, or ``q_z`` as designed: ``gains`` themselves). Memoised."""
+    if q_z <= 0 or q_z == gains.weights.q_z:
+        return gains
+    key = (gains.kd.tobytes(), gains.rate_hz, gains.plant, gains.weights, float(q_z))
+    hit = _REDONE.get(key)
+    if hit is None:
+        redone = design(gains.plant, replace(gains.weights, q_z=q_z), gains.rate_hz)
+        hit = replace(gains, kd=redone.kd, k_continuous=redone.k_continuous, weights=redone.weights)
+        _REDONE[key] = hit
+    return hit
 
 
 def sensor_observer_gain(

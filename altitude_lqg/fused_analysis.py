@@ -24,11 +24,12 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from altitude_lqg.design import DigitalGains
+from altitude_lqg.design import DigitalGains, with_position_weight
 from altitude_lqg.flight import FlightLimits, rolloff_alpha
 from altitude_lqg.flight import gain_ratio as flight_gain_ratio
 from altitude_lqg.fusion import (
     BIAS,
+    DEFAULT_POSITION_WEIGHT,
     N_STATES,
     D,
     FusionModel,
@@ -36,6 +37,7 @@ from altitude_lqg.fusion import (
     V,
     Z,
     continuous_equivalent_gain,
+    schedule_class,
     velocity_sources,
 )
 from altitude_lqg.model import PlantParams, linear_plant
@@ -52,6 +54,18 @@ from altitude_lqg.sensors import SensorSpec
 Setting = tuple[str | None, float]
 CALM: Setting = (None, 0.0)
 FASTEST: Setting = (None, 1.0)
+
+
+def flown_gains(
+    gains: DigitalGains,
+    sources: Sequence[str],
+    setting: Setting = CALM,
+    position_weight: Mapping[str, float] | None = None,
+) -> DigitalGains:
+    """The gains the flight controller flies with ``sources`` healthy: the LQR of their schedule class
+    (``setting``'s, else :func:`~altitude_lqg.fusion.schedule_class`'s) at its position weight."""
+    cls = setting[0] or schedule_class(tuple(sources))
+    return with_position_weight(gains, (position_weight or DEFAULT_POSITION_WEIGHT)[cls])
 
 
 def _kept(sources: Sequence[str], reference: str) -> list[int]:
@@ -92,7 +106,7 @@ def fused_controller_matrices(
             h[i, BIAS[s]] = 1.0
     h[len(sources) :, V] = 1.0
     h = h[:, keep]
-    kz, kv, kt, ki = (float(k) for k in gains.kd)
+    kz, kv, kt, ki = (float(k) for k in flown_gains(gains, sources, setting).kd)
     law = np.zeros(N_STATES)
     law[Z], law[V], law[T], law[D] = -kz, -kv, -kt, -kt
     trim = np.zeros(N_STATES)

@@ -26,7 +26,7 @@ import numpy as np
 from altitude_lqg.design import DesignWeights, DigitalGains, design_continuous, digital_gains
 from altitude_lqg.errors import UserError
 from altitude_lqg.fused_analysis import command_noise_std, corner_margins, slowest_decay_rate
-from altitude_lqg.fusion import FusionModel, FusionNoise
+from altitude_lqg.fusion import DEFAULT_POSITION_WEIGHT, FusionModel, FusionNoise, schedule_class
 from altitude_lqg.model import PlantBox
 from altitude_lqg.robustness import evaluate_bounds, frequency_grid, inverse_uncertainty, response, sampled_loop
 from altitude_lqg.sensors import DEFAULT_SENSORS, SensorSpec
@@ -196,8 +196,15 @@ def evaluate_point(
         # single-source loops only: a fused set adds the bias estimates' slow modes (the barometer's bias
         # against GPS takes minutes), which do not move the vehicle
         decay_rate_per_s=float(min(f.decay_rate_per_s for f in precise if len(f.sources) == 1)),
-        meets=bool(worst_bound > 0 and all(f.meets for f in flown)),
+        # a loop whose schedule class flies its own position weight (the precise sources': fusion.py's
+        # DEFAULT_POSITION_WEIGHT) does not fly these weights' q_z: its margins count, its noise target is
+        # the class weight's trade-off, not the searched point's
+        meets=bool(worst_bound > 0 and all(f.meets if _flies_searched(f) else f.meets_margins for f in flown)),
     )
+
+
+def _flies_searched(loop: FlownLoop) -> bool:
+    return DEFAULT_POSITION_WEIGHT[schedule_class(loop.sources)] <= 0
 
 
 def search(

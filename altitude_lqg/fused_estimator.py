@@ -39,13 +39,12 @@ command is the thrust flown; on release the law starts from it through the comma
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from altitude_lqg.design import DigitalGains, design
+from altitude_lqg.design import DigitalGains, with_position_weight
 from altitude_lqg.disturbance_adaptation import AdaptationSettings, DisturbanceAdaptation
 from altitude_lqg.errors import UserError
 from altitude_lqg.estimator import EstimatorConfig, TickInfo, check_source
@@ -54,6 +53,7 @@ from altitude_lqg.flight import LANDED, PHASES, FlightController, FlightLimits
 from altitude_lqg.fusion import (
     BIAS,
     DEFAULT_BIAS_RW,
+    DEFAULT_POSITION_WEIGHT,
     DEFAULT_SCHEDULE,
     SCHEDULE_CLASSES,
     D,
@@ -82,9 +82,6 @@ MAX_ABS_VERTICAL_SPEED_MPS = 100.0  # a reported vertical velocity beyond this i
 DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
 # the source each schedule class is designed with alone (its fastest setting's steady state opens the filter)
 CLASS_SOURCE = {"precise": "slam", "barometer": "pressure", "gps": "gps"}
-# The LQR position weight q_z per schedule class (0: the flown gains' own): a precise source makes a stiff
-# position loop cheap in command noise (a gust's peak falls with it), the barometer's 5 cm do not
-DEFAULT_POSITION_WEIGHT = {"precise": 30.0, "barometer": 0.0, "gps": 0.0}
 NONE = -1  # no height reference (every source lost)
 _TRUE = np.ones(1, dtype=bool)
 
@@ -128,7 +125,7 @@ class FusedSettings:
         out = {}
         for cls in SCHEDULE_CLASSES:
             q = self.position_weight[cls]
-            out[cls] = gains if q <= 0 or q == gains.weights.q_z else class_design(gains, q)
+            out[cls] = with_position_weight(gains, q)
         return out
 
     def noise(self, config: EstimatorConfig) -> FusionNoise:
@@ -153,12 +150,6 @@ class FusedSettings:
             gate_max_consecutive=config.gate_max_consecutive,
             height_reset_s=self.height_reset_s,
         )
-
-
-def class_design(gains: DigitalGains, q_z: float) -> DigitalGains:
-    """``gains`` with the discrete LQR redone at position weight ``q_z`` (everything else as designed)."""
-    redone = design(gains.plant, dataclasses.replace(gains.weights, q_z=q_z), gains.rate_hz)
-    return dataclasses.replace(gains, kd=redone.kd, k_continuous=redone.k_continuous, weights=redone.weights)
 
 
 def _idx(source: str) -> int:

@@ -136,10 +136,18 @@ class ForceModel:
 DEFAULT_SCHEDULE: dict[str, ForceModel] = {
     "precise": ForceModel(0.05, 0.03, 0.5, 1.0),
     "barometer": ForceModel(0.05, 0.03, 0.5, 1.0),
-    # GPS alone (1 m, 5 Hz): a trim learnt at the precise sources' pace costs the loop its phase margin, and it
-    # does not adapt: its fixes cannot tell a gust from their noise in time
-    "gps": ForceModel(0.1, 0.003, 0.1, 0.003),
+    # GPS alone (1 m, 5 Hz) does not adapt: its fixes cannot tell a gust from their noise in time. Its trim
+    # is learnt at the precise sources' calm pace (at 0.003 N/sqrt(s) the heaviest corner took 40 s to learn
+    # its -8 N and hovered 1 m low meanwhile); with its Doppler velocity the loop keeps PM >= 64 deg on the 16
+# corners, a receiver without velocity 24.7 deg (30.5 at 0.003: below the 30 deg target, README)
+    "gps": ForceModel(0.1, 0.03, 0.1, 0.03),
 }
+
+
+# The LQR position weight q_z per schedule class (0: the flown gains' own): a precise source makes a stiff
+# position loop cheap in command noise (a gust's peak falls with it), the barometer's 5 cm do not
+# (FusedSettings.class_gains; design.with_position_weight)
+DEFAULT_POSITION_WEIGHT: dict[str, float] = {"precise": 30.0, "barometer": 0.0, "gps": 0.0}
 
 
 def schedule_class(healthy: tuple[str, ...] | list[str] | set[str]) -> str:

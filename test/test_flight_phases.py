@@ -143,9 +143,11 @@ def test_landing_from_a_2m_hover_on_every_corner(gains) -> None:
 
 @pytest.mark.parametrize("sources", [("gps",), ("gps", "pressure")], ids=["gps_alone", "gps_and_barometer"])
 def test_gps_alone_takes_off_once_its_home_is_known(gains, sources) -> None:
-    """With GPS alone (1 m at 5 Hz) the take-off waits on the ground until the GPS home is known to
-    ``takeoff_frame_std_m`` (16 fixes: lift-off 3.2 s after the first fix, plus the spool-up), at most
-    ``takeoff_frame_wait_s``; with the barometer fused beside GPS it takes off at once."""
+    """The estimator passes the setpoint on once the reference has its ``frame_samples`` (10) fixes on the
+    ground (the 10th arrives 1.9 s in: 5 Hz, 0.1 s late). With GPS alone the flight controller then waits
+    until the GPS home is known to ``takeoff_frame_std_m`` (16 fixes: lift-off 3.2 s after the first fix,
+    plus the spool-up), at most ``takeoff_frame_wait_s`` from then; with the barometer fused beside GPS it
+    takes off at once."""
     def lift_off_s(flight: FlightLimits) -> float:
         res = simulate_fused(BOX.nominal, gains, 6.0, lambda t: 2.0 if t >= 0.5 else 0.0, sources=sources,
                              reference="gps", seed=2, flight=flight, record_every=10)
@@ -157,9 +159,9 @@ def test_gps_alone_takes_off_once_its_home_is_known(gains, sources) -> None:
     print(f"\n{'+'.join(sources)}: lift-off at {t_wait:.2f} s (at most 1 s of waiting: {t_cap:.2f} s)")
     if sources == ("gps",):
         assert 3.2 + lim.spool_time_s <= t_wait <= 3.4 + lim.spool_time_s
-        assert t_cap == pytest.approx(1.5 + lim.spool_time_s, abs=0.02)
+        assert t_cap == pytest.approx(1.9 + 1.0 + lim.spool_time_s, abs=0.02)
     else:
-        assert t_wait == t_cap == pytest.approx(0.5 + lim.spool_time_s, abs=0.02)
+        assert t_wait == t_cap == pytest.approx(1.9 + lim.spool_time_s, abs=0.02)
 
 
 def test_the_take_off_climbs_at_its_own_acceleration_and_the_steps_at_the_trajectorys(gains) -> None:

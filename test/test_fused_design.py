@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
+from altitude_lqg.disturbance_adaptation import AdaptationSettings
 from altitude_lqg.fused_analysis import command_noise_std, fused_loop, gain_ratio
 from altitude_lqg.fused_design import (
     COMMAND_STD_TARGETS,
@@ -16,6 +17,7 @@ from altitude_lqg.fused_design import (
     fused_model,
     search,
 )
+from altitude_lqg.fused_estimator import FusedSettings
 from altitude_lqg.model import load_plant
 from altitude_lqg.robustness import analyse
 from altitude_lqg.sensors import DEFAULT_SENSORS
@@ -45,23 +47,31 @@ def test_every_flown_fused_loop_holds_its_margins_on_all_corners(gains):
         assert f.phase_margin_deg >= MIN_PHASE_MARGIN_DEG, (f.name, f.phase_margin_deg)
         assert f.gain_margin_upper_db >= MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_upper_db)
         assert f.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_lower_db)
-    # measured: barometer PM 36.5 deg, SLAM 39.1, GPS with the barometer 39.4, GPS alone (its altitude and
-    # Doppler velocity) 72.9
+    # measured: barometer PM 36.5 deg, SLAM 30.2 (the precise class's stiff position loop, q_z 30), every
+    # source 30.7, GPS with the barometer 39.4, GPS alone (its altitude and Doppler velocity) 64.0
     assert flown["pressure"].phase_margin_deg == pytest.approx(36.5, abs=1.0)
+    assert flown["slam"].phase_margin_deg == pytest.approx(30.2, abs=1.0)
     assert flown["gps+pressure"].phase_margin_deg == pytest.approx(39.4, abs=1.0)
-    assert flown["gps only"].phase_margin_deg == pytest.approx(72.9, abs=1.0)
-    # issue 10's hover noise targets, on the linear loop at the worst corner (measured 0.0100 / 0.0085)
+    assert flown["gps only"].phase_margin_deg == pytest.approx(64.0, abs=1.0)
+    # issue 10's hover noise targets, on the linear loop at the worst corner (measured 0.0100 / 0.0098); SLAM
+    # alone 0.0108 against its 0.01: the stiff position loop that puts its gust peaks at the cascade's costs
+    # 8 % over it (issue 24's trade-off, README), so its target is not met and the test says so
     for name, target in COMMAND_STD_TARGETS.items():
+        if name == "slam":
+            assert target < flown[name].command_std <= 0.0110 and not flown[name].meets
+            continue
         assert flown[name].command_std <= target, (name, flown[name].command_std)
         assert flown[name].meets
 
 
 def test_gps_alone_without_its_velocity_keeps_the_margin_its_slow_trim_was_chosen_for(gains):
-    """A receiver that reports no velocity (gps.velocity_noise_std_mps 0): the altitude alone, PM 30.5 deg."""
+    """A receiver that reports no velocity (gps.velocity_noise_std_mps 0): the altitude alone. PM 24.7 deg, below
+    the 30 deg target: the GPS class's trim random walk (0.03 N/sqrt(s)) was raised from 0.003 (PM 30.5 here)
+    so that the heaviest corner learns its trim in flight (README: not met)."""
     no_velocity = {"gps": DEFAULT_SENSORS["gps"].with_(velocity_noise_std_mps=0.0)}
     (gps,) = analyse_flown(gains, BOX, sensors=no_velocity, loops=[("gps only", ("gps",), "gps")])
     print(f"\nGPS alone without its velocity: PM {gps.phase_margin_deg:.1f} deg")
-    assert gps.meets_margins and gps.phase_margin_deg == pytest.approx(30.5, abs=1.0)
+    assert gps.stable and not gps.meets_margins and gps.phase_margin_deg == pytest.approx(24.7, abs=1.0)
 
 
 def test_the_search_re_derives_the_default_from_its_neighbours():
@@ -89,6 +99,9 @@ def test_the_loop_margin_agrees_with_the_frequency_response(gains):
     assert 40.0 < pm < 60.0
 
 
+CALM_ONLY = FusedSettings(adaptation=AdaptationSettings(enabled=False))
+
+
 @pytest.mark.parametrize("source", ["pressure", "slam"])
 def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source):
     """The linear estimate against the simulated hover, on the nominal and on the corner the scheduled law
@@ -100,8 +113,9 @@ def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source):
     assert gain_ratio(gains, heavy) == pytest.approx(1.497, abs=0.002)
     for plant in (BOX.nominal, heavy):
         predicted = command_noise_std(gains, model, (source,), source, plant, DEFAULT_SENSORS)
+        # the linear loop is the calm setting: the adaptation off (its rare rises add noise on top)
         res = simulate_fused([plant], gains, 30.0, lambda t: 2.0, sources=(source,), reference=source, seed=3,
-                             z0_m=2.0)
+                             z0_m=2.0, fused=CALM_ONLY)
         u = res.u[0, res.t >= 10.0]
         assert u.std() == pytest.approx(predicted, rel=0.06)
         assert u.mean() == pytest.approx(plant.m * plant.g / plant.tmax, rel=0.002)

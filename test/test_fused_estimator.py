@@ -168,7 +168,8 @@ def test_a_slam_jump_is_gated_and_re_anchored(gains):
     f.sensors["slam"].bias += 3.0  # the SLAM map jumped by 3 m
     f.run(22.0, 2.0)
     st = f.est.status(f.t)
-    assert st["slam.faults"] >= 1 and st["slam.rejected.gated"] >= 10
+    # the jump is a fault from its first min_samples (3) gated samples, against the barometer and GPS
+    assert st["slam.faults"] == 1 and st["slam.rejected.gated"] >= 3
     assert np.abs(f.window("z", 12.0, 22.0) - 2.0).max() < 0.15  # flown on the barometer meanwhile
     assert st["active_source"] == "slam"  # back on SLAM, re-anchored
     assert abs(st["slam.offset_m"] - 3.0) < 0.1
@@ -216,7 +217,7 @@ def test_px4_samples_are_gated_with_their_own_variance(gains) -> None:
         t = 500 * DT
         assert est.submit("px4", 0.5, t, t, std) is None
         est.tick(t)
-        gated[std] = est.valid["px4"].rejected["gated"]
+        gated[std] = est.status(t)["px4.rejected.gated"]
     assert gated == {0.01: 1, 1.0: 0}
 
 
@@ -254,27 +255,36 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
     assert abs(f.log["z"][-1] - 2.0) < 0.025  # measured: +0.3 / +0.2 cm (was -2.6 / -1.6 cm)
 
 
-@pytest.mark.parametrize("source", ["slam", "px4", "pressure"])
-def test_a_payload_step_in_hover_is_model_error_that_d_learns(gains, source) -> None:
-    """The nominal vehicle hovering on one source picks up 25 % of its weight. The estimate runs ahead of
-    the sinking vehicle and the samples leave the gate; with no other source to contradict them that is
-    model error (``model_resets``): z, z' and d are opened, the source is not faulted, and the new trim is
-    learnt. Measured: sinks 0.39 / 0.30 / 0.77 m (SLAM / px4 / barometer; 0.86 m on SLAM with d kept
-    closed), within 5 cm of 2 m again 3.9-4.4 s after the step."""
+# bounds on the lowest (heavier) / highest (lighter) z [m] and on the time until back within 5 cm for good [s];
+# measured (seed 2): 1.790 / 1.838 / 1.668 m, 2.56 / 2.25 / 4.29 s (x1.2, SLAM / px4 / barometer), 2.170 /
+# 2.128 / 2.275 m, 2.35 / 2.09 / 2.75 s (x0.85). Issue 24's target is 2 s: not met (README)
+PAYLOAD = {
+    ("slam", 1.2): (1.77, 2.7), ("px4", 1.2): (1.82, 2.4), ("pressure", 1.2): (1.65, 4.5),
+    ("slam", 0.85): (2.19, 2.5), ("px4", 0.85): (2.15, 2.25), ("pressure", 0.85): (2.30, 2.9),
+}
+
+
+@pytest.mark.parametrize(("source", "factor"), list(PAYLOAD), ids=[f"{s}-{f:g}" for s, f in PAYLOAD])
+def test_a_payload_step_in_hover_is_learnt_by_the_adaptation(gains, source, factor) -> None:
+    """The nominal vehicle hovering on one source picks up 20 % of its weight, or drops 15 %. The innovations
+    say a force acts that the calm filter does not follow: the adaptation opens d (no model reset, no fault)
+    and the new trim is learnt."""
     cfg = EstimatorConfig(sensor_source=source, source_priority=(source,))
     f = Flight(BOX.nominal, FusedEstimator(gains, cfg), seed=2, sources=(source,))
     f.run(10.0, 2.0)
-    f.plant.g[:] = 1.25 * BOX.nominal.g
+    f.plant.g[:] = factor * BOX.nominal.g
     f.run(16.0, 2.0)
     st = f.est.status(f.t)
     z, t = f.window("z", 10.0, 16.0), f.window("t", 10.0, 16.0)
     out = np.flatnonzero(np.abs(z - 2.0) > 0.05)
-    print(f"\n{source}: {st['model_resets']} model resets, lowest {z.min():.3f} m, within 5 cm from "
-          f"{t[out[-1]] - 10.0:.2f} s")
-    assert st[f"{source}.faults"] == 0
-    assert st["model_resets"] >= 1
-    assert z.min() > {"slam": 1.56, "px4": 1.64, "pressure": 1.18}[source]
-    assert t[out[-1]] - 10.0 < 5.0
+    back = t[out[-1]] - 10.0 if out.size else 0.0
+    extreme = z.min() if factor > 1 else z.max()
+    print(f"\n{source} x{factor:g}: {st['model_resets']} model resets, {st['adaptation_rises']} rises, extreme "
+          f"{extreme:.3f} m, within 5 cm from {back:.2f} s")
+    bound, settle = PAYLOAD[(source, factor)]
+    assert st[f"{source}.faults"] == 0 and st["model_resets"] == 0 and st["adaptation_rises"] >= 1
+    assert (extreme > bound) if factor > 1 else (extreme < bound)
+    assert back < settle
     assert abs(z[-1] - 2.0) < 0.05
 
 

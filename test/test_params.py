@@ -78,9 +78,19 @@ def test_parameters_that_set_one_core_field_have_one_rule():
         "TrajectoryLimits": TrajectoryLimits,
         "FlightLimits": FlightLimits,
     }
+    from altitude_lqg.disturbance_adaptation import AdaptationSettings
+    from altitude_lqg.fusion import SCHEDULE_CLASSES, ForceModel
+
+    classes["AdaptationSettings"] = AdaptationSettings
     for f in by_field:
-        cls, attr = f.split(".")
-        assert attr in classes[cls].__dataclass_fields__, f
+        cls, attr = f.split(".", 1)
+        if cls == "ForceModel":  # ForceModel.<class or "fast">.<field>
+            group, attr = attr.split(".")
+            assert group in (*SCHEDULE_CLASSES, "fast") and attr in ForceModel.__dataclass_fields__, f
+        elif cls == "PositionWeight":
+            assert attr in SCHEDULE_CLASSES, f
+        else:
+            assert attr in classes[cls].__dataclass_fields__, f
 
 
 def test_gate_sigma_has_one_rule_node_and_core():
