@@ -1,10 +1,13 @@
-"""`controller` (node `altitude_controller`): the LQG/LTR altitude controller as a ROS 2 node.
+"""`controller` (node `altitude_controller`): the altitude controller as a ROS 2 node.
 
-A thin wrapper of :class:`~altitude_lqg.estimator.AltitudeEstimator`: message callbacks convert and
-submit measurements, the tick (a timer at ``rate_hz``, or in lockstep one tick per /clock message)
-calls ``estimator.tick(now)`` and publishes ``thrust_cmd``. Parameters are validated before they are
-declared or set (the on-set callback builds the new configuration and rejects it with the reason if
-it is invalid, leaving the node unchanged); the post-set callback applies them.
+A thin wrapper of the estimator core: by default (``estimator: fused``)
+:class:`~altitude_lqg.fused_estimator.FusedEstimator` (every healthy source in one Kalman filter, the
+flight controller's trajectory and phases), with ``estimator:=ltr`` the paper's LQG/LTR loop
+:class:`~altitude_lqg.estimator.AltitudeEstimator`. Message callbacks convert and submit measurements,
+the tick (a timer at ``rate_hz``, or in lockstep one tick per /clock message) calls
+``estimator.tick(now)`` and publishes ``thrust_cmd``. Parameters are validated before they are declared
+or set (the on-set callback builds the new configuration and rejects it with the reason if it is
+invalid, leaving the node unchanged); the post-set callback applies them.
 
 Order within a lockstep tick: the simulator publishes the sensor samples of t_k before /clock t_k;
 one participant's messages reach this node in order, and the executor serves the sensor

@@ -1,11 +1,15 @@
-"""The controller node class (rclpy): messages and parameters in, ``AltitudeEstimator`` calls, commands out.
+"""The controller node class (rclpy): messages and parameters in, estimator calls, commands out.
+
+The estimator is ``FusedEstimator`` by default (``estimator: fused``, gains designed at start-up with
+``FUSED_WEIGHTS`` unless ``gains_file`` or ``--params-file`` gives them), ``AltitudeEstimator`` (the paper's LTR)
+with ``estimator:=ltr``.
 
 Started by :mod:`altitude_lqg.nodes.controller_node` (the entry point, which answers ``--help``
 without importing this module). Parameters come from ``altitude_lqg.params.CONTROLLER``: the on-set
 callback, registered before they are declared (so ``-p`` and ``--params-file`` overrides are
 validated too), builds the new :class:`EstimatorConfig` (the core checks it) and rejects an invalid
-one with the reason, leaving the node unchanged; the post-set callback hands it to
-``AltitudeEstimator.reconfigure``, which applies only what changed.
+one with the reason, leaving the node unchanged; the post-set callback hands it to the estimator's
+``reconfigure``, which applies only what changed.
 
 QoS: in real time the sensor subscriptions are best effort with a short history (a lost sample is a
 gap, not a stall of in-order delivery); in lockstep reliable. Every subscription and publisher can be
