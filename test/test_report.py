@@ -251,7 +251,8 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     assert 0.99 <= draws["GPS alone"]["stable_fraction"] < 1.0
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
     # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 13.4 cm over the
-    # 10 s window (target 0.3 m); its 1 m step overshoots 68 % (no target for this loop)
+    # 10 s window (target 0.3 m); its 1 m step overshoots 67.7 % on the corners, 99.5 % over the draws
+    # (docs/results.json fused.monte_carlo / monte_carlo_draws; no target for this loop)
     assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.14
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
     # everywhere, RMS about its own mean 0.284 m on the worst draw (target 0.3; 99th percentile 0.253,
