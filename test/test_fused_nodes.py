@@ -91,8 +91,8 @@ def test_px4_source_alone_on_the_heavy_corner(procs):
     """The px4 source (PX4's estimate as px4_bridge publishes it: PoseWithCovarianceStamped with epv^2)
     as the only source, simulated: the fused estimator takes each sample's variance from the message.
     The heavy corner from the ground: before the gate cross-check it hovered 0.76 m low with the estimate
-    at 2 m (the reference re-anchored on a gate streak). The LTR estimator flies px4 in
-    test_px4_bridge.py (through the bridge and the fake PX4)."""
+    at 2 m (the reference re-anchored on a gate streak). test_px4_bridge.py flies px4 through the bridge
+    and the fake PX4, with the controller's default (fused) estimator too."""
     estimator, plant = "fused", HEAVY
     obs = LoopClient(name="test_observer", procs=procs)
     try:

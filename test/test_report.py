@@ -197,7 +197,7 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     are stated as open there and here: GPS alone, and the settling after the take-off with the barometer alone)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
-    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
+    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 36.5-72.9 deg), noise targets
         assert f["meets"] and f["phase_margin_deg"] >= 30.0, f["name"]
     rows = {m["case"]: m for m in d["monte_carlo"]}
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
