@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.fused_analysis import command_noise_std, fused_loop, gain_ratio
+from altitude_lqg.fused_analysis import command_noise_std, corner_margins, fused_loop, gain_ratio
 from altitude_lqg.fused_design import (
     COMMAND_STD_TARGETS,
     MIN_GAIN_MARGIN_DB,
@@ -74,19 +74,32 @@ def test_the_search_re_derives_the_default_from_its_neighbours():
 
 
 def test_the_loop_margin_agrees_with_the_frequency_response(gains):
-    """An independent check of the eigenvalue-based margins: L(e^jwT) = C (zI - A)^-1 B + D evaluated
-    directly, the phase margin read at the gain crossover."""
-    loop = fused_loop(gains, fused_model(gains), ("pressure",), "pressure", BOX.nominal)
+    """An independent check of the eigenvalue-based margins (``corner_margins``): L(e^jwT) = C (zI - A)^-1 B + D
+    evaluated directly on the nominal, the phase margin read at the gain crossover and the two gain margins
+    where L crosses the negative real axis (the loop is conditionally stable: a lower margin too).
+    Measured: 47.42 deg, +17.99 / -27.12 dB both ways, within 1e-4 (the grid's interpolation)."""
+    model = fused_model(gains)
+    loop = fused_loop(gains, model, ("pressure",), "pressure", BOX.nominal)
     a, b, c, d = (np.asarray(m) for m in (loop.A, loop.B, loop.C, loop.D))
     w = np.logspace(-1, 2, 3000)
     eye = np.eye(a.shape[0])
     h = np.array([(c @ np.linalg.solve(np.exp(1j * wi * gains.dt) * eye - a, b) + d)[0, 0] for wi in w])
-    cross = np.flatnonzero((np.abs(h[:-1]) >= 1) & (np.abs(h[1:]) < 1))
-    pm = 180.0 + np.degrees(np.angle(h[cross[-1]]))
+
+    def between(x0, x1, y0, y1, at=0.0):  # linear interpolation between grid points
+        return y0 + (y1 - y0) * (at - x0) / (x1 - x0)
+
+    mag_db = 20 * np.log10(np.abs(h))
+    (i,) = np.flatnonzero((mag_db[:-1] >= 0) & (mag_db[1:] < 0))  # one gain crossover
+    pm = 180.0 + between(mag_db[i], mag_db[i + 1], *np.degrees(np.angle(h[i : i + 2])))
+    real_axis = [j for j in np.flatnonzero(np.sign(h.imag[:-1]) != np.sign(h.imag[1:])) if h.real[j] < 0]
+    gm = sorted(-20 * np.log10(-between(h.imag[j], h.imag[j + 1], h.real[j], h.real[j + 1])) for j in real_axis)
+    assert len(gm) == 2  # one crossing below -1 (lower margin) and one inside the unit circle (upper)
+    ((gm_up, gm_low, pm_eig),) = corner_margins(gains, model, ("pressure",), "pressure", [BOX.nominal])
+    assert pm == pytest.approx(pm_eig, abs=0.01)
+    assert gm[1] == pytest.approx(gm_up, abs=0.01) and gm[0] == pytest.approx(gm_low, abs=0.01)
     flown = {f.name: f for f in analyse_flown(gains, BOX, loops=[("pressure", ("pressure",), "pressure")])}
     # the analysed worst is over the corners; the nominal's own margin is larger
     assert pm > flown["pressure"].phase_margin_deg
-    assert 40.0 < pm < 60.0
 
 
 @pytest.mark.parametrize("source", ["pressure", "slam"])
