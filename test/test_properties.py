@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 from hypothesis import HealthCheck, given, settings
+from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 
 from altitude_lqg import estimator as est
@@ -201,6 +202,30 @@ def test_design_of_any_plant_in_box_is_stable(plant, rate_hz):
     COUNTS["design examples"] += 1
 
 
+def accepted_share_at_least(floor: float, accepted: str, refused: str):
+    """For a property that may refuse an input with a UserError: run it, then require that at least ``floor``
+    of its examples were accepted (COUNTS[accepted] against COUNTS[refused]); a property that refused every
+    input would pass otherwise. Keeps the ``hypothesis`` handle, by which scripts/fuzz.py and the example
+    counts find properties, and passes fuzz.py's --seed on to the property."""
+
+    def decorate(prop):
+        def test() -> None:
+            ok0, refused0 = COUNTS[accepted], COUNTS[refused]
+            seed = getattr(test, "_hypothesis_internal_use_seed", None)
+            (hypothesis_seed(seed)(prop) if seed is not None else prop)()
+            ok, no = COUNTS[accepted] - ok0, COUNTS[refused] - refused0
+            assert ok >= floor * (ok + no), f"{prop.__name__}: accepted {ok} of {ok + no} examples, floor {floor}"
+
+        for attr in ("__name__", "__qualname__", "__doc__", "__module__", "hypothesis"):
+            setattr(test, attr, getattr(prop, attr))
+        return test
+
+    return decorate
+
+
+# Measured: every example accepted (25 of 25 derandomized; 1000 of 1000 for each of 3 random seeds): no
+# configurable rate, noise and LTR weight is refused today, so a refusal beyond 1 in 20 is a regression.
+@accepted_share_at_least(0.95, "observer examples", "observer user errors")
 @profile(0.5)
 @given(
     period_s=st.floats(min_value=1e-3, max_value=2.0),
@@ -225,15 +250,19 @@ def test_observer_gain_of_any_sensor_is_stable_or_a_user_error(period_s, noise_s
     COUNTS["observer examples"] += 1
 
 
+@pytest.mark.parametrize("period_s", [1.0, 10.0])
 @pytest.mark.parametrize("scale", [0.1, 1.0])
-def test_observer_gain_of_a_1hz_sensor(scale):
-    """Found by scripts/fuzz.py: the filter DARE failed with LinAlgError / ValueError; now a UserError."""
+def test_observer_gain_of_a_1hz_sensor(period_s, scale):
+    """Found by scripts/fuzz.py: the filter DARE failed with LinAlgError / ValueError at 1 Hz with
+    input_noise_scale >= 0.1 and at 0.1 Hz with any (docs/reliability.md, finding 3). Since the fix (exact
+    Phi/Qd for long periods) each of these is accepted with a stable gain (measured: all 4); a UserError
+    here would refuse a sensor the parameter ranges allow."""
     g = nominal_gains()
-    try:
-        og = observer_gain(design_continuous(g.plant, g.weights), 1.0, 1.0, scale)
-    except UserError:
-        return
+    d = design_continuous(g.plant, g.weights)
+    og = observer_gain(d, period_s, 1.0, scale)
     assert all(math.isfinite(x) for x in og.l)
+    err = (np.eye(3) - np.array(og.l)[:, None] @ d.c) @ scipy.linalg.expm(d.a * period_s)
+    assert np.max(np.abs(np.linalg.eigvals(err))) < 1.0
 
 
 # --- closed loop robustness (the paper's Fig. 10 claim) ----------------------------------------
