@@ -174,14 +174,16 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         first = reader.deserialize(next(reader.messages(connections=truth))[2], "nav_msgs/msg/Odometry")
     t_u = (np.array([t for t, _ in u_log]) - summary["run"]["t0_ns"]) / 1e9
     rate = fig["controller_rate"]
+    # every hover window the scenario defines, each with its command figures: a window without them (None:
+    # the recorder fell behind, ac25526) is a demo that did not deliver its summary, not a pass
+    assert [(h["source"], h["from_s"], h["to_s"]) for h in fig["hover"]] == [w[:3] for w in sc.hover_windows()]
     for h in fig["hover"]:
         assert h["rms_m"] is not None and math.isfinite(h["rms_m"])
-        if h["u_std"] is None:  # the recorder fell behind in this window under the machine's load
-            print(f"\nhover on {h['source']}: no series of commands in the bag (the recorder fell behind; "
-                  f"lost: {rate['recorder_lost']})")
-            inside = (t_u >= h["from_s"]) & (t_u < h["to_s"])
-            assert rate["recorder_lost"] or not (np.diff(t_u[inside]) > 0).all(), (h, rate)
-            continue
+        inside = (t_u >= h["from_s"]) & (t_u < h["to_s"])
+        assert h["u_std"] is not None, (
+            f"hover on {h['source']}: no command figures; recorder lost {rate['recorder_lost']}, "
+            f"stamps increasing in the window: {bool((np.diff(t_u[inside]) > 0).all())}"
+        )
         print(f"\nhover on {h['source']}: u std {h['u_std']:.4f}, largest step {h['u_step_max']:.4f}, "
               f"{100 * h['u_hf_fraction']:.1f} % above 10 Hz")
         # the fused default: issue 10's targets (the paper's design with the LTR estimator: std 0.050-0.073,
@@ -189,11 +191,10 @@ def test_short_lockstep_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert h["u_std"] <= 0.02 and h["u_step_max"] <= 0.02 and h["u_hf_fraction"] <= 0.1, h
     # how many commands the recorder kept under this machine's load is reported, not asserted
     assert rate["thrust_messages"] > 0 and rate["commands_per_s"] > 0
-    # the command std of the first hover window with figures, straight from the bag (the summary's plumbing)
-    h0 = next((h for h in fig["hover"] if h["u_std"] is not None), None)
-    if h0 is not None:
-        u = np.array([v for _, v in u_log])[(t_u >= h0["from_s"]) & (t_u < h0["to_s"])]
-        assert u.std() == pytest.approx(h0["u_std"], rel=1e-9)
+    # the command std of each hover window straight from the bag (the summary's plumbing)
+    u_all = np.array([v for _, v in u_log])
+    for h in fig["hover"]:
+        assert u_all[(t_u >= h["from_s"]) & (t_u < h["to_s"])].std() == pytest.approx(h["u_std"], rel=1e-9)
     # the recorder listened before the simulator's clock started: the flight from t = 0 is in the bag
     assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)
     for topic in ("/thrust_cmd", "/ground_truth", "/altitude_setpoint", "/sensors/pressure", "/diagnostics"):
