@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import sys
 from typing import NoReturn
 
 import numpy as np
@@ -51,9 +50,3 @@ def json_safe(obj: object) -> object:
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
     return obj
-
-
-def say_error(prog: str, message: object) -> int:
-    """Print ``PROG: error: MESSAGE`` on stderr; the exit status of a bad input (2)."""
-    print(f"{prog}: error: {message}", file=sys.stderr)
-    return 2

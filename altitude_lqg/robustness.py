@@ -214,10 +214,6 @@ class LoopReport:
     def worst_margin_db(self) -> float:
         return min(b.margin_db for b in self.bounds.values())
 
-    @property
-    def all_passed(self) -> bool:
-        return all(b.passed for b in self.bounds.values()) and self.corners_stable
-
     def as_dict(self) -> dict:
         return {
             "bounds": {k: b.as_dict() for k, b in self.bounds.items()},
