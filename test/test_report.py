@@ -197,7 +197,7 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     are stated as open there and here: GPS alone, and the settling after the take-off with the barometer alone)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
-    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.5-39.1 deg), noise targets
+    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 36.5-72.9 deg), noise targets
         assert f["meets"] and f["phase_margin_deg"] >= 30.0, f["name"]
     rows = {m["case"]: m for m in d["monte_carlo"]}
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
@@ -251,7 +251,8 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     assert 0.99 <= draws["GPS alone"]["stable_fraction"] < 1.0
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
     # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 13.4 cm over the
-    # 10 s window (target 0.3 m); its 1 m step overshoots 68 % (no target for this loop)
+    # 10 s window (target 0.3 m); its 1 m step overshoots 67.7 % on the corners, 99.5 % over the draws
+    # (docs/results.json fused.monte_carlo / monte_carlo_draws; no target for this loop)
     assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.14
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
     # everywhere, RMS about its own mean 0.284 m on the worst draw (target 0.3; 99th percentile 0.253,
