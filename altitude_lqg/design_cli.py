@@ -660,7 +660,8 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
             "tracking_goal": TRACKING_GOAL,
         }
     try:
-        written = [write_gains_file(gains, out / "gains.yaml")]
+        estimator = "fused" if (args.fused or args.fused_search) else "ltr"
+        written = [write_gains_file(gains, out / "gains.yaml", estimator)]
         if not args.no_figures:
             from altitude_lqg.design_figures import write_figures
 

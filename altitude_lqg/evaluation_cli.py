@@ -1,19 +1,25 @@
-"""`altitude-lqg evaluate`: Monte Carlo, steps, gusts and turbulence for LQG/LTR and the PX4-style baseline.
+"""`altitude-lqg evaluate`: Monte Carlo, steps, gusts and turbulence for the shipped default (the fused
+estimator) or the paper's LQG/LTR loop, beside the PX4-style baseline.
 
-    evaluate [--plant FILE] [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
+    evaluate [--source S] [--sources a,b,...] [--hover-s SECONDS] [--plant FILE] [--gains FILE] [--draws N]
+             [--seed S] [--gust-seeds N] [--no-gusts] [--out DIR] [--json]
+    evaluate --estimator ltr [--plant FILE] [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
              [--source pressure|gps|slam] [--no-gusts]
-    evaluate --estimator fused [--source S] [--sources a,b,...] [--hover-s SECONDS] [--plant FILE]
-             [--gains FILE] [--draws N] [--seed S] [--out DIR] [--json]
 
 Writes evaluation.md, evaluation.json and PNG figures into DIR (default ./evaluation); ``--json``
 prints the JSON object on stdout, otherwise a short summary. Bad input: one line on stderr, exit 2.
 
-``--estimator fused`` flies the fused estimator with the flight controller (take-off from the ground, hover,
-a 1 m step, landing; :mod:`altitude_lqg.fused_evaluation`): ``--source`` is the height reference, every
-source present and fused unless ``--sources`` names the ones present (``--sources gps``: GPS alone); it
-writes fused_evaluation.json. The default design is then ``FUSED_WEIGHTS``. ``--hover-s``: instead, take-off
-and a hover of that many seconds from 5 s after the take-off trajectory (RMS about its own mean, the frame
-error against the frame-zero uncertainty the filter reports, drift: ``hover_monte_carlo``).
+The default (``--estimator fused``) flies the fused estimator with the flight controller (take-off from the
+ground, hover, a 1 m step, landing; :mod:`altitude_lqg.fused_evaluation`): ``--source`` is the height
+reference, every source present and fused unless ``--sources`` names the ones present (``--sources gps``: GPS
+alone); then, unless ``--no-gusts``, the 1-cosine gust grid on the nominal plant and the 16 corners
+(``--gust-seeds`` noise seeds, means over them) and Dryden turbulence on the nominal plant, beside the
+PX4-style cascade on the barometer and on SLAM (:mod:`altitude_lqg.fused_gusts`). It writes
+fused_evaluation.json. The design is ``FUSED_WEIGHTS``. ``--hover-s``: instead, take-off and a hover of that
+many seconds from 5 s after the take-off trajectory (RMS about its own mean, the frame error against the
+frame-zero uncertainty the filter reports, drift: ``hover_monte_carlo``). ``--estimator ltr``: the paper's
+loop (evaluation.md, evaluation.json). A gains file records the estimator it was designed for
+(``gains.estimator``): ``--gains`` refuses one designed for the other estimator.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from altitude_lqg.cli_common import OneLineArgumentParser
 from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.errors import UserError
 from altitude_lqg.evaluation import evaluate, to_markdown
-from altitude_lqg.gains_io import load_gains_file
+from altitude_lqg.gains_io import gains_file_estimator, load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES
 
@@ -48,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--source", default="pressure", help="altitude sensor: " + ", ".join(DEFAULT_SENSORS))
     p.add_argument("--no-gusts", action="store_true", help="skip the gust and turbulence scenarios")
-    p.add_argument("--estimator", default="ltr", help="ltr (the paper's observer, default) or fused")
+    p.add_argument("--estimator", default="fused", help="fused (the shipped default) or ltr (the paper's loop)")
+    p.add_argument("--gust-seeds", default="5", help="fused: noise seeds of the gust grid (figures are means)")
     p.add_argument("--sources", default="", help="with --estimator fused: the sources present, comma-separated")
     p.add_argument(
         "--hover-s", default="", help="with --estimator fused: fly only a hover of this many seconds (e.g. 60)"
@@ -83,17 +90,35 @@ def _hover_s(text: str) -> float | None:
     return value
 
 
+def _gains(path: str | None, estimator: str):
+    """The gains file's gains, refused if it was designed for the other estimator."""
+    if not path:
+        return None
+    designed = gains_file_estimator(path)
+    if designed is not None and designed != estimator:
+        raise UserError(
+            f"--gains {path} was designed for --estimator {designed}, not {estimator} "
+            f"(`design{' --fused' if estimator == 'fused' else ''}` writes gains for it)"
+        )
+    return load_gains_file(path)
+
+
 def run_fused(args: argparse.Namespace, draws: int, seed: int) -> int:
     from altitude_lqg.fused_evaluation import hover_monte_carlo, monte_carlo
 
     sources = _sources(args.sources, args.source)
     hover_s = _hover_s(args.hover_s)
+    gust_seeds = _int(args.gust_seeds, "gust-seeds", 1, 100)
     box = load_plant(args.plant)
-    gains = load_gains_file(args.gains) if args.gains else design(box.nominal, FUSED_WEIGHTS)
+    gains = _gains(args.gains, "fused") or design(box.nominal, FUSED_WEIGHTS)
     out = Path(args.out)
     t0, c0 = time.perf_counter(), time.process_time()
     if hover_s is None:
         result = monte_carlo(box, gains, sources, args.source, draws, seed)
+        if not args.no_gusts:
+            from altitude_lqg.fused_gusts import gust_report
+
+            result["disturbances"] = gust_report(box, gains, (sources, args.source), range(seed, seed + gust_seeds))
     else:
         result = hover_monte_carlo(box, gains, sources, args.source, draws, seed, window_s=hover_s)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -133,6 +158,16 @@ def run_fused(args: argparse.Namespace, draws: int, seed: int) -> int:
             f"step max {_fmt(s['u_step_max_max'], 1, '')}, above 10 Hz max {_fmt(s['u_hf_fraction_max'], 100, '%')}; "
             f"overshoot max {_fmt(s['overshoot_max'], 100, '%')}; landing max {_fmt(s['landing_s_max'], 1, ' s')}"
         )
+    dist = result.get("disturbances")
+    if dist is not None:
+        worst = max(dist["gusts"], key=lambda r: r["peak_ratio"])
+        corners = max(r["corners_peak_ratio"] for r in dist["gusts"])
+        print(
+            f"gusts ({len(dist['seeds'])} seeds): peak at most {_fmt(worst['peak_ratio'], 1, 'x')} the PX4-style "
+            f"cascade's on the nominal plant ({worst['amplitude_mps']:g} m/s, {worst['duration_s']:g} s), "
+            f"{_fmt(corners, 1, 'x')} on the worst corner; calm command std {_fmt(dist['calm_command_std'][0], 1, '')}"
+            f" (worst corner {_fmt(dist['calm_command_std'][1], 1, '')})"
+        )
     print(f"wrote {out / 'fused_evaluation.json'} in {elapsed:.1f} s (cpu {cpu:.1f} s)")
     return 0
 
@@ -166,7 +201,7 @@ def run(argv: list[str] | None) -> int:
     if args.hover_s:
         raise UserError("--hover-s needs --estimator fused")
     box = load_plant(args.plant)
-    gains = load_gains_file(args.gains) if args.gains else design(box.nominal)
+    gains = _gains(args.gains, "ltr") or design(box.nominal)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -19,9 +19,11 @@ import numpy as np
 from altitude_lqg.design import DigitalGains
 from altitude_lqg.evaluation import (
     DEFAULT_GUSTS,
+    DEFAULT_TURBULENCE_SIGMAS,
     GUST_HOVER_M,
     GUST_START_S,
     PROCESS_NOISE_N,
+    TURBULENCE_RUN_IN_S,
     GustBatch,
     _deviation_stats,
     draw_seeds,
@@ -31,7 +33,7 @@ from altitude_lqg.fused_estimator import FusedSettings
 from altitude_lqg.model import PlantBox, PlantParams
 from altitude_lqg.sensors import DEFAULT_SENSORS
 from altitude_lqg.simulation import simulate, simulate_fused
-from altitude_lqg.wind import Gust
+from altitude_lqg.wind import Gust, WindConfig, WindModel
 
 # name: (sources fused, height reference)
 SOURCE_SETS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -44,6 +46,7 @@ SOURCE_SETS: dict[str, tuple[tuple[str, ...], str]] = {
 }
 BASELINE_SOURCES = ("pressure", "slam")  # the PX4-style cascade flies one altitude sensor
 SETTLE_S = 6.0
+TURBULENCE_DURATION_S = 34.0  # as turbulence_rejection
 CALM_WINDOW_S = 10.0  # calm hover before the gust: the command std over its last CALM_WINDOW_S
 
 
@@ -81,6 +84,17 @@ class GustFigures:
         return float(self.command_std[:, 0].mean()), float(self.command_std[:, 1:].max(axis=1).mean())
 
 
+SourceSet = str | tuple[tuple[str, ...], str]
+
+
+def resolve(source_set: SourceSet) -> tuple[tuple[str, ...], str]:
+    """(sources, reference) of a named set (SOURCE_SETS) or of the pair itself."""
+    if isinstance(source_set, str):
+        return SOURCE_SETS[source_set]
+    sources, reference = source_set
+    return tuple(sources), reference
+
+
 def _plants(box: PlantBox) -> list[PlantParams]:
     return [box.nominal, *box.corners()]
 
@@ -98,14 +112,14 @@ def _figures(res, per: int, cases, start_s: float, lo: float, hi: float) -> tupl
 def fused_gusts(
     box: PlantBox,
     gains: DigitalGains,
-    source_set: str = "all",
+    source_set: SourceSet = "all",
     seeds: Sequence[int] = (0,),
     cases: Sequence[tuple[float, float]] = DEFAULT_GUSTS,
     fused: FusedSettings | None = None,
     start_s: float = GUST_START_S,
 ) -> GustFigures:
     """The fused default flown through every gust of ``cases`` on the nominal plant and the 16 corners."""
-    sources, reference = SOURCE_SETS[source_set]
+    sources, reference = resolve(source_set)
     plants = _plants(box)
     per = len(plants)
     gusts = [Gust(start_s, d, a) for (a, d) in cases for _ in plants]
@@ -158,3 +172,90 @@ def ratios(fused: GustFigures, baseline: GustFigures) -> dict[str, float]:
         "rms": max(x["rms_m"] / y["rms_m"] for x, y in zip(f, b, strict=True)),
         "corners_rms": max(x["corners_rms_max_m"] / y["corners_rms_max_m"] for x, y in zip(f, b, strict=True)),
     }
+
+
+def _turbulence(kind: str, plant: PlantParams, gains: DigitalGains, source_set: SourceSet, seed: int,
+                sigmas: Sequence[float], realisations: int, fused: FusedSettings | None) -> list[dict]:
+    """Dryden vertical turbulence on ``plant`` (the LTR runs' conditions: turbulence_rejection), per sigma the
+    mean and max over ``realisations`` of the peak and the RMS of z - r from TURBULENCE_RUN_IN_S."""
+    n = len(sigmas) * realisations
+    scale = np.repeat(np.asarray(sigmas, dtype=float), realisations)
+    wm = WindModel(WindConfig(turbulence_sigma_mps=1.0, turbulence_length_m=10.0, airspeed_mps=5.0), gains.dt,
+                   n=n, seed=seed)
+    common = dict(seed=seed, z0_m=GUST_HOVER_M, wind=lambda t: scale * wm.step(t), record_every=5,
+                  process_noise_n=PROCESS_NOISE_N, noise_seeds=draw_seeds(seed, n, offset=30_000))
+    if kind == "fused":
+        sources, reference = resolve(source_set)
+        res = simulate_fused([plant] * n, gains, TURBULENCE_DURATION_S, lambda t: GUST_HOVER_M, sources=sources,
+                             reference=reference, fused=fused, **common)
+    else:
+        res = simulate([plant] * n, gains, TURBULENCE_DURATION_S, lambda t: GUST_HOVER_M,
+                       sensor=DEFAULT_SENSORS[str(source_set)], controller=make_controller("baseline", gains, n,
+                                                                                      z0_m=GUST_HOVER_M), **common)
+    peak, rms = _deviation_stats(res, TURBULENCE_RUN_IN_S, from_pre_hover=False)
+    rows = []
+    for c, s in enumerate(sigmas):
+        sl = slice(c * realisations, (c + 1) * realisations)
+        rows.append({"sigma_mps": float(s), "peak_mean_m": float(peak[sl].mean()), "peak_max_m": float(peak[sl].max()),
+                     "rms_mean_m": float(rms[sl].mean())})
+    return rows
+
+
+def fused_turbulence(plant: PlantParams, gains: DigitalGains, source_set: SourceSet = "all", seed: int = 0,
+                     sigmas: Sequence[float] = DEFAULT_TURBULENCE_SIGMAS, realisations: int = 20,
+                     fused: FusedSettings | None = None) -> list[dict]:
+    """The fused default in Dryden turbulence (nominal plant, every realisation its own noise streams)."""
+    return _turbulence("fused", plant, gains, source_set, seed, sigmas, realisations, fused)
+
+
+def baseline_turbulence(plant: PlantParams, gains: DigitalGains, source: str = "pressure", seed: int = 0,
+                        sigmas: Sequence[float] = DEFAULT_TURBULENCE_SIGMAS, realisations: int = 20) -> list[dict]:
+    """The PX4-style cascade on one altitude sensor in the same turbulence."""
+    return _turbulence("baseline", plant, gains, source, seed, sigmas, realisations, None)
+
+
+CALM_S = 20.0  # calm hover: no wind, no process noise; the command std over its last CALM_WINDOW_S
+
+
+def calm_command_std(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seed: int = 0, kind: str = "fused",
+                     fused: FusedSettings | None = None) -> tuple[float, float]:
+    """(nominal, worst corner) command std in calm hover at GUST_HOVER_M: sensor noise only (the figure the
+    command-noise targets are stated in); ``kind`` baseline: the cascade on ``source_set``'s sensor."""
+    plants = _plants(box)
+    n = len(plants)
+    common = dict(seed=seed, z0_m=GUST_HOVER_M, record_every=5, noise_seeds=draw_seeds(seed, n, offset=40_000))
+    if kind == "fused":
+        sources, reference = resolve(source_set)
+        res = simulate_fused(plants, gains, CALM_S, lambda t: GUST_HOVER_M, sources=sources, reference=reference,
+                             fused=fused, **common)
+    else:
+        res = simulate(plants, gains, CALM_S, lambda t: GUST_HOVER_M, sensor=DEFAULT_SENSORS[str(source_set)],
+                       controller=make_controller("baseline", gains, n, z0_m=GUST_HOVER_M), **common)
+    std = res.u[:, res.t >= CALM_S - CALM_WINDOW_S].std(axis=1)
+    return float(std[0]), float(std[1:].max())
+
+
+def gust_report(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds: Sequence[int],
+                fused: FusedSettings | None = None, turbulence: bool = True) -> dict:
+    """``evaluate``'s gust and turbulence section for the default on ``source_set``, beside the cascade on the
+    barometer and on SLAM: per case the means over ``seeds`` and the worst ratio to the baseline it is judged
+    against (the barometer's for a set without a precise source, else the better of the two)."""
+    f = fused_gusts(box, gains, source_set, seeds, fused=fused)
+    base = {s: baseline_gusts(box, gains, s, seeds) for s in BASELINE_SOURCES}
+    sources, reference = resolve(source_set)
+    precise = any(s in sources for s in ("slam", "px4"))
+    rows = []
+    for c, row in enumerate(f.summary()):
+        b = {s: base[s].summary()[c] for s in BASELINE_SOURCES}
+        judge = min(b.values(), key=lambda r: r["peak_m"]) if precise else b["pressure"]
+        rows.append({**row, "baseline": b, "peak_ratio": row["peak_m"] / judge["peak_m"],
+                     "corners_peak_ratio": row["corners_peak_max_m"] / judge["corners_peak_max_m"]})
+    out = {"sources": list(sources), "reference": reference, "seeds": list(seeds), "gusts": rows,
+           "calm_command_std": list(calm_command_std(box, gains, source_set, seeds[0], fused=fused)),
+           "baseline_calm_command_std": {s: list(calm_command_std(box, gains, s, seeds[0], "baseline"))
+                                         for s in BASELINE_SOURCES},
+           "command_std_with_process_noise": list(f.calm_command_std())}
+    if turbulence:
+        out["turbulence"] = fused_turbulence(box.nominal, gains, source_set, seeds[0], fused=fused)
+        out["baseline_turbulence"] = {s: baseline_turbulence(box.nominal, gains, s, seeds[0]) for s in BASELINE_SOURCES}
+    return out

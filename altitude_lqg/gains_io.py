@@ -32,12 +32,15 @@ from altitude_lqg.design import DesignWeights, DigitalGains, ObserverGain, desig
 from altitude_lqg.errors import UserError
 from altitude_lqg.model import PARAMETER_NAMES, PlantParams
 
+ESTIMATORS = ("fused", "ltr")
 
-def gains_to_dict(gains: DigitalGains) -> dict:
-    """The gains file's content as a dict (see module docstring)."""
+
+def gains_to_dict(gains: DigitalGains, estimator: str | None = None) -> dict:
+    """The gains file's content as a dict (see module docstring); ``estimator``: the estimator the gains were
+    designed for (``gains.estimator``: fused or ltr), recorded so that a tool can refuse a mismatch."""
     plant = gains.plant.as_dict()
     plant["g"] = float(gains.plant.g)
-    return {
+    out = {
         "/**": {
             "ros__parameters": {
                 "gains": {
@@ -58,14 +61,34 @@ def gains_to_dict(gains: DigitalGains) -> dict:
             }
         }
     }
+    if estimator is not None:
+        if estimator not in ESTIMATORS:
+            raise UserError(f"gains estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+        out["/**"]["ros__parameters"]["gains"]["estimator"] = estimator
+    return out
 
 
-def write_gains_file(gains: DigitalGains, path: str | Path) -> Path:
+def write_gains_file(gains: DigitalGains, path: str | Path, estimator: str | None = None) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     header = "# LQG/LTR gains written by `altitude-lqg design`; load with --params-file or `gains_file`.\n"
-    path.write_text(header + yaml.safe_dump(gains_to_dict(gains), sort_keys=False))
+    path.write_text(header + yaml.safe_dump(gains_to_dict(gains, estimator), sort_keys=False))
     return path
+
+
+def gains_file_estimator(path: str | Path) -> str | None:
+    """The estimator a gains file was designed for (``gains.estimator``), None if it does not say (older
+    files)."""
+    from altitude_lqg.yamlio import read_yaml
+
+    data = read_yaml(path, "gains file")
+    try:
+        value = next(iter(data.values()))["ros__parameters"]["gains"].get("estimator")
+    except (AttributeError, KeyError, TypeError, StopIteration):
+        return None
+    if value is not None and value not in ESTIMATORS:
+        raise UserError(f"gains file {path}: gains.estimator must be one of {', '.join(ESTIMATORS)}, got {value!r}")
+    return value
 
 
 def _floats(section: dict, key: str, n: int | None, where: str) -> np.ndarray:
@@ -132,4 +155,12 @@ def load_gains_file(path: str | Path) -> DigitalGains:
     return gains_from_dict(data)
 
 
-__all__ = ["ObserverGain", "gains_from_dict", "gains_to_dict", "load_gains_file", "write_gains_file"]
+__all__ = [
+    "ESTIMATORS",
+    "ObserverGain",
+    "gains_file_estimator",
+    "gains_from_dict",
+    "gains_to_dict",
+    "load_gains_file",
+    "write_gains_file",
+]

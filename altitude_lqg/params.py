@@ -321,6 +321,10 @@ CONTROLLER: tuple[Param, ...] = (
        field="TrajectoryLimits.accel_mps2"),
     _p("max_jerk_mps3", "fused: trajectory jerk limit", unit="m/s^3", lo=0.01, hi=1000.0, read_only=True,
        field="TrajectoryLimits.jerk_mps3"),
+    _p("brake_fraction", "fused: 0 = the trajectory approaches a setpoint on its linear law (a slow tail); > 0 ="
+       " on a braking curve at this fraction of max_accel_mps2 (a 2 m take-off within 5 cm in 2.7-3.5 s with a"
+       " precise source instead of 5-6 s, at the cost of commands at the in-flight limit on the heaviest corners;"
+       " docs/nodes.md)", lo=0.0, hi=1.0, read_only=True, field="TrajectoryLimits.brake_fraction"),
     _p("rate_margin", "fused: the trajectory cruises at (1 - rate_margin) of max_climb_rate_mps and"
        " max_descent_rate_mps (Table 1's slow motors overshoot the reference's rate by up to 20 %)", lo=0.0,
        hi=MAX_RATE_MARGIN, read_only=True, field="TrajectoryLimits.rate_margin"),

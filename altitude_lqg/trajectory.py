@@ -33,7 +33,10 @@ import numpy as np
 from altitude_lqg.errors import UserError
 
 Value = float | np.ndarray
-MAX_RATE_MARGIN = 0.9  # the reference keeps at least a tenth of each rate limit
+MAX_RATE_MARGIN = 0.9
+# the linear law's pole with the braking curve: it only acts within 2 brake a / kp^2 of the target (10 cm at
+# 3 m/s^2), so its tail is short (kp = p / 3 = 4/s) and the approach the curve's
+BRAKING_POLE_RAD_S = 12.0  # the reference keeps at least a tenth of each rate limit
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,9 @@ class TrajectoryLimits:
     jerk_mps3: float = 15.0
     pole_rad_s: float = 0.0
     rate_margin: float = 0.2
+    # braking curve: |v_des| <= sqrt(2 brake_fraction a_max |target - r|), a time-optimal approach instead of
+    # the linear law's exponential tail (0: the linear law alone); with it the linear gain may be stiffer
+    brake_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("climb_rate_mps", "descent_rate_mps", "accel_mps2", "jerk_mps3"):
@@ -67,6 +73,8 @@ class TrajectoryLimits:
             raise UserError(f"trajectory rate_margin must be in [0, {MAX_RATE_MARGIN:g}], got {self.rate_margin!r}")
         if not (math.isfinite(self.pole_rad_s) and self.pole_rad_s >= 0):
             raise UserError(f"trajectory pole_rad_s must be >= 0, got {self.pole_rad_s!r}")
+        if not (math.isfinite(self.brake_fraction) and 0.0 <= self.brake_fraction <= 1.0):
+            raise UserError(f"trajectory brake_fraction must be in [0, 1], got {self.brake_fraction!r}")
 
     @property
     def cruise_climb_mps(self) -> float:
@@ -81,6 +89,8 @@ class TrajectoryLimits:
     def pole(self) -> float:
         if self.pole_rad_s > 0:
             return self.pole_rad_s
+        if self.brake_fraction > 0:
+            return BRAKING_POLE_RAD_S  # the braking curve keeps the deceleration inside the limit
         v_max = max(self.climb_rate_mps, self.descent_rate_mps)
         return min(3.0, 1.5 * self.accel_mps2 / v_max)
 
@@ -120,7 +130,11 @@ class ReferenceTrajectory:
         p = lim.pole
         kp, kv, ka = p / 3.0, p, 3.0 * p
         up_mps, down_mps = lim.cruise_climb_mps, lim.cruise_descent_mps
-        v_des = _clip(kp * (self.target - self.r), -down_mps, up_mps)
+        e = self.target - self.r
+        v_des = _clip(kp * e, -down_mps, up_mps)
+        if lim.brake_fraction > 0:
+            brake = math.sqrt(2.0 * lim.brake_fraction * lim.accel_mps2 * abs(e))
+            v_des = _clip(v_des, -brake, brake)
         a_des = _clip(kv * (v_des - self.v), -lim.accel_mps2, lim.accel_mps2)
         # the acceleration from which the jerk limit can still stop at the rate limit: no rate overshoot
         up = math.sqrt(2.0 * lim.jerk_mps3 * max(up_mps - self.v, 0.0))
@@ -147,7 +161,11 @@ class ReferenceTrajectory:
         up_mps, down_mps = lim.cruise_climb_mps, lim.cruise_descent_mps
         mn, mx, r, v, a = np.minimum, np.maximum, self.r, self.v, self.a
         amax, jmax = lim.accel_mps2, lim.jerk_mps3
-        v_des = mn(mx(kp * (self.target - r), -down_mps), up_mps)
+        e = self.target - r
+        v_des = mn(mx(kp * e, -down_mps), up_mps)
+        if lim.brake_fraction > 0:
+            brake = np.sqrt(2.0 * lim.brake_fraction * amax * np.abs(e))
+            v_des = mn(mx(v_des, -brake), brake)
         a_des = mn(mx(kv * (v_des - v), -amax), amax)
         up = np.sqrt(2.0 * jmax * mx(up_mps - v, 0.0))
         down = np.sqrt(2.0 * jmax * mx(down_mps + v, 0.0))

@@ -187,3 +187,25 @@ def test_the_take_off_climbs_at_its_own_acceleration_and_the_steps_at_the_trajec
     assert 1.9 < as_trajectory <= traj.accel_mps2 + 1e-9
     with pytest.raises(UserError, match="takeoff_accel_mps2"):
         FlightLimits(takeoff_accel_mps2=0.0)
+
+
+def test_the_braking_curve_takes_off_within_4_s_and_what_it_costs(gains) -> None:
+    """``brake_fraction`` 0.5 (not the default): the trajectory brakes on a curve at half its acceleration
+    instead of its linear law's tail. Take-off to 2 m, every source fused, 16 corners: the true altitude within
+    5 cm of 2 m at most 3.4 s after the setpoint (issue 24's 4 s; the default's linear law: 5.1-6.0 s), but the
+    heaviest corners' take-off reaches the in-flight maximum (why it is not the default)."""
+    from altitude_lqg.trajectory import TrajectoryLimits
+
+    def flown(trajectory: TrajectoryLimits):
+        res = simulate_fused(BOX.corners(), gains, 12.0, lambda t: 2.0 if t >= 1.0 else 0.0, seed=0, record_every=5,
+                             trajectory=trajectory)
+        out = (np.abs(res.z - 2.0) >= 0.05) & (res.t[None, :] >= 1.0)
+        within = np.array([res.t[np.flatnonzero(o)[-1]] for o in out]) - 1.0
+        return within, res.u.max()
+
+    fast, u_fast = flown(TrajectoryLimits(brake_fraction=0.5))
+    slow, u_slow = flown(TrajectoryLimits())
+    print(f"\nbraking curve: within 5 cm after {fast.min():.2f}..{fast.max():.2f} s (u max {u_fast:.3f}); linear "
+          f"law {slow.min():.2f}..{slow.max():.2f} s (u max {u_slow:.3f})")
+    assert fast.max() <= 3.45 and slow.min() >= 5.0
+    assert u_fast >= FlightLimits().max_flight_thrust - 1e-9 > u_slow

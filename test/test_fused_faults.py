@@ -92,12 +92,12 @@ def test_a_single_outlier_of_any_size_is_rejected(case: str, start: str) -> None
     ex = hit.extra
     resets = ex["count_model_resets"] + ex["count_frame_resets"] - clean.extra["count_model_resets"] \
         - clean.extra["count_frame_resets"]
+    gated = ex["count_gated"] - clean.extra["count_gated"]
     print(f"\n{case}, {start}: dz max {dz.max() * 100:.2f} cm, du max {du.max():.4f} (against the clean flight "
-          f"{du_clean:.4f}), gated "
-          f"{int((ex['count_gated'] - clean.extra['count_gated']).min())}..{int((ex['count_gated'] - clean.extra['count_gated']).max())}")
+          f"{du_clean:.4f}), gated {int(gated.min())}..{int(gated.max())}")
     assert (ex["count_faults"] == clean.extra["count_faults"]).all()
     assert (resets == 0).all()
-    assert (ex["count_gated"] - clean.extra["count_gated"] >= 1).all()
+    assert (gated >= 1).all()
     assert dz.max() <= 0.02 and du.max() <= 0.02
 
 
