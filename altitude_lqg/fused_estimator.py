@@ -294,7 +294,7 @@ class FusedCore:
         new = sel & ~f.bias_known[:, k]
         if new.any():
             self._dirty = True
-            f.initialise_bias(source, y, age_ticks, new)
+            f.initialise_bias(source, y, age_ticks, new, r_m2)
             self.since_anchor[k] = np.where(new, 0, self.since_anchor[k])
             self.ground_samples[k] = np.where(new, landed.astype(int), self.ground_samples[k])
             self.monitor.reset(source, new)

@@ -235,13 +235,25 @@ def calm_command_std(box: PlantBox, gains: DigitalGains, source_set: SourceSet, 
     return float(std[0]), float(std[1:].max())
 
 
+_BASELINE_CACHE: dict[tuple, object] = {}
+
+
+def _cached(key: tuple, box: PlantBox, gains: DigitalGains, compute):
+    """The cascade's figures do not depend on the fused source set: computed once per plants, gains and seeds."""
+    full = (*key, box.nominal, tuple(box.corners()), gains.u_trim, gains.dt)
+    if full not in _BASELINE_CACHE:
+        _BASELINE_CACHE[full] = compute()
+    return _BASELINE_CACHE[full]
+
+
 def gust_report(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds: Sequence[int],
-                fused: FusedSettings | None = None, turbulence: bool = True) -> dict:
+                fused: FusedSettings | None = None, turbulence: bool = True, keep_seed0: bool = False) -> dict:
     """``evaluate``'s gust and turbulence section for the default on ``source_set``, beside the cascade on the
     barometer and on SLAM: per case the means over ``seeds`` and the worst ratio to the baseline it is judged
     against (the barometer's for a set without a precise source, else the better of the two)."""
     f = fused_gusts(box, gains, source_set, seeds, fused=fused)
-    base = {s: baseline_gusts(box, gains, s, seeds) for s in BASELINE_SOURCES}
+    base = {s: _cached(("gusts", s, tuple(seeds)), box, gains, lambda s=s: baseline_gusts(box, gains, s, seeds))
+            for s in BASELINE_SOURCES}
     sources, reference = resolve(source_set)
     precise = any(s in sources for s in ("slam", "px4"))
     rows = []
@@ -252,10 +264,18 @@ def gust_report(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds
                      "corners_peak_ratio": row["corners_peak_max_m"] / judge["corners_peak_max_m"]})
     out = {"sources": list(sources), "reference": reference, "seeds": list(seeds), "gusts": rows,
            "calm_command_std": list(calm_command_std(box, gains, source_set, seeds[0], fused=fused)),
-           "baseline_calm_command_std": {s: list(calm_command_std(box, gains, s, seeds[0], "baseline"))
-                                         for s in BASELINE_SOURCES},
+           "baseline_calm_command_std": {
+               s: list(_cached(("calm", s, seeds[0]), box, gains,
+                               lambda s=s: calm_command_std(box, gains, s, seeds[0], "baseline")))
+               for s in BASELINE_SOURCES},
            "command_std_with_process_noise": list(f.calm_command_std())}
+    if keep_seed0:  # the first seed's own figures: a run with fewer seeds reproduces them exactly
+        out["seed0"] = {"peak_m": f.peak[0, :, 0].tolist(), "corners_peak_max_m": f.peak[0, :, 1:].max(axis=1).tolist(),
+                        "baseline_peak_m": {s: base[s].peak[0, :, 0].tolist() for s in BASELINE_SOURCES}}
     if turbulence:
         out["turbulence"] = fused_turbulence(box.nominal, gains, source_set, seeds[0], fused=fused)
-        out["baseline_turbulence"] = {s: baseline_turbulence(box.nominal, gains, s, seeds[0]) for s in BASELINE_SOURCES}
+        out["baseline_turbulence"] = {
+            s: _cached(("turbulence", s, seeds[0]), box, gains, lambda s=s: baseline_turbulence(box.nominal, gains, s,
+                                                                                                 seeds[0]))
+            for s in BASELINE_SOURCES}
     return out

@@ -618,8 +618,11 @@ class FusedFilter:
             z = np.where(self.landed_mask, self.x[:, (Z, V)[row]], z)
         return z
 
-    def initialise_bias(self, source: str, y: Value, age_ticks: int = 0, mask: Value | bool | None = None) -> None:
-        """First sample of a source: its bias is what it reads minus the estimate (std of both)."""
+    def initialise_bias(
+        self, source: str, y: Value, age_ticks: int = 0, mask: Value | bool | None = None, r_m2: Value | None = None
+    ) -> None:
+        """First sample of a source: its bias is what it reads minus the estimate (std of both; the sample's
+        own variance ``r_m2`` when it carries one, else the source's)."""
         sel = _as_mask(mask, self._n)
         if not sel.any():
             return
@@ -627,7 +630,7 @@ class FusedFilter:
         j = BIAS[source]
         z_then = self._z_then(self.age_ticks(age_ticks))
         self.x[sel, j] = (self._vec(y) - z_then)[sel]
-        r = self.model.r[source]
+        r = self.model.r[source] if r_m2 is None else self._vec(r_m2)[sel]
         p = self.p[sel]
         row = -p[:, Z, :].copy()
         row[:, j] = p[:, Z, Z] + r

@@ -56,7 +56,7 @@ from altitude_lqg.robustness import BOUND_NAMES, analyse
 from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES
 
 SCHEMA = 1
-SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused")
+SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused", "fused-gusts")
 
 
 @dataclass(frozen=True)
@@ -71,13 +71,16 @@ class ReportSize:
     search_points: int = 3
     turbulence_realisations: int = 20
     fused_draws: int = 1000  # the fused cases' random draws besides the corners (0: the corners only)
+    gust_seeds: int = 5  # noise seeds of the fused default's gust grid (figures: means over them)
     seed: int = 0
 
 
 SIZES = {
     "full": ReportSize("full"),
     # the Monte Carlo, the design and the gusts are the README's own runs; fewer noise seeds and flights
-    "ci": ReportSize("ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5, fused_draws=0),
+    "ci": ReportSize(
+        "ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5, fused_draws=0, gust_seeds=1
+    ),
 }
 
 
@@ -285,6 +288,27 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
     return out
 
 
+# the fused default's source sets in the gust table (fused_gusts.SOURCE_SETS): every source, each alone, GPS with
+# the barometer
+GUST_SETS = ("all", "barometer", "slam", "gps+barometer", "gps", "px4")
+
+
+def fused_gusts_section(box: PlantBox, size: ReportSize) -> dict:
+    """The shipped default through the gust grid and Dryden turbulence per source set, beside the PX4-style
+    cascade (``evaluate``'s disturbance section); ``seed0``: the first seed's own figures (the CI size
+    reproduces them exactly)."""
+    from altitude_lqg.design import FUSED_WEIGHTS
+    from altitude_lqg.fused_gusts import gust_report
+
+    gains = design(box.nominal, FUSED_WEIGHTS)
+    seeds = range(size.seed, size.seed + size.gust_seeds)
+    out: dict = {"seeds": list(seeds), "sets": {}}
+    for name in GUST_SETS:
+        rep = gust_report(box, gains, name, seeds, keep_seed0=True)
+        out["sets"][name] = rep
+    return out
+
+
 SECTION_FUNCTIONS: dict[str, Callable[[PlantBox, ReportSize], dict]] = {
     "design": design_section,
     "closed-loop": closed_loop_section,
@@ -292,6 +316,7 @@ SECTION_FUNCTIONS: dict[str, Callable[[PlantBox, ReportSize], dict]] = {
     "identification": identification_section,
     "gusts": gusts_section,
     "fused": fused_section,
+    "fused-gusts": fused_gusts_section,
 }
 
 
@@ -653,6 +678,73 @@ def render_gusts(d: dict) -> str:
     return "\n".join(lines)
 
 
+GUST_SET_LABELS = {
+    "all": "every source fused", "barometer": "barometer alone", "slam": "SLAM alone",
+    "gps+barometer": "GPS reference + barometer", "gps": "GPS alone", "px4": "PX4's estimate alone",
+}
+
+
+def render_fused_gusts(d: dict) -> str:
+    first = d["sets"]["all"]
+    lines = [
+        f"The shipped default (`estimator: fused`, `evaluate`) through the same 1-cosine gusts as the paper's loop "
+        f"(nominal plant hovering at 10 m, 1 N process noise per tick, peak deviation from the mean of the 2 s "
+        f"before), and the worst of the 16 corners, beside the PX4-style cascade on the barometer and on SLAM; "
+        f"means over {len(d['seeds'])} noise seeds. Judged against the cascade on the barometer for a set without "
+        "a precise source, else the better of the two (ratio > 1: the default is pushed further off).",
+        "",
+        "| source set | calm command std nominal / worst corner | gust peak / cascade's, worst row: nominal | "
+        "worst corner | 4 m/s, 2 s: peak nominal / worst corner | Dryden RMS sigma 0.5 / 1 / 2 m/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, rep in d["sets"].items():
+        rows = rep["gusts"]
+        worst = max(rows, key=lambda r: r["peak_ratio"])
+        worst_c = max(rows, key=lambda r: r["corners_peak_ratio"])
+        g42 = next(r for r in rows if r["amplitude_mps"] == 4.0 and r["duration_s"] == 2.0)
+        turb = " / ".join(_cm(t["rms_mean_m"]) for t in rep["turbulence"])
+        c = rep["calm_command_std"]
+        lines.append(
+            f"| {GUST_SET_LABELS[name]} | {c[0]:.4f} / {c[1]:.4f} | {worst['peak_ratio']:.2f}x "
+            f"({worst['amplitude_mps']:g} m/s, {worst['duration_s']:g} s) | {worst_c['corners_peak_ratio']:.2f}x "
+            f"({worst_c['amplitude_mps']:g} m/s, {worst_c['duration_s']:g} s) | {_cm(g42['peak_m'])} / "
+            f"{_cm(g42['corners_peak_max_m'])} | {turb} |"
+        )
+    base_std = first["baseline_calm_command_std"]
+    lines += [
+        "",
+        f"The PX4-style cascade: calm command std {base_std['pressure'][0]:.4f} / {base_std['pressure'][1]:.4f} "
+        f"(barometer), {base_std['slam'][0]:.4f} / {base_std['slam'][1]:.4f} (SLAM). Per gust, every source fused "
+        "against the cascade:",
+        "",
+        "| gust A [m/s], d [s] | default peak / RMS, nominal | worst corner peak | cascade barometer peak / worst "
+        "corner | cascade SLAM peak / worst corner |",
+        "|---|---|---|---|---|",
+    ]
+    for r in first["gusts"]:
+        bp, bs = r["baseline"]["pressure"], r["baseline"]["slam"]
+        lines.append(
+            f"| {r['amplitude_mps']:g}, {r['duration_s']:g} | {_cm(r['peak_m'])} / {_cm(r['rms_m'])} | "
+            f"{_cm(r['corners_peak_max_m'])} | {_cm(bp['peak_m'])} / {_cm(bp['corners_peak_max_m'])} | "
+            f"{_cm(bs['peak_m'])} / {_cm(bs['corners_peak_max_m'])} |"
+        )
+    turb_b = first["baseline_turbulence"]
+    lines += [
+        "",
+        "Dryden turbulence (nominal plant, 20 realisations, RMS of z - r mean / peak mean), every source fused "
+        "against the cascade:",
+        "",
+        "| sigma [m/s] | default | cascade barometer | cascade SLAM |",
+        "|---|---|---|---|",
+    ]
+    for t, bp, bs in zip(first["turbulence"], turb_b["pressure"], turb_b["slam"], strict=True):
+        lines.append(
+            f"| {t['sigma_mps']:g} | {_cm(t['rms_mean_m'])} / {_cm(t['peak_mean_m'])} | {_cm(bp['rms_mean_m'])} / "
+            f"{_cm(bp['peak_mean_m'])} | {_cm(bs['rms_mean_m'])} / {_cm(bs['peak_mean_m'])} |"
+        )
+    return "\n".join(lines)
+
+
 RENDERERS: dict[str, Callable[[dict], str]] = {
     "design": render_design,
     "closed-loop": render_closed_loop,
@@ -660,6 +752,7 @@ RENDERERS: dict[str, Callable[[dict], str]] = {
     "identification": render_identification,
     "gusts": render_gusts,
     "fused": render_fused,
+    "fused-gusts": render_fused_gusts,
 }
 
 

@@ -22,7 +22,7 @@ from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, comm
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
-DEMO_STEP = {"overshoot_pct": 0.0, "rise_time_s": 1.42, "settling_time_s": 1.81, "peak_m": 2.0}
+DEMO_STEP = {"overshoot_pct": 0.18, "rise_time_s": 1.41, "settling_time_s": 1.81, "peak_m": 2.0}
 DEMO_TOL = {"overshoot_pct": 0.1, "rise_time_s": 0.02, "settling_time_s": 0.02, "peak_m": 0.005}
 
 

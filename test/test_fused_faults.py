@@ -102,13 +102,15 @@ def test_a_single_outlier_of_any_size_is_rejected(case: str, start: str) -> None
 
 
 STEP_SETS = {
-    # (sources, reference, faulted source, step [m]): a healthy source contradicts it
-    "barometer +2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 2.0),
-    "barometer -2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", -2.0),
-    "barometer +0.5 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 0.5),
-    "barometer +2 m, SLAM beside": (("pressure", "slam"), "pressure", "pressure", 2.0),
-    "SLAM +1 m, barometer beside": (("slam", "pressure"), "slam", "slam", 1.0),
-    "GPS +20 m, barometer beside": (("gps", "pressure"), "gps", "gps", 20.0),
+    # (sources, reference, faulted source, step [m], bound on the deviation [m]): a healthy source contradicts
+    # it; measured (ground / hover, docs/reliability.md) 9.0 / 7.2 cm with GPS beside, 0.5 / 1.1 cm with SLAM
+    # beside, 2.4 / 3.3 cm SLAM's jump, 1.7 / 1.1 cm GPS's (the issue's target: 0.3 m)
+    "barometer +2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 2.0, 0.10),
+    "barometer -2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", -2.0, 0.10),
+    "barometer +0.5 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 0.5, 0.10),
+    "barometer +2 m, SLAM beside": (("pressure", "slam"), "pressure", "pressure", 2.0, 0.015),
+    "SLAM +1 m, barometer beside": (("slam", "pressure"), "slam", "slam", 1.0, 0.04),
+    "GPS +20 m, barometer beside": (("gps", "pressure"), "gps", "gps", 20.0, 0.02),
 }
 
 
@@ -118,7 +120,7 @@ def test_a_lasting_step_on_the_reference_is_a_fault_within_2_s_and_falls_back(ca
     """A lasting step on the height reference that another healthy source contradicts: a fault of that source
     within 2 s (from the window of innovations against the other sources' estimates), the reference falls
     back, and the vehicle stays within 0.3 m of the clean flight, on every corner."""
-    sources, reference, source, step = STEP_SETS[case]
+    sources, reference, source, step, bound = STEP_SETS[case]
     t_fault = STARTS[start][1]
     offsets = np.full(len(PLANTS), step)
     by_2s = fly(sources, reference, start, offsets, source, True, t_fault + 2.0)
@@ -132,12 +134,14 @@ def test_a_lasting_step_on_the_reference_is_a_fault_within_2_s_and_falls_back(ca
     assert (by_2s.extra["count_faults"] >= 1).all()
     assert (hit.extra["count_fallbacks"] >= 1).all()
     assert (hit.extra["count_model_resets"] <= 3).all()  # capped
-    assert dz.max() <= 0.3
+    assert dz.max() <= bound
 
 
 @pytest.mark.parametrize("start", list(STARTS))
-@pytest.mark.parametrize(("source", "step"), [("pressure", 2.0), ("pressure", -2.0), ("slam", 1.0)])
-def test_a_lasting_step_with_nothing_to_contradict_it_is_reset_to_not_flown(source: str, step: float,
+# measured (ground / hover): barometer 12.7 / 10.8 cm (lowest 1.861 m), SLAM 1.8 / 2.2 cm
+@pytest.mark.parametrize(("source", "step", "bound"), [("pressure", 2.0, 0.14), ("pressure", -2.0, 0.14),
+                                                       ("slam", 1.0, 0.025)])
+def test_a_lasting_step_with_nothing_to_contradict_it_is_reset_to_not_flown(source: str, step: float, bound: float,
                                                                            start: str) -> None:
     """The only source steps and stays (EKF2: rejected, then reset to the sensor after a sustained failure):
     its frame is reset once (``frame_resets``), the vehicle is not flown by the step: it never descends into
@@ -153,7 +157,7 @@ def test_a_lasting_step_with_nothing_to_contradict_it_is_reset_to_not_flown(sour
           f"{hit.extra['count_frame_resets'].max():.0f}")
     assert (hit.extra["count_frame_resets"] == 1).all()
     assert hit.z[:, sel].min() > HOVER_M - 0.3
-    assert dz.max() <= 0.3
+    assert dz.max() <= bound
 
 
 def test_a_sample_older_than_the_latency_buffer_is_refused_and_counted() -> None:

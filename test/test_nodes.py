@@ -64,9 +64,9 @@ START_M = 2.0  # initial_altitude_m of start_pair: the commanded hover before th
 # source: (hover error before the step vs the commanded 2 m [m], overshoot of the 1 m step over the
 #          altitude flown before it, max |error| from 5 s after the step [m], time to half the step [s])
 STEP_FIGURES = {
-    "pressure": (0.007, 0.010, 0.010, 0.910),
-    "slam": (0.032, -0.016, 0.028, 0.930),
-    "gps": (0.007, 0.007, 0.007, 0.910),
+    "pressure": (0.008, 0.011, 0.011, 0.900),
+    "slam": (0.025, -0.005, 0.019, 0.920),
+    "gps": (0.008, 0.008, 0.008, 0.900),
 }
 FIGURE_TOL = 0.005  # [m], [fraction of the step] and [s]: lockstep runs are reproducible sample for sample
 

@@ -342,7 +342,9 @@ def test_handshake_takeoff_pilot_step_and_thrust_loss(tmp_path: Path, px4_enviro
                 f"{back.mean():.3f} m"
             )
             assert z_pilot == pytest.approx(2.5, abs=0.08)
-            assert first < 0.02 and step < 0.1 and np.abs(back - 2.0).max() < 0.1
+            # the law's descent to 2 m changes the thrust by 0.112 in its first 0.2 s (PX4's estimate is a
+            # precise source: its schedule class flies the stiff position loop, q_z 30; 0.09 before)
+            assert first < 0.02 and step < 0.12 and np.abs(back - 2.0).max() < 0.1
             # the yaw: latched when PX4 flies the setpoints, so the disturbance is held off; re-latched at the
             # hand-back (the vehicle's yaw then)
             yaw, sp_yaw = a[:, COL["yaw"]], a[:, COL["sp_yaw"]]

@@ -296,3 +296,14 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert gr[plants]["frame_error_abs_max_m"] <= 0.01 and gr[plants]["drift_abs_max_m"] <= 0.007, plants
     assert gr["all"]["draws"] == 1016
 
+
+
+def test_ci_run_reproduces_the_fused_gust_figures(ci_run: dict, committed: dict) -> None:
+    """The CI size flies one noise seed of the gust grid: its figures are the full run's first seed's (the means
+    over the full run's seeds are the README's)."""
+    got, want = ci_run["fused-gusts"]["sets"], committed["fused-gusts"]["sets"]
+    assert set(got) == set(want) == set(report.GUST_SETS)
+    for name in want:
+        assert_reproduces(got[name]["seed0"], want[name]["seed0"])
+        assert_reproduces(got[name]["calm_command_std"], want[name]["calm_command_std"])
+        assert_reproduces(got[name]["turbulence"], want[name]["turbulence"])
