@@ -144,3 +144,28 @@ def test_a_batch_started_in_the_air_flies_each_vehicle_as_alone(gains):
         alone = simulate_fused([plant], gains, 3.0, lambda t: 2.0, noise_seeds=[[4, i]], **kw)
         np.testing.assert_allclose(batch.z[i], alone.z[0], rtol=0, atol=1e-9)
     assert np.all(batch.z[:, -1] > 1.0)
+
+
+def test_the_precise_position_weight_trades_command_noise_for_gust_peaks(gains) -> None:
+    """``precise_position_weight`` moves the default along its front (docs/nodes.md): on SLAM alone a stiffer
+    position loop is pushed less far by the 4 m/s, 2 s gust and its calm command is noisier (nominal plant;
+    measured: q_z 3 12.6 cm, std 0.0058; q_z 30 11.6 cm, 0.0072: in a strong gust the adaptation's fast setting
+    does most of the work, the weight matters most for the small gusts, docs/nodes.md)."""
+    import dataclasses
+
+    from altitude_lqg.evaluation import GustBatch
+    from altitude_lqg.wind import Gust
+
+    figures = {}
+    for q in (3.0, 30.0):
+        fs = dataclasses.replace(FusedSettings(), position_weight={"precise": q, "barometer": 0.0, "gps": 0.0})
+        calm = simulate_fused([BOX.nominal], gains, 20.0, lambda t: 10.0, sources=("slam",), reference="slam",
+                              seed=3, z0_m=10.0, fused=fs)
+        gust = simulate_fused([BOX.nominal], gains, 20.0, lambda t: 10.0, sources=("slam",), reference="slam",
+                              seed=3, z0_m=10.0, fused=fs, wind=GustBatch([Gust(12.0, 2.0, 4.0)]).step)
+        before = gust.z[0, (gust.t >= 10.0) & (gust.t < 12.0)].mean()
+        figures[q] = (float(np.abs(gust.z[0, gust.t >= 12.0] - before).max()), float(calm.u[0, calm.t >= 10.0].std()))
+    print(f"\nSLAM alone: q_z 3 peak {figures[3.0][0] * 100:.1f} cm, std {figures[3.0][1]:.4f}; q_z 30 peak "
+          f"{figures[30.0][0] * 100:.1f} cm, std {figures[30.0][1]:.4f}")
+    assert figures[30.0][0] < 0.95 * figures[3.0][0]
+    assert figures[30.0][1] > 1.15 * figures[3.0][1]
