@@ -332,9 +332,10 @@ def test_gps_alone_holds_every_corner_for_a_minute(gains) -> None:
         took.append(end - sc.takeoff_s)
     print(f"\nGPS alone, 16 corners, 60 s hover: RMS about its own mean max {max(own):.3f} m, |z - 2| max "
           f"{max(err):.3f} m, take-off up to {max(took):.1f} s")
-    # targets 0.3 m and 1 m (plus the frame zero's uncertainty); measured 0.192 m and 0.683 m (0.235 m and
-    # 0.784 m before the lift-off moved the frame to the GPS home and the take-off waited for a 0.25 m home)
-    assert max(own) <= 0.21 and max(err) <= 0.72
+    # targets 0.3 m and 1 m (plus the frame zero's uncertainty); measured 0.226 m and 0.719 m (0.192 m and
+    # 0.683 m with the trim learnt ten times slower, 0.003 N/sqrt(s), which left the heaviest corner 1 m low
+    # for 40 s in flight; 0.235 m and 0.784 m before the lift-off moved the frame to the GPS home)
+    assert max(own) <= 0.235 and max(err) <= 0.74
 
 
 def test_a_minute_of_hover_keeps_the_estimate_on_the_truth_on_every_corner(gains) -> None:
