@@ -169,3 +169,45 @@ def test_the_precise_position_weight_trades_command_noise_for_gust_peaks(gains) 
           f"{figures[30.0][0] * 100:.1f} cm, std {figures[30.0][1]:.4f}")
     assert figures[30.0][0] < 0.95 * figures[3.0][0]
     assert figures[30.0][1] > 1.15 * figures[3.0][1]
+
+
+# every linear loop the default can fly: (sources, reference, schedule class) -> measured worst PM [deg] over
+# nominal + 16 corners, calm and fastest (the adaptation's level 0 and 1)
+SCHEDULED_LOOPS = {
+    "SLAM alone": (("slam",), "slam", "precise", 30.2, 22.3),
+    "px4 alone": (("px4",), "px4", "precise", 30.4, 22.8),
+    "every source": (("pressure", "gps", "slam"), "pressure", "precise", 30.7, 24.5),
+    "barometer alone": (("pressure",), "pressure", "barometer", 36.5, 26.2),
+    "GPS reference + barometer": (("gps", "pressure"), "gps", "barometer", 39.4, 34.0),
+    "GPS alone": (("gps",), "gps", "gps", 64.0, 64.0),
+}
+
+
+@pytest.mark.parametrize("name", list(SCHEDULED_LOOPS))
+def test_every_scheduled_loop_holds_its_margins_calm_and_fastest(gains, name) -> None:
+    """Issue 24: every loop the schedule and the adaptation can fly is stable on the 16 corners; the calm one
+    with PM >= 30 deg and GM >= 6 dB, the fastest with PM >= 20 deg and GM >= 4 dB."""
+    from altitude_lqg.fused_analysis import corner_margins
+
+    sources, reference, cls, pm_calm, pm_fast = SCHEDULED_LOOPS[name]
+    model = fused_model(gains)
+    plants = [BOX.nominal, *BOX.corners()]
+    for level, pm_min, gm_min, measured in ((0.0, 30.0, 6.0, pm_calm), (1.0, 20.0, 4.0, pm_fast)):
+        m = np.array(corner_margins(gains, model, sources, reference, plants, setting=(cls, level)))
+        pm, gm = m[:, 2].min(), min(m[:, 0].min(), -m[:, 1].max())
+        assert pm >= pm_min and gm >= gm_min, (name, level, pm, gm)
+        assert pm == pytest.approx(measured, abs=0.5), (name, level, pm)
+
+
+def test_the_adaptation_does_not_chatter_in_calm_air() -> None:
+    """Calm hover with sensor noise, 70 s, nominal + 16 corners, every source fused: at most one rise per
+    vehicle (the start in the air with the nominal trim guess: the corners' trim is learnt), and from 20 s on
+    the level sits at the calm setting (above 0.05 at most 1 % of the time)."""
+    gains = design(BOX.nominal, FUSED_WEIGHTS)
+    res = simulate_fused([BOX.nominal, *BOX.corners()], gains, 70.0, lambda t: 2.0, seed=4, z0_m=2.0,
+                         record_every=10)
+    w = res.extra["w"][:, res.t >= 20.0]
+    rises = res.extra["count_adaptation_rises"]
+    print(f"\ncalm air: rises per vehicle {rises.astype(int).tolist()}, level > 0.05 at most "
+          f"{(w > 0.05).mean(axis=1).max() * 100:.2f} % of the time")
+    assert rises.max() <= 1 and (w > 0.05).mean(axis=1).max() <= 0.01
