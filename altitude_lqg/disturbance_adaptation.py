@@ -42,8 +42,11 @@ class AdaptationSettings:
 
     time_constant_s: float = 0.2
     slow_time_constant_s: float = 1.0
-    threshold: float = 3.5
-    full: float = 5.0
+    # 3.5 / 5.0 rose in calm hover on slow-motor draws (the model's lag error biases the innovations): the
+    # command std reached 0.022 with the barometer, and take-offs touched the in-flight limit; 4.5 / 6.0 keep
+    # every draw of 400 below 0.011 and off the limits, for 5-10 % larger gust peaks
+    threshold: float = 4.5
+    full: float = 6.0
     release_s: float = 1.5
     enabled: bool = True
 

@@ -44,8 +44,10 @@ Flight phases (``PHASES``; the number is what ``controller_state`` publishes):
                ``landing_rate_mps``; touchdown is a staged detection (as PX4's land detector): ground
                contact (the reference ``TOUCHDOWN_GAP_M`` below the estimate while the command sits at the
                in-flight minimum, within ``TOUCHDOWN_THRUST_BAND``: the commanded descent is not followed),
-               the estimated vertical speed within ``TOUCHDOWN_SPEED_MPS`` and no vertical movement (the
-               altitude estimate within ``TOUCHDOWN_STILL_M`` of where the window began), and a low
+               no vertical movement (the altitude estimate within ``TOUCHDOWN_STILL_M`` of where the window
+               began: at most 0.17 m/s on average; the filter's z' is not checked: at the floor command its
+               model accelerates the vehicle the ground holds, and z' stays biased until d has learnt the
+               ground's reaction, so 32 of 1016 draws did not land within 8 s with the barometer), and a low
                height (below ``TOUCHDOWN_HEIGHT_M`` in the frame), all held for ``touchdown_s`` -> landed, with
                the disturbance learnt in flight. The filter fuses "on the ground" as measurements (z = 0 and
                z' = 0 with their own noise), so the estimate and the biases take their Kalman shares, before it
@@ -74,7 +76,6 @@ PHASES = ("landed", "takeoff", "flight", "landing")
 LANDED, TAKEOFF, FLIGHT, LANDING = range(4)
 TOUCHDOWN_GAP_M = 0.1
 TOUCHDOWN_THRUST_BAND = 0.01
-TOUCHDOWN_SPEED_MPS = 0.3  # PX4's LNDMC_Z_VEL_MAX is 0.5
 TOUCHDOWN_STILL_M = 0.05  # a vehicle falling at the floor command moves 0.3 m in the 0.3 s window
 TOUCHDOWN_HEIGHT_M = 1.0
 LANDING_TARGET_BELOW_M = 10.0  # the landing reference aims this far below the ground: it descends until touchdown
@@ -632,7 +633,7 @@ def _touching(r: Value, z: Value, v: Value, z0: Value, u: Value, lo: float) -> V
     """The touchdown conditions of one tick (module docstring: flight phase 3); ``z0`` the altitude estimate as
     the window began."""
     contact = (r < z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)
-    still = (abs(v) < TOUCHDOWN_SPEED_MPS) & (abs(z - z0) < TOUCHDOWN_STILL_M)
+    still = abs(z - z0) < TOUCHDOWN_STILL_M
     return contact & still & (z < TOUCHDOWN_HEIGHT_M)
 
 
