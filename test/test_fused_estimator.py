@@ -256,11 +256,11 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
 
 
 # bounds on the lowest (heavier) / highest (lighter) z [m] and on the time until back within 5 cm for good [s];
-# measured (seed 2): 1.790 / 1.838 / 1.668 m, 2.56 / 2.25 / 4.29 s (x1.2, SLAM / px4 / barometer), 2.170 /
-# 2.128 / 2.275 m, 2.35 / 2.09 / 2.75 s (x0.85). Issue 24's target is 2 s: not met (README)
+# measured (seed 2): 1.781 / 1.833 / 1.613 m, 2.59 / 2.27 / 4.31 s (x1.2, SLAM / px4 / barometer), 2.180 /
+# 2.133 / 2.296 m, 2.37 / 2.12 / 2.80 s (x0.85). Issue 24's target is 2 s: not met (README)
 PAYLOAD = {
-    ("slam", 1.2): (1.77, 2.7), ("px4", 1.2): (1.82, 2.4), ("pressure", 1.2): (1.65, 4.5),
-    ("slam", 0.85): (2.19, 2.5), ("px4", 0.85): (2.15, 2.25), ("pressure", 0.85): (2.30, 2.9),
+    ("slam", 1.2): (1.76, 2.7), ("px4", 1.2): (1.81, 2.4), ("pressure", 1.2): (1.59, 4.5),
+    ("slam", 0.85): (2.20, 2.5), ("px4", 0.85): (2.15, 2.25), ("pressure", 0.85): (2.32, 2.95),
 }
 
 

@@ -103,8 +103,8 @@ def test_a_single_outlier_of_any_size_is_rejected(case: str, start: str) -> None
 
 STEP_SETS = {
     # (sources, reference, faulted source, step [m], bound on the deviation [m]): a healthy source contradicts
-    # it; measured (ground / hover, docs/reliability.md) 9.0 / 7.2 cm with GPS beside, 0.5 / 1.1 cm with SLAM
-    # beside, 2.4 / 3.3 cm SLAM's jump, 1.7 / 1.1 cm GPS's (the target: 0.3 m)
+    # it; measured (ground / hover, docs/reliability.md) 9.0 / 7.2 cm with GPS beside, 0.5 / 1.2 cm with SLAM
+    # beside, 2.4 / 2.8 cm SLAM's jump, 1.7 / 1.1 cm GPS's (the target: 0.3 m)
     "barometer +2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 2.0, 0.10),
     "barometer -2 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", -2.0, 0.10),
     "barometer +0.5 m, GPS beside": (("pressure", "gps"), "pressure", "pressure", 0.5, 0.10),
@@ -138,7 +138,7 @@ def test_a_lasting_step_on_the_reference_is_a_fault_within_2_s_and_falls_back(ca
 
 
 @pytest.mark.parametrize("start", list(STARTS))
-# measured (ground / hover): barometer 12.7 / 10.8 cm (lowest 1.861 m), SLAM 1.8 / 2.2 cm
+# measured (ground / hover): barometer 12.6 / 12.0 cm (lowest 1.862 m), SLAM 1.8 / 2.2 cm
 @pytest.mark.parametrize(("source", "step", "bound"), [("pressure", 2.0, 0.14), ("pressure", -2.0, 0.14),
                                                        ("slam", 1.0, 0.025)])
 def test_a_lasting_step_with_nothing_to_contradict_it_is_reset_to_not_flown(source: str, step: float, bound: float,
