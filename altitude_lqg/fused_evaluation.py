@@ -172,7 +172,14 @@ def metrics(res: SimResult, sc: FusedScenario, flight: FlightLimits | None = Non
     out["bounce_m"] = np.array(
         [z[i, t >= first_touch[i]].max() if math.isfinite(first_touch[i]) else np.nan for i in range(n)]
     )
+    for key in COUNT_KEYS:  # the estimator's own counts over the flight (FusedCore.counts)
+        out[key] = res.extra[f"count_{key}"].astype(float)
     return out
+
+
+# the estimator's counts per draw (gated samples, faults, model and frame resets, fallbacks, adaptation rises),
+# summarised by their maximum and total
+COUNT_KEYS = ("gated", "faults", "model_resets", "frame_resets", "fallbacks", "adaptation_rises")
 
 
 def settle_time(z: np.ndarray, t: np.ndarray, since: np.ndarray, until_s: float, target: float, band: float):
@@ -230,6 +237,9 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
         s["step_down_not_settled"] = int(np.sum(~np.isfinite(m["step_down_settle_s"])))
         s["step_down_settle_over_1s"] = int(np.sum(m["step_down_settle_s"] > 1.0))
     s["not_landed"] = int(np.sum(~np.isfinite(m["landing_s"])))
+    for key in (k for k in COUNT_KEYS if k in m):
+        s[f"{key}_max"] = int(m[key].max()) if n else 0
+        s[f"{key}_total"] = int(m[key].sum())
     return s
 
 

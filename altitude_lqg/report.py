@@ -493,8 +493,9 @@ def render_fused(d: dict) -> str:
         "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
         "| 1 m step: overshoot / within 5 cm after its trajectory (max) | take-off: duration / overshoot (max) "
         "| within 5 cm after the take-off trajectory (max) "
-        "| landing from 3 m (max; target 3 m / 0.7 m/s + 2 s = 6.3 s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| landing from 3 m (max; target 3 m / 0.7 m/s + 2 s = 6.3 s) "
+        "| gated samples / model resets / frame resets / faults (max per draw) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [_fused_row(m) for m in d["monte_carlo"]]
     draws = d.get("monte_carlo_draws")
@@ -508,8 +509,9 @@ def render_fused(d: dict) -> str:
             "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz "
             "(max) | 1 m step: overshoot / within 5 cm after (max) | take-off: duration / overshoot (max) "
             "| within 5 cm after the take-off (max) "
-            "| landing from 3 m (max) | samples at a limit (max) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| landing from 3 m (max) | gated / model resets / frame resets / faults (max) "
+            "| samples at a limit (max) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         lines += [_fused_row(m, 1) + f" {_v(m['limit_samples_max'], '.0f')} |" for m in draws]
     steps = d.get("steps_5m")
@@ -598,8 +600,15 @@ def _fused_row(m: dict, stable_digits: int = 0) -> str:
         f"{_pct(m['u_hf_fraction_max'])} | {_pct(m['overshoot_max'])} / "
         f"{settle} | "
         f"{_v(m.get('takeoff_s_max'), '.1f')} s / {_pct(m.get('takeoff_overshoot_max'))} | {trim} | "
-        f"{_v(m['landing_s_max'], '.1f')} s |"
+        f"{_v(m['landing_s_max'], '.1f')} s | {_counts(m)} |"
     )
+
+
+def _counts(m: dict) -> str:
+    """The estimator's counts per draw (max): gated samples, model resets, frame resets, faults."""
+    if "gated_max" not in m:
+        return "n/a"
+    return f"{m['gated_max']} / {m['model_resets_max']} / {m['frame_resets_max']} / {m['faults_max']}"
 
 
 def render_steps(d: dict) -> str:
