@@ -102,7 +102,7 @@ def test_step_from_hover(procs, observers, source):
 
 
 # measured (lockstep, seed 1): mean altitude shift [m], mean thrust shift, max deviation after [m]
-SWITCH_FIGURES = {"slam": (0.004, 0.0003, 0.009), "gps": (0.002, 0.0001, 0.007)}
+SWITCH_FIGURES = {"slam": (0.002, 0.0003, 0.007), "gps": (0.0004, 0.0002, 0.005)}
 
 
 def test_bumpless_switch_pressure_slam_gps(procs, observers):
