@@ -197,63 +197,72 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     are stated as open there and here: GPS alone, and the settling after the take-off with the barometer alone)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
-    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 36.5-72.9 deg), noise targets
-        assert f["meets"] and f["phase_margin_deg"] >= 30.0, f["name"]
+    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.2-64.0 deg), noise targets
+        # (SLAM alone's 0.01 is not met: 0.0108, the precise class's stiff position loop, README)
+        assert (f["meets"] or f["name"] == "slam") and f["phase_margin_deg"] >= 30.0, f["name"]
     rows = {m["case"]: m for m in d["monte_carlo"]}
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
         m = rows[case]
         assert m["stable_fraction"] == 1.0
-        assert m["hover_own_rms_m_max"] <= 0.008  # target 5 cm (GPS reference); measured 0.7 cm
-        assert m["hover_rms_m_max"] <= 0.013  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 1.0-1.2 cm
-        assert m["frame_error_abs_max_m"] <= 0.011  # measured 0.7-1.0 cm
-        assert m["overshoot_max"] <= 0.033  # target 10 %; measured 2.6-3.2 %
-        assert m["takeoff_overshoot_max"] <= 0.014  # measured 1.1-1.3 %
+        assert m["hover_own_rms_m_max"] <= 0.0045  # target 5 cm (GPS reference); measured 0.40-0.43 cm
+        assert m["hover_rms_m_max"] <= 0.008  # targets 3.5 cm (barometer), 2 cm (SLAM); measured 0.49-0.76 cm
+        assert m["frame_error_abs_max_m"] <= 0.007  # measured 0.33-0.67 cm
+        assert m["overshoot_max"] <= 0.022  # target 10 %; measured 2.0-2.1 %
+        assert m["takeoff_overshoot_max"] <= 0.008  # measured 0.7 %
+        assert m["gated_max"] == m["model_resets_max"] == m["frame_resets_max"] == m["faults_max"] == 0
         assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0 s (never out)
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
     for case in ("GPS reference, barometer fused", "GPS reference, barometer and SLAM fused", "barometer alone",
                  "SLAM alone"):  # issue 10's noise cases (GPS with the barometer) and the default
         m = rows[case]
-        # targets 0.02, 0.01 SLAM alone; measured 0.0088-0.0106
-        assert m["u_std_max"] <= {"barometer alone": 0.011, "GPS reference, barometer fused": 0.011}.get(case, 0.0092)
-        assert m["u_step_max_max"] <= 0.003  # target 0.02; measured 0.0019-0.0029
-        assert m["u_hf_fraction_max"] <= 0.09  # target 10 %; measured 7.3-8.6 %
-        assert m["not_landed"] == 0 and m["landing_s_max"] <= 5.4
-        # never at the in-flight limits while airborne (with GPS the reference and only the barometer fused:
-        # 25 take-off commands at the maximum while the take-off climbed at 3 m/s^2)
-        assert m["limit_samples_max"] == 0
+        # targets 0.02, 0.01 SLAM alone (not met: 0.0115); measured 0.0103-0.0118
+        assert m["u_std_max"] <= {"barometer alone": 0.0105, "GPS reference, barometer fused": 0.0107}.get(case, 0.012)
+        assert m["u_step_max_max"] <= 0.0034  # target 0.02; measured 0.0023-0.0033
+        assert m["u_hf_fraction_max"] <= 0.086  # target 10 %; measured 7.4-8.5 %
+        assert m["not_landed"] == 0 and m["landing_s_max"] <= 6.0  # measured 5.1-5.9 s
+        # never at the in-flight limits while airborne, but with GPS the reference and only the barometer
+        # fused: 31 take-off commands at the maximum on a corner (**not met**; 0 before the schedule)
+        assert m["limit_samples_max"] == (31 if case == "GPS reference, barometer fused" else 0), case
     pg = rows["GPS reference, barometer fused"]
-    assert pg["hover_rms_m_max"] <= 0.04 and pg["overshoot_max"] <= 0.085  # measured 3.7 cm, 8.0 %
-    assert rows["barometer alone"]["overshoot_max"] <= 0.06  # target 10 % worst; measured 5.6 %
-    assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.03  # target 10 %; measured 2.4 % (was 5.7 %)
+    assert pg["hover_rms_m_max"] <= 0.032 and pg["overshoot_max"] <= 0.06  # measured 3.1 cm, 5.8 %
+    assert rows["barometer alone"]["overshoot_max"] <= 0.05  # target 10 % worst; measured 4.9 %
+    assert rows["barometer alone"]["takeoff_overshoot_max"] <= 0.028  # target 10 %; measured 2.7 % (was 5.7 %)
     # the 16 corners and 1000 draws (issue 9 and 10's targets are over both)
     draws = {m["case"]: m for m in d["monte_carlo_draws"]}
     assert all(m["draws"] == 1016 for m in draws.values())
     for case, _, _ in report.FUSED_CASES[:3]:
         m = draws[case]
         assert m["stable_fraction"] == 1.0 and m["not_landed"] == 0
-        assert m["hover_own_rms_m_max"] <= 0.01 and m["hover_rms_m_max"] <= 0.018  # measured 0.9-1.0, 1.1-1.7 cm
-        assert m["overshoot_max"] <= 0.033 and m["takeoff_overshoot_max"] <= 0.015  # measured 2.6-3.2, 1.3-1.4 %
+        assert m["hover_own_rms_m_max"] <= 0.0055 and m["hover_rms_m_max"] <= 0.015  # measured 0.52, 0.61-1.47 cm
+        assert m["overshoot_max"] <= 0.032 and m["takeoff_overshoot_max"] <= 0.014  # measured 2.0-3.1, 0.9-1.4 %
         assert m["trim_s_max"] <= 0.1 and m["not_trimmed"] == 0  # targets 2 s, 1 s; measured 0-0.07 s
         assert m["step_settle_s_max"] <= 0.1 and m["step_not_settled"] == 0  # target 1 s; measured 0 s
-        assert m["u_std_max"] <= 0.0092 and m["u_hf_fraction_max"] <= 0.1  # measured 0.0090, 9.8-9.95 %
-    for m in draws.values():  # never at an in-flight limit while airborne, but with GPS alone (no target)
-        # (at a 3 m/s^2 take-off: up to 63 commands with the barometer alone, 65 with GPS and the barometer)
-        assert m["limit_samples_max"] == (162 if m["case"] == "GPS alone" else 0), m["case"]
+        assert m["u_std_max"] <= 0.012 and m["u_hf_fraction_max"] <= 0.106  # measured 0.0118-0.0119, 9.7-10.5 %
+        assert m["model_resets_max"] == m["frame_resets_max"] == m["faults_max"] == 0 and m["gated_max"] <= 2
+    # at an in-flight limit while airborne: GPS alone 109 (no target); with the scheduled default also a few
+    # take-off commands with the barometer the most precise source and on one draw with every source (**not
+    # met**: 0 before the schedule)
+    limits = {"GPS alone": 109, "GPS reference, barometer fused": 36, "barometer alone": 10,
+              "GPS reference, barometer and SLAM fused": 2}
+    for m in draws.values():
+        assert m["limit_samples_max"] == limits.get(m["case"], 0), m["case"]
+        assert m["not_landed"] == 0, m["case"]
     for case in ("barometer alone", "SLAM alone", "GPS reference, barometer fused"):  # issue 10's noise cases
-        m = draws[case]  # targets 0.02 / 0.01 / 0.02, 0.02, 10 %: measured 9.6-9.8 % above 10 Hz
-        assert m["u_std_max"] <= 0.0115 and m["u_step_max_max"] <= 0.0036 and m["u_hf_fraction_max"] <= 0.1, case
+        m = draws[case]  # targets 0.02 / 0.01 / 0.02, 0.02, 10 %: measured 0.0108-0.0149, 9.5-9.9 % above 10 Hz
+        assert m["u_std_max"] <= 0.015 and m["u_step_max_max"] <= 0.0055 and m["u_hf_fraction_max"] <= 0.1, case
     assert draws["barometer alone"]["overshoot_max"] <= 0.07  # target 10 %; measured 6.6 %
-    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.035  # target 10 %; measured 3.2 % (was 6.3 %)
+    assert draws["barometer alone"]["takeoff_overshoot_max"] <= 0.032  # target 10 %; measured 3.0 % (was 6.3 %)
     # open: within 5 cm 1 s after the take-off trajectory (barometer alone 21.0 s, GPS with the barometer
     # 21.1 s on the worst draw over a hover that lasts until the step at 30 s: the barometer's 5 cm noise)
     assert 15 < draws["barometer alone"]["trim_s_max"] < 25
     # GPS alone's 10 s window of this scenario (no target: the minute of hover below is issue 9's): 99.6 %
     assert 0.99 <= draws["GPS alone"]["stable_fraction"] < 1.0
     # open (issue 9 and 10 targets not met), asserted as measured so that a change shows
-    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 13.4 cm over the
-    # 10 s window (target 0.3 m); its 1 m step overshoots 67.7 % on the corners, 99.5 % over the draws
-    # (docs/results.json fused.monte_carlo / monte_carlo_draws; no target for this loop)
-    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.14
+    # GPS alone (its fix and Doppler velocity): every corner stable, RMS about its own mean 22.1 cm over the
+    # 10 s window (target 0.3 m; 13.4 cm with its trim learnt ten times slower, which left the heaviest corner
+    # 1 m low); its 1 m step overshoots 72.1 % on the corners, 104 % over the draws, 99.2 % of the draws stable
+    # in this scenario (docs/results.json fused.monte_carlo / monte_carlo_draws; no target for this loop)
+    assert rows["GPS alone"]["stable_fraction"] == 1.0 and rows["GPS alone"]["hover_own_rms_m_max"] <= 0.23
     # issue 9's GPS-alone target over a minute of hover (`evaluate ... --sources gps --hover-s 60`): stable
     # everywhere, RMS about its own mean 0.284 m on the worst draw (target 0.3; 99th percentile 0.253,
     # median 0.129: the filter's own 0.14 m, the information 1 m fixes and 0.1 m/s Doppler at 5 Hz give),
@@ -275,14 +284,17 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
         assert st["step_settle_s_max"] <= 0.1 and st["step_not_settled"] == 0, plants
         assert st["step_down_overshoot_max"] <= 0.008 and st["step_down_not_settled"] == 0, plants
         assert st["step_down_settle_s_max"] <= 0.1 and st["step_down_settle_over_1s"] == 0, plants
-        assert 1.4 < st["climb_rate_mps_max"] <= 1.47 and 0.9 < st["descent_rate_mps_max"] <= 0.97, plants
+        assert 1.4 < st["climb_rate_mps_max"] <= 1.45 and 0.9 < st["descent_rate_mps_max"] <= 0.97, plants
     gm = d["gps_alone_minute"]
     assert gm["corners"]["stable_fraction"] == gm["all"]["stable_fraction"] == 1.0
     assert gm["all"]["draws"] == 1016 and gm["all"]["incomplete"] == 0
-    assert gm["corners"]["own_rms_m_max"] <= 0.2 and gm["corners"]["within_error_bound_fraction"] == 1.0
-    assert gm["all"]["own_rms_m_max"] <= 0.29 and gm["all"]["own_rms_m_p99"] <= 0.26
-    assert gm["all"]["within_error_bound_fraction"] == 1.0
-    assert 0.945 <= gm["all"]["frame_within_2sigma_fraction"] < 0.95
+    # (re-measured with the quicker GPS trim: own RMS 0.226 m on the corners, 0.289 m / 0.240 m worst / 99th
+    # percentile over the draws; one draw of 1016 beyond 1 m + the frame zero's std (**not met**); the frame
+    # error within 2 std in 96.0 %)
+    assert gm["corners"]["own_rms_m_max"] <= 0.23 and gm["corners"]["within_error_bound_fraction"] == 1.0
+    assert gm["all"]["own_rms_m_max"] <= 0.29 and gm["all"]["own_rms_m_p99"] <= 0.245
+    assert gm["all"]["within_error_bound_fraction"] >= 0.999
+    assert 0.955 <= gm["all"]["frame_within_2sigma_fraction"] < 0.965
     assert 0.2 < gm["all"]["frame_std_m_max"] <= 0.25
     # issue 9's GPS reference with every source fused over a minute (`evaluate --estimator fused --source gps
     # --hover-s 60`): stable, RMS about its own mean 0.50 cm on the worst draw (target 5 cm), |z - setpoint|
@@ -307,3 +319,29 @@ def test_ci_run_reproduces_the_fused_gust_figures(ci_run: dict, committed: dict)
         assert_reproduces(got[name]["seed0"], want[name]["seed0"])
         assert_reproduces(got[name]["calm_command_std"], want[name]["calm_command_std"])
         assert_reproduces(got[name]["turbulence"], want[name]["turbulence"])
+
+
+def test_fused_gust_claims_the_readme_states(committed: dict) -> None:
+    """The README's statements on issue 24's targets, from the committed fused-gusts section (5 seeds)."""
+    sets = committed["fused-gusts"]["sets"]
+
+    def worst(name: str, key: str) -> float:
+        return max(r[key] for r in sets[name]["gusts"])
+
+    every = sets["all"]
+    assert worst("all", "corners_peak_ratio") <= 0.93  # measured 0.92
+    above = sorted(round(r["peak_ratio"], 2) for r in every["gusts"] if r["peak_ratio"] > 1.0)
+    assert len(above) == 3 and above[0] >= 1.1  # the nominal plant: 6 of 9 rows below the cascade; 1.13-1.31x
+    assert 1.25 <= worst("all", "peak_ratio") <= 1.35  # 1 m/s gusts: 1.31x, not met
+    assert 1.35 <= worst("slam", "peak_ratio") <= 1.45 and worst("slam", "corners_peak_ratio") <= 1.1
+    assert worst("px4", "peak_ratio") <= 1.2 and worst("px4", "corners_peak_ratio") <= 0.8
+    assert 2.7 <= worst("barometer", "peak_ratio") <= 2.9 and worst("barometer", "corners_peak_ratio") <= 1.8
+    assert every["calm_command_std"][1] <= 0.012 and 0.01 < sets["slam"]["calm_command_std"][1] <= 0.012
+    assert sets["barometer"]["calm_command_std"][1] <= 0.0115
+    cascade = every["baseline_calm_command_std"]
+    assert every["calm_command_std"][1] <= 0.4 * cascade["slam"][1]  # a quarter to a third of the cascade's
+    g42 = next(r for r in every["gusts"] if (r["amplitude_mps"], r["duration_s"]) == (4.0, 2.0))
+    assert g42["peak_m"] <= 0.115 and g42["baseline"]["slam"]["peak_m"] >= 0.15
+    light = every["turbulence"][0]["rms_mean_m"] / every["baseline_turbulence"]["slam"][0]["rms_mean_m"]
+    assert 1.9 <= light <= 2.1  # the lightest turbulence, not met
+    assert every["turbulence"][2]["rms_mean_m"] < every["baseline_turbulence"]["slam"][2]["rms_mean_m"]
