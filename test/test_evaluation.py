@@ -198,7 +198,7 @@ def test_gust_deviation_grows_with_amplitude_and_stays_physical(box, gains):
 
 def test_cli_writes_results_and_prints_json(tmp_path, capsys):
     out = tmp_path / "ev"
-    assert main(["--draws", "0", "--seed", "2", "--out", str(out), "--json", "--no-gusts"]) == 0
+    assert main(["--estimator", "ltr", "--draws", "0", "--seed", "2", "--out", str(out), "--json", "--no-gusts"]) == 0
     data = json.loads(capsys.readouterr().out)
     for key in ("monte_carlo", "baseline"):
         for k in ("draws", "stable_fraction", "overshoot_max", "overshoot_p95", "trim_time_max_s", "hover_rms_m"):
@@ -232,5 +232,5 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, fragment, capsys, tmp_path):
 def test_cli_unwritable_output_dir(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert main(["--out", str(blocker / "sub"), "--draws", "0"]) == 2
+    assert main(["--estimator", "ltr", "--out", str(blocker / "sub"), "--draws", "0"]) == 2
     assert "cannot create output directory" in capsys.readouterr().err

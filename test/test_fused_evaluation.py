@@ -91,7 +91,7 @@ def test_cli_hover_of_gps_alone_writes_its_criteria(tmp_path, capsys) -> None:
         (["--estimator", "fused", "--hover-s", "soon"], "--hover-s must be a number"),
         (["--estimator", "fused", "--hover-s", "5"], "--hover-s must be in [10, 3600]"),
         (["--estimator", "fused", "--hover-s", "nan"], "--hover-s must be in"),
-        (["--hover-s", "60"], "--hover-s needs --estimator fused"),
+        (["--estimator", "ltr", "--hover-s", "60"], "--hover-s needs --estimator fused"),
         (["--estimator", "fused", "--sources", "sonar"], "--sources must name sources"),
     ],
 )
