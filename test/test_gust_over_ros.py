@@ -57,3 +57,29 @@ def test_the_4_m_s_gust_over_ros_agrees_with_the_offline_figure(tmp_path) -> Non
           f"({', '.join(f'{p * 100:.1f}' for p in ros)}), offline {np.mean(offline) * 100:.1f} cm "
           f"({', '.join(f'{p * 100:.1f}' for p in offline)})")
     assert np.mean(ros) == pytest.approx(np.mean(offline), rel=0.10)
+
+
+def test_a_lasting_barometer_step_over_ros_falls_back_to_gps(tmp_path) -> None:
+    """Issue 25's case over real ROS (lockstep): hovering at 2 m on the barometer with GPS beside (SLAM off),
+    the simulator's barometer steps +2 m and stays (``pressure.bias_m``): the controller faults it, falls back
+    to GPS (and, once the barometer is re-anchored at its new offset after ``recovery_s``, returns to it) and
+    keeps the vehicle within 0.3 m of 2 m (before: flown into the ground). Measured: 1 fault, 3.5 cm."""
+    procs = ProcessSet(log_dir(tmp_path), env=ros_env())
+    start_pair(procs, sim_params={"slam.enabled": False, "slam.dropout_rate_hz": 0.0},
+               ctl_params={"sensor_source": "pressure"})
+    obs = LoopClient("", name="step_observer", procs=procs, record=True)
+    try:
+        obs.run_until(4.0)
+        assert obs.set_params("plant_simulator", {"pressure.bias_m": 2.0})[0][0]
+        obs.run_until(12.0)
+        t, z = obs.truth()
+        after = [d for d in obs.diag if d.stamp_s >= 4.0]
+        faults = max(int(d.values.get("pressure.faults", 0)) for d in after)
+        active = {d.values["active_source"] for d in after}
+    finally:
+        obs.close()
+        procs.stop_all()
+    dev = float(np.abs(window(t, z, 4.0, 12.0) - 2.0).max())
+    print(f"\nbarometer +2 m over ROS: {faults} fault(s), flown on {sorted(active)} after it, |z - 2| max "
+          f"{dev * 100:.1f} cm")
+    assert faults >= 1 and "gps" in active and dev <= 0.05
