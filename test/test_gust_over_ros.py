@@ -1,7 +1,7 @@
-"""The 4 m/s, 2 s gust over real ROS 2 (simulator and controller nodes, lockstep, the default fused estimator
-with every source fused) against the offline batch figure (issue 24): the means over 3 noise seeds agree
-within 10 %. The two paths cannot share noise streams (the simulator node draws its own), so the comparison
-is of means; the gust itself dominates the peak."""
+"""The default over real ROS 2 (simulator and controller nodes, lockstep, the fused estimator): the 4 m/s, 2 s
+gust with every source fused against the offline batch figure (issue 24; the means over 3 noise seeds agree
+within 10 %: the two paths cannot share noise streams, the simulator node draws its own, and the gust itself
+dominates the peak), and a lasting barometer step with GPS beside (issue 25)."""
 
 from __future__ import annotations
 
