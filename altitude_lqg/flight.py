@@ -465,10 +465,10 @@ class FlightController:
             if at_rest:
                 self.x_i += dt * ((tr.r - float(f.z)) + self._aw * (u - u_cmd))
         else:  # landing: the trim is d's; an integrator would wind up against the ground
-            z, v = float(f.z), float(f.v)
+            z = float(f.z)
             if self._touch_t == 0.0:
                 self._touch_z = z
-            touching = bool(_touching(tr.r, z, v, self._touch_z, u, lo))
+            touching = bool(_touching(tr.r, z, self._touch_z, u, lo))
             self._touch_t = self._touch_t + dt if touching else 0.0
             if self._touch_t >= lim.touchdown_s:
                 self._touchdown_one()
@@ -606,7 +606,7 @@ class FlightController:
         landing = ph == LANDING
         if landing.any():
             self._touch_z = np.where(self._touch_t == 0.0, f.z, self._touch_z)
-        touching = landing & _touching(tr.r, f.z, f.v, self._touch_z, u, lo)
+        touching = landing & _touching(tr.r, f.z, self._touch_z, u, lo)
         self._touch_t = np.where(touching, self._touch_t + dt, 0.0)
         down = touching & (self._touch_t >= lim.touchdown_s)
         if down.any():
@@ -629,7 +629,7 @@ class FlightController:
         return u
 
 
-def _touching(r: Value, z: Value, v: Value, z0: Value, u: Value, lo: float) -> Value:
+def _touching(r: Value, z: Value, z0: Value, u: Value, lo: float) -> Value:
     """The touchdown conditions of one tick (module docstring: flight phase 3); ``z0`` the altitude estimate as
     the window began."""
     contact = (r < z - TOUCHDOWN_GAP_M) & (u <= lo + TOUCHDOWN_THRUST_BAND)

@@ -40,7 +40,7 @@ from altitude_lqg.fusion import (
     schedule_class,
     velocity_sources,
 )
-from altitude_lqg.model import PlantParams, linear_plant
+from altitude_lqg.model import PlantParams
 from altitude_lqg.robustness import (
     held_loop_monodromy,
     loop_closed_matrix,
@@ -263,31 +263,3 @@ def _closed_loop(
     ccl = np.hstack([-(d @ pc)[0], -c[0]])
     dcl = -d[0]
     return acl, bn, ccl, dcl
-
-
-def gust_response(
-    gains: DigitalGains,
-    model: FusionModel,
-    sources: Sequence[str],
-    reference: str,
-    plant: PlantParams,
-    wind_mps: np.ndarray,
-    setting: Setting = CALM,
-) -> np.ndarray:
-    """The linear loop's altitude deviation [m] per tick under the vertical wind ``wind_mps`` [m/s] (per tick,
-    from hover at rest): the drag force zeta w on the plant, with the force model ``setting`` held (for the
-    adaptive filter this bounds the flown response between its calm and fastest settings)."""
-    acl, _, _, _ = _closed_loop(gains, model, sources, reference, plant, setting)
-    dt = gains.dt
-    a3, _, _ = linear_plant(plant)
-    bw = np.array([0.0, plant.zeta / plant.m, 0.0])
-    big = np.zeros((4, 4))
-    big[:3, :3] = a3 * dt
-    big[:3, 3] = bw * dt
-    gw = scipy.linalg.expm(big)[:3, 3]  # the wind held over a tick
-    b = np.zeros((acl.shape[0], 1))
-    b[:3, 0] = gw
-    c = np.zeros((1, acl.shape[0]))
-    c[0, 0] = 1.0
-    _, y, _ = scipy.signal.dlsim((acl, b, c, np.zeros((1, 1)), dt), np.asarray(wind_mps, dtype=float)[:, None])
-    return y[:, 0]

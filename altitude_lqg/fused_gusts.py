@@ -32,7 +32,7 @@ from altitude_lqg.evaluation import (
 from altitude_lqg.fused_estimator import FusedSettings
 from altitude_lqg.model import PlantBox, PlantParams
 from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.simulation import simulate, simulate_fused
+from altitude_lqg.simulation import SimResult, simulate, simulate_fused
 from altitude_lqg.wind import Gust, WindConfig, WindModel
 
 # name: (sources fused, height reference)
@@ -79,8 +79,9 @@ class GustFigures:
             })
         return rows
 
-    def calm_command_std(self) -> tuple[float, float]:
-        """(nominal, worst corner) calm-hover command std, means over seeds."""
+    def command_std_with_process_noise(self) -> tuple[float, float]:
+        """(nominal, worst corner) command std over the CALM_WINDOW_S before the gust (no wind, but the
+        process noise on), means over seeds; the calm figure proper: :func:`calm_command_std`."""
         return float(self.command_std[:, 0].mean()), float(self.command_std[:, 1:].max(axis=1).mean())
 
 
@@ -109,6 +110,40 @@ def _figures(res, per: int, cases, start_s: float, lo: float, hi: float) -> tupl
     return peak.reshape(shape), rms.reshape(shape), std[:per], lim.reshape(shape)
 
 
+def _hover(kind: str, plants: list[PlantParams], gains: DigitalGains, duration_s: float, source_set: SourceSet,
+           fused: FusedSettings | None, **common) -> SimResult:
+    """Hover at GUST_HOVER_M for ``duration_s`` with the fused default (``kind`` fused: ``source_set``'s sources)
+    or the PX4-style cascade (``kind`` baseline: on ``source_set``'s one sensor); ``common``: simulate's rest."""
+    if kind == "fused":
+        sources, reference = resolve(source_set)
+        return simulate_fused(plants, gains, duration_s, lambda t: GUST_HOVER_M, sources=sources,
+                              reference=reference, fused=fused, z0_m=GUST_HOVER_M, **common)
+    controller = make_controller("baseline", gains, len(plants), z0_m=GUST_HOVER_M)
+    return simulate(plants, gains, duration_s, lambda t: GUST_HOVER_M, sensor=DEFAULT_SENSORS[str(source_set)],
+                    controller=controller, z0_m=GUST_HOVER_M, **common)
+
+
+def _gusts(kind: str, box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds: Sequence[int],
+           cases: Sequence[tuple[float, float]], fused: FusedSettings | None, start_s: float) -> GustFigures:
+    plants = _plants(box)
+    per = len(plants)
+    n = per * len(cases)
+    gusts = [Gust(start_s, d, a) for (a, d) in cases for _ in plants]
+    duration = start_s + max(d for _, d in cases) + SETTLE_S
+    if kind == "fused":
+        fused = fused or FusedSettings()
+        lo, hi = fused.flight.min_flight_thrust, fused.flight.max_flight_thrust
+    else:
+        lo, hi = -math.inf, math.inf
+    out = []
+    for seed in seeds:
+        res = _hover(kind, plants * len(cases), gains, duration, source_set, fused, seed=seed,
+                     noise_seeds=draw_seeds(seed, n, offset=20_000), wind=GustBatch(gusts).step, record_every=5,
+                     process_noise_n=PROCESS_NOISE_N)
+        out.append(_figures(res, per, cases, start_s, lo, hi))
+    return GustFigures(tuple(cases), *(np.stack([o[k] for o in out]) for k in range(4)))
+
+
 def fused_gusts(
     box: PlantBox,
     gains: DigitalGains,
@@ -119,22 +154,7 @@ def fused_gusts(
     start_s: float = GUST_START_S,
 ) -> GustFigures:
     """The fused default flown through every gust of ``cases`` on the nominal plant and the 16 corners."""
-    sources, reference = resolve(source_set)
-    plants = _plants(box)
-    per = len(plants)
-    gusts = [Gust(start_s, d, a) for (a, d) in cases for _ in plants]
-    duration = start_s + max(d for _, d in cases) + SETTLE_S
-    fs = fused or FusedSettings()
-    lo, hi = fs.flight.min_flight_thrust, fs.flight.max_flight_thrust
-    out = []
-    for seed in seeds:
-        res = simulate_fused(
-            plants * len(cases), gains, duration, lambda t: GUST_HOVER_M, sources=sources, reference=reference,
-            fused=fs, seed=seed, noise_seeds=draw_seeds(seed, per * len(cases), offset=20_000),
-            wind=GustBatch(gusts).step, record_every=5, process_noise_n=PROCESS_NOISE_N, z0_m=GUST_HOVER_M,
-        )
-        out.append(_figures(res, per, cases, start_s, lo, hi))
-    return GustFigures(tuple(cases), *(np.stack([o[k] for o in out]) for k in range(4)))
+    return _gusts("fused", box, gains, source_set, seeds, cases, fused, start_s)
 
 
 def baseline_gusts(
@@ -146,32 +166,7 @@ def baseline_gusts(
     start_s: float = GUST_START_S,
 ) -> GustFigures:
     """The PX4-style cascade on one altitude sensor, the same plants and gusts."""
-    plants = _plants(box)
-    per = len(plants)
-    n = per * len(cases)
-    gusts = [Gust(start_s, d, a) for (a, d) in cases for _ in plants]
-    duration = start_s + max(d for _, d in cases) + SETTLE_S
-    out = []
-    for seed in seeds:
-        res = simulate(
-            plants * len(cases), gains, duration, lambda t: GUST_HOVER_M, sensor=DEFAULT_SENSORS[source],
-            seed=seed, z0_m=GUST_HOVER_M, wind=GustBatch(gusts).step,
-            controller=make_controller("baseline", gains, n, z0_m=GUST_HOVER_M), record_every=5,
-            process_noise_n=PROCESS_NOISE_N, noise_seeds=draw_seeds(seed, n, offset=20_000),
-        )
-        out.append(_figures(res, per, cases, start_s, -math.inf, math.inf))
-    return GustFigures(tuple(cases), *(np.stack([o[k] for o in out]) for k in range(4)))
-
-
-def ratios(fused: GustFigures, baseline: GustFigures) -> dict[str, float]:
-    """Worst ratio over the cases of the fused loop's figure to the baseline's (peaks, nominal and corners)."""
-    f, b = fused.summary(), baseline.summary()
-    return {
-        "peak": max(x["peak_m"] / y["peak_m"] for x, y in zip(f, b, strict=True)),
-        "corners_peak": max(x["corners_peak_max_m"] / y["corners_peak_max_m"] for x, y in zip(f, b, strict=True)),
-        "rms": max(x["rms_m"] / y["rms_m"] for x, y in zip(f, b, strict=True)),
-        "corners_rms": max(x["corners_rms_max_m"] / y["corners_rms_max_m"] for x, y in zip(f, b, strict=True)),
-    }
+    return _gusts("baseline", box, gains, source, seeds, cases, None, start_s)
 
 
 def _turbulence(kind: str, plant: PlantParams, gains: DigitalGains, source_set: SourceSet, seed: int,
@@ -182,16 +177,9 @@ def _turbulence(kind: str, plant: PlantParams, gains: DigitalGains, source_set: 
     scale = np.repeat(np.asarray(sigmas, dtype=float), realisations)
     wm = WindModel(WindConfig(turbulence_sigma_mps=1.0, turbulence_length_m=10.0, airspeed_mps=5.0), gains.dt,
                    n=n, seed=seed)
-    common = dict(seed=seed, z0_m=GUST_HOVER_M, wind=lambda t: scale * wm.step(t), record_every=5,
-                  process_noise_n=PROCESS_NOISE_N, noise_seeds=draw_seeds(seed, n, offset=30_000))
-    if kind == "fused":
-        sources, reference = resolve(source_set)
-        res = simulate_fused([plant] * n, gains, TURBULENCE_DURATION_S, lambda t: GUST_HOVER_M, sources=sources,
-                             reference=reference, fused=fused, **common)
-    else:
-        res = simulate([plant] * n, gains, TURBULENCE_DURATION_S, lambda t: GUST_HOVER_M,
-                       sensor=DEFAULT_SENSORS[str(source_set)], controller=make_controller("baseline", gains, n,
-                                                                                      z0_m=GUST_HOVER_M), **common)
+    res = _hover(kind, [plant] * n, gains, TURBULENCE_DURATION_S, source_set, fused, seed=seed,
+                 wind=lambda t: scale * wm.step(t), record_every=5, process_noise_n=PROCESS_NOISE_N,
+                 noise_seeds=draw_seeds(seed, n, offset=30_000))
     peak, rms = _deviation_stats(res, TURBULENCE_RUN_IN_S, from_pre_hover=False)
     rows = []
     for c, s in enumerate(sigmas):
@@ -222,15 +210,8 @@ def calm_command_std(box: PlantBox, gains: DigitalGains, source_set: SourceSet, 
     """(nominal, worst corner) command std in calm hover at GUST_HOVER_M: sensor noise only (the figure the
     command-noise targets are stated in); ``kind`` baseline: the cascade on ``source_set``'s sensor."""
     plants = _plants(box)
-    n = len(plants)
-    common = dict(seed=seed, z0_m=GUST_HOVER_M, record_every=5, noise_seeds=draw_seeds(seed, n, offset=40_000))
-    if kind == "fused":
-        sources, reference = resolve(source_set)
-        res = simulate_fused(plants, gains, CALM_S, lambda t: GUST_HOVER_M, sources=sources, reference=reference,
-                             fused=fused, **common)
-    else:
-        res = simulate(plants, gains, CALM_S, lambda t: GUST_HOVER_M, sensor=DEFAULT_SENSORS[str(source_set)],
-                       controller=make_controller("baseline", gains, n, z0_m=GUST_HOVER_M), **common)
+    res = _hover(kind, plants, gains, CALM_S, source_set, fused, seed=seed, record_every=5,
+                 noise_seeds=draw_seeds(seed, len(plants), offset=40_000))
     std = res.u[:, res.t >= CALM_S - CALM_WINDOW_S].std(axis=1)
     return float(std[0]), float(std[1:].max())
 
@@ -268,7 +249,7 @@ def gust_report(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds
                s: list(_cached(("calm", s, seeds[0]), box, gains,
                                lambda s=s: calm_command_std(box, gains, s, seeds[0], "baseline")))
                for s in BASELINE_SOURCES},
-           "command_std_with_process_noise": list(f.calm_command_std())}
+           "command_std_with_process_noise": list(f.command_std_with_process_noise())}
     if keep_seed0:  # the first seed's own figures: a run with fewer seeds reproduces them exactly
         out["seed0"] = {"peak_m": f.peak[0, :, 0].tolist(), "corners_peak_max_m": f.peak[0, :, 1:].max(axis=1).tolist(),
                         "baseline_peak_m": {s: base[s].peak[0, :, 0].tolist() for s in BASELINE_SOURCES}}
