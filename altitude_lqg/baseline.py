@@ -16,9 +16,11 @@ Control law, PX4 v1.14 ``PositionControl`` (vertical axis, no tilt), defaults of
     i_v  += MPC_Z_VEL_I_ACC e_v dt, except when Tc sits at a limit and e_v pushes further into it
             (PX4's vertical anti-windup), and |i_v| <= g (PX4 limits the vertical integrator to 1 g).
 
-u_hover is the hover-thrust guess, the same trim guess the LQG controller starts from (the nominal
-plant's m g / Tmax); PX4's hover-thrust estimator (MPC_USE_HTE) is not modelled, the velocity
-integrator does the trimming, exactly as the LQG's integrator does. PX4 runs this at the estimator
+u_hover starts as the hover-thrust guess, the same trim guess the LQG controller starts from (the nominal
+plant's m g / Tmax, PX4's MPC_THR_HOVER), and follows PX4's hover-thrust estimator
+(``mc_hover_thrust_estimator``, MPC_USE_HTE = 1, PX4's default; :class:`HoverThrustEstimator`) once that is
+valid, the velocity integrator shifted so that the command does not jump (as PX4's
+``PositionControl::updateHoverThrust``). PX4 runs this at the estimator
 rate (about 100-250 Hz); here it runs at the same 1 kHz tick as the LQG controller, and the step
 reference is applied raw (PX4's flight tasks would smooth it with a jerk-limited trajectory, which
 would make both controllers gentler).
@@ -63,6 +65,14 @@ class PX4Params:
     mpc_thr_max: float = 1.0
     accel_noise: float = 2.0  # [m/s^2/sqrt(Hz)] estimator process noise on acceleration
     bias_noise: float = 0.5  # [m/s^2/sqrt(s)] estimator random walk of the acceleration bias
+    # the hover-thrust estimator (HTE_* defaults); off: the velocity integrator alone trims, as before
+    use_hte: bool = True  # MPC_USE_HTE
+    hte_ht_noise: float = 0.0036  # [normalised thrust / s] HTE_HT_NOISE
+    hte_acc_gate: float = 3.0  # [SD] HTE_ACC_GATE
+    hte_ht_err_init: float = 0.1  # [normalised thrust] HTE_HT_ERR_INIT
+    hte_thr_range: float = 0.2  # HTE_THR_RANGE: the estimate stays within MPC_THR_HOVER +- this
+    hte_vz_thr: float = 2.0  # [m/s] HTE_VZ_THR: faster climbs and descents count less
+    hte_rate_hz: float = 100.0  # EKF2's local-position rate, on which the estimator runs
 
 
 def estimator_gain(period_s: float, noise_std_m: float, params: PX4Params) -> tuple[float, float, float]:
@@ -84,6 +94,65 @@ def estimator_gain(period_s: float, noise_std_m: float, params: PX4Params) -> tu
     return float(gain[0]), float(gain[1]), float(gain[2])
 
 
+class HoverThrustEstimator:
+    """PX4's hover-thrust estimator (``mc_hover_thrust_estimator``: a one-state Kalman filter on the hover
+    thrust h), batch n. The vertical acceleration predicted from the thrust u is g (u / h - 1); each update
+    fuses the measured acceleration with the innovation gated at ``hte_acc_gate`` sigma, learns the
+    measurement noise from the residuals (forgetting over 2 s, variance in [1, 400] (m/s^2)^2, a 1 s low-pass
+    removing their bias), bumps the state variance when the low-passed test ratio shows a lasting offset,
+    and holds h within MPC_THR_HOVER +- ``hte_thr_range``. It runs once in the air (above 1 m, PX4's
+    ``dist_bottom`` test) and is valid once its variance is below 0.001 with a passing test ratio."""
+
+    NOISE_TC_S = 2.0
+    LPF_TC_S = 1.0
+    VALID_VAR = 1e-3
+
+    def __init__(self, u_hover: float, batch: int, params: PX4Params, g: float = GRAVITY) -> None:
+        self.params = params
+        self.g = float(g)
+        self.h_min = min(max(u_hover - params.hte_thr_range, 0.0), 0.8)
+        self.h_max = min(max(u_hover + params.hte_thr_range, 0.2), 0.9)
+        zero = np.zeros(batch)
+        self.h = zero + u_hover
+        self.var = zero + params.hte_ht_err_init**2
+        self.acc_var = zero + 5.0
+        self.residual_lpf = zero.copy()
+        self.ratio_lpf = zero.copy()
+        self.in_air = np.zeros(batch, dtype=bool)
+        self.valid = np.zeros(batch, dtype=bool)
+
+    def update(self, acc_z: np.ndarray, u: np.ndarray, z: np.ndarray, vz: np.ndarray, dt: float) -> None:
+        """One update with the measured vertical acceleration ``acc_z`` [m/s^2], the applied thrust ``u``, the
+        altitude ``z`` and climb rate ``vz`` estimates, ``dt`` [s] since the last."""
+        p = self.params
+        self.in_air |= z > 1.0
+        run = self.in_air
+        var = self.var + np.where(run, p.hte_ht_noise**2 * dt * dt, 0.0)
+        scale = np.maximum(np.abs(vz) - p.hte_vz_thr + 1.0, 1.0) ** 2
+        h_jac = -self.g * u / (self.h * self.h)
+        r = self.acc_var * scale
+        s = np.maximum(h_jac * var * h_jac + r, r)
+        innov = acc_z - (self.g * u / self.h - self.g)
+        ratio = innov * innov / (p.hte_acc_gate**2 * s)
+        fuse = run & (ratio < 1.0)
+        k = var * h_jac / s
+        self.h = np.where(fuse, np.clip(self.h + k * innov, self.h_min, self.h_max), self.h)
+        var = np.where(fuse, np.clip((1.0 - k * h_jac) * var, 1e-10, 1.0), var)
+        residual = np.where(fuse, acc_z - (self.g * u / self.h - self.g), innov)
+        # a lasting offset (the hover thrust changed, or the filter diverges): let the state move again
+        var = np.where(run & ~fuse & (np.abs(self.ratio_lpf) > 0.2), var + 1e3 * p.hte_ht_noise**2 * dt, var)
+        a_lpf = dt / (self.LPF_TC_S + dt)
+        self.residual_lpf = np.where(run, (1 - a_lpf) * self.residual_lpf + a_lpf * residual, self.residual_lpf)
+        signed = np.sign(innov) * np.minimum(ratio, 1.0)
+        self.ratio_lpf = np.where(run, (1 - a_lpf) * self.ratio_lpf + a_lpf * signed, self.ratio_lpf)
+        a_n = dt / (self.NOISE_TC_S + dt)
+        unbiased = residual - self.residual_lpf
+        learnt = np.clip((1 - a_n) * self.acc_var + a_n * (unbiased * unbiased + h_jac * var * h_jac), 1.0, 400.0)
+        self.acc_var = np.where(run, learnt, self.acc_var)
+        self.var = var
+        self.valid = run & (self.var < self.VALID_VAR) & (self.valid | (ratio < 1.0))
+
+
 class PX4AltitudeController:
     """PX4-style cascade (P altitude, PID climb rate -> acceleration, hover-thrust feed-forward), batch n."""
 
@@ -102,6 +171,8 @@ class PX4AltitudeController:
         self.u_min = self.params.mpc_thr_min
         self.u_max = self.params.mpc_thr_max
         self._gains: dict[tuple[float, float], tuple[float, float, float]] = {}
+        # the hover-thrust estimator's updates: every ``_hte_every`` ticks
+        self._hte_every = max(1, round(1.0 / (self.params.hte_rate_hz * self.dt)))
         self.reset()
 
     def reset(self, z: float | np.ndarray = 0.0, v: float | np.ndarray = 0.0) -> None:
@@ -112,6 +183,9 @@ class PX4AltitudeController:
         self.vel_int = zero.copy()
         self.u = zero + self.u_hover
         self.u_cmd = zero + self.u_hover
+        self.u_ff = zero + self.u_hover  # the hover thrust the command is scaled by (the HTE's once valid)
+        self.hte = HoverThrustEstimator(self.u_hover, self.batch, self.params, self.g) if self.params.use_hte else None
+        self._ticks = 0
 
     def correct(self, y: np.ndarray, gain: ObserverGain) -> np.ndarray:
         """Altitude sample y [m] (n,); only the sensor period and noise are taken from ``gain``."""
@@ -131,8 +205,11 @@ class PX4AltitudeController:
         v_sp = np.clip(p.mpc_z_p * (r - self.z), -p.mpc_z_vel_max_dn, p.mpc_z_vel_max_up)
         e_v = v_sp - self.v
         a_hat = self.g * (self.u / self.u_hover - 1.0) + self.b  # estimated acceleration (D term, 0 by default)
+        if self.hte is not None and self._ticks % self._hte_every == 0:
+            self._follow_hover_thrust(a_hat, p.mpc_z_vel_p_acc * e_v - p.mpc_z_vel_d_acc * a_hat)
+        self._ticks += 1
         a_sp = p.mpc_z_vel_p_acc * e_v + self.vel_int - p.mpc_z_vel_d_acc * a_hat
-        u_cmd = self.u_hover * (1.0 + a_sp / self.g)
+        u_cmd = self.u_ff * (1.0 + a_sp / self.g)
         u = np.fmin(np.fmax(u_cmd, self.u_min), self.u_max)  # fmax ignores NaN: a NaN command gives u_min
         # PX4's vertical anti-windup: no integration that would push further into a thrust limit
         frozen = ((u <= self.u_min) & (e_v <= 0.0)) | ((u >= self.u_max) & (e_v >= 0.0))
@@ -145,3 +222,18 @@ class PX4AltitudeController:
         self.u = u
         self.u_cmd = u_cmd
         return u
+
+    def _follow_hover_thrust(self, a_hat: np.ndarray, a_other: np.ndarray) -> None:
+        """Update the hover-thrust estimator with the estimated acceleration and take its estimate where valid;
+        the velocity integrator absorbs the change so that u_ff (1 + a_sp / g) is the same before and after.
+
+        This simulation has no IMU: the filter's a_hat stands for EKF2's accelerometer-based one. It learns a
+        trim error through the bias state over seconds, so the estimate converges more slowly than PX4's
+        (the heaviest corners, 0.19 above the guess: 0.025 short after 30 s of hover, 0.007 after 60 s)."""
+        assert self.hte is not None
+        self.hte.update(a_hat, self.u, self.z, self.v, self._hte_every * self.dt)
+        new = np.where(self.hte.valid, self.hte.h, self.u_ff)
+        a_sp = a_other + self.vel_int
+        shifted = (a_sp + self.g) * self.u_ff / new - self.g
+        self.vel_int = np.clip(self.vel_int + shifted - a_sp, -self.g, self.g)
+        self.u_ff = new

@@ -103,12 +103,13 @@ def test_estimator_gain_is_stable_and_prediction_is_kinematic():
 
 
 def test_closed_loop_trims_a_heavy_plant_and_holds_hover():
-    """The heaviest Table 1 corner (trim 0.57 vs the guess 0.38) reaches its setpoint through the integrator."""
+    """The heaviest Table 1 corner (trim 0.57 vs the guess 0.38) reaches its setpoint through the integrator
+    (the hover-thrust estimator off: MPC_USE_HTE 0)."""
     box = load_plant()
     g = design(box.nominal)
     heavy = PlantParams(m=box.high.m, tau=box.high.tau, zeta=box.low.zeta, tmax=box.low.tmax)
     quiet = SensorSpec("quiet", rate_hz=50.0, noise_std_m=1e-4)
-    ctl = PX4AltitudeController(g.u_trim, g.dt, 2)
+    ctl = PX4AltitudeController(g.u_trim, g.dt, 2, PX4Params(use_hte=False))
     res = simulate([box.nominal, heavy], g, 15.0, lambda t: 1.0, sensor=quiet, controller=ctl, record_every=10)
     late = res.t >= 13.0
     np.testing.assert_allclose(res.z[:, late].mean(axis=1), 1.0, atol=0.02)
@@ -116,6 +117,66 @@ def test_closed_loop_trims_a_heavy_plant_and_holds_hover():
     # the velocity integrator holds the trim difference: a = g (u_true / u_hover - 1)
     a_needed = GRAVITY * (heavy.u_trim / g.u_trim - 1.0)
     assert ctl.vel_int[1] == pytest.approx(a_needed, rel=0.05)
+
+
+def test_hover_thrust_estimator_learns_m_g_over_tmax_on_every_corner():
+    """PX4's hover-thrust estimator in hover at 2 m with 1 N process noise and the barometer: after 30 s its
+    estimate approaches each corner's true hover thrust m g / Tmax from the guess 0.383 (measured: within 0.002
+    on the light corners, 0.025 short on the heavy ones, whose trim error the stand-in acceleration a_hat
+    learns through the filter's bias first), valid on every corner, and the command is scaled by it; the
+    hover is no worse than with the integrator alone."""
+    box = load_plant()
+    g = design(box.nominal)
+    plants = box.corners()
+    truth = np.array([p.m * p.g / p.tmax for p in plants])
+    rms = {}
+    for use in (False, True):
+        ctl = PX4AltitudeController(g.u_trim, g.dt, len(plants), PX4Params(use_hte=use), g=g.plant.g)
+        ctl.reset(z=2.0)
+        res = simulate(
+            plants, g, 30.0, lambda t: 2.0, sensor=SensorSpec("baro", rate_hz=50.0, noise_std_m=0.05), z0_m=2.0,
+            controller=ctl, record_every=10, process_noise_n=1.0, noise_seeds=[[0, i] for i in range(len(plants))],
+        )
+        rms[use] = np.sqrt(np.mean((res.z[:, res.t > 10.0] - 2.0) ** 2))
+        if use:
+            assert ctl.hte is not None and ctl.hte.valid.all()
+            np.testing.assert_array_equal(ctl.u_ff, ctl.hte.h)
+            light = truth < 0.4
+            np.testing.assert_allclose(ctl.hte.h[light], truth[light], atol=0.003)
+            np.testing.assert_allclose(ctl.hte.h[~light], truth[~light], atol=0.03)
+            assert np.all(ctl.hte.h[~light] < truth[~light])  # from below: the guess is lighter
+        else:
+            assert ctl.hte is None and np.all(ctl.u_ff == g.u_trim)
+    assert rms[True] <= rms[False] * 1.05
+
+
+def test_taking_the_hover_thrust_estimate_does_not_move_the_command():
+    """PX4's updateHoverThrust: the velocity integrator absorbs the new hover thrust, u_ff (1 + a_sp / g) stays."""
+    c = _ctl(3)
+    c.reset(z=np.array([2.0, 2.5, 3.0]), v=np.array([0.0, 0.3, -0.2]))
+    for _ in range(50):
+        c.update(2.2)
+    assert c.hte is not None
+    c.hte.in_air[:] = True
+    a_other = c.params.mpc_z_vel_p_acc * (np.clip(c.params.mpc_z_p * (2.2 - c.z), -1.5, 3.0) - c.v)
+    before = c.u_ff * (1.0 + (a_other + c.vel_int) / GRAVITY)
+    c.hte.h[:] = [0.30, 0.42, 0.45]
+    c.hte.var[:] = 1e-4
+    c.hte.valid[:] = True
+    c.hte.update = lambda *args: None  # keep the forced estimate
+    c._follow_hover_thrust(np.zeros(3), a_other)
+    np.testing.assert_allclose(c.u_ff, [0.30, 0.42, 0.45])
+    np.testing.assert_allclose(c.u_ff * (1.0 + (a_other + c.vel_int) / GRAVITY), before, rtol=1e-12)
+
+
+def test_hover_thrust_estimator_waits_for_the_air():
+    """On the ground (below 1 m: PX4's dist_bottom test) the estimate stays the guess however the thrust reads."""
+    c = _ctl(2)
+    c.reset(z=0.0)
+    for _ in range(3000):
+        c.update(0.0)
+    assert c.hte is not None and not c.hte.in_air.any() and not c.hte.valid.any()
+    np.testing.assert_array_equal(c.u_ff, U_HOVER)
 
 
 def test_bad_construction_raises():
