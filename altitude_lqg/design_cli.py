@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
-from altitude_lqg import fused_design
+from altitude_lqg import fused_design, fused_gusts
 from altitude_lqg.cli_common import OneLineArgumentParser, json_safe
 from altitude_lqg.design import (
     DEFAULT_RATE_HZ,
@@ -173,6 +173,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--fused-search",
         action="store_true",
         help="grid search for the fused estimator: bounds, flown-loop margins, noise, settling; Pareto figure",
+    )
+    p.add_argument(
+        "--no-gusts",
+        action="store_true",
+        help="with --fused: skip the per-source-set gust peak and calm command std (about 1 min of flights)",
+    )
+    p.add_argument(
+        "--gust-sets",
+        default=",".join(fused_gusts.SOURCE_SETS),
+        help="with --fused: the source sets flown for the gust and calm figures (default every one: "
+        + ", ".join(fused_gusts.SOURCE_SETS) + ")",
     )
     p.add_argument("--search", action="store_true", help="search weights maximising the sampled-loop margins")
     p.add_argument(
@@ -521,6 +532,20 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"deg, GM +{_fmt(fl['gain_margin_upper_db'])}/{_fmt(fl['gain_margin_lower_db'])} dB"
             f"{'' if fl['stable'] else ', UNSTABLE'}"
         )
+    if "fused_trade_off" in rep:
+        first = next(iter(rep["fused_trade_off"].values()))
+        a, d = first["gust_amplitude_mps"], first["gust_duration_s"]
+        lines.append(
+            f"flown with the fused estimator per source set (nominal + 16 corners, hover at 10 m, one seed): the "
+            f"{a:g} m/s, {d:g} s gust's peak and the calm-hover command std, beside the PX4-style cascade's peak:"
+        )
+        for name, t in rep["fused_trade_off"].items():
+            b = t["baseline_peak_m"]
+            lines.append(
+                f"  {name:<14} gust peak {100 * t['peak_m']:.1f} cm nominal / {100 * t['corners_peak_max_m']:.1f} cm "
+                f"worst corner (cascade {100 * b['pressure']:.1f} cm barometer, {100 * b['slam']:.1f} cm SLAM); "
+                f"calm command std {t['calm_command_std']:.4f} / {t['calm_command_std_worst_corner']:.4f}"
+            )
     if "fused_search" in rep:
         fs = rep["fused_search"]
         w2 = fs["chosen"]
@@ -599,6 +624,13 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise UserError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {args.rate:g}")
     _check_command_rate(args.command_rate_hz, args.rate)
+    gust_sets: list[str] = []
+    if (args.fused or args.fused_search) and not args.no_gusts:
+        gust_sets = [x.strip() for x in args.gust_sets.split(",") if x.strip()]
+        unknown = [x for x in gust_sets if x not in fused_gusts.SOURCE_SETS]
+        if unknown or not gust_sets:
+            known = ", ".join(fused_gusts.SOURCE_SETS)
+            raise UserError(f"--gust-sets: unknown {', '.join(unknown) or '(none given)'} (any of {known})")
     box = load_plant(args.plant)
     base = FUSED_WEIGHTS if (args.fused or args.fused_search) else DesignWeights()
     names = ("q_z", "q_v", "q_t", "q_i", "r", "mu", "rn0")
@@ -630,6 +662,8 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     if args.command_rate_hz is not None:
         held = fused_design.flown_margins_at_command_rate(gains, box, args.command_rate_hz)
         rep["flown_fused_at_command_rate"] = held
+    if gust_sets:
+        rep["fused_trade_off"] = fused_gusts.design_trade_off(box, gains, gust_sets)
     if fused_points is not None:
         rep["fused_search"] = {
             "chosen": dataclasses.asdict(weights),

@@ -260,3 +260,28 @@ def gust_report(box: PlantBox, gains: DigitalGains, source_set: SourceSet, seeds
                                                                                                  seeds[0]))
             for s in BASELINE_SOURCES}
     return out
+
+
+DESIGN_GUST = (4.0, 2.0)  # (amplitude [m/s], duration [s]): the gust `design --fused` reports per source set
+
+
+def design_trade_off(box: PlantBox, gains: DigitalGains, sets: Sequence[str] = tuple(SOURCE_SETS), seed: int = 0,
+                     fused: FusedSettings | None = None) -> dict[str, dict]:
+    """Per source set, the two axes a design trades (``design --fused``): the peak of the DESIGN_GUST on the
+    nominal plant and the worst corner (one noise seed, 1 N process noise, as ``evaluate``'s grid), and the
+    calm-hover command std (nominal, worst corner); with the PX4-style cascade's peak beside it (barometer
+    and SLAM)."""
+    cases = (DESIGN_GUST,)
+    base = {s: _cached(("design-gust", s, seed), box, gains, lambda s=s: baseline_gusts(box, gains, s, (seed,), cases))
+            for s in BASELINE_SOURCES}
+    out = {}
+    for name in sets:
+        row = fused_gusts(box, gains, name, (seed,), cases, fused=fused).summary()[0]
+        nominal, worst = calm_command_std(box, gains, name, seed, fused=fused)
+        out[name] = {
+            "gust_amplitude_mps": DESIGN_GUST[0], "gust_duration_s": DESIGN_GUST[1],
+            "peak_m": row["peak_m"], "corners_peak_max_m": row["corners_peak_max_m"],
+            "calm_command_std": nominal, "calm_command_std_worst_corner": worst,
+            "baseline_peak_m": {s: base[s].summary()[0]["peak_m"] for s in BASELINE_SOURCES},
+        }
+    return out

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from contextlib import redirect_stdout
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from altitude_lqg.cli_common import exit_code
 from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
 from altitude_lqg.robustness import analyse
+
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results.json"
 
 # measured: the (19) ceiling at DC of any integrating design on Table 1 (T(0) = 1), which the search reaches
 DC_CAP_19_DB = 1.34
@@ -194,6 +197,8 @@ def _write(tmp_path, text: str):
         lambda t: ["--command-rate-hz", "1500"],  # above the controller's 1 kHz
         lambda t: ["--rate", "500", "--command-rate-hz", "600"],
         lambda t: ["--command-rate-hz", "0.001"],  # a lifted period of 10^6 ticks
+        lambda t: ["--fused", "--gust-sets", "bogus"],
+        lambda t: ["--fused", "--gust-sets", ","],
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv_maker):
@@ -206,6 +211,27 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv_maker):
     assert code == 2
     assert len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err
+
+
+def test_fused_design_reports_the_gust_peak_and_the_calm_noise_per_source_set(tmp_path):
+    """`design --fused` flies the 4 m/s, 2 s gust and a calm hover per source set (here SLAM alone, one seed)
+    next to the margins: the figures agree with the README's gust table for that set (a mean over 5 seeds of
+    the whole grid, other noise streams: within 10 %; the calm hover is the same flight as the table's), and the
+    cascade's peak stands beside them."""
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        code = design_cli.main(["--fused", "--json", "--no-figures", "--gust-sets", "slam", "--out", str(tmp_path)])
+    assert code == 0
+    got = json.loads(buf.getvalue())["fused_trade_off"]
+    assert list(got) == ["slam"]
+    t = got["slam"]
+    sets = json.loads(RESULTS.read_text())["fused-gusts"]["sets"]
+    row = next(r for r in sets["slam"]["gusts"] if (r["amplitude_mps"], r["duration_s"]) == (4.0, 2.0))
+    assert t["peak_m"] == pytest.approx(row["peak_m"], rel=0.10)
+    assert t["corners_peak_max_m"] == pytest.approx(row["corners_peak_max_m"], rel=0.10)
+    calm = sets["slam"]["calm_command_std"]
+    assert [t["calm_command_std"], t["calm_command_std_worst_corner"]] == pytest.approx(calm, rel=1e-4)
+    assert set(t["baseline_peak_m"]) == {"pressure", "slam"} and min(t["baseline_peak_m"].values()) > 0.05
 
 
 def _command() -> list[str]:
