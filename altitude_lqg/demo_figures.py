@@ -13,8 +13,8 @@ if TYPE_CHECKING:
     from altitude_lqg.demo import Scenario
 
 
-def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
-    """flight.png, step.png, switches.png in ``out``."""
+def plot(data: FlightData, scenario: Scenario, out: Path, metadata: dict[str, str] | None = None) -> list[Path]:
+    """flight.png, step.png, switches.png in ``out`` (``metadata``: PNG text chunks, e.g. the figures drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -54,7 +54,7 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     fig.suptitle(f"altitude_lqg demo: take-off, hover, {scenario.step_m:g} m step, source switches")
     fig.tight_layout()
     paths.append(out / "flight.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, metadata=metadata)
     plt.close(fig)
 
     first_switch = scenario.switches[0][0] if scenario.switches else scenario.end_s
@@ -79,7 +79,7 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     fig.suptitle(f"{scenario.step_m:g} m step (cf. the paper's Fig. 12)")
     fig.tight_layout()
     paths.append(out / "step.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, metadata=metadata)
     plt.close(fig)
 
     n = max(1, len(scenario.switches))
@@ -105,7 +105,7 @@ def plot(data: FlightData, scenario: Scenario, out: Path) -> list[Path]:
     axes[1][0].set_ylabel("thrust command Tc")
     fig.tight_layout()
     paths.append(out / "switches.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, metadata=metadata)
     plt.close(fig)
     return paths
 

@@ -534,6 +534,9 @@ def turbulence_rejection(
                 "peak_max_m": _f(np.max(peak[sl])),
                 "peak_mean_m": _f(np.mean(peak[sl])),
                 "rms_mean_m": _f(np.mean(rms[sl])),
+                # the spread over the realisations: a run with fewer realisations is compared within it
+                "peak_std_m": _f(np.std(peak[sl], ddof=1)) if realisations > 1 else None,
+                "rms_std_m": _f(np.std(rms[sl], ddof=1)) if realisations > 1 else None,
                 "saturation_mean_s": _f(np.mean(sat[sl])),
             }
     return rows

@@ -61,6 +61,19 @@ class FusedScenario:
             return 0.0
         return self.hover_m + (self.step_m if self.step_s <= t < self.step_down_s else 0.0)
 
+    def describe(self) -> str:
+        """The flight in words, for the tables that publish it."""
+        parts = [f"take-off to {self.hover_m:g} m at {self.takeoff_s:g} s"]
+        if math.isfinite(self.step_s):
+            parts.append(f"up to {self.hover_m + self.step_m:g} m at {self.step_s:g} s")
+        if math.isfinite(self.step_down_s):
+            parts.append(f"down to {self.hover_m:g} m at {self.step_down_s:g} s")
+        if math.isfinite(self.land_s):
+            parts.append(f"landing at {self.land_s:g} s")
+        parts.append(f"{self.duration_s:g} s in all")
+        window = f"hover window {self.hover_window_s:g} s from {self.hover_delay_s:g} s after the take-off trajectory"
+        return ", ".join(parts) + "; " + window
+
     @property
     def step_end_s(self) -> float:
         """When the step up's hold ends (the step down, or the landing)."""
@@ -201,6 +214,22 @@ def _stat(values: np.ndarray, fn) -> float | None:
     return float(fn(v)) if v.size else None
 
 
+# 99.9 % two-sided: a smaller run's median interval covers the larger run's median (report's CI check)
+MEDIAN_INTERVAL_Z = 3.29
+
+
+def median_interval(values: np.ndarray, z: float = MEDIAN_INTERVAL_Z) -> list[float] | None:
+    """Distribution-free confidence interval of the median: the order statistics n/2 -+ z sqrt(n)/2 of the
+    finite values (binomial(n, 1/2) ranks), clipped to the sample."""
+    v = np.sort(values[np.isfinite(values)])
+    n = v.size
+    if not n:
+        return None
+    half = z * math.sqrt(n) / 2
+    lo, hi = max(0, math.floor(n / 2 - half)), min(n - 1, math.ceil(n / 2 + half))
+    return [float(v[lo]), float(v[hi])]
+
+
 # per-draw metrics summarised by their maximum and median
 SUMMARY_KEYS = (
     "hover_rms_m",
@@ -229,6 +258,7 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, float | int | None]:
     for key in (k for k in SUMMARY_KEYS if k in m):  # the step down's only when flown
         s[f"{key}_max"] = _stat(m[key], np.max)
         s[f"{key}_median"] = _stat(m[key], np.median)
+        s[f"{key}_median_interval"] = median_interval(m[key])
     s["frame_error_abs_max_m"] = _stat(np.abs(m["frame_error_m"]), np.max)
     s["not_trimmed"] = int(np.sum(~np.isfinite(m["trim_s"])))
     s["step_not_settled"] = int(np.sum(~np.isfinite(m["step_settle_s"])))
@@ -365,6 +395,7 @@ def summarise_hover(m: dict[str, np.ndarray], error_bound_m: float = 1.0) -> dic
         "own_rms_m_max": _stat(own, np.max),
         "own_rms_m_p99": _stat(own, lambda v: np.percentile(v, 99)),
         "own_rms_m_median": _stat(own, np.median),
+        "own_rms_m_median_interval": median_interval(own),
         "error_abs_max_m": _stat(m["error_abs_max_m"], np.max),
         "error_bound_m": error_bound_m,
         "within_error_bound_fraction": float(np.mean(m["error_abs_max_m"] <= bound)) if n else None,

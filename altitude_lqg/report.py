@@ -50,13 +50,16 @@ from altitude_lqg.evaluation import (
     nominal_steps,
     turbulence_rejection,
 )
+from altitude_lqg.fused_evaluation import FusedScenario
 from altitude_lqg.identification import fit_flight, load_flight
 from altitude_lqg.model import PlantBox, load_plant
 from altitude_lqg.robustness import BOUND_NAMES, analyse
 from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES
 
 SCHEMA = 1
-SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused", "fused-gusts")
+SECTIONS = ("design", "closed-loop", "steps", "identification", "gusts", "fused", "fused-gusts", "flight")
+FIGURE_DIR = "figures"  # beside the results (docs/figures): the pictures the report draws
+FLIGHT_FIGURE = "flight.png"  # the README's picture, drawn by the flight section
 
 
 @dataclass(frozen=True)
@@ -73,13 +76,23 @@ class ReportSize:
     fused_draws: int = 1000  # the fused cases' random draws besides the corners (0: the corners only)
     gust_seeds: int = 5  # noise seeds of the fused default's gust grid (figures: means over them)
     seed: int = 0
+    # the fused corner table flown alone (`evaluate --draws 0`'s run); else taken from the flight with the draws,
+    # whose take-off hold couples a batch's vehicles a little (figures within ~1e-4)
+    corners_alone: bool = True
 
 
 SIZES = {
     "full": ReportSize("full"),
     # the Monte Carlo, the design and the gusts are the README's own runs; fewer noise seeds and flights
     "ci": ReportSize(
-        "ci", step_seeds=4, id_flights=3, search_points=2, turbulence_realisations=5, fused_draws=0, gust_seeds=1
+        "ci",
+        step_seeds=4,
+        id_flights=3,
+        search_points=2,
+        turbulence_realisations=5,
+        fused_draws=40,
+        gust_seeds=1,
+        corners_alone=False,
     ),
 }
 
@@ -269,12 +282,16 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
         out["monte_carlo_draws"] = []
     for label, sources, reference in FUSED_CASES:
         case = {"case": label, "sources": list(sources), "reference": reference}
-        # the corners alone (the CI run's), then with the draws as `evaluate` flies them (fused_monte_carlo)
-        corners = fused_monte_carlo(box, gains, sources, reference, 0, size.seed)["corners"]
-        out["monte_carlo"].append({**case, **corners})
+        # the corners alone, then with the draws as `evaluate` flies them (fused_monte_carlo)
+        if size.corners_alone or not size.fused_draws:
+            r = fused_monte_carlo(box, gains, sources, reference, 0, size.seed)
+            out["monte_carlo"].append({**case, **r["corners"]})
         if size.fused_draws:
             r = fused_monte_carlo(box, gains, sources, reference, size.fused_draws, size.seed, batch_size=512)
             out["monte_carlo_draws"].append({**case, **r["summary"]})
+            if not size.corners_alone:
+                out["monte_carlo"].append({**case, **r["corners"]})
+        out["scenario"] = r["scenario"]
     if size.fused_draws:
         # issue 10's 5 m steps (every source fused, the node's default reference) and issue 9's GPS targets,
         # which are over a minute of hover: GPS the reference with every source fused, and GPS alone
@@ -286,6 +303,51 @@ def fused_section(box: PlantBox, size: ReportSize) -> dict:
         for key, r in (("steps_5m", steps), ("gps_reference_minute", reference), ("gps_alone_minute", alone)):
             out[key] = {"corners": r["corners"], "all": r["summary"], "scenario": r["scenario"]}
     return out
+
+
+def flight_section(box: PlantBox, size: ReportSize, figures_dir: Path | None = None) -> dict:
+    """The demo's flight (take-off, hover, 5 m step, two switches of the height reference; `scripts/demo.sh`
+    flies it over ROS) flown offline by the shipped default on the nominal plant, every source fused, the
+    barometer the first reference; its figures as the demo's summary computes them, and the demo's
+    `flight.png` drawn from it (the README's picture; the figures ride in its PNG metadata)."""
+    from altitude_lqg.demo import make_scenario
+    from altitude_lqg.demo_figures import plot
+    from altitude_lqg.design import FUSED_WEIGHTS
+    from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse
+    from altitude_lqg.simulation import simulate_fused
+
+    sc = make_scenario("pressure", short=False)
+    gains = design(box.nominal, FUSED_WEIGHTS)
+    res = simulate_fused(
+        box.nominal, gains, sc.end_s, sc.setpoint, sources=ONBOARD_SOURCES, reference=sc.first_source,
+        seed=size.seed, reference_switches=sc.switches, record_every=10,
+    )
+    t = res.t
+    active = [sc.first_source] + [src for _, src in sc.switches]
+    data = FlightData(
+        truth=Series(t, res.z[0]), truth_v=Series(t, res.v[0]), estimate=Series(t, res.z_hat[0]),
+        thrust=Series(t, res.u[0]), setpoint=Series(t, res.r), source_t=np.array([0.0] + [s for s, _ in sc.switches]),
+        source=active, reference=Series(t, res.extra["r_traj"][0]) if res.extra else Series(t, res.r),
+    )
+    # the switch calls and the node's rates are what the demo saw live over ROS: not flown here
+    figures = {k: v for k, v in analyse(data, sc, FlightLog()).items() if k not in ("switches", "controller_rate")}
+    out = {"estimator": "fused", "sources": list(ONBOARD_SOURCES), "seed": size.seed}
+    out |= {"scenario": dataclasses.asdict(sc), "figures": figures}
+    if figures_dir is not None:
+        figures_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            meta = {"Title": "altitude_lqg: the demo's flight, the shipped default", "Description": _figure_key(out)}
+            drawn = {p.name: p for p in plot(data, sc, Path(tmp), metadata=meta)}
+            (figures_dir / FLIGHT_FIGURE).write_bytes(drawn[FLIGHT_FIGURE].read_bytes())
+    return out
+
+
+def _figure_key(section: dict) -> str:
+    """What the figure shows, as text in its PNG metadata: the section's figures, rounded as the JSON holds them
+    (a test compares the committed PNG's with the committed JSON)."""
+    import json
+
+    return json.dumps(_clean(section["figures"]), sort_keys=True)
 
 
 # the fused default's source sets in the gust table (fused_gusts.SOURCE_SETS): every source, each alone, GPS with
@@ -317,6 +379,7 @@ SECTION_FUNCTIONS: dict[str, Callable[[PlantBox, ReportSize], dict]] = {
     "gusts": gusts_section,
     "fused": fused_section,
     "fused-gusts": fused_gusts_section,
+    "flight": flight_section,
 }
 
 
@@ -324,15 +387,17 @@ def compute(
     size: ReportSize | str = "full",
     sections: Sequence[str] = SECTIONS,
     progress: Callable[[str], None] | None = None,
+    figures_dir: Path | None = None,
 ) -> dict:
-    """Run the chosen sections; returns the JSON-ready object (floats rounded to 6 digits)."""
+    """Run the chosen sections; returns the JSON-ready object (floats rounded to 6 digits). The flight section
+    draws its figures into ``figures_dir`` (none if None)."""
     sz = SIZES[size] if isinstance(size, str) else size
     box = load_plant()
     data: dict = {"schema": SCHEMA, "size": dataclasses.asdict(sz)}
     for name in sections:
         if progress:
             progress(name)
-        data[name] = SECTION_FUNCTIONS[name](box, sz)
+        data[name] = flight_section(box, sz, figures_dir) if name == "flight" else SECTION_FUNCTIONS[name](box, sz)
     return _clean(data)  # type: ignore[return-value]
 
 
@@ -487,8 +552,8 @@ def render_fused(d: dict) -> str:
         )
     lines += [
         "",
-        f"Flights on the 16 corners (`evaluate --estimator fused --draws 0`, seed {d['seed']}; take-off to 2 m, "
-        "1 m step, landing; hover window 10 s from 5 s after the take-off trajectory):",
+        f"Flights on the 16 corners (`evaluate --estimator fused --draws 0`, seed {d['seed']}; "
+        f"{_scenario_text(d['scenario'])}):",
         "",
         "| case | stable | hover RMS about setpoint / own mean (max) | command std / largest step / above 10 Hz (max) "
         "| 1 m step: overshoot / within 5 cm after its trajectory (max) | take-off: duration / overshoot (max) "
@@ -522,6 +587,11 @@ def render_fused(d: dict) -> str:
     return "\n".join(lines)
 
 
+def _scenario_text(scenario: dict) -> str:
+    # the JSON holds an infinite time (no step down, no landing) as null
+    return FusedScenario(**{k: math.inf if v is None else v for k, v in scenario.items()}).describe()
+
+
 def _plant_rows(section: dict) -> tuple[tuple[str, dict], ...]:
     """A corners-and-draws section's two table rows: (label, summary)."""
     every = section["all"]
@@ -530,9 +600,9 @@ def _plant_rows(section: dict) -> tuple[tuple[str, dict], ...]:
 
 def _steps_5m_lines(steps: dict) -> list[str]:
     lines = [
-        "5 m steps, every source fused, barometer reference (take-off to 2 m, up to 7 m at 22 s, down to 2 m at "
-        "34 s, landing at 46 s; targets: overshoot <= 10 %, within 5 cm 1 s after the trajectory, climb and "
-        "descent within the trajectory's 1.5 / 1.0 m/s, no command at an in-flight limit):",
+        f"5 m steps, every source fused, barometer reference ({_scenario_text(steps['scenario'])}; targets: "
+        "overshoot <= 10 %, within 5 cm 1 s after the trajectory, climb and descent within the trajectory's "
+        "1.5 / 1.0 m/s, no command at an in-flight limit):",
         "",
         "| plants | stable | up: overshoot / within 5 cm after (max) | down: undershoot / within 5 cm after (max) "
         "| climb / descent rate (max; take-off included) | samples at a limit (max) |",
@@ -562,7 +632,7 @@ def _gps_minute_lines(d: dict) -> list[str]:
     cases = [("GPS alone", alone)]
     lines = [
         f"A minute of hover with GPS the reference (`evaluate --estimator fused --source gps [--sources gps] "
-        f"--hover-s 60`; 60 s from 5 s after the take-off trajectory). GPS alone flies its fix and Doppler "
+        f"--hover-s 60`; {_scenario_text(alone['scenario'])}). GPS alone flies its fix and Doppler "
         f"velocity, the barometer and SLAM absent; its frame zero averages the fixes on the ground: "
         f"{_cm(a['frame_std_m_max'])} std as the filter reports it at lift-off. Issue 9's targets: with every "
         f"source fused, stable, RMS about its own mean <= 5 cm, the frame error within 2 std in >= 95 % of draws, "
@@ -754,6 +824,82 @@ def render_fused_gusts(d: dict) -> str:
     return "\n".join(lines)
 
 
+def render_flight(d: dict) -> str:
+    """The demo's flight flown offline by the default: the figures of its summary."""
+    f = d["figures"]
+    lines = [
+        f"The demo's flight (`scripts/demo.sh` flies it over ROS) flown offline by the shipped default "
+        f"(`estimator: {d['estimator']}`, {', '.join(d['sources'])} fused, seed {d['seed']}; nominal plant, no wind or "
+        f"process noise; commands sampled at 100 Hz), drawn as `{FIGURE_DIR}/{FLIGHT_FIGURE}`:",
+        "",
+        "| manoeuvre | overshoot | rise 10-90 % | settling (10 cm band) | command while airborne: min / max |",
+        "|---|---|---|---|---|",
+    ]
+    for name, label in (("takeoff", "take-off"), ("step", "step")):
+        m = f[name]
+        lines.append(
+            f"| {label} {m['step_m']:g} m | {_v(m['overshoot_pct'], '.2f')} % | {_v(m['rise_time_s'], '.2f')} s | "
+            f"{_v(m['settling_time_s'], '.2f')} s | {_v(m['u_min_airborne'], '.3f')} / "
+            f"{_v(m['u_max_airborne'], '.3f')} |"
+        )
+    lines += [
+        "",
+        "| hover window | height reference | RMS about the setpoint | command std / largest step / above 10 Hz |",
+        "|---|---|---|---|",
+    ]
+    for h in f["hover"]:
+        lines.append(
+            f"| {h['from_s']:g}-{h['to_s']:g} s | {h['source']} | {_cm(h['rms_m'])} | {_v(h['u_std'], '.4f')} / "
+            f"{_v(h['u_step_max'], '.4f')} / {_pct(h['u_hf_fraction'])} |"
+        )
+    return "\n".join(lines)
+
+
+def render_headline(data: dict) -> str:
+    """The README's first table: the shipped default beside the paper's loop and the PX4-style cascade, from the
+    committed sections (the long tables are in results.md)."""
+    sets, gusts, mc = data["fused-gusts"]["sets"], data["gusts"]["gusts"], data["closed-loop"]
+    draws = {m["case"]: m for m in data["fused"]["monte_carlo_draws"]}
+
+    def g42(rows: list[dict]) -> dict:
+        return next(r for r in rows if r["amplitude_mps"] == 4.0 and r["duration_s"] == 2.0)
+
+    every, baro, paper = g42(sets["all"]["gusts"]), g42(sets["barometer"]["gusts"]), g42(gusts)
+    calm = {k: sets[k]["calm_command_std"] for k in ("all", "barometer")}
+    cascade_calm = sets["barometer"]["baseline_calm_command_std"]["pressure"]
+    fused_all, fused_baro = draws["barometer reference, all fused"], draws["barometer alone"]
+    n_seeds = len(data["fused-gusts"]["seeds"])
+    return "\n".join(
+        [
+            "| | default (`estimator: fused`), every source fused | default, barometer alone "
+            "| paper's LQG/LTR loop, barometer | PX4-style cascade, barometer |",
+            "|---|---|---|---|---|",
+            f"| 4 m/s, 2 s vertical gust at 10 m: peak, nominal / worst of 16 corners | {_cm(every['peak_m'])} / "
+            f"{_cm(every['corners_peak_max_m'])} | {_cm(baro['peak_m'])} / {_cm(baro['corners_peak_max_m'])} | "
+            f"{_cm(paper['lqg_ltr']['peak_m'])} / {_cm(paper['lqg_ltr']['corners_peak_max_m'])} | "
+            f"{_cm(paper['baseline']['peak_m'])} / {_cm(paper['baseline']['corners_peak_max_m'])} |",
+            f"| thrust command std in calm hover (1 N process noise), nominal / worst corner | {calm['all'][0]:.4f} / "
+            f"{calm['all'][1]:.4f} | {calm['barometer'][0]:.4f} / {calm['barometer'][1]:.4f} | (not measured) | "
+            f"{cascade_calm[0]:.4f} / {cascade_calm[1]:.4f} |",
+            f"| Table 1 Monte Carlo ({fused_all['draws']} plants): stable | {_pct(fused_all['stable_fraction'], 1)} | "
+            f"{_pct(fused_baro['stable_fraction'], 1)} | {_pct(mc['lqg_ltr']['stable_fraction'], 1)} of "
+            f"{mc['lqg_ltr']['draws']} | {_pct(mc['baseline']['stable_fraction'], 1)} of {mc['baseline']['draws']} |",
+            "",
+            f"The default's gust figures are means over {n_seeds} noise seeds (`evaluate`), the paper's loop's and the "
+            "cascade's one seed (`evaluate --estimator ltr`); the default's Monte Carlo flies take-off, a 1 m step and "
+            "the landing, the paper's its step test. Every table: [docs/results.md](docs/results.md).",
+        ]
+    )
+
+
+README_BLOCKS = ("headline",)
+
+
+def render_readme(data: dict) -> dict[str, str]:
+    """The README's generated blocks (its headline; every section's table is in results.md)."""
+    return {"headline": render_headline(data)}
+
+
 RENDERERS: dict[str, Callable[[dict], str]] = {
     "design": render_design,
     "closed-loop": render_closed_loop,
@@ -762,6 +908,7 @@ RENDERERS: dict[str, Callable[[dict], str]] = {
     "gusts": render_gusts,
     "fused": render_fused,
     "fused-gusts": render_fused_gusts,
+    "flight": render_flight,
 }
 
 
@@ -796,6 +943,21 @@ def update_readme(text: str, rendered: dict[str, str]) -> str:
         return m.group(1) + body + "\n" + m.group(4)
 
     return _BLOCK.sub(sub, text)
+
+
+def figure_differences(figures_dir: Path, data: dict) -> list[str]:
+    """One line per figure the results file has a section for whose PNG is missing or shows other figures."""
+    if "flight" not in data:
+        return []
+    from PIL import Image
+
+    path = figures_dir / FLIGHT_FIGURE
+    try:
+        with Image.open(path) as img:
+            shown = img.text.get("Description")  # type: ignore[attr-defined]
+    except OSError:
+        return [f"{path} is missing or not a PNG"]
+    return [] if shown == _figure_key(data["flight"]) else [f"{path} shows other figures than the JSON's flight"]
 
 
 def readme_differences(text: str, rendered: dict[str, str]) -> list[str]:

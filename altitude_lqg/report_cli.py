@@ -23,7 +23,17 @@ import time
 from pathlib import Path
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.report import SECTIONS, SIZES, compute, readme_differences, render, render_markdown, update_readme
+from altitude_lqg.report import (
+    FIGURE_DIR,
+    SECTIONS,
+    SIZES,
+    compute,
+    figure_differences,
+    readme_differences,
+    render_markdown,
+    render_readme,
+    update_readme,
+)
 
 PROG = "altitude-lqg report"
 
@@ -62,9 +72,14 @@ def _load_json(path: Path) -> dict:
 
 
 def check(json_path: Path, readme: Path) -> list[str]:
-    """Problems that make the README disagree with the results file (empty: they agree)."""
+    """Problems that make the README, the Markdown page or the figures disagree with the results file (empty:
+    they agree)."""
     data = _load_json(json_path)
-    problems = readme_differences(_read(readme, "README"), render(data))
+    problems = readme_differences(_read(readme, "README"), render_readme(data))
+    md_path = json_path.with_suffix(".md")
+    if not md_path.exists() or md_path.read_text() != render_markdown(data):
+        problems.append(f"{md_path} differs from the render of the JSON")
+    problems += figure_differences(json_path.parent / FIGURE_DIR, data)
     if data["size"].get("name") != "full":
         problems.insert(0, f"{json_path} is a '{data['size'].get('name')}' run; the README shows the full one")
     return problems
@@ -101,7 +116,12 @@ def run(argv: list[str] | None) -> int:
                 f"settings): run every section, or write elsewhere with --out"
             )
     t0, c0 = time.perf_counter(), time.process_time()
-    data = compute(args.size, sections, progress=lambda name: print(f"{PROG}: {name} ...", file=sys.stderr, flush=True))
+    data = compute(
+        args.size,
+        sections,
+        progress=lambda name: print(f"{PROG}: {name} ...", file=sys.stderr, flush=True),
+        figures_dir=json_path.parent / FIGURE_DIR,
+    )
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     data = {**old, **data}
     try:
@@ -109,7 +129,7 @@ def run(argv: list[str] | None) -> int:
         json_path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
         md_path.write_text(render_markdown(data))
         if not args.no_readme:
-            readme.write_text(update_readme(text, render(data)))
+            readme.write_text(update_readme(text, render_readme(data)))
     except OSError as exc:
         raise UserError(f"cannot write results: {exc.strerror or exc}") from None
     done = f"wrote {json_path}, {md_path}" + ("" if args.no_readme else f" and the blocks of {readme}")

@@ -9,6 +9,7 @@ except where a comment says "measured" (re-measure those with the report's outpu
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from altitude_lqg import report, report_cli
+from altitude_lqg.sensors import ONBOARD_SOURCES
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results.json"
@@ -66,25 +68,49 @@ def ci_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     proc = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr
     assert (out.with_name("results.md")).read_text().startswith("# Results")
-    return json.loads(out.with_name("results.json").read_text())
+    return {**json.loads(out.with_name("results.json").read_text()), "_dir": out.parent}
 
 
 def test_readme_equals_the_render_of_the_committed_results() -> None:
     assert report_cli.check(RESULTS, README) == []
-    assert set(report.readme_blocks(README.read_text())) == set(report.SECTIONS)
+    assert set(report.readme_blocks(README.read_text())) == set(report.README_BLOCKS)
+    # the long tables live in results.md, one section each, and the README links every one
+    md = RESULTS.with_suffix(".md").read_text()
+    for name in report.SECTIONS:
+        assert f"\n## {name}\n" in md and f"(docs/results.md#{name})" in README.read_text(), name
+    assert f"(docs/{report.FIGURE_DIR}/{report.FLIGHT_FIGURE})" in README.read_text()
 
 
 def test_check_fails_when_a_readme_figure_or_block_differs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     text = README.read_text()
-    body = report.readme_blocks(text)["closed-loop"]
-    changed = body.replace("100.0 % of 1016", "99.0 % of 1016", 1)
+    body = report.readme_blocks(text)["headline"]
+    changed = body.replace("100.0 %", "99.0 %", 1)
     assert changed != body
     bad = tmp_path / "README.md"
     bad.write_text(text.replace(body, changed))
     assert report_cli.main(["--check", "--out", str(RESULTS.with_suffix("")), "--readme", str(bad)]) == 1
-    assert "results:closed-loop --> differs" in capsys.readouterr().err
-    bad.write_text(text.replace("<!-- results:gusts -->", "<!-- gusts -->"))
-    assert any("results:gusts --> is missing" in p for p in report_cli.check(RESULTS, bad))
+    assert "results:headline --> differs" in capsys.readouterr().err
+    bad.write_text(text.replace("<!-- results:headline -->", "<!-- headline -->"))
+    assert any("results:headline --> is missing" in p for p in report_cli.check(RESULTS, bad))
+    # the Markdown page and the figure are checked too: a copy of the results with one figure changed
+    data = json.loads(RESULTS.read_text())
+    data["flight"]["figures"]["step"]["overshoot_pct"] += 1.0
+    other = tmp_path / "results.json"
+    other.write_text(json.dumps(data))
+    (tmp_path / "results.md").write_text(RESULTS.with_suffix(".md").read_text())
+    (tmp_path / report.FIGURE_DIR).mkdir()
+    figure = RESULTS.parent / report.FIGURE_DIR / report.FLIGHT_FIGURE
+    (tmp_path / report.FIGURE_DIR / report.FLIGHT_FIGURE).write_bytes(figure.read_bytes())
+    problems = report_cli.check(other, README)
+    assert any("results.md differs" in p for p in problems), problems
+    assert any("flight.png shows other figures" in p for p in problems), problems
+
+
+def test_ci_run_draws_the_readme_figure_of_the_same_flight(ci_run: dict, committed: dict) -> None:
+    """The CI size flies the demo's flight as the full run does (one vehicle, the same seed): the same figures,
+    and its PNG carries them."""
+    assert_reproduces(ci_run["flight"], committed["flight"])
+    assert report.figure_differences(ci_run["_dir"] / report.FIGURE_DIR, ci_run) == []
 
 
 def test_check_rejects_a_ci_sized_results_file(tmp_path: Path, committed: dict) -> None:
@@ -161,6 +187,22 @@ def test_ci_run_reproduces_the_gusts(ci_run: dict, committed: dict) -> None:
     assert_reproduces(ci_run["gusts"]["gusts"], committed["gusts"]["gusts"])
 
 
+def test_ci_run_recomputes_the_turbulence_within_its_spread(ci_run: dict, committed: dict) -> None:
+    """Other realisations (5 against 20: the wind is drawn for the whole batch): each mean within 3.29 standard
+    errors of the difference of the two means (99.9 %), each maximum within the full run's largest plus that."""
+    got, want = ci_run["gusts"], committed["gusts"]
+    n_ci, n_full = got["turbulence_realisations"], want["turbulence_realisations"]
+    assert n_ci < n_full
+    for g, w in zip(got["turbulence"], want["turbulence"], strict=True):
+        assert g["sigma_mps"] == w["sigma_mps"]
+        for kind in ("lqg_ltr", "baseline"):
+            a, b = g[kind], w[kind]
+            for stat in ("peak", "rms"):
+                se = math.hypot(a[f"{stat}_std_m"] / math.sqrt(n_ci), b[f"{stat}_std_m"] / math.sqrt(n_full))
+                assert abs(a[f"{stat}_mean_m"] - b[f"{stat}_mean_m"]) <= 3.29 * se, (g["sigma_mps"], kind, stat)
+            assert a["peak_max_m"] <= b["peak_max_m"] + 3.29 * b["peak_std_m"], (g["sigma_mps"], kind)
+
+
 def test_ci_step_seeds_lie_inside_the_committed_spread(ci_run: dict, committed: dict) -> None:
     """Seeds 1..4 of the CI run are seeds 1..4 of the full run's 1..10: their range lies inside it."""
     got, want = ci_run["steps"], committed["steps"]
@@ -174,8 +216,18 @@ def test_ci_step_seeds_lie_inside_the_committed_spread(ci_run: dict, committed: 
     assert want["step_5m"]["lqg_ltr"]["overshoot"]["max"] < 0.01
 
 
-def test_ci_identification_meets_the_targets(ci_run: dict) -> None:
-    d = ci_run["identification"]
+def test_ci_identification_meets_the_targets(ci_run: dict, committed: dict) -> None:
+    """3 flights against the full run's 10 (other noise: a batch's sensors share one stream): the targets, and
+    each error's maximum within 1.5x the full run's (the full run's largest of 10 is at least the 3's in
+    distribution), the flags in the same proportion."""
+    d, full = ci_run["identification"], committed["identification"]
+    for source in ONBOARD_SOURCES:
+        for key in ("tmax_over_m_error_max", "zeta_over_m_error_max", "tau_error_max"):
+            assert d[source][key] <= 1.5 * full[source][key], (source, key)
+        for key in ("tau_flagged", "zeta_flagged", "tau_ci_holds"):
+            share = full[source][key] / full["flights"]
+            if share in (0.0, 1.0):  # all or none of the full run's: the same in the CI's
+                assert d[source][key] == share * d["flights"], (source, key)
     for source in ("pressure", "slam"):
         assert d[source]["tmax_over_m_error_max"] <= ID_TMAX_OVER_M_ERROR_MAX
         assert d[source]["zeta_over_m_error_max"] <= ID_ZETA_OVER_M_ERROR_MAX[source]
@@ -185,11 +237,64 @@ def test_ci_identification_meets_the_targets(ci_run: dict) -> None:
     assert d["gps"]["tau_flagged"] == d["gps"]["zeta_flagged"] == d["flights"]
 
 
-def test_ci_run_reproduces_the_fused_figures(ci_run: dict, committed: dict) -> None:
-    """The fused section flies the 16 corners only, so the CI run is the README's run."""
+# a batch's take-off hold couples its vehicles a little: a draw flown in a batch of 57 (the CI's) and in one of
+# 512 (the full run's) differ by up to 1.2e-4 of a figure (measured on the barometer case's corners)
+BATCH_REL = 1e-3
+
+
+def assert_within_full_run(ci: dict, full: dict, label: str) -> None:
+    """A summary over the corners and the first draws (the CI run's) against the same summary over the corners
+    and every draw (the full run's, the same plants and noise streams first): a maximum may not exceed the full
+    run's, nor a minimum fall below it, nor a count or a miss exceed it; the full run's median lies inside the
+    smaller run's 99.9 % median interval; the rest (settings) is equal. Every key has its rule."""
+    assert ci.keys() == full.keys(), label
+    n_ci, n_full = ci["draws"], full["draws"]
+    assert 16 < n_ci < n_full, label
+    for key, want in full.items():
+        got, where = ci[key], f"{label}: {key} = {ci[key]} (full run {want})"
+        if key == "draws" or key.endswith("_median_interval"):
+            continue
+        if want is None or got is None:  # no finite value (no draw settled): none in the full run, none in the CI
+            assert want is not None or got is None, where
+            continue
+        if key.endswith("_median"):
+            lo, hi = ci[key + "_interval"]
+            assert lo - abs(lo) * BATCH_REL - 1e-9 <= want <= hi + abs(hi) * BATCH_REL + 1e-9, where
+        elif key.endswith("_p99"):  # the 99th percentile of 57 is near their maximum: bounded by the full maximum
+            assert got <= full[key.removesuffix("_p99") + "_max"] * (1 + BATCH_REL) + 1e-9, where
+        elif key.endswith("_max"):
+            assert got <= want + abs(want) * BATCH_REL + 1e-9, where
+        elif key.endswith("_min"):
+            assert got >= want - abs(want) * BATCH_REL - 1e-9, where
+        elif key.endswith("_fraction"):  # the CI's misses are some of the full run's
+            assert round((1 - got) * n_ci) <= round((1 - want) * n_full), where
+        elif isinstance(want, int):  # counts (totals, draws not trimmed / settled / landed, incomplete)
+            assert got <= want, where
+        else:
+            assert got == want, where
+
+
+def test_ci_run_recomputes_every_fused_table(ci_run: dict, committed: dict) -> None:
+    """The CI size flies the corners and 40 draws of every fused case (the full run: 1000), the 5 m steps and
+    the two minutes of hover; the corner table is taken from those flights (the full run flies it alone)."""
     got, want = ci_run["fused"], committed["fused"]
-    assert_reproduces(got["monte_carlo"], want["monte_carlo"])
     assert_reproduces(got["flown"], want["flown"])
+    assert got["scenario"] == want["scenario"]
+    g, w = flat(got["monte_carlo"]), flat(want["monte_carlo"])
+    assert g.keys() == w.keys()
+    for k, v in w.items():
+        assert g[k] == (pytest.approx(v, rel=BATCH_REL, abs=1e-9) if isinstance(v, float) else v), k
+    assert [c["case"] for c in got["monte_carlo_draws"]] == [c["case"] for c in want["monte_carlo_draws"]]
+    for c, f in zip(got["monte_carlo_draws"], want["monte_carlo_draws"], strict=True):
+        case = {k: c.pop(k) for k in ("case", "sources", "reference")}
+        assert case == {k: f.pop(k) for k in case}
+        assert_within_full_run(c, f, case["case"])
+    for key in ("steps_5m", "gps_reference_minute", "gps_alone_minute"):
+        assert got[key]["scenario"] == want[key]["scenario"], key
+        assert_within_full_run(got[key]["all"], want[key]["all"], key)
+        for k, v in flat(want[key]["corners"]).items():
+            gv = flat(got[key]["corners"])[k]
+            assert gv == (pytest.approx(v, rel=BATCH_REL, abs=1e-9) if isinstance(v, float) else v), (key, k)
 
 
 def test_fused_claims_the_readme_states(committed: dict) -> None:
