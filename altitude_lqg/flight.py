@@ -238,15 +238,14 @@ class FlightController:
         self._k = tuple(float(v) for v in k[0]) if self.n is None else tuple(k[:, j] for j in range(4))
 
     def set_trajectory_limits(self, limits: TrajectoryLimits) -> None:
+        """New trajectory limits in flight (``max_climb_rate_mps`` set at run time): the trajectory continues
+        from its state under them; a landing keeps its own descent, the plan takes them at its next step."""
+        old = (self._traj_limits, self._tko_limits)
         self._traj_limits = limits
         self._tko_limits = _takeoff(limits, self.limits.takeoff_accel_mps2)
-        self.traj.set_limits(self._limits_now())
-
-    def set_flight_limits(self, limits: FlightLimits) -> None:
-        self.limits = limits
-        self._tko_limits = _takeoff(self._traj_limits, limits.takeoff_accel_mps2)
-        self._roll_alpha = rolloff_alpha(limits.rolloff_hz, self._dt)
-        self._plan.set_limits(self._traj_limits)  # a landing plan takes the new landing rate
+        for tr in (self.traj, self._shared):
+            if tr is not None and any(tr.limits is lim for lim in old):
+                tr.set_limits(self._limits_now())
 
     def start_airborne(self, z_m: Value) -> None:
         """Start in flight at z (a start in the air: no ground phase)."""

@@ -40,7 +40,7 @@ command is the thrust flown; on release the law starts from it through the comma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -156,6 +156,13 @@ def _idx(source: str) -> int:
     return SOURCES.index(source)
 
 
+def trajectory_limits(fused: FusedSettings, config: EstimatorConfig) -> TrajectoryLimits:
+    """The trajectory's limits: ``fused.trajectory`` with ``config.max_climb_rate_mps`` as its climb rate (0:
+    the trajectory's own, 1.5 m/s by default; the LTR estimator reads 0 as no limit on the setpoint)."""
+    climb = config.max_climb_rate_mps
+    return fused.trajectory if climb <= 0 else replace(fused.trajectory, climb_rate_mps=climb)
+
+
 class FusedCore:
     """The fused estimator's logic for one vehicle (``n`` None) or a batch of n (arrays of shape (n,)).
 
@@ -179,7 +186,9 @@ class FusedCore:
         self.model = FusionModel(gains.plant, gains.dt, fused.noise(config), config.max_measurement_age_s)
         self.requested = check_source(config.sensor_source)
         self.filter = FusedFilter(self.model, self.requested, n)
-        self.flight = FlightController(gains, self.filter, fused.trajectory, fused.flight, config.u_min, config.u_max)
+        self.flight = FlightController(
+            gains, self.filter, trajectory_limits(fused, config), fused.flight, config.u_min, config.u_max
+        )
         cg = fused.class_gains(gains)
         self.flight.set_class_gains([cg[c].kd for c in SCHEDULE_CLASSES])
         self.monitor = InnovationMonitor(fused.monitor(config), nn)
@@ -632,7 +641,10 @@ class FusedEstimator(SetpointMixin):
         """Apply a new configuration in flight, only what changed; returns the changed names.
 
         A new ``sensor_source`` moves the height reference (bumpless); timeouts and freeze detection take
-        effect at once; a source's noise or rate rebuilds the filter's model, keeping its state.
+        effect at once; a source's noise or rate rebuilds the filter's model, keeping its state; a new
+        ``max_climb_rate_mps`` is the trajectory's climb limit from the next tick (:func:`trajectory_limits`).
+        The LTR estimator's own settings (``params``: ``estimators``) change nothing here; the node refuses
+        them.
         ``u_min`` / ``u_max`` shape the controller built at start-up and cannot change (UserError)."""
         old = self.config
         fixed = [k for k in ("u_min", "u_max") if getattr(config, k) != getattr(old, k)]
@@ -662,6 +674,10 @@ class FusedEstimator(SetpointMixin):
             core.monitor.settings = self.fused.monitor(config)
         if config.sensor_source != old.sensor_source:
             core.request(config.sensor_source)
+        if config.source_priority != old.source_priority:
+            core._dirty = True  # the reference is selected again at the next tick
+        if config.max_climb_rate_mps != old.max_climb_rate_mps:
+            core.flight.set_trajectory_limits(trajectory_limits(self.fused, config))
         self._setpoint_m = min(max(self._setpoint_m, config.min_altitude_m), config.max_altitude_m)
         return changed
 

@@ -29,11 +29,16 @@ from pathlib import Path
 from typing import Any
 
 from altitude_lqg.errors import UserError
-from altitude_lqg.trajectory import MAX_RATE_MARGIN
+from altitude_lqg.trajectory import MAX_RATE_MARGIN, TrajectoryLimits
+
+_TRAJECTORY = TrajectoryLimits()
 
 SOURCE_NAMES = ("pressure", "gps", "slam", "px4")  # = sensors.SOURCES (not imported: sensors imports this module)
 SLAM_MSG_TYPES = ("pose", "odometry", "pose_with_covariance")
 CORE: Any = object()  # default: the core field's default
+ESTIMATORS = ("fused", "ltr")  # the controller's ``estimator`` choices
+FUSED: tuple[str, ...] = ("fused",)
+LTR: tuple[str, ...] = ("ltr",)
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,10 @@ class Param:
     source: str = ""  # set when ``{s}`` is expanded
     source_defaults: tuple[tuple[str, Any], ...] = ()  # per-source exceptions to ``default``
     frame: str = ""  # "id": a tf2 frame id (no leading '/', no spaces, not empty); "prefix": may be empty
+    # the controller estimators that read it; a writable one that the running estimator does not read is
+    # refused at run time and warned about at start-up when not at its default (refusal, unread_settings)
+    estimators: tuple[str, ...] = ESTIMATORS
+    source_estimators: tuple[tuple[str, tuple[str, ...]], ...] = ()  # per-source exceptions to ``estimators``
 
     @property
     def integer(self) -> bool:
@@ -61,13 +70,28 @@ class Param:
     def numeric(self) -> bool:
         return self.lo is not None
 
+    @property
+    def labelled(self) -> str:
+        """The description, led by the one estimator that reads it (``fused: ...``, ``ltr: ...``)."""
+        return f"{self.estimators[0]}: {self.description}" if len(self.estimators) == 1 else self.description
+
     def text(self) -> str:
         """Description with the unit, for descriptors, YAML comments and the help."""
-        return f"{self.description} [{self.unit}]" if self.unit else self.description
+        return f"{self.labelled} [{self.unit}]" if self.unit else self.labelled
 
 
 def _p(name: str, description: str, **kw: Any) -> Param:
     return Param(name, description, **kw)
+
+
+def _f(name: str, description: str, **kw: Any) -> Param:
+    """A parameter only ``estimator: fused`` reads."""
+    return Param(name, description, estimators=FUSED, **kw)
+
+
+def _l(name: str, description: str, **kw: Any) -> Param:
+    """A parameter only ``estimator: ltr`` (the paper's loop) reads."""
+    return Param(name, description, estimators=LTR, **kw)
 
 
 # -- the controller (node altitude_controller) ------------------------------------------------
@@ -165,7 +189,8 @@ CONTROLLER: tuple[Param, ...] = (
     ),
     _p(
         "min_switch_samples",
-        "a planned switch waits until the new source's offset has this many samples",
+        "a planned switch waits until the new source's offset has this many samples (fused: a source faulted in"
+        " flight is the height reference again after this many samples since its re-anchoring)",
         lo=1,
         hi=1000000,
         field="EstimatorConfig.min_switch_samples",
@@ -188,7 +213,9 @@ CONTROLLER: tuple[Param, ...] = (
     ),
     _p(
         "max_climb_rate_mps",
-        "setpoint rate limit (0 = none)",
+        f"climb rate limit: ltr: of the setpoint (0 = none); fused: of the trajectory, which cruises at"
+        " (1 - rate_margin) of it (0 = the trajectory's default,"
+        f" {_TRAJECTORY.climb_rate_mps:g} m/s)",
         unit="m/s",
         lo=0.0,
         hi=100.0,
@@ -201,7 +228,7 @@ CONTROLLER: tuple[Param, ...] = (
         hi=0.5,
         field="EstimatorConfig.failsafe_margin",
     ),
-    _p(
+    _l(
         "failsafe_ramp_s",
         "ramp time into the failsafe thrust",
         unit="s",
@@ -209,9 +236,9 @@ CONTROLLER: tuple[Param, ...] = (
         hi=60.0,
         field="EstimatorConfig.failsafe_ramp_s",
     ),
-    _p(
+    _l(
         "failsafe_descent_mps",
-        "no source: descent rate held on the dead-reckoned velocity",
+        "descent rate held on the dead-reckoned velocity with no source (the fused estimator holds the altitude)",
         unit="m/s",
         lo=0.0,
         hi=5.0,
@@ -225,7 +252,7 @@ CONTROLLER: tuple[Param, ...] = (
         hi=60.0,
         field="EstimatorConfig.failsafe_dead_reckoning_s",
     ),
-    _p(
+    _l(
         "gate_settle_s",
         "no innovation gating this long after a re-synchronisation",
         unit="s",
@@ -271,115 +298,119 @@ CONTROLLER: tuple[Param, ...] = (
         choices=("fused", "ltr"),
         read_only=True,
     ),
-    _p("force_noise_n", "fused: calm-air white force noise on the vertical motion with a precise source (SLAM,"
+    _f("force_noise_n", "calm-air white force noise on the vertical motion with a precise source (SLAM,"
        " px4) healthy", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.precise.force_noise_n"),
-    _p("disturbance_rw_n", "fused: calm-air random walk of the disturbance (trim) state with a precise source"
+    _f("disturbance_rw_n", "calm-air random walk of the disturbance (trim) state with a precise source"
        " healthy", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.precise.disturbance_rw_n"),
-    _p("barometer_force_noise_n", "fused: calm-air white force noise with the barometer the most precise healthy"
+    _f("barometer_force_noise_n", "calm-air white force noise with the barometer the most precise healthy"
        " source", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.barometer.force_noise_n"),
-    _p("barometer_disturbance_rw_n", "fused: calm-air disturbance random walk with the barometer the most precise"
+    _f("barometer_disturbance_rw_n", "calm-air disturbance random walk with the barometer the most precise"
        " healthy source", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True,
        field="ForceModel.barometer.disturbance_rw_n"),
-    _p("fast_force_noise_n", "fused: the adaptation's fastest white force noise (a gust: the precise and the"
+    _f("fast_force_noise_n", "the adaptation's fastest white force noise (a gust: the precise and the"
        " barometer classes)", unit="N s^0.5", lo=0.0, hi=1e3, read_only=True,
        field="ForceModel.fast.fast_force_noise_n"),
-    _p("fast_disturbance_rw_n", "fused: the adaptation's fastest disturbance random walk (the stiffer, the smaller"
+    _f("fast_disturbance_rw_n", "the adaptation's fastest disturbance random walk (the stiffer, the smaller"
        " a gust's peak and the noisier the command in it)", unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True,
        field="ForceModel.fast.fast_disturbance_rw_n"),
-    _p("thrust_noise_n", "fused: white noise on the thrust lag", unit="N s^0.5", lo=0.0, hi=1e4, read_only=True,
+    _f("thrust_noise_n", "white noise on the thrust lag", unit="N s^0.5", lo=0.0, hi=1e4, read_only=True,
        field="FusedSettings.thrust_noise_n"),
-    _p("drag_uncertainty_n_s_per_m", "fused: drag uncertainty; in a manoeuvre the disturbance's random walk grows"
+    _f("drag_uncertainty_n_s_per_m", "drag uncertainty; in a manoeuvre the disturbance's random walk grows"
        " by it times the planned acceleration", unit="N s/m", lo=0.0, hi=1e3, read_only=True,
        field="FusedSettings.drag_uncertainty_n_s_per_m"),
-    _p("gps_only_disturbance_rw_n", "fused: disturbance random walk while GPS is the only source (not adapted)",
+    _f("gps_only_disturbance_rw_n", "disturbance random walk while GPS is the only source (not adapted)",
        unit="N/s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.gps.disturbance_rw_n"),
-    _p("gps_only_force_noise_n", "fused: white force noise while GPS is the only source (not adapted)",
+    _f("gps_only_force_noise_n", "white force noise while GPS is the only source (not adapted)",
        unit="N s^0.5", lo=0.0, hi=1e3, read_only=True, field="ForceModel.gps.force_noise_n"),
-    _p("precise_position_weight", "fused: LQR position weight q_z flown with a precise source healthy (0: the"
+    _f("precise_position_weight", "LQR position weight q_z flown with a precise source healthy (0: the"
        " gains' own; stiffer: a gust's peak falls, the command's noise grows; docs/nodes.md)", lo=0.0, hi=1e6,
        read_only=True, field="PositionWeight.precise"),
-    _p("barometer_position_weight", "fused: the same with the barometer the most precise healthy source",
+    _f("barometer_position_weight", "the same with the barometer the most precise healthy source",
        lo=0.0, hi=1e6, read_only=True, field="PositionWeight.barometer"),
-    _p("adaptation", "fused: adapt the force model to the innovations (calm air quiet, fast in a gust); false:"
+    _f("adaptation", "adapt the force model to the innovations (calm air quiet, fast in a gust); false:"
        " the calm setting always", read_only=True, field="AdaptationSettings.enabled"),
-    _p("adaptation_threshold", "fused: innovation evidence (in sigmas of its own noise) above which the force"
+    _f("adaptation_threshold", "innovation evidence (in sigmas of its own noise) above which the force"
        " model leaves the calm setting", lo=0.5, hi=100.0, read_only=True, field="AdaptationSettings.threshold"),
-    _p("adaptation_full", "fused: evidence at which the fastest setting is flown", lo=0.6, hi=200.0,
+    _f("adaptation_full", "evidence at which the fastest setting is flown", lo=0.6, hi=200.0,
        read_only=True, field="AdaptationSettings.full"),
-    _p("adaptation_release_s", "fused: time constant of the return to the calm setting once the evidence is gone",
+    _f("adaptation_release_s", "time constant of the return to the calm setting once the evidence is gone",
        unit="s", lo=0.01, hi=1e3, read_only=True, field="AdaptationSettings.release_s"),
-    _p("height_reset_s", "fused: a height reference failing the gate this long with no source to contradict it"
+    _f("height_reset_s", "a height reference failing the gate this long with no source to contradict it"
        " is reset to (EKF2's reset after a sustained failure)", unit="s", lo=0.05, hi=1e3, read_only=True,
        field="FusedSettings.height_reset_s"),
-    _p("frame_samples", "fused: reference samples averaged on the ground before take-off (frame zero)", lo=1,
+    _f("frame_samples", "reference samples averaged on the ground before take-off (frame zero)", lo=1,
        hi=100000, read_only=True, field="FusedSettings.frame_samples"),
-    _p("initial_altitude_m", "fused: start in the air at this altitude (0 = on the ground)", unit="m", lo=0.0,
+    _f("initial_altitude_m", "start in the air at this altitude (0 = on the ground)", unit="m", lo=0.0,
        hi=1e4, read_only=True, field="FusedSettings.initial_altitude_m"),
-    _p("max_descent_rate_mps", "fused: trajectory descent rate", unit="m/s", lo=0.01, hi=50.0, read_only=True,
+    _f("max_descent_rate_mps", "trajectory descent rate", unit="m/s", lo=0.01, hi=50.0, read_only=True,
        field="TrajectoryLimits.descent_rate_mps"),
-    _p("max_accel_mps2", "fused: trajectory acceleration limit", unit="m/s^2", lo=0.01, hi=50.0, read_only=True,
+    _f("max_accel_mps2", "trajectory acceleration limit", unit="m/s^2", lo=0.01, hi=50.0, read_only=True,
        field="TrajectoryLimits.accel_mps2"),
-    _p("max_jerk_mps3", "fused: trajectory jerk limit", unit="m/s^3", lo=0.01, hi=1000.0, read_only=True,
+    _f("max_jerk_mps3", "trajectory jerk limit", unit="m/s^3", lo=0.01, hi=1000.0, read_only=True,
        field="TrajectoryLimits.jerk_mps3"),
-    _p("brake_fraction", "fused: 0 = the trajectory approaches a setpoint on its linear law (a slow tail); > 0 ="
+    _f("brake_fraction", "0 = the trajectory approaches a setpoint on its linear law (a slow tail); > 0 ="
        " on a braking curve at this fraction of max_accel_mps2 (a 2 m take-off within 5 cm in 2.7-3.5 s with a"
        " precise source instead of 5-6 s, at the cost of commands at the in-flight limit on the heaviest corners;"
        " docs/nodes.md)", lo=0.0, hi=1.0, read_only=True, field="TrajectoryLimits.brake_fraction"),
-    _p("rate_margin", "fused: the trajectory cruises at (1 - rate_margin) of max_climb_rate_mps and"
-       " max_descent_rate_mps (Table 1's slow motors overshoot the reference's rate by up to 20 %)", lo=0.0,
+    _f("rate_margin", "the trajectory cruises at (1 - rate_margin) of its climb rate limit (max_climb_rate_mps,"
+       f" {_TRAJECTORY.climb_rate_mps:g} m/s when that is 0: {_TRAJECTORY.cruise_climb_mps:g} m/s by default) and of"
+       f" max_descent_rate_mps ({_TRAJECTORY.cruise_descent_mps:g} m/s by default; Table 1's slow motors overshoot"
+       " the reference's rate by up to 20 %)", lo=0.0,
        hi=MAX_RATE_MARGIN, read_only=True, field="TrajectoryLimits.rate_margin"),
-    _p("idle_thrust", "fused: command on the ground (spool-up idle)", lo=0.0, hi=1.0, read_only=True,
+    _f("idle_thrust", "command on the ground (spool-up idle)", lo=0.0, hi=1.0, read_only=True,
        field="FlightLimits.idle_thrust"),
-    _p("min_flight_thrust", "fused: lowest command in flight (attitude authority)", lo=0.0, hi=1.0, read_only=True,
+    _f("min_flight_thrust", "lowest command in flight (attitude authority)", lo=0.0, hi=1.0, read_only=True,
        field="FlightLimits.min_flight_thrust"),
-    _p("max_flight_thrust", "fused: highest command in flight (attitude headroom)", lo=0.0, hi=1.0, read_only=True,
+    _f("max_flight_thrust", "highest command in flight (attitude headroom)", lo=0.0, hi=1.0, read_only=True,
        field="FlightLimits.max_flight_thrust"),
-    _p("takeoff_altitude_m", "fused: a setpoint above this takes off, at or below it lands", unit="m", lo=0.0,
+    _f("takeoff_altitude_m", "a setpoint above this takes off, at or below it lands", unit="m", lo=0.0,
        hi=100.0, read_only=True, field="FlightLimits.takeoff_altitude_m"),
-    _p("spool_time_s", "fused: spool-up ramp before the take-off climb", unit="s", lo=0.01, hi=60.0, read_only=True,
+    _f("spool_time_s", "spool-up ramp before the take-off climb", unit="s", lo=0.01, hi=60.0, read_only=True,
        field="FlightLimits.spool_time_s"),
-    _p("landing_rate_mps", "fused: descent rate of a landing", unit="m/s", lo=0.01, hi=10.0, read_only=True,
+    _f("landing_rate_mps", "descent rate of a landing", unit="m/s", lo=0.01, hi=10.0, read_only=True,
        field="FlightLimits.landing_rate_mps"),
-    _p("touchdown_s", "fused: time the touchdown conditions must hold", unit="s", lo=0.01, hi=10.0, read_only=True,
+    _f("touchdown_s", "time the touchdown conditions must hold", unit="s", lo=0.01, hi=10.0, read_only=True,
        field="FlightLimits.touchdown_s"),
-    _p("takeoff_frame_std_m", "fused, GPS alone: a take-off waits on the ground until the GPS home (the frame"
+    _f("takeoff_frame_std_m", "with GPS alone a take-off waits on the ground until the GPS home (the frame"
        " zero) is known to this std (beside frame_samples)", unit="m", lo=0.001, hi=100.0, read_only=True,
        field="FlightLimits.takeoff_frame_std_m"),
-    _p("takeoff_frame_wait_s", "fused: longest such wait (then it takes off in the frame it has)", unit="s",
+    _f("takeoff_frame_wait_s", "longest such wait (then it takes off in the frame it has)", unit="s",
        lo=0.0, hi=600.0, read_only=True, field="FlightLimits.takeoff_frame_wait_s"),
-    _p("takeoff_accel_mps2", "fused: the take-off climb's acceleration limit (at most max_accel_mps2), while the"
+    _f("takeoff_accel_mps2", "the take-off climb's acceleration limit (at most max_accel_mps2), while the"
        " trim is learnt at lift-off", unit="m/s^2", lo=0.01, hi=50.0, read_only=True,
        field="FlightLimits.takeoff_accel_mps2"),
-    _p("rolloff_hz", "fused: corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
+    _f("rolloff_hz", "corner of the command roll-off inside the loop (0 = none)", unit="Hz", lo=0.0,
        hi=500.0, read_only=True, field="FlightLimits.rolloff_hz"),
-    _p("tracking_leash_m", "fused: farthest the reference runs ahead of or behind the estimate while it moves (at"
+    _f("tracking_leash_m", "farthest the reference runs ahead of or behind the estimate while it moves (at"
        " least 3 sigma of the estimate)", unit="m", lo=0.001, hi=100.0, read_only=True,
        field="FlightLimits.tracking_leash_m"),
-    _p("hover_leash_m", "fused: the same with the reference at rest (in hover)", unit="m", lo=0.001, hi=100.0,
+    _f("hover_leash_m", "the same with the reference at rest (in hover)", unit="m", lo=0.001, hi=100.0,
        read_only=True, field="FlightLimits.hover_leash_m"),
     _p(
         "{s}.rate_hz",
-        "{s} sample rate the observer assumes",
+        "{s} sample rate the observer assumes (fused: pressure's and slam's only, in the variance floor of the force"
+        " model when the adaptation rises in a gust)",
         unit="Hz",
         lo=0.01,
         hi=10000.0,
         field="SensorSpec.rate_hz",
+        source_estimators=(("gps", LTR), ("px4", LTR)),
     ),
     _p("{s}.noise_std_m", "{s} altitude noise std; a sample whose message carries a positive variance (FluidPressure"
        " variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that"
        " instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this)", unit="m",
        lo=1e-6, hi=1000.0, field="SensorSpec.noise_std_m"),
-    _p(
+    _l(
         "{s}.input_noise_scale",
         "{s} observer LTR input-noise weight (1 = full recovery)",
         lo=1e-15,
         hi=1e3,
         field="SensorSpec.input_noise_scale",
     ),
-    _p("gps.velocity_noise_std_mps", "fused: noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused)",
+    _f("gps.velocity_noise_std_mps", "noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused)",
        unit="m/s", lo=0.0, hi=100.0, read_only=True, field="SensorSpec.velocity_noise_std_mps"),
     _p("{s}.timeout_s", "{s} timeout -> fallback", unit="s", lo=0.001, hi=600.0, field="SourceSettings.timeout_s"),
-    _p(
+    _l(
         "{s}.offset_time_constant_s",
         "{s} offset averaging window for bumpless switching",
         unit="s",
@@ -387,14 +418,14 @@ CONTROLLER: tuple[Param, ...] = (
         hi=1e5,
         field="SourceSettings.offset_time_constant_s",
     ),
-    _p(
+    _l(
         "{s}.integrate_estimate",
-        "{s}: integrator on r - z_hat instead of r - y (for a noisy source)",
+        "{s} integrator on r - z_hat instead of r - y (for a noisy source)",
         field="SourceSettings.integrate_estimate",
     ),
-    _p("{s}.bias_rw_m_per_sqrt_s", "fused: {s} bias random walk", unit="m/s^0.5", lo=0.0, hi=100.0,
+    _f("{s}.bias_rw_m_per_sqrt_s", "{s} bias random walk", unit="m/s^0.5", lo=0.0, hi=100.0,
        read_only=True, field="FusedSettings.bias_rw_m_per_sqrt_s"),
-    _p("{s}.latency_s", "fused: {s} latency assumed for unstamped samples", unit="s", lo=0.0, hi=1.0,
+    _f("{s}.latency_s", "{s} latency assumed for unstamped samples", unit="s", lo=0.0, hi=1.0,
        read_only=True, field="FusedSettings.latency_s"),
     _p(
         "{s}.freeze_samples",
@@ -643,7 +674,8 @@ def node_params(node: str) -> tuple[Param, ...]:
         q = replace(p, name=p.name.format(s=s), description=p.description.format(s=s), source=s)
         if q.default is CORE:
             q = replace(q, default=_core_default(q.field, s))
-        q = replace(q, default=dict(q.source_defaults).get(s, q.default))
+        q = replace(q, default=dict(q.source_defaults).get(s, q.default),
+                    estimators=dict(q.source_estimators).get(s, q.estimators))
         out.append(q)
     return tuple(out)
 
@@ -711,6 +743,31 @@ def check_fields(obj: object, prefix: str = "") -> None:
         p = rules.get(f.name)
         if p is not None:
             check_value(prefix + f.name, getattr(obj, f.name), p)
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, (list, tuple)) or type(v).__name__ == "array" else v
+
+
+def refusal(estimator: str, name: str, value: Any, current: Any) -> str | None:
+    """Why setting controller parameter ``name`` from ``current`` to ``value`` at run time is refused under
+    ``estimator``: it is read by the other estimator only (an unchanged value is no change); else None."""
+    p = by_name("controller").get(name)
+    if p is None or estimator in p.estimators or _plain(value) == _plain(current):
+        return None
+    only = "/".join(p.estimators)
+    return (f"{name} is read by the {only} estimator only and this node runs the {estimator} estimator"
+            f" (estimator is read-only: start the node with estimator:={only} to use it)")
+
+
+def unread_settings(estimator: str, values: dict[str, Any]) -> list[str]:
+    """The controller parameters in ``values`` that ``estimator`` does not read, set to other than their
+    default (the node warns about them at start-up: ``config/controller.yaml`` sets every parameter)."""
+    out = []
+    for p in node_params("controller"):
+        if estimator not in p.estimators and p.name in values and _plain(values[p.name]) != _plain(p.default):
+            out.append(p.name)
+    return out
 
 
 def check_node_only(node: str, values: dict[str, Any]) -> None:
@@ -820,7 +877,7 @@ def render_doc_table(node: str) -> str:
     for p in node_params(node):
         rows.append(
             f"| `{p.name}` | {_doc_value(p.default)} | {p.unit} | {'yes' if p.read_only else ''} | "
-            f"{_range_text(p)} | {p.description} |"
+            f"{_range_text(p)} | {p.labelled} |"
         )
     return "\n".join(rows) + "\n"
 

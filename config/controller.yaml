@@ -24,15 +24,15 @@
     max_measurement_age_s: 0.5  # older stamps are rejected [s]
     future_tolerance_s: 0.05  # stamps this far ahead are accepted [s]
     recovery_s: 1.0  # requested source must deliver this long before it takes over again after a fallback [s]
-    min_switch_samples: 10  # a planned switch waits until the new source's offset has this many samples
+    min_switch_samples: 10  # a planned switch waits until the new source's offset has this many samples (fused: a source faulted in flight is the height reference again after this many samples since its re-anchoring)
     min_altitude_m: 0.0  # lowest setpoint (below max_altitude_m) [m above start]
     max_altitude_m: 100.0  # highest setpoint [m above start]
-    max_climb_rate_mps: 0.0  # setpoint rate limit (0 = none) [m/s]
+    max_climb_rate_mps: 0.0  # climb rate limit: ltr: of the setpoint (0 = none); fused: of the trajectory, which cruises at (1 - rate_margin) of it (0 = the trajectory's default, 1.5 m/s) [m/s]
     failsafe_margin: 0.01  # no source: thrust u_trim - margin (slow descent)
-    failsafe_ramp_s: 2.0  # ramp time into the failsafe thrust [s]
-    failsafe_descent_mps: 0.5  # no source: descent rate held on the dead-reckoned velocity [m/s]
+    failsafe_ramp_s: 2.0  # ltr: ramp time into the failsafe thrust [s]
+    failsafe_descent_mps: 0.5  # ltr: descent rate held on the dead-reckoned velocity with no source (the fused estimator holds the altitude) [m/s]
     failsafe_dead_reckoning_s: 3.0  # no source: how long the dead-reckoned velocity is trusted [s]
-    gate_settle_s: 1.0  # no innovation gating this long after a re-synchronisation [s]
+    gate_settle_s: 1.0  # ltr: no innovation gating this long after a re-synchronisation [s]
     reference_time_constant_s: -1.0  # setpoint prefilter time constant (0 = the paper's plain feed-forward, -1 = the gains file's, which `design --search` may set; nothing between -1 and 0) [s] [read-only]
     u_min: 0.0  # lowest thrust command (below u_max) [read-only]
     u_max: 1.0  # highest thrust command [read-only]
@@ -65,7 +65,7 @@
     max_accel_mps2: 3.0  # fused: trajectory acceleration limit [m/s^2] [read-only]
     max_jerk_mps3: 15.0  # fused: trajectory jerk limit [m/s^3] [read-only]
     brake_fraction: 0.0  # fused: 0 = the trajectory approaches a setpoint on its linear law (a slow tail); > 0 = on a braking curve at this fraction of max_accel_mps2 (a 2 m take-off within 5 cm in 2.7-3.5 s with a precise source instead of 5-6 s, at the cost of commands at the in-flight limit on the heaviest corners; docs/nodes.md) [read-only]
-    rate_margin: 0.2  # fused: the trajectory cruises at (1 - rate_margin) of max_climb_rate_mps and max_descent_rate_mps (Table 1's slow motors overshoot the reference's rate by up to 20 %) [read-only]
+    rate_margin: 0.2  # fused: the trajectory cruises at (1 - rate_margin) of its climb rate limit (max_climb_rate_mps, 1.5 m/s when that is 0: 1.2 m/s by default) and of max_descent_rate_mps (0.8 m/s by default; Table 1's slow motors overshoot the reference's rate by up to 20 %) [read-only]
     idle_thrust: 0.1  # fused: command on the ground (spool-up idle) [read-only]
     min_flight_thrust: 0.12  # fused: lowest command in flight (attitude authority) [read-only]
     max_flight_thrust: 0.9  # fused: highest command in flight (attitude headroom) [read-only]
@@ -73,50 +73,50 @@
     spool_time_s: 0.5  # fused: spool-up ramp before the take-off climb [s] [read-only]
     landing_rate_mps: 0.7  # fused: descent rate of a landing [m/s] [read-only]
     touchdown_s: 0.3  # fused: time the touchdown conditions must hold [s] [read-only]
-    takeoff_frame_std_m: 0.25  # fused, GPS alone: a take-off waits on the ground until the GPS home (the frame zero) is known to this std (beside frame_samples) [m] [read-only]
+    takeoff_frame_std_m: 0.25  # fused: with GPS alone a take-off waits on the ground until the GPS home (the frame zero) is known to this std (beside frame_samples) [m] [read-only]
     takeoff_frame_wait_s: 10.0  # fused: longest such wait (then it takes off in the frame it has) [s] [read-only]
     takeoff_accel_mps2: 1.5  # fused: the take-off climb's acceleration limit (at most max_accel_mps2), while the trim is learnt at lift-off [m/s^2] [read-only]
     rolloff_hz: 10.0  # fused: corner of the command roll-off inside the loop (0 = none) [Hz] [read-only]
     tracking_leash_m: 0.015  # fused: farthest the reference runs ahead of or behind the estimate while it moves (at least 3 sigma of the estimate) [m] [read-only]
     hover_leash_m: 0.05  # fused: the same with the reference at rest (in hover) [m] [read-only]
     pressure:
-      rate_hz: 50.0  # pressure sample rate the observer assumes [Hz]
+      rate_hz: 50.0  # pressure sample rate the observer assumes (fused: pressure's and slam's only, in the variance floor of the force model when the adaptation rises in a gust) [Hz]
       noise_std_m: 0.05  # pressure altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
-      input_noise_scale: 1.0e-05  # pressure observer LTR input-noise weight (1 = full recovery)
+      input_noise_scale: 1.0e-05  # ltr: pressure observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.2  # pressure timeout -> fallback [s]
-      offset_time_constant_s: 2.0  # pressure offset averaging window for bumpless switching [s]
-      integrate_estimate: false  # pressure: integrator on r - z_hat instead of r - y (for a noisy source)
+      offset_time_constant_s: 2.0  # ltr: pressure offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # ltr: pressure integrator on r - z_hat instead of r - y (for a noisy source)
       bias_rw_m_per_sqrt_s: 0.002  # fused: pressure bias random walk [m/s^0.5] [read-only]
       latency_s: 0.0  # fused: pressure latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 0  # pressure: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     gps:
-      rate_hz: 5.0  # gps sample rate the observer assumes [Hz]
+      rate_hz: 5.0  # ltr: gps sample rate the observer assumes (fused: pressure's and slam's only, in the variance floor of the force model when the adaptation rises in a gust) [Hz]
       noise_std_m: 1.0  # gps altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
-      input_noise_scale: 1.0e-07  # gps observer LTR input-noise weight (1 = full recovery)
+      input_noise_scale: 1.0e-07  # ltr: gps observer LTR input-noise weight (1 = full recovery)
       velocity_noise_std_mps: 0.1  # fused: noise of the GPS vertical velocity (gps_velocity_topic; 0 = not fused) [m/s] [read-only]
       timeout_s: 1.0  # gps timeout -> fallback [s]
-      offset_time_constant_s: 60.0  # gps offset averaging window for bumpless switching [s]
-      integrate_estimate: true  # gps: integrator on r - z_hat instead of r - y (for a noisy source)
+      offset_time_constant_s: 60.0  # ltr: gps offset averaging window for bumpless switching [s]
+      integrate_estimate: true  # ltr: gps integrator on r - z_hat instead of r - y (for a noisy source)
       bias_rw_m_per_sqrt_s: 0.005  # fused: gps bias random walk [m/s^0.5] [read-only]
       latency_s: 0.1  # fused: gps latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 5  # gps: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     slam:
-      rate_hz: 30.0  # slam sample rate the observer assumes [Hz]
+      rate_hz: 30.0  # slam sample rate the observer assumes (fused: pressure's and slam's only, in the variance floor of the force model when the adaptation rises in a gust) [Hz]
       noise_std_m: 0.01  # slam altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
-      input_noise_scale: 1.0e-05  # slam observer LTR input-noise weight (1 = full recovery)
+      input_noise_scale: 1.0e-05  # ltr: slam observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.3  # slam timeout -> fallback [s]
-      offset_time_constant_s: 2.0  # slam offset averaging window for bumpless switching [s]
-      integrate_estimate: false  # slam: integrator on r - z_hat instead of r - y (for a noisy source)
+      offset_time_constant_s: 2.0  # ltr: slam offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # ltr: slam integrator on r - z_hat instead of r - y (for a noisy source)
       bias_rw_m_per_sqrt_s: 0.0001  # fused: slam bias random walk [m/s^0.5] [read-only]
       latency_s: 0.03  # fused: slam latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 10  # slam: identical values in a row that mean a stuck sensor (0 = off, else >= 2)
     px4:
-      rate_hz: 50.0  # px4 sample rate the observer assumes [Hz]
+      rate_hz: 50.0  # ltr: px4 sample rate the observer assumes (fused: pressure's and slam's only, in the variance floor of the force model when the adaptation rises in a gust) [Hz]
       noise_std_m: 0.01  # px4 altitude noise std; a sample whose message carries a positive variance (FluidPressure variance, NavSatFix position_covariance[8] of a known type, a pose covariance[14]) is weighed with that instead by the fused estimator (the LTR observer's gains are fixed per source: it uses this) [m]
-      input_noise_scale: 1.0e-05  # px4 observer LTR input-noise weight (1 = full recovery)
+      input_noise_scale: 1.0e-05  # ltr: px4 observer LTR input-noise weight (1 = full recovery)
       timeout_s: 0.3  # px4 timeout -> fallback [s]
-      offset_time_constant_s: 2.0  # px4 offset averaging window for bumpless switching [s]
-      integrate_estimate: false  # px4: integrator on r - z_hat instead of r - y (for a noisy source)
+      offset_time_constant_s: 2.0  # ltr: px4 offset averaging window for bumpless switching [s]
+      integrate_estimate: false  # ltr: px4 integrator on r - z_hat instead of r - y (for a noisy source)
       bias_rw_m_per_sqrt_s: 0.0001  # fused: px4 bias random walk [m/s^0.5] [read-only]
       latency_s: 0.0  # fused: px4 latency assumed for unstamped samples [s] [read-only]
       freeze_samples: 10  # px4: identical values in a row that mean a stuck sensor (0 = off, else >= 2)

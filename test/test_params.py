@@ -161,6 +161,7 @@ NODE_NAMES = {"controller": "altitude_controller", "simulator": "plant_simulator
 EXECUTABLES = {"controller": "controller", "simulator": "plant_simulator"}
 OVERRIDES = {"lockstep": True}
 ROS_OWN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
+DEFAULT_ESTIMATOR = params.defaults("controller")["estimator"]
 
 
 class Client:
@@ -280,6 +281,12 @@ def test_numeric_parameters_get_the_same_verdict_from_node_and_core(live):
         for (label, v), res, back in zip(probes, results[0::2], results[1::2], strict=True):
             assert back.successful, (p.name, "restoring the default failed", back.reason)
             core = _core_accepts(which, p, v)
+            if which == "controller" and params.refusal(DEFAULT_ESTIMATOR, p.name, v, p.default) is not None:
+                # read by the LTR estimator only: refused under the default (inside its range: with a reason naming
+                # the estimator; outside: by ROS's range check first)
+                assert not res.successful, (p.name, label)
+                assert label not in ("lo", "hi") or "ltr estimator" in res.reason, (p.name, label, res.reason)
+                core = False
             if res.successful != core:
                 mismatches.append((p.name, label, v, res.successful, res.reason, core))
             if label in ("below", "above"):

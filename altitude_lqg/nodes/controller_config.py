@@ -56,7 +56,8 @@ FUSED_CLASSES = ("FusedSettings", "TrajectoryLimits", "FlightLimits", "ForceMode
 def fused_from(values: dict[str, object]) -> FusedSettings:
     """FusedSettings (with its trajectory and flight limits) from parameter values (``estimator: fused``).
 
-    ``max_climb_rate_mps`` is the trajectory's climb limit (0, the LTR's "no limit", takes the default)."""
+    ``max_climb_rate_mps`` is in EstimatorConfig: ``fused_estimator.trajectory_limits`` makes it the
+    trajectory's climb limit (also when it is set at run time)."""
     parts: dict[str, dict[str, object]] = {c: {} for c in FUSED_CLASSES}
     for p in params.node_params("controller"):
         if not p.field or p.field.split(".", 1)[0] not in FUSED_CLASSES:
@@ -66,9 +67,6 @@ def fused_from(values: dict[str, object]) -> FusedSettings:
             parts[cls].setdefault(attr, {})[p.source] = values[p.name]  # type: ignore[index]
         else:
             parts[cls][attr] = values[p.name]
-    climb = float(values["max_climb_rate_mps"])  # type: ignore[arg-type]
-    if climb > 0:
-        parts["TrajectoryLimits"]["climb_rate_mps"] = climb
     base = FusedSettings()
     per_class: dict[str, dict[str, object]] = {c: {} for c in base.schedule}
     for key, value in parts["ForceModel"].items():

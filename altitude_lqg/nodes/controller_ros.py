@@ -9,7 +9,9 @@ without importing this module). Parameters come from ``altitude_lqg.params.CONTR
 callback, registered before they are declared (so ``-p`` and ``--params-file`` overrides are
 validated too), builds the new :class:`EstimatorConfig` (the core checks it) and rejects an invalid
 one with the reason, leaving the node unchanged; the post-set callback hands it to the estimator's
-``reconfigure``, which applies only what changed.
+``reconfigure``, which applies only what changed. A parameter that only the other estimator reads
+(``params.Param.estimators``) is refused at run time with a reason naming that estimator, and logged as a
+warning at start-up when it is not at its default (``config/controller.yaml`` sets every parameter).
 
 QoS: in real time the sensor subscriptions are best effort with a short history (a lost sample is a
 gap, not a stall of in-order delivery); in lockstep reliable. Every subscription and publisher can be
@@ -71,6 +73,12 @@ class AltitudeControllerNode(Node):
         declare_spec(self, self._spec)
         self._values = {n: self.get_parameter(n).value for n in self._values}
         v = self._values
+        for name in params.unread_settings(v["estimator"], v):
+            self.get_logger().warning(
+                f"{name} = {v[name]!r} is ignored: it is read by the "
+                f"{'/'.join(params.by_name('controller')[name].estimators)} estimator only and this node runs "
+                f"the {v['estimator']} estimator"
+            )
         self.rate_hz = float(v["rate_hz"])
         self.lockstep = bool(v["lockstep"])
         overrides = {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
@@ -170,6 +178,11 @@ class AltitudeControllerNode(Node):
     def _validate(self, changes: list[Parameter]) -> SetParametersResult:
         given = {p.name: p.value for p in changes if p.name in self._values}
         merged = {**self._values, **given}
+        if self.estimator is not None:  # at run time; at start-up the constructor warns instead
+            for name, value in given.items():
+                reason = params.refusal(self._values["estimator"], name, value, self._values[name])
+                if reason is not None:
+                    return SetParametersResult(successful=False, reason=reason)
         try:
             params.check_node_only("controller", given)
             cfg = config_from(merged)
