@@ -397,6 +397,13 @@ def live():
     try:
         assert cli.wait_for_services(timeout_sec=30.0), "the controller's parameter services did not appear"
 
+        def answered(future: Any, timeout_s: float) -> Any:
+            cexec.spin_until_future_complete(future, timeout_sec=timeout_s)
+            return future.result() if future.done() else None
+
+        # the first response may be lost before the reply path is matched (Fast DDS): a read that is answered
+        assert any(answered(cli.get_parameters(["sensor_source"]), 5.0) for _ in range(6))
+
         def set_one(name: str, value: Any) -> Any:
             future = cli.set_parameters([Parameter(name, value=value)])
             cexec.spin_until_future_complete(future, timeout_sec=20.0)

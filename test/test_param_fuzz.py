@@ -36,13 +36,13 @@ _client_ids = itertools.count()
 class Client:
     """A parameter client of node ``altitude_controller`` in a context of this test's own."""
 
-    def __init__(self) -> None:
+    def __init__(self, node_name: str = "altitude_controller") -> None:
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f"param_fuzzer_{next(_client_ids)}", context=self.context)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.cli = AsyncParameterClient(self.node, "altitude_controller")
+        self.cli = AsyncParameterClient(self.node, node_name)
 
     def wait(self, timeout_s: float = 60.0) -> bool:
         return self.cli.wait_for_services(timeout_sec=timeout_s)
@@ -67,13 +67,12 @@ def _named(name, value):
     return ParameterMsg(name=name, value=value)
 
 
-@pytest.fixture(scope="module")
-def live_controller(tmp_path_factory):
+def _controller(tmp_path_factory, node_name: str = "altitude_controller", **extra: object):
     log = tmp_path_factory.mktemp("param_fuzz") / "controller.log"
     # lockstep with no simulator: the node idles (no 1 kHz timer), parameters work as in flight
-    argv = command("controller", *ros_args({"lockstep": True, "use_sim_time": True}))
+    argv = command("controller", *ros_args({"lockstep": True, "use_sim_time": True, **extra}, node_name=node_name))
     proc = NodeProcess("controller", argv, log, env=ros_env())
-    client = Client()
+    client = Client(node_name)
     try:
         if not client.wait():
             pytest.fail(f"controller parameter services did not appear; log: {proc.last_line()}")
@@ -81,6 +80,18 @@ def live_controller(tmp_path_factory):
     finally:
         client.close()
         proc.stop()
+
+
+@pytest.fixture(scope="module")
+def live_controller(tmp_path_factory):
+    yield from _controller(tmp_path_factory)
+
+
+@pytest.fixture
+def live_ltr_controller(tmp_path_factory):
+    """The paper's estimator, whose observers are designed for a source's rate (read by it only)."""
+    # its own name: the module's fused node is still up
+    yield from _controller(tmp_path_factory, "altitude_controller_ltr", estimator="ltr")
 
 
 def _describe(client: Client) -> dict[str, object]:
@@ -217,12 +228,16 @@ def test_random_set_parameters_calls_are_applied_or_rejected_whole(live_controll
     assert proc.alive()
 
 
-def test_slow_observer_rate_is_designed_or_rejected_and_the_node_stays_up(live_controller):
+def test_slow_observer_rate_is_designed_or_rejected_and_the_node_stays_up(live_ltr_controller):
     """gps.rate_hz 0.1 (inside the declared range) used to pass the on-set validation and kill the node
     in the post-set callback, because the observer design raised (found by this fuzz; fixed in 04e79a2).
     Since observer_gain computes long sample periods accurately, 0.1 Hz has a stable steady-state gain:
-    the call is applied; a rate outside the range is rejected with a reason; the node stays up."""
-    proc, client = live_controller
+    the call is applied; a rate outside the range is rejected with a reason; the node stays up. (The
+    default, fused, estimator does not read gps.rate_hz: refused there, test_param_effects.py.)"""
+    proc, client = live_ltr_controller
+    # a fresh client: the service's first response may be lost before its reply path is matched (Fast DDS);
+    # a read that is answered shows that it is
+    assert any(client.call(client.cli.get_parameters(["gps.rate_hz"]), timeout_s=5.0) for _ in range(6))
     res = client.call(client.cli.set_parameters([Parameter("gps.rate_hz", value=0.1)]), timeout_s=20.0)
     assert proc.alive(), f"controller died: {proc.last_line()}"
     assert res is not None and res.results[0].successful, res
