@@ -213,9 +213,9 @@ CONTROLLER: tuple[Param, ...] = (
     ),
     _p(
         "max_climb_rate_mps",
-        f"climb rate limit: ltr: of the setpoint (0 = none); fused: of the trajectory, which cruises at"
-        " (1 - rate_margin) of it (0 = the trajectory's default,"
-        f" {_TRAJECTORY.climb_rate_mps:g} m/s)",
+        "climb rate limit (estimator ltr: of the setpoint, 0 = none; fused: of the trajectory, which cruises at"
+        f" (1 - rate_margin) of it, 0 = the trajectory's default {_TRAJECTORY.climb_rate_mps:g} m/s; set in"
+        " flight: from the next tick)",
         unit="m/s",
         lo=0.0,
         hi=100.0,
@@ -821,6 +821,9 @@ def _generic(node: str) -> list[Param]:
 def usage_lines(node: str) -> list[str]:
     """The parameter part of the node's ``--help``."""
     lines = [f"Parameters (<s> = {'|'.join(SOURCE_NAMES)}; docs/nodes.md has defaults and ranges):"]
+    if node == "controller":
+        lines.append("  (led by 'fused:' or 'ltr:': read by that estimator only; set at run time under the other:"
+                     " refused)")
     for p in _generic(node):
         name = p.name.replace("{s}", "<s>")
         extra = [x for x in (_range_text(p), "read-only" if p.read_only else "") if x]

@@ -27,7 +27,7 @@
     min_switch_samples: 10  # a planned switch waits until the new source's offset has this many samples (fused: a source faulted in flight is the height reference again after this many samples since its re-anchoring)
     min_altitude_m: 0.0  # lowest setpoint (below max_altitude_m) [m above start]
     max_altitude_m: 100.0  # highest setpoint [m above start]
-    max_climb_rate_mps: 0.0  # climb rate limit: ltr: of the setpoint (0 = none); fused: of the trajectory, which cruises at (1 - rate_margin) of it (0 = the trajectory's default, 1.5 m/s) [m/s]
+    max_climb_rate_mps: 0.0  # climb rate limit (estimator ltr: of the setpoint, 0 = none; fused: of the trajectory, which cruises at (1 - rate_margin) of it, 0 = the trajectory's default 1.5 m/s; set in flight: from the next tick) [m/s]
     failsafe_margin: 0.01  # no source: thrust u_trim - margin (slow descent)
     failsafe_ramp_s: 2.0  # ltr: ramp time into the failsafe thrust [s]
     failsafe_descent_mps: 0.5  # ltr: descent rate held on the dead-reckoned velocity with no source (the fused estimator holds the altitude) [m/s]

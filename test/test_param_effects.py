@@ -492,3 +492,21 @@ def test_live_node_applies_or_refuses_every_writable_parameter(live):
         assert _config_value(est, p) == DEFAULTS[p.name], p.name
     print(f"\nlive: {applied} applied, {refused} refused in {time.monotonic() - t0:.1f} s")
     assert (applied, refused) == (28, 17)
+
+
+def test_docs_and_help_name_the_one_estimator_that_reads_a_parameter():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "nodes.md").read_text()
+    block = doc.split("<!-- BEGIN GENERATED controller parameters")[1].split("<!-- END GENERATED controller")[0]
+    rows = {line.split("`")[1]: line for line in block.splitlines() if line.startswith("| `")}
+    help_lines = "\n".join(params.usage_lines("controller"))
+    for p in WRITABLE:
+        row = rows[p.name]
+        if len(p.estimators) == 1:
+            assert f"| {p.estimators[0]}: " in row, row
+        else:
+            assert "| ltr: " not in row and "| fused: " not in row, row
+    for template in ("failsafe_ramp_s", "gate_settle_s", "<s>.input_noise_scale", "<s>.offset_time_constant_s",
+                     "<s>.integrate_estimate"):
+        assert f"  {template}: ltr: " in help_lines, template
