@@ -238,12 +238,12 @@ class FlightController:
         self._k = tuple(float(v) for v in k[0]) if self.n is None else tuple(k[:, j] for j in range(4))
 
     def set_trajectory_limits(self, limits: TrajectoryLimits) -> None:
-        """New trajectory limits in flight (``max_climb_rate_mps`` set at run time): the trajectory continues
-        from its state under them; a landing keeps its own descent, the plan takes them at its next step."""
+        """New trajectory limits in flight (``max_climb_rate_mps`` set at run time): the trajectory and the
+        plan continue from their state under them; a landing keeps its own descent."""
         old = (self._traj_limits, self._tko_limits)
         self._traj_limits = limits
         self._tko_limits = _takeoff(limits, self.limits.takeoff_accel_mps2)
-        for tr in (self.traj, self._shared):
+        for tr in (self.traj, self._shared, self._plan):
             if tr is not None and any(tr.limits is lim for lim in old):
                 tr.set_limits(self._limits_now())
 
