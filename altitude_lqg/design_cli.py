@@ -180,6 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --fused: skip the per-source-set gust peak and calm command std (about 1 min of flights)",
     )
     p.add_argument(
+        "--trade-off",
+        action="store_true",
+        help="with --fused: the gust peak against the calm command std along adaptation_threshold (every source "
+        "fused and the barometer alone; about 10 min of flights), and fused_trade_off.png",
+    )
+    p.add_argument(
         "--gust-sets",
         default=",".join(fused_gusts.SOURCE_SETS),
         help="with --fused: the source sets flown for the gust and calm figures (default every one: "
@@ -546,6 +552,15 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
                 f"worst corner (cascade {100 * b['pressure']:.1f} cm barometer, {100 * b['slam']:.1f} cm SLAM); "
                 f"calm command std {t['calm_command_std']:.4f} / {t['calm_command_std_worst_corner']:.4f}"
             )
+    if "fused_trade_off_front" in rep:
+        lines.append("along adaptation_threshold (its full 1.5 above; off: the calm setting always), worst corner:")
+        for r in rep["fused_trade_off_front"]:
+            th = "off" if r["threshold"] is None else f"{r['threshold']:g}"
+            lines.append(
+                f"  {r['set']:<10} threshold {th:>4}{' (default)' if r['default'] else '':<10} gust peak "
+                f"{100 * r['corners_peak_max_m']:.1f} cm (nominal {100 * r['peak_m']:.1f} cm), calm command std "
+                f"{r['calm_command_std_worst_corner']:.4f}"
+            )
     if "fused_search" in rep:
         fs = rep["fused_search"]
         w2 = fs["chosen"]
@@ -624,6 +639,8 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise UserError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {args.rate:g}")
     _check_command_rate(args.command_rate_hz, args.rate)
+    if args.trade_off and not (args.fused or args.fused_search):
+        raise UserError("--trade-off needs --fused (it flies the fused estimator)")
     gust_sets: list[str] = []
     if (args.fused or args.fused_search) and not args.no_gusts:
         gust_sets = [x.strip() for x in args.gust_sets.split(",") if x.strip()]
@@ -664,6 +681,11 @@ def run(args: argparse.Namespace) -> tuple[dict, RobustnessReport]:
         rep["flown_fused_at_command_rate"] = held
     if gust_sets:
         rep["fused_trade_off"] = fused_gusts.design_trade_off(box, gains, gust_sets)
+    if args.trade_off:
+        rep["fused_trade_off_front"] = fused_gusts.trade_off_front(box, gains)
+        if not args.no_figures:
+            out.mkdir(parents=True, exist_ok=True)
+            fused_gusts.trade_off_figure(rep["fused_trade_off_front"], out / "fused_trade_off.png")
     if fused_points is not None:
         rep["fused_search"] = {
             "chosen": dataclasses.asdict(weights),

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from altitude_lqg.design import DigitalGains
+from altitude_lqg.disturbance_adaptation import AdaptationSettings
 from altitude_lqg.evaluation import (
     DEFAULT_GUSTS,
     DEFAULT_TURBULENCE_SIGMAS,
@@ -285,3 +286,55 @@ def design_trade_off(box: PlantBox, gains: DigitalGains, sets: Sequence[str] = t
             "baseline_peak_m": {s: base[s].summary()[0]["peak_m"] for s in BASELINE_SOURCES},
         }
     return out
+
+
+# the adaptation's threshold [sigma] a user moves along the front with (`adaptation_threshold`, its `full` 1.5
+# above); None: the adaptation off (the calm setting always)
+TRADE_OFF_THRESHOLDS: tuple[float | None, ...] = (3.0, 3.5, 4.0, 4.5, 5.5, 7.0, None)
+
+
+def trade_off_front(box: PlantBox, gains: DigitalGains, sets: Sequence[str] = ("all", "barometer"),
+                    thresholds: Sequence[float | None] = TRADE_OFF_THRESHOLDS, seed: int = 0) -> list[dict]:
+    """The gust peak against the calm-hover command std as the adaptation's threshold moves (``design --fused
+    --trade-off``): per source set and threshold the figures of :func:`design_trade_off`."""
+    rows = []
+    for threshold in thresholds:
+        base = AdaptationSettings()
+        adaptation = (replace(base, enabled=False) if threshold is None
+                      else replace(base, threshold=threshold, full=threshold + base.full - base.threshold))
+        figures = design_trade_off(box, gains, sets, seed, FusedSettings(adaptation=adaptation))
+        default = adaptation == base
+        rows += [{"set": name, "threshold": threshold, "default": default, **f} for name, f in figures.items()]
+    return rows
+
+
+def trade_off_figure(rows: Sequence[dict], path):
+    """The front: worst-corner gust peak against worst-corner calm command std, one line per source set, each
+    point labelled with its threshold; the default circled, the cascade's peak (barometer) dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name in dict.fromkeys(r["set"] for r in rows):
+        sel = [r for r in rows if r["set"] == name]
+        xs = [r["calm_command_std_worst_corner"] for r in sel]
+        ys = [100 * r["corners_peak_max_m"] for r in sel]
+        ax.plot(xs, ys, "o-", label=name)
+        for r, x, y in zip(sel, xs, ys, strict=True):
+            ax.annotate("off" if r["threshold"] is None else f"{r['threshold']:g}", (x, y), fontsize=7,
+                        textcoords="offset points", xytext=(4, 4))
+            if r["default"]:
+                ax.scatter([x], [y], s=160, facecolors="none", edgecolors="r")
+    cascade = 100 * rows[0]["baseline_peak_m"]["pressure"]
+    ax.axhline(cascade, color="k", ls="--", lw=0.8, label="PX4-style cascade, barometer (nominal peak)")
+    a, d = rows[0]["gust_amplitude_mps"], rows[0]["gust_duration_s"]
+    ax.set_xlabel("calm-hover thrust command std, worst corner")
+    ax.set_ylabel(f"{a:g} m/s, {d:g} s gust: peak, worst corner [cm]")
+    ax.set_title("The default's trade-off along adaptation_threshold (red: the default)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
