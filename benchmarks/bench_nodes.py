@@ -1,5 +1,9 @@
 """Benchmark (not a test): the controller and simulator nodes as processes, real time and lockstep.
 
+Both modes fly the shipped default (``estimator: fused``) as the node starts it: both nodes on the ground,
+then a 2 m setpoint (take-off); the figures are measured once the vehicle hovers there (a landed controller
+idles: its tick does less and there is no flight to hold).
+
 Real time (no lockstep): the controller's timer at 1 kHz next to the simulator; figures from the
 controller's own /diagnostics (wall-clock periods measured inside the tick with time.monotonic,
 sensor-stamp-to-thrust-publish latency) and CPU per node from /proc/<pid>/stat.
@@ -23,6 +27,7 @@ from pathlib import Path
 from altitude_lqg.procs import ProcessSet, ros_args, ros_env
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+HOVER_M = 2.0  # the take-off setpoint [m]
 
 
 def cpu_seconds(pid: int) -> float:
@@ -44,6 +49,9 @@ class Listener:
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64
+
+        self.float64 = Float64
 
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
@@ -51,7 +59,9 @@ class Listener:
         self.diag: dict[str, dict[str, str]] = {}
         self.clock = 0.0
         self.truth: list[float] = []
+        self.z = float("nan")  # the latest ground truth
         self.recording = False
+        self.setpoint_pub = self.node.create_publisher(Float64, "altitude_setpoint", 10)
 
         def on_diag(m: DiagnosticArray) -> None:
             for s in m.status:
@@ -64,6 +74,7 @@ class Listener:
         self.node.create_subscription(Clock, "/clock", on_clock, 10)
 
         def on_truth(m: Odometry) -> None:
+            self.z = m.pose.pose.position.z
             if self.recording:
                 self.truth.append(m.pose.pose.position.z)
 
@@ -80,6 +91,25 @@ class Listener:
             except Exception:
                 break
 
+    def take_off(self, altitude_m: float, timeout_s: float) -> float | None:
+        """Publish the setpoint (again every 0.5 s until the controller takes it: a reliable publisher
+        matched late would lose it) and wait until the vehicle has hovered within 5 cm of it for 3 s; the
+        seconds that took, or None."""
+        t0 = time.monotonic()
+        since = None
+        while time.monotonic() - t0 < timeout_s:
+            d = self.controller() or {}
+            if abs(float(d.get("setpoint_m", "nan")) - altitude_m) > 1e-6:
+                self.setpoint_pub.publish(self.float64(data=altitude_m))
+            if abs(self.z - altitude_m) <= 0.05 and d.get("phase") == "flight":
+                since = since or time.monotonic()
+                if time.monotonic() - since >= 3.0:
+                    return time.monotonic() - t0
+            else:
+                since = None
+            time.sleep(0.5)
+        return None
+
     def controller(self) -> dict[str, str] | None:
         return next((v for k, v in self.diag.items() if "altitude_controller" in k), None)
 
@@ -89,7 +119,7 @@ class Listener:
 
 
 def start(procs: ProcessSet, lockstep: bool, extra_ctl: dict[str, object]) -> tuple:
-    sim_params: dict[str, object] = {"lockstep": lockstep, "initial_altitude_m": 2.0}
+    sim_params: dict[str, object] = {"lockstep": lockstep, "initial_altitude_m": 0.0}  # on the ground
     ctl_params: dict[str, object] = {"lockstep": lockstep, "use_sim_time": lockstep, "diagnostics_rate_hz": 2.0}
     ctl_params.update(extra_ctl)
     sim = procs.start("sim", [sys.executable, "-m", "altitude_lqg.nodes.simulator_node", *ros_args(sim_params)])
@@ -114,6 +144,12 @@ def real_time(seconds: float, log_dir: Path) -> None:
             print("real time: the controller did not start", procs.procs[-1].last_line())
             listener.close()
             return
+        took = listener.take_off(HOVER_M, 120.0)
+        if took is None:
+            print(f"real time: no hover at {HOVER_M:g} m within 120 s of the setpoint (truth {listener.z:.2f} m)")
+            listener.close()
+            return
+        print(f"real time: took off and hovered at {HOVER_M:g} m {took:.1f} s after the setpoint")
         c0 = {p.name: cpu_seconds(node_pid(p)) for p in (sim, ctl)}
         w0 = time.monotonic()
         listener.recording = True
@@ -124,7 +160,8 @@ def real_time(seconds: float, log_dir: Path) -> None:
         time.sleep(1.2)  # one more diagnostics message covering the window
         d = listener.controller() or {}
     listener.close()
-    print(f"real time, {seconds:g} s at rate_hz 1000 (controller timer), simulator at 1 kHz:")
+    print(f"real time, {seconds:g} s in hover at {HOVER_M:g} m on the default (estimator "
+          f"{d.get('estimator')}, phase {d.get('phase')}), rate_hz 1000 (controller timer), simulator at 1 kHz:")
     print(f"  controller achieved rate       {d.get('tick.rate_hz')} Hz")
     print(
         f"  tick period p50 / p99 / max    {d.get('tick.period_p50_ms')} / {d.get('tick.period_p99_ms')} / "
@@ -150,7 +187,8 @@ def real_time(seconds: float, log_dir: Path) -> None:
     if z:
         mean = sum(z) / len(z)
         rms = (sum((x - mean) ** 2 for x in z) / len(z)) ** 0.5
-        print(f"  hover (barometer) over the window: truth mean {mean:.3f} m, RMS about it {100 * rms:.1f} cm")
+        print(f"  hover over the window (estimator {d.get('estimator')}, reference {d.get('active_source')}): "
+              f"truth mean {mean:.3f} m, RMS about it {100 * rms:.1f} cm")
 
 
 def lockstep(seconds: float, log_dir: Path) -> None:
@@ -161,6 +199,10 @@ def lockstep(seconds: float, log_dir: Path) -> None:
             print("lockstep: the loop did not start", procs.procs[0].last_line())
             listener.close()
             return
+        if listener.take_off(HOVER_M, 300.0) is None:
+            print(f"lockstep: no hover at {HOVER_M:g} m within 300 s of the setpoint (truth {listener.z:.2f} m)")
+            listener.close()
+            return
         t0, w0 = listener.clock, time.monotonic()
         c0 = {p.name: cpu_seconds(node_pid(p)) for p in (sim, ctl)}
         wait_for(lambda: listener.clock - t0 >= seconds, 10 * seconds + 60)
@@ -168,7 +210,7 @@ def lockstep(seconds: float, log_dir: Path) -> None:
         sim_s = listener.clock - t0
         c1 = {p.name: cpu_seconds(node_pid(p)) for p in (sim, ctl)}
     listener.close()
-    print(f"lockstep, {sim_s:.1f} s simulated in {wall:.1f} s wall: sim/wall ratio {sim_s / wall:.2f}")
+    print(f"lockstep, {sim_s:.1f} s simulated in hover in {wall:.1f} s wall: sim/wall ratio {sim_s / wall:.2f}")
     for name in ("ctl", "sim"):
         print(f"  CPU {name:<4}                       {100 * (c1[name] - c0[name]) / wall:.0f} % of one core")
 

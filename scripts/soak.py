@@ -5,14 +5,16 @@
     python scripts/soak.py --minutes 5     # shorter
     python scripts/soak.py --minutes 5 --json soak.json
 
-Both nodes run as separate processes (DDS on loopback, ROS domain --domain). The script keeps the
-vehicle busy: a setpoint step every ``--step-s`` seconds (2 m <-> 3 m above the start) and a source
-switch (pressure -> slam -> gps -> pressure) every ``--switch-s`` seconds, as ``ros2 param set``
-does. Every ``--sample-s`` seconds it samples each node's resident memory (VmRSS from /proc) and the
-controller's diagnostics. At the end it prints: memory growth per node (first sample after the
-warm-up to last, and the fitted slope in MB/h), the controller's missed deadlines, tick rate and
-period percentiles, rejections, failsafe entries, the hover error, and any error found in the logs
-or any node exit; ``trace.csv`` in the log directory has truth, estimate and thrust at 50 Hz.
+Both nodes run as separate processes (DDS on loopback, ROS domain --domain), the controller with its
+default configuration (``estimator: fused``, every source) and both starting on the ground, as the node
+does: the script sends a 2 m setpoint (take-off), then keeps the vehicle busy: a setpoint step every
+``--step-s`` seconds (2 m <-> 3 m above the ground) and a source switch (pressure -> slam -> gps ->
+pressure) every ``--switch-s`` seconds, as ``ros2 param set`` does. Every ``--sample-s`` seconds it
+samples each node's resident memory (VmRSS from /proc) and the controller's diagnostics. At the end it
+prints: memory growth per node (first sample after the warm-up to last, and the fitted slope in MB/h),
+the controller's missed deadlines, tick rate and period percentiles, rejections, failsafe entries, the
+hover error, and any error found in the logs or any node exit; ``trace.csv`` in the log directory has
+truth, estimate and thrust at 50 Hz.
 Exit status 1 if a node died, an error was logged or the hover error exceeded 1 m, else 0.
 """
 
@@ -37,6 +39,8 @@ from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env  # noqa: 
 
 ERROR_PATTERN = re.compile(r"\[(ERROR|FATAL)\]|Traceback|Exception")
 SOURCE_CYCLE = ("slam", "gps", "pressure")
+HOVER_M, STEP_M = 2.0, 1.0  # take-off to 2 m, then steps 2 m <-> 3 m
+TAKE_OFF_S = 20.0  # without steps, the hover error counts from then on
 
 
 def rss_mb(pid: int) -> float:
@@ -90,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     sim = NodeProcess(
         "plant_simulator",
-        command("plant_simulator", *ros_args({"initial_altitude_m": 2.0, "seed": 1})),
+        command("plant_simulator", *ros_args({"initial_altitude_m": 0.0, "seed": 1})),  # on the ground
         log_dir / "simulator.log",
         env=env,
     )
@@ -98,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     procs = {"controller": ctl, "plant_simulator": sim}
     # the package's one ROS client, in real time: diagnostics and ground truth in, setpoints and parameters out
     watcher = LoopClient(name="soak_watcher", clock_topic=None, lockstep=False)
-    setpoint_m = 0.0
+    setpoint_m = HOVER_M
     print(f"soak: {args.minutes:g} min, domain {args.domain}, logs in {log_dir}", flush=True)
     events: list[str] = []
     memory: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
@@ -114,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             if not all(p.alive() for p in procs.values()):
                 raise LoopError("a node exited")
-            watcher.publish_setpoint(0.0)
+            watcher.publish_setpoint(setpoint_m)  # take-off
         except LoopError as exc:
             print(f"soak: the nodes did not come up ({exc}):", {n: p.last_line() for n, p in procs.items()})
             return 1
@@ -129,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if args.step_s > 0 and now >= next_step:
                 high = not high
-                setpoint_m = 1.0 if high else 0.0
+                setpoint_m = HOVER_M + (STEP_M if high else 0.0)
                 watcher.publish_setpoint(setpoint_m)
                 next_step += args.step_s
             if args.switch_s > 0 and now >= next_switch:
@@ -153,16 +157,18 @@ def main(argv: list[str] | None = None) -> int:
                 z_now = gt[-1][1] if gt else float("nan")
                 if gt:
                     z = np.array([g[1] for g in gt])
-                    # error against the commanded altitude, in the hover part of each step (> 8 s after it)
+                    # error against the commanded altitude, in the hover part of each step (> 8 s after it),
+                    # from the first step on (the take-off before it needs about 10 s)
                     since_step = (now - (next_step - args.step_s)) if args.step_s > 0 else 1e9
-                    if since_step > 8.0:
-                        hover_err.append(float(np.sqrt(np.mean((z - 2.0 - setpoint_m) ** 2))))
+                    after_take_off = el >= (args.step_s if args.step_s > 0 else TAKE_OFF_S)
+                    if since_step > 8.0 and after_take_off:
+                        hover_err.append(float(np.sqrt(np.mean((z - setpoint_m) ** 2))))
                 print(
                     f"  t={el:7.0f} s  rss ctl {memory['controller'][-1][1]:6.1f} MB  sim "
                     f"{memory['plant_simulator'][-1][1]:6.1f} MB  rate {d.get('tick.rate_hz', '?')} Hz  "
                     f"missed {d.get('tick.missed_deadlines', '?')}  p99 {d.get('tick.period_p99_ms', '?')} ms  "
-                    f"z {z_now:6.2f} m (cmd {2.0 + setpoint_m:.1f}, z_hat+2 "
-                    f"{float(d.get('z_hat_m', 'nan')) + 2.0:6.2f})  active {d.get('active_source', '?')}  "
+                    f"z {z_now:6.2f} m (cmd {setpoint_m:.1f}, z_hat {float(d.get('z_hat_m', 'nan')):6.2f}, "
+                    f"{d.get('phase', '?')})  reference {d.get('active_source', '?')}  "
                     f"{message}",
                     flush=True,
                 )
@@ -176,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         with watcher.lock:
             final = dict(watcher.diag[-1].values) if watcher.diag else {}
             sim_final = dict(watcher.sim_diag)
-        # post-mortem: truth, estimate (+ start altitude 2 m) and thrust at 50 Hz, with the controller log
+        # post-mortem: truth, estimate and thrust at 50 Hz, with the controller log
         np.savetxt(log_dir / "trace.csv", _trace(watcher), delimiter=",", header="t_s,z_true_m,z_hat_m,thrust_cmd",
                    fmt="%.4f")
         watcher.close()
@@ -193,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         "controller": {
             k: final.get(k)
             for k in (
+                "estimator",
+                "phase",
                 "tick.count",
                 "tick.rate_hz",
                 "tick.missed_deadlines",
@@ -200,12 +208,15 @@ def main(argv: list[str] | None = None) -> int:
                 "tick.period_p50_ms",
                 "tick.period_p99_ms",
                 "tick.period_max_ms",
+                "tick.compute_p50_us",
                 "tick.compute_p99_us",
                 "latency.sensor_to_thrust_p50_ms",
                 "latency.sensor_to_thrust_p99_ms",
                 "switches",
                 "fallbacks",
                 "failsafe_entries",
+                "model_resets",
+                "frame_resets",
                 "saturated_fraction",
             )
         },
