@@ -1,12 +1,15 @@
 """Two hosts: ROS 2 over Fast DDS/UDP across a veth link between two network namespaces, with loss.
 
 The test makes the namespaces itself (test/netns.py) and always removes them, also on
-failure. It is skipped, with the reason, only where namespaces cannot be made (not root, no ``ip``).
+failure. It is skipped, with the reason, only where namespaces cannot be made (not root, no ``ip``) or,
+for the loss cases, without ``iptables``; with ``CI=true`` (CI runs as root with iptables) a missing
+prerequisite is a failure, not a skip.
 Figures (round trip, drops, flight quality) are printed: run with ``-s`` to see them.
 """
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -101,15 +104,34 @@ PINGPONG = textwrap.dedent(
 )
 
 
+def skip_unless(reason: str | None, what: str) -> None:
+    """Skip when a prerequisite is missing (``reason``), but fail under CI (``CI=true``): CI runs as root with
+    iptables, so there a missing one means the two-host tests silently stopped running."""
+    if reason is None:
+        return
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{what}: {reason} (CI=true: the two-host tests must run in CI)")
+    pytest.skip(f"{what}: {reason}")
+
+
+def test_a_missing_prerequisite_skips_but_fails_under_ci(monkeypatch):
+    """Locally a missing prerequisite is a skip with its reason; with CI=true it is a failure."""
+    skip_unless(None, "anything")  # present: nothing happens
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="no iptables"):
+        skip_unless("no iptables", "packet loss needs iptables")
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="no iptables"):
+        skip_unless("no iptables", "packet loss needs iptables")
+
+
 @pytest.fixture
 def link():
-    reason = why_unavailable()
-    if reason:
-        pytest.skip(f"cannot create network namespaces here: {reason}")
+    skip_unless(why_unavailable(), "cannot create network namespaces here")
     try:
         pair = NetnsPair.create()
     except NetnsUnavailable as exc:  # pragma: no cover - raced with the probe
-        pytest.skip(f"cannot create network namespaces here: {exc}")
+        skip_unless(str(exc), "cannot create network namespaces here")
     try:
         yield pair
     finally:
@@ -167,9 +189,9 @@ def test_ros_messages_cross_the_veth_link_over_udp(link, tmp_path):
     assert after["rx_packets"] - before["rx_packets"] >= fig["echoes"]
 
 
-@pytest.mark.skipif(loss_unavailable() is not None, reason=f"packet loss needs iptables: {loss_unavailable()}")
 def test_ros_reliable_messages_survive_20_percent_loss(link, tmp_path):
     """20 % random drop in both directions (iptables statistic): reliable QoS still delivers, later."""
+    skip_unless(loss_unavailable(), "packet loss needs iptables")
     script = tmp_path / "pingpong.py"
     script.write_text(PINGPONG)
     fig = _pingpong(link, script, 2.0, loss=0.2)
@@ -185,7 +207,6 @@ def test_ros_reliable_messages_survive_20_percent_loss(link, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(loss_unavailable() is not None, reason=f"packet loss needs iptables: {loss_unavailable()}")
 def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path):
     """Controller (ns a) and plant simulator (ns b) in real time at 1 kHz across the veth link.
 
@@ -197,6 +218,7 @@ def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path
     frame zero (its first barometer sample, within 0.15 m of the truth); thrust always finite; both
     nodes exit 0 after SIGINT with only log lines on stderr. Real time, so the figures vary with the
     machine's load: benchmarks/bench_two_hosts.py repeats the flight and prints the spread."""
+    skip_unless(loss_unavailable(), "packet loss needs iptables")
     rec = fly(link, tmp_path)
     assert "error" not in rec, (rec["error"], rec["stderr"]["ctl"][-2000:])
     frame = frame_offset_m(rec)
