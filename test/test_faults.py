@@ -311,10 +311,11 @@ def test_gps_freeze_is_detected():
 
 
 def test_reliability_page_states_the_measured_fault_figures():
-    """docs/reliability.md's fault table shows the deviations this file measures (they went stale once)."""
+    """docs/reliability.md's LTR fault table shows the deviations this file measures (they went stale once)."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "reliability.md").read_text()
+    text = text[text.index("## Sensor faults on the paper's LTR loop"):]  # the default's table precedes it
     for name, value in MEASURED_DEVIATION_M.items():
         row = next((ln for ln in text.splitlines() if ln.startswith(f"| {name} ")), None)
         assert row is not None, name
@@ -673,3 +674,27 @@ def test_fused_controller_stalls(source: str, stall_s: float, rate_hz: float, al
     assert sum(fig["faults"].values()) == 0
     want = FUSED_STALL_DEV_M[(source, stall_s, alone)]
     assert fig["max_dev_m"] <= want * 1.15 + 0.003, fig  # measured `want` (+15 %, +3 mm)
+
+
+def test_reliability_page_states_the_defaults_fault_figures() -> None:
+    """docs/reliability.md's table of the default and the README state the deviations measured above."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "reliability.md").read_text()
+    text = text[text.index("## Sensor faults: the fault table on the shipped default"):
+                text.index("## Sensor faults on the paper's LTR loop")]
+    for name, (every, alone) in FUSED_DEVIATION_M.items():
+        row = next((ln for ln in text.splitlines() if ln.startswith(f"| {name} ")), None)
+        assert row is not None, name
+        cells = [c.strip() for c in row.split("|")]
+        assert cells[3] == f"{100 * every:.2f} cm", (name, row)
+        assert cells[5] == ("-" if alone is None else f"{100 * alone:.2f} cm"), (name, row)
+    readme = " ".join((root / "README.md").read_text().split())
+    step, drift = FUSED_DEVIATION_M["barometer step +2 m"], FUSED_DEVIATION_M["barometer drift 0.1 m/s for 5 s"]
+    assert f"a +2 m barometer step {100 * step[0]:.1f} cm" in readme
+    assert f"with the barometer alone {100 * step[1]:.1f} cm" in readme
+    assert f"a 0.1 m/s barometer drift {100 * drift[0]:.1f} cm" in readme
+    assert f"alone it is flown: {drift[1]:.2f} m" in readme
+    half = FUSED_STARVED_OVERSHOOT_PCT
+    assert f"overshoots a 1 m step by {half[False][1]:.1f} % ({half[False][0]:.1f} % at full rate" in readme
