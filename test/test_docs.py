@@ -66,5 +66,7 @@ def test_readme_names_the_interpreters_tested():
 
 def test_reliability_page_does_not_contradict_its_soak_result():
     text = " ".join((ROOT / "docs" / "reliability.md").read_text().split())
-    assert "Last result (30.1 min" in text and "passed (exit 0)" in text
+    assert "Last LTR result (30.1 min" in text and "passed (exit 0)" in text
     assert not re.search(r"30 min run[^.]*has not been made", text)
+    # the default's published soak figure is a short run's, and says so
+    assert "`scripts/soak.py --minutes 2`" in text and "the 30 min soak has not been run on the default" in text
