@@ -7,6 +7,9 @@ Contract shown here:
     * Filtering non-finite, stale, duplicated, out-of-order or implausible measurements is the job
       of the estimator layer (estimator.py); its properties are tested there: thrust finite and in
       [0, 1], estimate finite, every rejection counted.
+    * The shipped default (``estimator: fused``, fused_estimator.FusedEstimator) keeps the same contract
+      for any messages, stamps, clock steps and setpoints, and any of a set of thrust limits (hover inside,
+      at or outside them), started on the ground or in the air: thrust finite and in [u_min, u_max].
 
 Example counts: ``ALTITUDE_LQG_EXAMPLES`` (default 50, derandomized so CI is deterministic) times
 each property's ``profile(scale)``; ``scripts/fuzz.py`` runs the same properties with a base of
@@ -29,8 +32,9 @@ from hypothesis import strategies as st
 
 from altitude_lqg import estimator as est
 from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import DigitalGains, design, design_continuous, observer_gain
+from altitude_lqg.design import FUSED_WEIGHTS, DigitalGains, design, design_continuous, observer_gain
 from altitude_lqg.errors import UserError
+from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
 from altitude_lqg.model import PARAMETER_NAMES, NonlinearPlant, PlantParams, load_plant
 from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, altitude_to_pressure_pa
 from altitude_lqg.simulation import simulate, step_reference
@@ -475,6 +479,135 @@ def test_rejected_messages_do_not_change_the_flight(garbage, seed):
     COUNTS["garbage flights"] += 1
 
 
+# --- the shipped default (estimator: fused): the same contract -------------------------------------
+
+# thrust limits around the hover command (0.38): inside, tight above and below it, and excluding it
+FUSED_LIMITS = ((0.0, 1.0), (0.1, 0.9), (0.3, 0.5), (0.45, 0.5), (0.0, 0.3))
+
+
+@functools.cache
+def fused_gains() -> DigitalGains:
+    return design(PlantParams(), FUSED_WEIGHTS)
+
+
+@functools.cache
+def _fused_template(limits: tuple[float, float], start_m: float) -> FusedEstimator:
+    cfg = est.EstimatorConfig(u_min=limits[0], u_max=limits[1])
+    return FusedEstimator(fused_gains(), cfg, FusedSettings(initial_altitude_m=start_m))
+
+
+def fresh_fused(limits: tuple[float, float] = (0.0, 1.0), start_m: float = 0.0) -> FusedEstimator:
+    """A new fused estimator (deep copy of one built once per parameter set: building one costs 0.1-0.25 s)."""
+    import copy
+
+    return copy.deepcopy(_fused_template(limits, start_m))
+
+
+@profile()
+@given(
+    seq=estimator_events,
+    warmup=st.booleans(),
+    base=st.sampled_from([0.0, 1.7e9]),
+    limits=st.sampled_from(FUSED_LIMITS),
+    start_m=st.sampled_from([0.0, 2.0]),
+)
+def test_fused_estimator_any_message_sequence_keeps_thrust_safe(seq, warmup, base, limits, start_m):
+    """The default estimator, as the node's handlers and timer call it: any interleaving of messages (NaN,
+    Inf, huge, negative, zero values; duplicated, stale, out-of-order, future or missing stamps), source
+    switches, setpoints (a take-off when the warm-up was on the ground) and clock jumps, with any of the
+    thrust limits and a start on the ground or in the air: every tick's command is finite and in
+    [u_min, u_max], the altitude estimate finite, and every rejection a handler is told of counted."""
+    e = fresh_fused(limits, start_m)
+    u_min, u_max = limits
+    conv = _converters()
+    now = base
+    told: collections.Counter[str] = collections.Counter()
+    last_stamp: dict[str, float] = dict.fromkeys(SOURCES, 0.0)
+    if warmup:  # 0.3 s of healthy barometer (and a 1 m setpoint: from the ground, a take-off)
+        ref = altitude_to_pressure_pa(0.0)
+        e.set_setpoint(1.0)
+        for _ in range(300):
+            now += 1e-3
+            if round((now - base) * 1000) % 20 == 0:
+                assert e.submit("pressure", conv["pressure"](float(ref)), now, now) is None
+            e.tick(now)
+    for kind, arg in seq:
+        if kind == "tick":
+            now = now + arg
+            u = e.tick(now)
+            COUNTS["fused ticks"] += 1
+            assert math.isfinite(u) and u_min <= u <= u_max, (u, limits)
+            assert math.isfinite(e.state_vector()[0])
+            COUNTS["fused saturated ticks"] += u in (u_min, u_max)
+        elif kind == "switch":
+            e.request_source(arg)
+        elif kind == "setpoint":
+            e.set_setpoint(arg)
+        else:
+            source, fields, (skind, sval) = arg
+            stamp = {"zero": 0.0, "abs": sval, "rel": now + sval, "repeat": last_stamp[source]}[skind]
+            reason = e.submit(source, _convert(conv, source, fields), stamp, now)
+            COUNTS["fused messages"] += 1
+            if reason is None:
+                last_stamp[source] = stamp
+            elif reason != "initialising":
+                assert reason in ARRIVAL_REASONS, reason
+                told[reason] += 1
+                COUNTS[f"fused rejected {reason}"] += 1
+    u = e.tick(now + 1e-3)
+    assert math.isfinite(u) and u_min <= u <= u_max
+    st_ = e.status(now + 1e-3)
+    counted = collections.Counter()
+    for s in SOURCES:
+        for reason in ARRIVAL_REASONS:
+            counted[reason] += int(st_[f"{s}.rejected.{reason}"])
+    assert +counted == +told, (counted, told)
+    COUNTS["fused examples"] += 1
+
+
+@profile(0.1)
+@given(
+    garbage=st.lists(st.tuples(st.integers(min_value=0, max_value=1499), _garbage_strategy()), max_size=60),
+    seed=st.integers(min_value=0, max_value=2**16),
+)
+def test_fused_rejected_messages_do_not_change_the_flight(garbage, seed):
+    """The default estimator in a closed loop (nonlinear plant, 50 Hz barometer with 5 cm noise, 1.5 s of hover
+    at 1 m, started there): garbage messages mixed in (as the LTR property above) give bit-identical thrust."""
+    runs = []
+    for with_garbage in (False, True):
+        e = fresh_fused(start_m=1.0)
+        conv = est.PressureConverter(reference_pa=float(altitude_to_pressure_pa(0.0)))
+        plant = NonlinearPlant(PlantParams(), 1e-3)
+        plant.reset(z=1.0)
+        rng = np.random.default_rng(seed)
+        e.set_setpoint(1.0)
+        inject = collections.defaultdict(list)
+        for k, g in garbage if with_garbage else []:
+            inject[k].append(g)
+        us = []
+        last = 0.0
+        for k in range(1500):
+            now = (k + 1) * 1e-3
+            if k % 20 == 0:
+                z = float(plant.state[0, 0]) + rng.normal(0.0, 0.05)
+                assert e.submit("pressure", conv(float(altitude_to_pressure_pa(z))), now, now) is None
+                last = now
+            for kind, val in inject.get(k, []):
+                stamp = {"value": now, "stale": now - val, "future": now + val, "duplicate": last,
+                         "older": last - val}[kind]
+                value = val if kind in ("value", "duplicate") else 1.0
+                assert e.submit("pressure", value, stamp, now) is not None, (kind, val)
+            u = e.tick(now)
+            us.append(u)
+            plant.step(u)
+        runs.append((np.array(us), e.rejected_total()))
+    (u_clean, rej_clean), (u_dirty, rej_dirty) = runs
+    np.testing.assert_array_equal(u_dirty, u_clean)
+    assert rej_dirty - rej_clean == len(garbage)  # rej_clean: samples gated in the clean flight itself (0 here)
+    COUNTS["fused garbage messages rejected"] += rej_dirty
+    COUNTS["fused garbage flights"] += 1
+
+
 def test_readme_states_the_example_counts_that_run():
     """The README's example counts are those of CI (base 50) and of scripts/fuzz.py (base 10,000)."""
     assert len(PROFILE_SCALES) == len([f for f in globals().values() if hasattr(f, "hypothesis")])
@@ -482,11 +615,12 @@ def test_readme_states_the_example_counts_that_run():
     fuzz = [examples(FUZZ_EXAMPLES, s) for s in PROFILE_SCALES]
     few_ci = [n for n in ci if n != CI_EXAMPLES]
     few_fuzz = [n for n in fuzz if n != FUZZ_EXAMPLES]
-    assert len(few_ci) == len(few_fuzz) == 3
+    assert len(few_ci) == len(few_fuzz) == 4
     text = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
     assert (
-        f"{CI_EXAMPLES} examples per property in CI ({few_ci[0]}, {few_ci[1]} and {few_ci[2]} for the three "
-        f"expensive ones" in text
+        f"{CI_EXAMPLES} examples per property in CI ({few_ci[0]}, {few_ci[1]}, {few_ci[2]} and {few_ci[3]} for "
+        f"the four expensive ones" in text
     )
-    fuzz_text = f"runs {FUZZ_EXAMPLES:,} each ({few_fuzz[0]:,}, {few_fuzz[1]:,} and {few_fuzz[2]:,} for those"
+    fuzz_text = (f"runs {FUZZ_EXAMPLES:,} each ({few_fuzz[0]:,}, {few_fuzz[1]:,}, {few_fuzz[2]:,} and "
+                 f"{few_fuzz[3]:,} for those")
     assert f"{fuzz_text}; {sum(fuzz):,} examples" in text
