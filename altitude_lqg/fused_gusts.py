@@ -284,6 +284,7 @@ def design_trade_off(box: PlantBox, gains: DigitalGains, sets: Sequence[str] = t
             "peak_m": row["peak_m"], "corners_peak_max_m": row["corners_peak_max_m"],
             "calm_command_std": nominal, "calm_command_std_worst_corner": worst,
             "baseline_peak_m": {s: base[s].summary()[0]["peak_m"] for s in BASELINE_SOURCES},
+            "baseline_corners_peak_max_m": {s: base[s].summary()[0]["corners_peak_max_m"] for s in BASELINE_SOURCES},
         }
     return out
 
@@ -310,7 +311,7 @@ def trade_off_front(box: PlantBox, gains: DigitalGains, sets: Sequence[str] = ("
 
 def trade_off_figure(rows: Sequence[dict], path):
     """The front: worst-corner gust peak against worst-corner calm command std, one line per source set, each
-    point labelled with its threshold; the default circled, the cascade's peak (barometer) dashed."""
+    point labelled with its threshold; the default circled, the cascade's worst-corner peaks as lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -327,8 +328,9 @@ def trade_off_figure(rows: Sequence[dict], path):
                         textcoords="offset points", xytext=(4, 4))
             if r["default"]:
                 ax.scatter([x], [y], s=160, facecolors="none", edgecolors="r")
-    cascade = 100 * rows[0]["baseline_peak_m"]["pressure"]
-    ax.axhline(cascade, color="k", ls="--", lw=0.8, label="PX4-style cascade, barometer (nominal peak)")
+    for src, ls in (("pressure", "--"), ("slam", ":")):
+        cascade = 100 * rows[0]["baseline_corners_peak_max_m"][src]
+        ax.axhline(cascade, color="k", ls=ls, lw=0.8, label=f"PX4-style cascade on {src}")
     a, d = rows[0]["gust_amplitude_mps"], rows[0]["gust_duration_s"]
     ax.set_xlabel("calm-hover thrust command std, worst corner")
     ax.set_ylabel(f"{a:g} m/s, {d:g} s gust: peak, worst corner [cm]")

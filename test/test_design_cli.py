@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from altitude_lqg import design_cli
+from altitude_lqg import design_cli, fused_gusts
 from altitude_lqg.cli_common import exit_code
 from altitude_lqg.gains_io import load_gains_file
 from altitude_lqg.model import load_plant
@@ -232,6 +232,13 @@ def test_fused_design_reports_the_gust_peak_and_the_calm_noise_per_source_set(tm
     calm = sets["slam"]["calm_command_std"]
     assert [t["calm_command_std"], t["calm_command_std_worst_corner"]] == pytest.approx(calm, rel=1e-4)
     assert set(t["baseline_peak_m"]) == {"pressure", "slam"} and min(t["baseline_peak_m"].values()) > 0.05
+    # the front's other end (--trade-off): the adaptation off is the calm setting always, no louder in calm
+    # air and pushed further by the gust (every source fused: 0.0110 against 0.0116, 2.2x the peak; docs/nodes.md)
+    gains = load_gains_file(tmp_path / "gains.yaml")
+    (off,) = fused_gusts.trade_off_front(load_plant(), gains, ("slam",), (None,))
+    assert off["threshold"] is None and not off["default"]
+    assert off["calm_command_std_worst_corner"] <= t["calm_command_std_worst_corner"] * 1.01
+    assert off["peak_m"] > t["peak_m"] * 1.05
 
 
 def _command() -> list[str]:

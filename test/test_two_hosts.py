@@ -207,6 +207,7 @@ def test_ros_reliable_messages_survive_20_percent_loss(link, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.realtime  # a 1 kHz flight: beside another worker's flight the default ticked at 109-724 Hz and missed
 def test_closed_loop_across_the_link_clean_10_and_30_percent_loss(link, tmp_path):
     """Controller (ns a) and plant simulator (ns b) in real time at 1 kHz across the veth link.
 
