@@ -878,7 +878,7 @@ def render_headline(data: dict) -> str:
             f"{_cm(every['corners_peak_max_m'])} | {_cm(baro['peak_m'])} / {_cm(baro['corners_peak_max_m'])} | "
             f"{_cm(paper['lqg_ltr']['peak_m'])} / {_cm(paper['lqg_ltr']['corners_peak_max_m'])} | "
             f"{_cm(paper['baseline']['peak_m'])} / {_cm(paper['baseline']['corners_peak_max_m'])} |",
-            f"| thrust command std in calm hover (1 N process noise), nominal / worst corner | {calm['all'][0]:.4f} / "
+            f"| thrust command std in calm hover (sensor noise alone), nominal / worst corner | {calm['all'][0]:.4f} / "
             f"{calm['all'][1]:.4f} | {calm['barometer'][0]:.4f} / {calm['barometer'][1]:.4f} | (not measured) | "
             f"{cascade_calm[0]:.4f} / {cascade_calm[1]:.4f} |",
             f"| Table 1 Monte Carlo ({fused_all['draws']} plants): stable | {_pct(fused_all['stable_fraction'], 1)} | "
