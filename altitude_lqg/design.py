@@ -63,11 +63,16 @@ class DesignWeights:
 
 
 # The default design flown with the fused estimator (issue 10): meets the four bounds on the paper's design
-# loop (worst +1.34 dB, the cap of (19) at DC for any integrating design) and, with the fused filter's
-# defaults, phase margin >= 31 deg and gain margin >= 9 dB on every flown loop at all 16 Table 1 corners
-# (barometer, SLAM, GPS as reference with the barometer, GPS alone); a soft position loop (the reference
-# trajectory's feed-forward does the tracking), strong velocity damping and a slow integrator (the
-# disturbance state holds the trim). ``design --fused-search`` re-derives it.
+# loop (the LTR one; worst +1.34 dB, the cap of (19) at DC for any integrating design). The loops flown
+# (fused_analysis: the fused filter linearised at hover with each source's latency, worst of nominal + 16
+# Table 1 corners) are stable with gain margins >= 8.5 dB and phase margins of 36.5 deg (barometer), 38.3
+# (GPS as reference with the barometer), 57.8 (GPS alone), 28.8 (SLAM alone) and 29.2 (every source): the
+# last two fly the precise class's position weight and miss the 30 deg target by 1.2 and 0.8 deg (30.2
+# and 30.7 without the latency). A soft position loop (the reference trajectory's feed-forward does the
+# tracking), strong velocity damping and a slow integrator (the disturbance state holds the trim).
+# ``design --fused-search`` chose it before the latency was analysed; with it, neither it nor its q_z
+# neighbours (3, 10) meet every flown margin (the precise class's loops do not fly the searched q_z; the
+# full grid is not re-run here).
 FUSED_WEIGHTS = DesignWeights(q_z=1.0, q_v=30.0, q_t=2.4e-5, q_i=0.01, r=30.0, mu=1e-4)
 
 

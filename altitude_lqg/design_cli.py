@@ -14,7 +14,8 @@ gets "command_rate_hz" and, per source, multirate[source]["at_command_rate"]
 (:class:`~altitude_lqg.robustness.CommandRateReport` plus "phase_margin_cost_deg", the phase margin lost
 against the loop without a hold); the figures are the worst over the bridge's phase against the sensor.
 The fused loops get "flown_fused_at_command_rate" (worst margins over nominal + 16 corners, one entry
-per loop of "flown_fused"), from the steady-state filter, which has no phase against the bridge.
+per loop of "flown_fused", lifted without the sources' latency, beside the same loop unheld), from the
+steady-state filter, which has no phase against the bridge.
 
 --search looks for design weights (R, q_v, q_t, q_I, mu; q_z = 1 fixes the scale, since scaling Q and
 R together leaves K unchanged) whose 1 kHz sampled-data loop meets every bound with the largest
@@ -517,8 +518,9 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
         )
     for fl in rep.get("flown_fused_at_command_rate", []):
         lines.append(
-            f"    {fl['name']:<22} at {fl['command_rate_hz']:g} Hz commands (held): PM {_fmt(fl['phase_margin_deg'])} "
-            f"deg, GM +{_fmt(fl['gain_margin_upper_db'])}/{_fmt(fl['gain_margin_lower_db'])} dB"
+            f"    {fl['name']:<22} at {fl['command_rate_hz']:g} Hz commands (held, without the latency): PM "
+            f"{_fmt(fl['phase_margin_deg'])} deg (unheld {_fmt(fl['phase_margin_deg_without_hold'])}), GM "
+            f"+{_fmt(fl['gain_margin_upper_db'])}/{_fmt(fl['gain_margin_lower_db'])} dB"
             f"{'' if fl['stable'] else ', UNSTABLE'}"
         )
     if "fused_search" in rep:

@@ -13,8 +13,12 @@ Per tick, after the samples of this tick were fused into the filter:
     filter input: (u_h - u_trim) + (u - u_h) / c     the command in the design model's units
 
 K is the paper's discrete LQR with integrator (``DigitalGains.kd``): with the reference states
-subtracted it regulates the tracking error, so the bounds that ``design`` checks are those of the loop
-flown. The integrator integrates r - z_hat: the filter's disturbance state makes the estimate
+subtracted it regulates the tracking error. The four bounds that ``design`` checks ((14a), (14b), (15),
+(19)) are those of the paper's design loop, this LQR with the LTR observer (:mod:`altitude_lqg.robustness`),
+not of this loop; the loop flown here, the fused filter under this law, is analysed by
+:mod:`altitude_lqg.fused_analysis` (linearised at hover: stability and margins on the Table 1 corners with
+each source's latency, see there for what it leaves out) and held to its margin targets by
+:mod:`altitude_lqg.fused_design`. The integrator integrates r - z_hat: the filter's disturbance state makes the estimate
 offset-free (a standing innovation would move d), so unlike the paper's observer it does not leak.
 
 Gain scheduling on the learnt trim: at hover Tmax u_h = m g, so the plant's thrust-to-acceleration gain

@@ -145,13 +145,18 @@ def flown_margins_at_command_rate(
     loops: Sequence[tuple[str, tuple[str, ...], str]] = FLOWN_LOOPS,
 ) -> list[dict]:
     """Worst margins over nominal + 16 corners of each flown loop with the command held at
-    ``command_rate_hz`` (``design --command-rate-hz``); the keys of :class:`FlownLoop`'s margins."""
+    ``command_rate_hz`` (``design --command-rate-hz``); the keys of :class:`FlownLoop`'s margins, of the loop
+    without the sources' latency (see :func:`~altitude_lqg.fused_analysis.corner_margins`), and beside them
+    ``phase_margin_deg_without_hold``: the same loop's at the control rate, so that their difference is
+    the hold's cost."""
     model = fused_model(gains)
     plants = [box.nominal, *box.corners()]
     out = []
     for name, sources, reference in loops:
         m = corner_margins(gains, model, sources, reference, plants, command_rate_hz)
-        out.append({"name": name, "command_rate_hz": float(command_rate_hz), **_worst(m)})
+        free = _worst(corner_margins(gains, model, sources, reference, plants, latency=False))
+        out.append({"name": name, "command_rate_hz": float(command_rate_hz), **_worst(m),
+                    "phase_margin_deg_without_hold": free["phase_margin_deg"]})
     return out
 
 

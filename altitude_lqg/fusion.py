@@ -44,6 +44,7 @@ covariance propagation per sample, not per tick.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -778,13 +779,21 @@ def velocity_sources(model: FusionModel, sources: tuple[str, ...] | list[str]) -
 
 
 def steady_state(
-    model: FusionModel, sources: tuple[str, ...], reference: str, cls: str | None = None, w: float = 0.0
+    model: FusionModel,
+    sources: tuple[str, ...],
+    reference: str,
+    cls: str | None = None,
+    w: float = 0.0,
+    ages: Mapping[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state (gain (N_STATES, channels), prior covariance (N_STATES square)) of the filter with every
     listed source spread over every tick (variance r_s * rate_ctrl / rate_s: the same information per
     second), the reference's bias pinned (removed), in schedule class ``cls`` (default: the sources') at
     adaptation level ``w``; the channels: each source's altitude, then the vertical velocity of
-    :func:`velocity_sources`. For the loop analysis (``design``): the multirate filter's average behaviour."""
+    :func:`velocity_sources`. For the loop analysis (``design``): the multirate filter's average behaviour.
+    ``ages``: each source's samples fused this many ticks after their stamp (its latency), as the filter
+    fuses them: the row extrapolated back over the age (``row_back``) and its process-noise variance
+    (``var_back``) added to the sample's."""
     cls = cls or schedule_class(sources)
     keep = [i for i in range(N_STATES) if i not in {BIAS[s] for s in SOURCES if s not in sources or s == reference}]
     phi = model.phi[np.ix_(keep, keep)]
@@ -794,14 +803,17 @@ def steady_state(
     h = np.zeros((n_meas, len(keep)))
     r = np.zeros((n_meas, n_meas))
     rate = 1.0 / model.dt
+    age = {s: int((ages or {}).get(s, 0)) for s in sources}
+    if any(not 0 <= a <= model.max_age_ticks for a in age.values()):
+        raise UserError(f"sample ages {age} outside the latency buffer (0..{model.max_age_ticks} ticks)")
     for i, s in enumerate(sources):
-        h[i, keep.index(Z)] = 1.0
+        h[i] = model.row_back[age[s], 0][keep]
         if s != reference:
-            h[i, keep.index(BIAS[s])] = 1.0
-        r[i, i] = model.r[s] * rate / model.noise.sources[s].rate_hz
+            h[i, keep.index(BIAS[s])] += 1.0
+        r[i, i] = (model.r[s] + model.var_back[age[s], 0]) * rate / model.noise.sources[s].rate_hz
     for i, s in enumerate(with_v, start=len(sources)):
-        h[i, keep.index(V)] = 1.0
-        r[i, i] = model.r_velocity[s] * rate / model.noise.sources[s].rate_hz
+        h[i] = model.row_back[age[s], 1][keep]
+        r[i, i] = (model.r_velocity[s] + model.var_back[age[s], 1]) * rate / model.noise.sources[s].rate_hz
     p = scipy.linalg.solve_discrete_are(phi.T, h.T, qd + 1e-12 * np.eye(len(keep)), r)
     k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
     full_k = np.zeros((N_STATES, n_meas))
@@ -812,7 +824,12 @@ def steady_state(
 
 
 def continuous_equivalent_gain(
-    model: FusionModel, sources: tuple[str, ...], reference: str, cls: str | None = None, w: float = 0.0
+    model: FusionModel,
+    sources: tuple[str, ...],
+    reference: str,
+    cls: str | None = None,
+    w: float = 0.0,
+    ages: Mapping[str, int] | None = None,
 ) -> np.ndarray:
     """The steady-state gain of :func:`steady_state`."""
-    return steady_state(model, sources, reference, cls, w)[0]
+    return steady_state(model, sources, reference, cls, w, ages)[0]

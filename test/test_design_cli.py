@@ -112,8 +112,12 @@ def test_command_rate_figures_stand_next_to_the_ones_without_a_hold(held_run, pa
         assert set(f) == {"name", "command_rate_hz", "stable", "phase_margin_deg"} | {
             "gain_margin_upper_db",
             "gain_margin_lower_db",
+            "phase_margin_deg_without_hold",
         }
-        assert 0.0 < f0["phase_margin_deg"] - f["phase_margin_deg"] < 2.0  # measured 0.09-1.24 deg
+        # the held loop is lifted without the sources' latency: its cost against the same loop unheld
+        # (measured 0.09-1.24 deg); the latency's own (flown_fused) is up to 6.2 deg (GPS alone)
+        assert 0.0 < f["phase_margin_deg_without_hold"] - f["phase_margin_deg"] < 2.0
+        assert f0["phase_margin_deg"] <= f["phase_margin_deg_without_hold"] + 1e-9
     assert "flown_fused_at_command_rate" not in json.loads(paper_run[1])
 
 

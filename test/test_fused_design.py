@@ -8,7 +8,7 @@ import pytest
 
 from altitude_lqg.design import FUSED_WEIGHTS, design
 from altitude_lqg.disturbance_adaptation import AdaptationSettings
-from altitude_lqg.fused_analysis import command_noise_std, corner_margins, fused_loop, gain_ratio
+from altitude_lqg.fused_analysis import command_noise_std, corner_margins, flown_margins, fused_loop, gain_ratio
 from altitude_lqg.fused_design import (
     COMMAND_STD_TARGETS,
     MIN_GAIN_MARGIN_DB,
@@ -39,20 +39,24 @@ def test_default_fused_design_meets_the_four_bounds_on_the_design_loop(gains):
         assert loop.worst_margin_db == pytest.approx(1.34, abs=0.02)  # the DC cap of (19)
 
 
-def test_every_flown_fused_loop_holds_its_margins_on_all_corners(gains):
+def test_every_flown_fused_loop_is_stable_on_all_corners_and_its_margins_are_as_measured(gains):
     flown = {f.name: f for f in analyse_flown(gains, BOX)}
     assert set(flown) == {"pressure", "slam", "gps+pressure", "all, pressure reference", "gps only"}
     for f in flown.values():
         assert f.stable, f.name
-        assert f.phase_margin_deg >= MIN_PHASE_MARGIN_DEG, (f.name, f.phase_margin_deg)
         assert f.gain_margin_upper_db >= MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_upper_db)
         assert f.gain_margin_lower_db <= -MIN_GAIN_MARGIN_DB, (f.name, f.gain_margin_lower_db)
-    # measured: barometer PM 36.5 deg, SLAM 30.2 (the precise class's stiff position loop, q_z 30), every
-    # source 30.7, GPS with the barometer 39.4, GPS alone (its altitude and Doppler velocity) 64.0
-    assert flown["pressure"].phase_margin_deg == pytest.approx(36.5, abs=1.0)
-    assert flown["slam"].phase_margin_deg == pytest.approx(30.2, abs=1.0)
-    assert flown["gps+pressure"].phase_margin_deg == pytest.approx(39.4, abs=1.0)
-    assert flown["gps only"].phase_margin_deg == pytest.approx(64.0, abs=1.0)
+    # measured with each source's latency (fused at its stamp: SLAM 30 ms, GPS 100 ms; fused_analysis):
+    # barometer PM 36.45 deg, SLAM 28.84 (the precise class's stiff position loop, q_z 30), every source
+    # 29.20, GPS with the barometer 38.29, GPS alone (its altitude and Doppler velocity) 57.80; without the
+    # latency 36.45, 30.16, 30.74, 39.38, 64.03. SLAM alone and every source miss the 30 deg target by 1.2
+    # and 0.8 deg (README); the gain margins are +8.5 dB or more (upper) everywhere
+    measured = {"pressure": 36.45, "slam": 28.84, "gps+pressure": 38.29, "all, pressure reference": 29.20,
+                "gps only": 57.80}
+    for name, pm in measured.items():
+        assert flown[name].phase_margin_deg == pytest.approx(pm, abs=0.05), name
+    assert {n for n, f in flown.items() if f.phase_margin_deg < MIN_PHASE_MARGIN_DEG} == {
+        "slam", "all, pressure reference"}
     # issue 10's hover noise targets, on the linear loop at the worst corner (measured 0.0100 / 0.0098); SLAM
     # alone 0.0108 against its 0.01: the stiff position loop that puts its gust peaks at the cascade's costs
     # 8 % over it (issue 24's trade-off, README), so its target is not met and the test says so
@@ -61,26 +65,32 @@ def test_every_flown_fused_loop_holds_its_margins_on_all_corners(gains):
             assert target < flown[name].command_std <= 0.0110 and not flown[name].meets
             continue
         assert flown[name].command_std <= target, (name, flown[name].command_std)
-        assert flown[name].meets
+        assert flown[name].meets_margins == (name != "slam") and flown[name].meets == (name != "slam")
 
 
 def test_gps_alone_without_its_velocity_keeps_the_margin_its_slow_trim_was_chosen_for(gains):
-    """A receiver that reports no velocity (gps.velocity_noise_std_mps 0): the altitude alone. PM 24.7 deg, below
-    the 30 deg target: the GPS class's trim random walk (0.03 N/sqrt(s)) was raised from 0.003 (PM 30.5 here)
-    so that the heaviest corner learns its trim in flight (README: not met)."""
+    """A receiver that reports no velocity (gps.velocity_noise_std_mps 0): the altitude alone. PM 23.55 deg with
+    its 100 ms latency (24.7 without), below the 30 deg target: the GPS class's trim random walk (0.03
+    N/sqrt(s)) was raised from 0.003 (PM 30.5 here without the latency) so that the heaviest corner learns
+    its trim in flight (README: not met)."""
     no_velocity = {"gps": DEFAULT_SENSORS["gps"].with_(velocity_noise_std_mps=0.0)}
     (gps,) = analyse_flown(gains, BOX, sensors=no_velocity, loops=[("gps only", ("gps",), "gps")])
     print(f"\nGPS alone without its velocity: PM {gps.phase_margin_deg:.1f} deg")
-    assert gps.stable and not gps.meets_margins and gps.phase_margin_deg == pytest.approx(24.7, abs=1.0)
+    assert gps.stable and not gps.meets_margins and gps.phase_margin_deg == pytest.approx(23.55, abs=0.05)
 
 
-def test_the_search_re_derives_the_default_from_its_neighbours():
-    """``design --fused-search``'s rule on the default and its neighbours in the grid: the default is the
-    point that meets everything with the fastest slowest mode (the full grid: 72 points, 75 s)."""
-    grid = {"q_z": (1.0, 3.0, 10.0), "q_v": (30.0,), "q_i": (0.01,), "r": (30.0,)}
+def test_the_search_finds_no_neighbour_of_the_default_that_meets_the_flown_margins_with_latency():
+    """``design --fused-search``'s rule on the default and a neighbour in the grid (q_z 1 and 3). With each
+    source's latency in the flown loops no point meets every requirement: SLAM alone flies the precise
+    class's own position weight (q_z 30, fusion.DEFAULT_POSITION_WEIGHT) whatever the searched q_z, PM 28.84
+    deg on both, 1.2 deg short of 30 (without the latency 30.2: the search chose the default). The bounds
+    (+1.34 dB) and the gain margins (8.46 dB >= 6) are met; the rest is the lead's choice (README)."""
+    grid = {"q_z": (1.0, 3.0), "q_v": (30.0,), "q_i": (0.01,), "r": (30.0,)}
     best, points = search(BOX, 1000.0, grid=grid)
-    assert len(points) == 3
-    assert best is not None and best.weights == FUSED_WEIGHTS
+    assert len(points) == 2 and best is None
+    for p in points:
+        assert p.bounds_margin_db == pytest.approx(1.34, abs=0.01) and p.worst_gain_margin_db >= MIN_GAIN_MARGIN_DB
+        assert p.worst_phase_margin_deg == pytest.approx(28.84, abs=0.05) and not p.meets
 
 
 def test_the_loop_margin_agrees_with_the_frequency_response(gains):
@@ -104,12 +114,46 @@ def test_the_loop_margin_agrees_with_the_frequency_response(gains):
     real_axis = [j for j in np.flatnonzero(np.sign(h.imag[:-1]) != np.sign(h.imag[1:])) if h.real[j] < 0]
     gm = sorted(-20 * np.log10(-between(h.imag[j], h.imag[j + 1], h.real[j], h.real[j + 1])) for j in real_axis)
     assert len(gm) == 2  # one crossing below -1 (lower margin) and one inside the unit circle (upper)
-    ((gm_up, gm_low, pm_eig),) = corner_margins(gains, model, ("pressure",), "pressure", [BOX.nominal])
+    ((gm_up, gm_low, pm_eig),) = corner_margins(gains, model, ("pressure",), "pressure", [BOX.nominal], latency=False)
     assert pm == pytest.approx(pm_eig, abs=0.01)
     assert gm[1] == pytest.approx(gm_up, abs=0.01) and gm[0] == pytest.approx(gm_low, abs=0.01)
+    # and the as-flown path (the barometer has no latency: the same loop, margins by frequency response)
+    assert flown_margins(gains, model, ("pressure",), "pressure", BOX.nominal, ages={"pressure": 0}) == (
+        pytest.approx((gm_up, gm_low, pm_eig), abs=1e-3))
     flown = {f.name: f for f in analyse_flown(gains, BOX, loops=[("pressure", ("pressure",), "pressure")])}
     # the analysed worst is over the corners; the nominal's own margin is larger
     assert pm > flown["pressure"].phase_margin_deg
+
+
+def test_the_margins_with_latency_agree_with_the_eigenvalues_of_the_delay_states(gains):
+    """``flown_margins`` (frequency response with the delays as z^-a, stability by the argument principle)
+    against ``margins_from_closed_loop`` on the same loop with SLAM's 30 ms as 30 delay states (69 in all),
+    on the heaviest slow-motor corner, and the stability test on both sides of each gain margin. Measured:
+    +8.95 / -33.23 dB, 33.89 deg both ways (43.2 -> 41.6 deg on the nominal: the latency's cost)."""
+    from altitude_lqg.fused_analysis import _loop_function, _stable, frequency_grid_rad_s, sample_ages
+    from altitude_lqg.robustness import loop_closed_matrix, margins_from_closed_loop
+
+    model = fused_model(gains)
+    ages = sample_ages(model, ("slam",))
+    assert ages == {"slam": 30}
+    plant = BOX.corners()[15]
+    loop = fused_loop(gains, model, ("slam",), "slam", plant, ages=ages)
+    assert loop.A.shape[0] == 69
+    eig = margins_from_closed_loop(loop_closed_matrix(loop), True)
+    freq = flown_margins(gains, model, ("slam",), "slam", plant, ages=ages)
+    assert freq == pytest.approx(eig, abs=1e-3)
+    assert freq == pytest.approx((8.95, -33.23, 33.89), abs=0.01)
+    response = _loop_function(gains, model, ("slam",), "slam", plant, (None, 0.0), ages)
+    w = frequency_grid_rad_s(gains.dt)
+    for db in (freq[0] - 0.2, freq[0] + 0.2, freq[1] + 0.2, freq[1] - 0.2):
+        k = 10 ** (db / 20)
+        radius = np.max(np.abs(np.linalg.eigvals(loop_closed_matrix(loop)(k))))
+        assert _stable(response, w, k) == (radius < 1.0) == (freq[1] < db < freq[0]), db
+    # the analysis fuses each sample with the row and variance the filter uses at its age (FusedFilter)
+    h = fused_loop(gains, model, ("slam",), "slam", plant, ages=ages)
+    at = np.array([0.5, 5.0, 50.0])
+    direct = np.array([complex(np.squeeze(h(np.exp(1j * x * gains.dt)))) for x in at])
+    np.testing.assert_allclose(response(at), direct, rtol=1e-9)
 
 
 CALM_ONLY = FusedSettings(adaptation=AdaptationSettings(enabled=False))
@@ -172,31 +216,34 @@ def test_the_precise_position_weight_trades_command_noise_for_gust_peaks(gains) 
 
 
 # every linear loop the default can fly: (sources, reference, schedule class) -> measured worst PM [deg] over
-# nominal + 16 corners, calm and fastest (the adaptation's level 0 and 1)
+# nominal + 16 corners, calm and fastest (the adaptation's level 0 and 1), with each source's latency
+# (without it: 30.2 / 22.3, 30.4 / 22.8, 30.7 / 24.5, 36.5 / 26.2, 39.4 / 34.0, 64.0 / 64.0)
 SCHEDULED_LOOPS = {
-    "SLAM alone": (("slam",), "slam", "precise", 30.2, 22.3),
-    "px4 alone": (("px4",), "px4", "precise", 30.4, 22.8),
-    "every source": (("pressure", "gps", "slam"), "pressure", "precise", 30.7, 24.5),
-    "barometer alone": (("pressure",), "pressure", "barometer", 36.5, 26.2),
-    "GPS reference + barometer": (("gps", "pressure"), "gps", "barometer", 39.4, 34.0),
-    "GPS alone": (("gps",), "gps", "gps", 64.0, 64.0),
+    "SLAM alone": (("slam",), "slam", "precise", 28.84, 20.84),
+    "px4 alone": (("px4",), "px4", "precise", 30.42, 22.78),
+    "every source": (("pressure", "gps", "slam"), "pressure", "precise", 29.20, 18.87),
+    "barometer alone": (("pressure",), "pressure", "barometer", 36.45, 26.22),
+    "GPS reference + barometer": (("gps", "pressure"), "gps", "barometer", 38.29, 25.03),
+    "GPS alone": (("gps",), "gps", "gps", 57.80, 57.80),
 }
+# the phase-margin targets these miss as flown (by 1.2 and 0.8 deg calm, 1.1 deg fastest; README)
+MISSED = {("SLAM alone", 0.0), ("every source", 0.0), ("every source", 1.0)}
 
 
 @pytest.mark.parametrize("name", list(SCHEDULED_LOOPS))
-def test_every_scheduled_loop_holds_its_margins_calm_and_fastest(gains, name) -> None:
-    """Issue 24: every loop the schedule and the adaptation can fly is stable on the 16 corners; the calm one
-    with PM >= 30 deg and GM >= 6 dB, the fastest with PM >= 20 deg and GM >= 4 dB."""
-    from altitude_lqg.fused_analysis import corner_margins
-
+def test_every_scheduled_loop_is_stable_and_its_margins_are_as_measured_calm_and_fastest(gains, name) -> None:
+    """Issue 24: every loop the schedule and the adaptation can fly is stable on the 16 corners with GM >= 6 dB
+    calm and >= 4 dB fastest (measured >= 8.5 and >= 4.3 dB); the targets PM >= 30 deg calm and >= 20 deg
+    fastest are met except where ``MISSED`` says (SLAM's 30 ms latency)."""
     sources, reference, cls, pm_calm, pm_fast = SCHEDULED_LOOPS[name]
     model = fused_model(gains)
     plants = [BOX.nominal, *BOX.corners()]
     for level, pm_min, gm_min, measured in ((0.0, 30.0, 6.0, pm_calm), (1.0, 20.0, 4.0, pm_fast)):
         m = np.array(corner_margins(gains, model, sources, reference, plants, setting=(cls, level)))
         pm, gm = m[:, 2].min(), min(m[:, 0].min(), -m[:, 1].max())
-        assert pm >= pm_min and gm >= gm_min, (name, level, pm, gm)
-        assert pm == pytest.approx(measured, abs=0.5), (name, level, pm)
+        assert pm > 0 and gm >= gm_min, (name, level, pm, gm)
+        assert (pm >= pm_min) == ((name, level) not in MISSED), (name, level, pm)
+        assert pm == pytest.approx(measured, abs=0.05), (name, level, pm)
 
 
 def test_the_adaptation_does_not_chatter_in_calm_air() -> None:

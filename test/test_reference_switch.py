@@ -55,12 +55,11 @@ def test_switching_the_reference_in_hover_moves_nothing(flights, a, b) -> None:
         f"(against the same flight unswitched), thrust step {step.max():.4f}, RMS about before {rms.max() * 100:.2f} cm"
     )
     # issue 9's targets: mean shift <= 5 cm, peak <= 10 cm, thrust step <= 0.02; after a switch to GPS
-    # 5 cm RMS about the hover before. Measured: the switch's own effect 0.0-0.54 cm mean, 0.0-0.68 cm peak
-    # (a switch between GPS and SLAM: none); the largest step is the hover's own (0.0023-0.0024 on the corners
-    # the precise class's stiff position loop flies, 0.0018 before it); the RMS about the
-    # hover before (1.8-2.1 cm; 2.7-2.9 cm at a 3 m/s^2 take-off, 3.8-4.0 cm before d learnt a manoeuvre's
-    # drag error) is the heavy corners still trimming after their take-off, not the switch
-    assert np.abs(shift).max() <= 0.006
-    assert np.abs(dz).max() <= 0.0075
+    # 5 cm RMS about the hover before. Measured (seed 5, deterministic): the switch's own effect 0.00-0.49 cm
+    # mean, 0.00-0.62 cm peak (a switch between GPS and SLAM: none); the largest step is the hover's own
+    # (0.0023-0.0024 on the corners the precise class's stiff position loop flies); the RMS about the
+    # hover before 0.45-0.54 cm
+    assert np.abs(shift).max() <= 0.0052
+    assert np.abs(dz).max() <= 0.0065
     assert step.max() <= 0.0025
-    assert rms.max() <= 0.023
+    assert rms.max() <= 0.006

@@ -197,9 +197,13 @@ def test_fused_claims_the_readme_states(committed: dict) -> None:
     are stated as open there and here: GPS alone, and the settling after the take-off with the barometer alone)."""
     d = committed["fused"]
     assert all(m > 0 for kind in d["bounds_db"].values() for m in kind.values())  # the four bounds met
-    for f in d["flown"]:  # PM >= 30 deg, GM >= 6 dB at all corners (measured 30.2-64.0 deg), noise targets
-        # (SLAM alone's 0.01 is not met: 0.0108, the precise class's stiff position loop, README)
-        assert (f["meets"] or f["name"] == "slam") and f["phase_margin_deg"] >= 30.0, f["name"]
+    for f in d["flown"]:  # targets PM >= 30 deg, GM >= 6 dB at all corners, with each source's latency
+        # (measured 28.8-57.8 deg: SLAM alone 28.8 and every source 29.2 miss it by 1.2 and 0.8 deg; GM >= 8.5
+        # dB), and the noise targets (SLAM alone's 0.01 is not met either: 0.0108, README)
+        missed = f["name"] in ("slam", "all, pressure reference")
+        assert f["stable"] and f["gain_margin_upper_db"] >= 8.4 and f["gain_margin_lower_db"] <= -19.0, f["name"]
+        assert f["meets_margins"] == (not missed) and (f["phase_margin_deg"] >= 30.0) == (not missed), f["name"]
+        assert f["phase_margin_deg"] >= 28.8 and (f["meets"] or missed), f["name"]
     rows = {m["case"]: m for m in d["monte_carlo"]}
     for case, _, _ in report.FUSED_CASES[:3]:  # every source present, each reference
         m = rows[case]
