@@ -68,3 +68,35 @@ def test_reliability_page_does_not_contradict_its_soak_result():
     text = " ".join((ROOT / "docs" / "reliability.md").read_text().split())
     assert "Last result (30.1 min" in text and "passed (exit 0)" in text
     assert not re.search(r"30 min run[^.]*has not been made", text)
+
+
+def test_docs_evaluation_holds_what_the_documented_evaluate_command_writes(tmp_path, monkeypatch) -> None:
+    """docs/evaluation/* (checked by nothing else): the command docs/results-evaluation.md gives writes
+    there, with the paper's loop and the stated seed, source and draws, exactly the files the directory
+    holds (evaluation.md and .json from evaluation_cli, the figures from write_figures, gust.png because
+    the run has gusts), each non-empty, the PNGs PNGs, and the Markdown shows every figure."""
+    import json
+    import shlex
+    from types import SimpleNamespace
+
+    from altitude_lqg import evaluation_cli, evaluation_figures
+
+    doc = (ROOT / "docs" / "results-evaluation.md").read_text()
+    (cmd,) = [ln.split("#")[0] for ln in doc.splitlines() if "evaluate" in ln and "--out docs/evaluation" in ln]
+    argv = shlex.split(cmd)
+    args = evaluation_cli._parser().parse_args(argv[argv.index("evaluate") + 1 :])
+    assert args.estimator == "ltr" and args.out == "docs/evaluation" and not args.no_gusts
+    data = json.loads((ROOT / "docs" / "evaluation" / "evaluation.json").read_text())
+    assert data["config"]["seed"] == 0 and data["config"]["random_draws"] == 1000  # "seed 0, ... 1000 random draws"
+    assert data["config"]["sensor"]["name"] == "pressure" and data["gusts"]  # "barometer"; gusts flown
+    # the names write_figures gives (each figure function replaced by one that only touches its file)
+    for name in ("monte_carlo_figure", "steps_figure", "gust_figure"):
+        monkeypatch.setattr(evaluation_figures, name, lambda report, path: (path.touch(), path)[1])
+    figures = [p.name for p in evaluation_figures.write_figures(SimpleNamespace(gust_traces=[1]), tmp_path)]
+    on_disk = {p.name: p for p in (ROOT / "docs" / "evaluation").iterdir()}
+    assert set(on_disk) == {"evaluation.md", "evaluation.json", *figures}
+    assert all(p.stat().st_size > 0 for p in on_disk.values())
+    assert all(on_disk[f].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
+    md = on_disk["evaluation.md"].read_text()
+    assert all(f"]({f})" in md for f in figures)
+    assert "docs/evaluation/evaluation.{md,json}" in doc
