@@ -202,3 +202,35 @@ def test_gps_alone_in_flight_knows_z_to_what_its_fix_and_doppler_give(model: Fus
     bound = math.sqrt(gps.velocity_noise_std_mps * gps.noise_std_m * gps.period_s)
     print(f"\nGPS alone in flight: z std {f.z_std_m():.4f} m, bound sigma_v sigma_z T {bound:.4f} m")
     assert bound * 0.95 <= f.z_std_m() <= bound * 1.05  # measured 0.140
+
+
+def test_the_filters_covariance_converges_to_scipys_discrete_riccati_solution() -> None:
+    """An independent reference for the runtime filter's P: the barometer alone in the air, 50 Hz samples at
+    1 kHz ticks, calm barometer class. Just before each sample the motion block's P is the prior of the
+    20-tick lifted system's filtering DARE (Phi^20, the process noise summed over the 20 ticks, H = [1 0 0 0],
+    R the barometer's), solved by scipy. Measured: within 3e-14 (relative to sqrt(P_ii P_jj)) after 1500
+    samples (4e-5 after 500: the trim state's slow convergence)."""
+    import scipy.linalg
+
+    from altitude_lqg.design import FUSED_WEIGHTS
+    from altitude_lqg.fusion import MOTION
+
+    gains = design(PlantParams(), FUSED_WEIGHTS, 1000.0)
+    model = FusionModel(gains.plant, gains.dt, default_fusion_noise())
+    f = FusedFilter(model, "pressure")
+    f.set_landed(False)
+    f.use_class("barometer")
+    n = round(1000.0 / DEFAULT_SENSORS["pressure"].rate_hz)
+    phi, qd = model.phi[:MOTION, :MOTION], model.qd("barometer")[:MOTION, :MOTION]
+    phi_n, q_n, power = np.linalg.matrix_power(phi, n), np.zeros((MOTION, MOTION)), np.eye(MOTION)
+    for _ in range(n):
+        q_n += power @ qd @ power.T
+        power = phi @ power
+    prior = scipy.linalg.solve_discrete_are(phi_n.T, np.eye(MOTION)[:1].T, q_n, np.array([[model.r["pressure"]]]))
+    for _ in range(1500):
+        for _ in range(n):
+            f.predict(0.0)
+        p = f.covariance()[:MOTION, :MOTION]
+        f.correct("pressure", 0.0)
+    scale = np.sqrt(np.outer(np.diag(prior), np.diag(prior)))
+    assert np.max(np.abs(p - prior) / scale) < 1e-9
