@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Smoke run on other interpreters: set-up (pinned requirements), `design`, a short lockstep demo,
-# on each of Python 3.12 (Ubuntu 24.04's, ROS 2 Jazzy's) and 3.13. CI's test command runs it.
+# on each of Python 3.12 (Ubuntu 24.04's, ROS 2 Jazzy's) and 3.13. scripts/test.sh runs it with SMOKE_STRICT=1.
 #   ./scripts/smoke_pythons.sh [3.12 3.13]     SMOKE_STRICT=1: a missing interpreter fails the run
 # Each interpreter gets a venv of its own (.venv-smoke-3.12, ...); pip's cache keeps re-runs fast.
 set -uo pipefail

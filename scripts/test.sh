@@ -14,7 +14,7 @@ fi
 .venv/bin/ruff check altitude_lqg test scripts benchmarks launch
 # set-up, design and a short lockstep demo on the other supported interpreters (3.12, 3.13); before the
 # suite, so that pytest's summary line is the last line of the run
-./scripts/smoke_pythons.sh
+SMOKE_STRICT=1 ./scripts/smoke_pythons.sh  # a missing interpreter fails the run (a warning is not a test)
 # the 15 slowest tests are listed before the summary line (where the suite's time goes); two workers on the
 # 2 cores, a test file to each in turn (a module's fixtures are built once); a test marked realtime runs while
 # the other worker waits (test/conftest.py: it once ticked at 525 Hz beside another flight)
