@@ -539,6 +539,7 @@ def command_noise_std(
     plant: PlantParams,
     sensors: Mapping[str, SensorSpec],
     setting: Setting = CALM,
+    ages: Mapping[str, int] | None = None,
 ) -> float:
     """Std of the thrust command from the sources' measurement noise in hover (closed loop, linear).
 
@@ -546,7 +547,7 @@ def command_noise_std(
     (sigma^2 rate_ctrl / rate_s), the same equivalence the analysed filter uses; the law scaled for
     ``plant`` as flown (:func:`gain_ratio`).
     """
-    acl, bn, ccl, dcl = _closed_loop(gains, model, sources, reference, plant, setting)
+    acl, bn, ccl, dcl = _closed_loop(gains, model, sources, reference, plant, setting, ages)
     if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
         return float("inf")
     rate = 1.0 / gains.dt
@@ -566,10 +567,13 @@ def _closed_loop(
     reference: str,
     plant: PlantParams,
     setting: Setting = CALM,
+    ages: Mapping[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(A, B_noise, c_u, d_u) of the linear closed loop, states [plant, controller]: the measurement noise
     channels in, the command out (u = c_u x + d_u noise)."""
-    a, b, c, d = fused_controller_matrices(gains, model, sources, reference, gain_ratio(gains, plant), setting=setting)
+    a, b, c, d = fused_controller_matrices(
+        gains, model, sources, reference, gain_ratio(gains, plant), setting=setting, ages=ages
+    )
     gp = measured_plant(plant, gains.dt, model, sources)
     pa, pb, pc = np.asarray(gp.A), np.asarray(gp.B), np.asarray(gp.C)
     # u = -(c xk + d (y_true + noise)), y_true = pc xp (one row per channel)

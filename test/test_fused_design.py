@@ -159,23 +159,28 @@ def test_the_margins_with_latency_agree_with_the_eigenvalues_of_the_delay_states
 CALM_ONLY = FusedSettings(adaptation=AdaptationSettings(enabled=False))
 
 
-@pytest.mark.parametrize("source", ["pressure", "slam"])
-def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source):
-    """The linear estimate against the simulated hover, on the nominal and on the corner the scheduled law
-    scales most (heaviest, weakest motors: c = 1.50); its hover command is m g / Tmax, the premise of the
-    scheduling. Measured: pressure 0.0067 / 0.0099 simulated against 0.0067 / 0.0100 predicted, SLAM
-    0.0057 / 0.0087 against 0.0056 / 0.0085."""
+@pytest.mark.parametrize("source, rel", [("pressure", 0.012), ("slam", 0.02)])
+def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source, rel):
+    """The linear estimate, with the source's latency (SLAM 30 ms, ``sample_ages``), against the simulated
+    hover, on the nominal and on the corner the scheduled law scales most (heaviest, weakest motors: c =
+    1.50); its hover command is m g / Tmax, the premise of the scheduling. Measured (seeded, offline: the
+    same on every run): pressure 0.00663 / 0.00988 simulated against 0.00667 / 0.00997 predicted (-0.7 /
+    -0.9 %), SLAM 0.00743 / 0.01133 against 0.00737 / 0.01116 (+0.8 / +1.5 %; without the latency the
+    prediction is 0.00717 / 0.01084, +3.6 / +4.5 %); the mean command within 0.014 % of m g / Tmax."""
+    from altitude_lqg.fused_analysis import sample_ages
+
     model = fused_model(gains)
     heavy = max(BOX.corners(), key=lambda p: gain_ratio(gains, p))
     assert gain_ratio(gains, heavy) == pytest.approx(1.497, abs=0.002)
     for plant in (BOX.nominal, heavy):
-        predicted = command_noise_std(gains, model, (source,), source, plant, DEFAULT_SENSORS)
+        predicted = command_noise_std(gains, model, (source,), source, plant, DEFAULT_SENSORS,
+                                      ages=sample_ages(model, (source,)))
         # the linear loop is the calm setting: the adaptation off (its rare rises add noise on top)
         res = simulate_fused([plant], gains, 30.0, lambda t: 2.0, sources=(source,), reference=source, seed=3,
                              z0_m=2.0, fused=CALM_ONLY)
         u = res.u[0, res.t >= 10.0]
-        assert u.std() == pytest.approx(predicted, rel=0.06)
-        assert u.mean() == pytest.approx(plant.m * plant.g / plant.tmax, rel=0.002)
+        assert u.std() == pytest.approx(predicted, rel=rel)
+        assert u.mean() == pytest.approx(plant.m * plant.g / plant.tmax, rel=3e-4)
 
 
 def test_the_hover_command_is_m_g_over_tmax_on_every_corner(gains):
