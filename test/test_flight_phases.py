@@ -26,8 +26,8 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
     at an in-flight limit, overshoot <= 10 % (5 % nominal), within 5 cm 1 s after each step's trajectory
     ends, climb and descent within the trajectory's 1.5 / 1.0 m/s. The reference cruises at 80 % of them
     (``rate_margin``), the slow motors' overshoot of the reference's rate (the next test), and keeps within
-    2 cm of the estimate (``tracking_leash_m``): at 5 cm one heavy corner arrived 5 cm behind and was within
-    5 cm only 1.37 s after the step down's trajectory."""
+    1.5 cm of the estimate (``tracking_leash_m``, default 0.015 m): at 5 cm one heavy corner arrived 5 cm
+    behind and was within 5 cm only 1.37 s after the step down's trajectory."""
     up_s, down_s, end_s = 12.0, 24.0, 36.0
     plants = [BOX.nominal, *CORNERS]
 
@@ -55,11 +55,13 @@ def test_5m_steps_up_and_down_on_every_corner(gains) -> None:
         f"{descent.max():.2f} m/s; command {u[flying].min():.3f}-{u[flying].max():.3f}"
     )
     assert at_limit.sum() == 0
-    assert over_up[0] <= 0.05 and over_down[0] <= 0.05
-    assert over_up.max() <= 0.10 and over_down.max() <= 0.10  # measured 0.6 %, 0.7 %
+    assert over_up[0] <= 0.05 and over_down[0] <= 0.05  # the targets
+    assert over_up.max() <= 0.10 and over_down.max() <= 0.10
+    # measured (seed 5, offline: the same on every run): up 0.3 % (nominal 0.1 %), down 0.4 %
+    assert over_up[0] <= 0.002 and over_up.max() <= 0.005 and over_down.max() <= 0.005
     assert np.all(settle_up <= 1.0)  # NaN (never settled) fails too; measured 0 s
     assert np.all(settle_down <= 1.0)  # measured 0 s
-    assert climb.max() <= traj.climb_rate_mps and descent.max() <= traj.descent_rate_mps  # measured 1.46, 0.97
+    assert climb.max() <= traj.climb_rate_mps and descent.max() <= traj.descent_rate_mps  # measured 1.45, 0.98
 
 
 def test_the_slow_motors_climb_too_fast_because_of_their_lag() -> None:

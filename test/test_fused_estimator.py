@@ -257,10 +257,11 @@ def test_a_heavy_vehicle_on_one_precise_source_keeps_its_frame(gains, source) ->
 
 # bounds on the lowest (heavier) / highest (lighter) z [m] and on the time until back within 5 cm for good [s];
 # measured (seed 2): 1.781 / 1.833 / 1.613 m, 2.59 / 2.27 / 4.31 s (x1.2, SLAM / px4 / barometer), 2.180 /
-# 2.133 / 2.296 m, 2.37 / 2.12 / 2.80 s (x0.85). Issue 24's target is 2 s: not met (README)
+# 2.133 / 2.296 m, 2.37 / 2.12 / 2.80 s (x0.85); seeded and offline, the same on every run: bounds 1 cm and
+# 0.1 s beyond them. Issue 24's target is 2 s: not met (README)
 PAYLOAD = {
-    ("slam", 1.2): (1.76, 2.7), ("px4", 1.2): (1.81, 2.4), ("pressure", 1.2): (1.59, 4.5),
-    ("slam", 0.85): (2.20, 2.5), ("px4", 0.85): (2.15, 2.25), ("pressure", 0.85): (2.32, 2.95),
+    ("slam", 1.2): (1.77, 2.69), ("px4", 1.2): (1.82, 2.37), ("pressure", 1.2): (1.60, 4.41),
+    ("slam", 0.85): (2.19, 2.47), ("px4", 0.85): (2.14, 2.22), ("pressure", 0.85): (2.31, 2.90),
 }
 
 
