@@ -474,7 +474,8 @@ def render_fused(d: dict) -> str:
         f"R = {w['r']:g} (`design --fused`), Kd = {_vec(d['kd'])}; the four bounds on the paper's design loop: "
         f"worst {_db(worst['continuous'])} continuous, {_db(worst['sampled'])} sampled (all met: > 0).",
         "",
-        "Flown loops (fused filter linearised at hover, nominal + 16 corners; targets PM >= 30 deg, GM >= 6 dB):",
+        "Flown loops (fused filter linearised at hover with each source's latency, `fused_analysis`; nominal + 16 "
+        "corners; targets PM >= 30 deg, GM >= 6 dB; the command std without the latency):",
         "",
         "| loop | phase margin (worst) | gain margin (worst) | command std (linear, worst corner) / target | meets |",
         "|---|---|---|---|---|",
