@@ -109,5 +109,7 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
             f"pipeline: 1 m step with the identified design: overshoot {100 * overshoot:.1f} %, "
             f"max |error| from 5 s after the step {settled:.3f} m"
         )
-    assert overshoot <= 0.025  # measured 1.0 % (the nodes issue's target: 10 %)
-    assert settled <= 0.02  # measured 1.0 cm (target: 10 cm)
+    # measured 0.7 % and 0.7 cm in each of 3 runs (lockstep: the same flight under any load); the nodes
+    # issue's targets are 10 % and 10 cm
+    assert overshoot <= 0.010
+    assert settled <= 0.010
