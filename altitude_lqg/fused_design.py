@@ -129,7 +129,7 @@ def analyse_flown(
                 name=name,
                 sources=sources,
                 reference=reference,
-                **_worst(corner_margins(gains, model, sources, reference, plants)),
+                **_worst(corner_margins(gains, model, sources, reference, plants, sensors=sensors)),
                 command_std=max(command_noise_std(gains, model, sources, reference, p, specs) for p in plants),
                 decay_rate_per_s=slowest_decay_rate(gains, model, sources, reference, plants),
                 command_std_target=COMMAND_STD_TARGETS.get(name),
