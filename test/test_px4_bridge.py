@@ -313,8 +313,10 @@ def test_handshake_takeoff_pilot_step_and_thrust_loss(tmp_path: Path, px4_enviro
                 f"PX4 bridge lockstep: hover 2 m mean {hover.mean():.3f} m, max |e| {np.abs(hover - 2).max():.3f} m; "
                 f"1 m step overshoot {overshoot * 100:.1f} %, max |e| from 5 s after the step {late.max() * 100:.1f} cm"
             )
-            assert np.abs(hover - 2.0).max() < 0.1
-            assert overshoot <= 0.10 and late.max() <= 0.10
+            # targets 10 cm, 10 %, 10 cm; measured 7.5 cm (mean 1.974 m: PX4's estimate, not the truth, is
+            # what the loop holds), 0.2 %, 0.5 cm in each of 3 runs (lockstep: the same flight under any load)
+            assert np.abs(hover - 2.0).max() < 0.08
+            assert overshoot <= 0.005 and late.max() <= 0.008
             # the pilot's stretch: PX4 in POSCTL, px4/state not engaged, the controller's integrator still
             t_st, cs = obs.states()
             pilot = (t_st > PILOT_S[0] + 0.05) & (t_st < PILOT_S[1] - 0.01)
