@@ -289,7 +289,9 @@ def test_real_time_flight_meets_the_command_quality_targets(tmp_path: Path) -> N
         print(f"{name}: overshoot {m['overshoot_pct']:.2f} %, command {m['u_min_airborne']:.3f} to "
               f"{m['u_max_airborne']:.3f}")
         assert m["peak_m"] > 0.9 * (sc.hover_m if name == "takeoff" else sc.step_to_m), m
-        assert m["overshoot_pct"] <= 5.0 and m["limit_samples"] == 0, m  # measured 0.4-0.6 %, 0 (demo)
+        # target 5 %; measured over 3 runs here (load: the controller ticked at 628-983 Hz): take-off
+        # 0.15-2.01 %, step 0.10-1.43 %, no sample at a limit; bound the worst + 1 point
+        assert m["overshoot_pct"] <= 3.0 and m["limit_samples"] == 0, m
     assert fig["switches"] and all(s["successful"] for s in fig["switches"])
     measured = {}
     for h in fig["hover"]:
@@ -298,7 +300,9 @@ def test_real_time_flight_meets_the_command_quality_targets(tmp_path: Path) -> N
             continue
         print(f"hover on {h['source']} from {h['from_s']} s: u std {h['u_std']:.4f}, largest step "
               f"{h['u_step_max']:.4f}, {100 * h['u_hf_fraction']:.1f} % above 10 Hz")
-        limit = {"pressure": 0.02, "slam": 0.01}[h["source"]]
-        assert h["u_std"] <= limit and h["u_step_max"] <= 0.02, h  # measured 0.0056-0.0060, 0.0014 (demo)
+        # targets 0.02 (barometer), 0.01 (SLAM) and a step <= 0.02; measured over 3 runs: std 0.0068-0.0087
+        # on the barometer, 0.0077-0.0079 on SLAM, largest step 0.0014-0.0018; bounds the worst + about 20 %
+        limit = {"pressure": 0.011, "slam": 0.0095}[h["source"]]
+        assert h["u_std"] <= limit and h["u_step_max"] <= 0.003, h
         measured[h["source"]] = h["u_std"]
     assert set(measured) == {"pressure", "slam"}, fig["hover"]
