@@ -194,6 +194,49 @@ def test_the_hover_command_is_m_g_over_tmax_on_every_corner(gains):
     np.testing.assert_allclose(u, [p.m * p.g / p.tmax for p in plants], rtol=0.001)
 
 
+def test_the_linear_loop_with_latency_predicts_the_simulated_response_to_a_wind_step(gains):
+    """The flown loop as analysed (``fused_controller_matrices`` with SLAM's 30 ms, the ZOH plant with its
+    wind input zeta / m, closed), its step response by python-control, against ``simulate_fused``'s
+    response to a 0.5 m/s updraught at 10 s (the same flight without it subtracted: the same noise), SLAM
+    alone, calm setting, nominal and the heaviest slow-motor corner (the 3.5-4 cm it moves stays inside the
+    5 cm hover leash). Measured: peaks 3.484 / 3.955 cm simulated against 3.475 / 3.945 cm predicted, RMS
+    difference over 6 s 0.09 / 0.11 mm; without the latency 3.19 / 3.61 cm, 1.9 / 2.2 mm."""
+    import control
+    import scipy.signal
+
+    from altitude_lqg.fused_analysis import fused_controller_matrices, sample_ages
+    from altitude_lqg.model import linear_plant
+
+    w0, t0, end = 0.5, 10.0, 16.0
+    model = fused_model(gains)
+    plants = [BOX.nominal, BOX.corners()[15]]
+    kw = dict(sources=("slam",), reference="slam", seed=3, z0_m=2.0, fused=CALM_ONLY, record_every=1)
+    gust = simulate_fused(plants, gains, end, lambda t: 2.0, wind=lambda t: w0 if t >= t0 else 0.0, **kw)
+    calm = simulate_fused(plants, gains, end, lambda t: 2.0, **kw)
+    steps = round((end - t0) / gains.dt)
+    for i, plant in enumerate(plants):
+        simulated = (gust.z[i] - calm.z[i])[gust.t > t0][:steps]
+        a, b, c = linear_plant(plant)
+        b_wind = np.array([[0.0], [plant.zeta / plant.m], [0.0]])
+        pa, pg, *_ = scipy.signal.cont2discrete((a, np.hstack([b, b_wind]), c, np.zeros((1, 2))), gains.dt, "zoh")
+        rms = {}
+        for latency in (True, False):
+            ak, bk, ck, dk = fused_controller_matrices(
+                gains, model, ("slam",), "slam", gain_ratio(gains, plant), setting=("precise", 0.0),
+                ages=sample_ages(model, ("slam",)) if latency else None)
+            nk = ak.shape[0]
+            acl = np.block([[pa - pg[:, :1] @ dk @ c, -pg[:, :1] @ ck], [bk @ c, ak]])
+            loop = control.ss(acl, np.vstack([pg[:, 1:], np.zeros((nk, 1))]), np.hstack([c, np.zeros((1, nk))]), 0,
+                              gains.dt)
+            predicted = w0 * np.squeeze(control.step_response(loop, T=np.arange(simulated.size) * gains.dt).outputs)
+            rms[latency] = float(np.sqrt(np.mean((simulated - predicted) ** 2)))
+            if latency:
+                assert simulated.max() == pytest.approx(predicted.max(), rel=0.005), i
+        print(f"\nwind step, SLAM, plant {i}: peak {simulated.max() * 100:.3f} cm, RMS difference "
+              f"{rms[True] * 1e3:.3f} mm with the latency, {rms[False] * 1e3:.3f} mm without")
+        assert rms[True] < 0.0002 and rms[False] > 0.0015
+
+
 def test_a_batch_started_in_the_air_flies_each_vehicle_as_alone(gains):
     """``z0_m`` > 0 with several vehicles (a batch's trajectory once held one scalar state and could not
     step with them): each vehicle of the batch flies as it does alone with its noise streams."""
