@@ -75,9 +75,10 @@ def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixtur
     # and flagged; the step comes in the take-off's climb (at most 1.5 m/s^2): a step after it, at 9 s to
     # 20 s, fitted zeta/m +1.4 % in one run and -8.0 % in another)
     assert fit["input"] == {"thrust_topic": "/thrust_setpoint", "command_times": "header"}, report
-    assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.01, report
-    assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.05, report
-    assert abs(fit["tau"] / truth.tau - 1) < 0.13, report  # open: target 10 %
+    # the same figures in each of 3 runs (lockstep): bounds the measured value + a small margin
+    assert abs(fit["tmax_over_m"] / (truth.tmax / truth.m) - 1) < 0.0005, report  # target 5 %
+    assert abs(fit["zeta_over_m"] / (truth.zeta / truth.m) - 1) < 0.005, report  # target 5 %
+    assert abs(fit["tau"] / truth.tau - 1) < 0.125, report  # open: target 10 %
     assert any(w.startswith("tau is poorly determined") for w in fit["warnings"]), report
 
     design_out = tmp_path / "design"
