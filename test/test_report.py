@@ -262,9 +262,9 @@ def assert_within_full_run(ci: dict, full: dict, label: str) -> None:
             assert lo - abs(lo) * BATCH_REL - 1e-9 <= want <= hi + abs(hi) * BATCH_REL + 1e-9, where
         elif key.endswith("_p99"):  # the 99th percentile of 57 is near their maximum: bounded by the full maximum
             assert got <= full[key.removesuffix("_p99") + "_max"] * (1 + BATCH_REL) + 1e-9, where
-        elif key.endswith("_max"):
+        elif key.endswith(("_max", "_max_m")):  # e.g. frame_error_abs_max_m
             assert got <= want + abs(want) * BATCH_REL + 1e-9, where
-        elif key.endswith("_min"):
+        elif key.endswith(("_min", "_min_m")):
             assert got >= want - abs(want) * BATCH_REL - 1e-9, where
         elif key.endswith("_fraction"):  # the CI's misses are some of the full run's
             assert round((1 - got) * n_ci) <= round((1 - want) * n_full), where
@@ -285,10 +285,11 @@ def test_ci_run_recomputes_every_fused_table(ci_run: dict, committed: dict) -> N
     for k, v in w.items():
         assert g[k] == (pytest.approx(v, rel=BATCH_REL, abs=1e-9) if isinstance(v, float) else v), k
     assert [c["case"] for c in got["monte_carlo_draws"]] == [c["case"] for c in want["monte_carlo_draws"]]
+    labels = ("case", "sources", "reference")
     for c, f in zip(got["monte_carlo_draws"], want["monte_carlo_draws"], strict=True):
-        case = {k: c.pop(k) for k in ("case", "sources", "reference")}
-        assert case == {k: f.pop(k) for k in case}
-        assert_within_full_run(c, f, case["case"])
+        assert {k: c[k] for k in labels} == {k: f[k] for k in labels}
+        rest = [{k: v for k, v in m.items() if k not in labels} for m in (c, f)]
+        assert_within_full_run(*rest, c["case"])
     for key in ("steps_5m", "gps_reference_minute", "gps_alone_minute"):
         assert got[key]["scenario"] == want[key]["scenario"], key
         assert_within_full_run(got[key]["all"], want[key]["all"], key)

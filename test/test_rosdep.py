@@ -32,6 +32,7 @@ MODULE_KEYS = {
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "PIL": "python3-pil",
     "control": "python-control-pip",
     "rosbags": "python3-rosbags-pip",
     "pyulog": "python3-pyulog-pip",

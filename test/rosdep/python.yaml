@@ -1,6 +1,7 @@
 # The rosdep keys package.xml names, as ros/rosdistro defines them in rosdep/python.yaml at commit
 # 8468e88ccd523427f9131e39d2af0938f1c298b2 (2026-08-22), the debian and ubuntu lines only (Jazzy's
-# platforms: ubuntu noble, debian bookworm). rosdep/base.yaml defines none of them.
+# platforms: ubuntu noble, debian bookworm; python3-pil as at commit 000730dc5f916eb05b15d3f183bd1c17bf1b4722).
+# rosdep/base.yaml defines none of them.
 # test/test_rosdep.py serves this file to the real rosdep in place of the default sources.
 python-control-pip:
   debian:
@@ -24,6 +25,9 @@ python3-matplotlib:
 python3-numpy:
   debian: [python3-numpy]
   ubuntu: [python3-numpy]
+python3-pil:
+  debian: [python3-pil]
+  ubuntu: [python3-pil]
 python3-pytest:
   debian: [python3-pytest]
   ubuntu: [python3-pytest]
