@@ -68,8 +68,10 @@ def test_reliability_page_does_not_contradict_its_soak_result():
     text = " ".join((ROOT / "docs" / "reliability.md").read_text().split())
     assert "Last LTR result (30.1 min" in text and "passed (exit 0)" in text
     assert not re.search(r"30 min run[^.]*has not been made", text)
-    # the default's published soak figure is a short run's, and says so
-    assert "`scripts/soak.py --minutes 2`" in text and "the 30 min soak has not been run on the default" in text
+    # the default's published soak is the 30 min run, in the docs and in the README
+    assert "Last result on the shipped default (`estimator: fused`): `scripts/soak.py` (30.1 min" in text
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert "30.1 min): passed; hover RMS error median 1.6 cm, max 2.6 cm" in readme
 
 
 def test_docs_evaluation_holds_what_the_documented_evaluate_command_writes(tmp_path, monkeypatch) -> None:
