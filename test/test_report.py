@@ -455,3 +455,25 @@ def test_fused_gust_claims_the_readme_states(committed: dict) -> None:
     light = every["turbulence"][0]["rms_mean_m"] / every["baseline_turbulence"]["slam"][0]["rms_mean_m"]
     assert 1.9 <= light <= 2.1  # the lightest turbulence, not met
     assert every["turbulence"][2]["rms_mean_m"] < every["baseline_turbulence"]["slam"][2]["rms_mean_m"]
+
+
+def test_readme_gps_alone_figures_are_the_committed_ones(committed: dict) -> None:
+    """The README's prose on GPS alone quotes the committed fused tables (it once kept 67.7 % after the table
+    said 72.1 %)."""
+    d = committed["fused"]
+    corners = next(m for m in d["monte_carlo"] if m["case"] == "GPS alone")
+    draws = next(m for m in d["monte_carlo_draws"] if m["case"] == "GPS alone")
+    minute = d["gps_alone_minute"]["all"]
+    text = " ".join(README.read_text().split())
+    within = round(minute["within_error_bound_fraction"] * minute["draws"])
+    for phrase in (
+        f"overshooting up to {100 * corners['overshoot_max']:.1f} %",
+        f"by up to {100 * corners['overshoot_max']:.1f} % on the 16 corners and {100 * draws['overshoot_max']:.1f} %",
+        f"{100 * minute['own_rms_m_median']:.1f} cm in the median and {100 * minute['own_rms_m_max']:.1f} cm on the "
+        f"worst draw (target 0.3 m; 99th percentile {100 * minute['own_rms_m_p99']:.1f} cm)",
+        f"{within} of the {minute['draws']} draws",
+        f"within 2 std of its home in {100 * minute['frame_within_2sigma_fraction']:.2f} %",
+        f"at most {100 * minute['drift_abs_max_m']:.1f} cm over the draws",
+    ):
+        assert phrase in text, phrase
+
