@@ -14,16 +14,16 @@ URLS = {u.get("type", "website"): (u.text or "").strip() for u in MANIFEST.finda
 
 # Each command is both a `ros2 run altitude_lqg <name>` executable and `altitude-lqg <name>`.
 COMMANDS = {
-    "design": "altitude_lqg.design_cli:main",
+    "design": "altitude_lqg.cli.design:main",
     "controller": "altitude_lqg.nodes.controller_node:main",
     "plant_simulator": "altitude_lqg.nodes.simulator_node:main",
     "record": "altitude_lqg.nodes.recorder_node:main",
     "replay": "altitude_lqg.nodes.replay_node:main",
-    "demo": "altitude_lqg.demo:main",
-    "identify": "altitude_lqg.identification_cli:main",
-    "evaluate": "altitude_lqg.evaluation_cli:main",
+    "demo": "altitude_lqg.demo.run:main",
+    "identify": "altitude_lqg.cli.identify:main",
+    "evaluate": "altitude_lqg.cli.evaluate:main",
     "px4_bridge": "altitude_lqg.nodes.px4_bridge_node:main",
-    "report": "altitude_lqg.report_cli:main",
+    "report": "altitude_lqg.cli.report:main",
 }
 
 setup(

@@ -23,3 +23,7 @@ def _version() -> str:
 
 
 __version__ = _version()
+
+from altitude_lqg import _compat  # noqa: E402  (the 0.1.0 module paths, deprecated)
+
+_compat.install()

@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
-from altitude_lqg import design_cli
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.model import PlantParams
+from altitude_lqg.cli import design as design_cli
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 
 def _best_of(fn, repeats: int = 5) -> float:
@@ -78,8 +78,8 @@ def bench_batch(gains, n: int = 1000, steps: int = 2000) -> float:
 def bench_fused_ticks(gains, seconds: float = 20.0) -> tuple[float, float, float]:
     """(p50, p99, max) us of FusedEstimator.submit + tick in hover with all three sources at their rates,
     GPS samples 100 ms late and SLAM 30 ms (the latency-compensated fusion included)."""
-    from altitude_lqg.estimator import EstimatorConfig
-    from altitude_lqg.fused_estimator import FusedEstimator
+    from altitude_lqg.estimators.fused import FusedEstimator
+    from altitude_lqg.estimators.ltr import EstimatorConfig
 
     est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), None)
     est.flight.start_airborne(2.0)

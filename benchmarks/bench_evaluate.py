@@ -14,12 +14,12 @@ import cProfile
 import pstats
 import time
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.evaluation import CONTROLLERS, StepScenario, monte_carlo
-from altitude_lqg.fused_evaluation import FusedScenario
-from altitude_lqg.fused_evaluation import monte_carlo as fused_mc
-from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.evaluation.fused_loop import FusedScenario
+from altitude_lqg.evaluation.fused_loop import monte_carlo as fused_mc
+from altitude_lqg.evaluation.ltr_loop import CONTROLLERS, StepScenario, monte_carlo
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 
 def main() -> None:

@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 
 from nodes_harness import start_pair, window
 
-from altitude_lqg.client import LoopClient
-from altitude_lqg.procs import ProcessSet, ros_env
+from altitude_lqg.core.procs import ProcessSet, ros_env
+from altitude_lqg.demo.client import LoopClient
 
 CORNERS = {
     "heavy": {"m": 2.45, "tau": 0.1192, "zeta": 0.6176, "tmax": 41.9049},

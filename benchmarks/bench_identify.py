@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from altitude_lqg import identification_cli
-from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import ONBOARD_SOURCES as SOURCES
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import ONBOARD_SOURCES as SOURCES
 from altitude_lqg.testing.synthetic_bags import STORAGES, simulate_flights, write_flight_bag
 
 TARGET_S = 10.0

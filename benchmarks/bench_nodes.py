@@ -24,7 +24,7 @@ import threading
 import time
 from pathlib import Path
 
-from altitude_lqg.procs import ProcessSet, ros_args, ros_env
+from altitude_lqg.core.procs import ProcessSet, ros_args, ros_env
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 HOVER_M = 2.0  # the take-off setpoint [m]

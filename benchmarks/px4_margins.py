@@ -16,10 +16,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.fused_design import analyse_flown, flown_margins_at_command_rate
-from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.evaluation.design_search import analyse_flown, flown_margins_at_command_rate
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 PX4_ALONE = (("px4 alone", ("px4",), "px4"),)
 

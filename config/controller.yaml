@@ -1,6 +1,6 @@
 # Defaults of the altitude controller node (`controller`, node altitude_controller); docs/nodes.md
 # documents each. Use: --ros-args --params-file config/controller.yaml (or the launch file).
-# Generated from altitude_lqg/params.py: python -m altitude_lqg.params --write
+# Generated from altitude_lqg/config/params.py: python -m altitude_lqg.config.params --write
 /**:
   ros__parameters:
     gains_file: ""  # gains file written by `design` ('' = design at start-up) [read-only]

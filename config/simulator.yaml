@@ -1,6 +1,6 @@
 # Defaults of the plant simulator node (`plant_simulator`); docs/nodes.md documents each.
 # Use: --ros-args --params-file config/simulator.yaml (or the launch file).
-# Generated from altitude_lqg/params.py: python -m altitude_lqg.params --write
+# Generated from altitude_lqg/config/params.py: python -m altitude_lqg.config.params --write
 /**:
   ros__parameters:
     lockstep: false  # publish /clock and advance one control period per thrust_cmd [read-only]

@@ -34,8 +34,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from altitude_lqg.client import CONTROLLER_NODE, LoopClient, LoopError  # noqa: E402
-from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env  # noqa: E402
+from altitude_lqg.core.procs import NodeProcess, command, ros_args, ros_env  # noqa: E402
+from altitude_lqg.demo.client import CONTROLLER_NODE, LoopClient, LoopError  # noqa: E402
 
 ERROR_PATTERN = re.compile(r"\[(ERROR|FATAL)\]|Traceback|Exception")
 SOURCE_CYCLE = ("slam", "gps", "pressure")

@@ -41,7 +41,7 @@ def procs(tmp_path):
     """The node processes of one test (logs under tmp_path), stopped at its end."""
     from nodes_harness import log_dir
 
-    from altitude_lqg.procs import ProcessSet, ros_env
+    from altitude_lqg.core.procs import ProcessSet, ros_env
 
     ps = ProcessSet(log_dir(tmp_path), env=ros_env())
     try:

@@ -1,6 +1,6 @@
 """A fake PX4 for the bridge tests: the package's plant behind PX4's uXRCE-DDS topics (node `fake_px4`).
 
-Run as its own process with the px4_msgs environment (altitude_lqg.px4_env). What it models of PX4:
+Run as its own process with the px4_msgs environment (altitude_lqg.px4.env). What it models of PX4:
 
 - /fmu/out (with the ``px4_namespace`` prefix): vehicle_local_position_v1 (NED, z = -altitude + noise,
   epv, z resets on request, timestamp_sample ``sample_age_s`` before timestamp) and vehicle_attitude at
@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from altitude_lqg.model import NonlinearPlant, PlantParams
-from altitude_lqg.px4 import (
+from altitude_lqg.plant.model import NonlinearPlant, PlantParams
+from altitude_lqg.px4.bridge import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
     NAVIGATION_STATE_AUTO_LAND,

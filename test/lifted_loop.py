@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.robustness import zoh_plant_ss
+from altitude_lqg.analysis.robustness import zoh_plant_ss
+from altitude_lqg.estimation.digital_controller import DigitalController
 
 
 def fly_lifted_period(

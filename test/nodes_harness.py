@@ -1,6 +1,6 @@
-"""Multi-process closed-loop harness: node processes (via altitude_lqg.procs) for the tests.
+"""Multi-process closed-loop harness: node processes (via altitude_lqg.core.procs) for the tests.
 
-The tests drive the nodes with the package's one ROS client, :class:`altitude_lqg.client.LoopClient`
+The tests drive the nodes with the package's one ROS client, :class:`altitude_lqg.demo.client.LoopClient`
 (records ground truth, controller state, diagnostics and /clock; publishes setpoints, calls the
 parameter services; lockstep runs advanced with the simulator's ``pause_at_s`` so that setpoints and
 source switches take effect at exact simulated times whatever the machine load).
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from altitude_lqg.paths import config_file
-from altitude_lqg.procs import NodeProcess, ProcessSet, ros_args
+from altitude_lqg.core.paths import config_file
+from altitude_lqg.core.procs import NodeProcess, ProcessSet, ros_args
 
 CTL_MODULE = "altitude_lqg.nodes.controller_node"
 SIM_MODULE = "altitude_lqg.nodes.simulator_node"

@@ -32,9 +32,9 @@ import numpy as np
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from altitude_lqg.model import PlantParams
-from altitude_lqg.px4_logs import inverse_thrust_curve, thrust_curve
-from altitude_lqg.sensors import SensorSpec, altitude_to_pressure_pa
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import SensorSpec, altitude_to_pressure_pa
+from altitude_lqg.px4.logs import inverse_thrust_curve, thrust_curve
 from altitude_lqg.testing.synthetic_bags import STORAGES, SyntheticFlight, simulate_flights
 
 MSG_DIR = Path(__file__).parent / "px4_msgs" / "msg"

@@ -25,8 +25,8 @@ import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from altitude_lqg import identification_cli
-from altitude_lqg.model import PlantParams
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.plant.model import PlantParams
 from altitude_lqg.testing.synthetic_bags import climb_descent_reference, simulate_flights, write_flight_bag
 
 TS = get_typestore(Stores.ROS2_JAZZY)

@@ -13,12 +13,12 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from altitude_lqg import identification_cli
-from altitude_lqg.bags import read_topics, resolve_topic
-from altitude_lqg.errors import UserError
-from altitude_lqg.identification import load_flight
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import pressure_altitude_m
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.identification.bags import read_topics, resolve_topic
+from altitude_lqg.identification.identify import load_flight
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import pressure_altitude_m
 from altitude_lqg.testing.synthetic_bags import (
     HOME_ALTITUDE_M,
     SyntheticFlight,

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from altitude_lqg.baseline import PX4AltitudeController, PX4Params, estimator_gain
-from altitude_lqg.design import design
-from altitude_lqg.model import GRAVITY, PlantParams, load_plant
-from altitude_lqg.sensors import SensorSpec
-from altitude_lqg.simulation import simulate
+from altitude_lqg.evaluation.baseline import PX4AltitudeController, PX4Params, estimator_gain
+from altitude_lqg.plant.model import GRAVITY, PlantParams, load_plant
+from altitude_lqg.plant.sensors import SensorSpec
+from altitude_lqg.sim.closed_loop import simulate
+from altitude_lqg.synthesis.design import design
 
 U_HOVER = 0.383
 DT = 1e-3

@@ -59,7 +59,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_every_setup_command_is_checked() -> None:
-    from altitude_lqg.cli import COMMANDS
+    from altitude_lqg.cli.commands import COMMANDS
 
     assert set(EXECUTABLES) == set(COMMANDS) and len(EXECUTABLES) == 10, EXECUTABLES
 

@@ -13,13 +13,8 @@ import numpy as np
 import pytest
 from lifted_loop import fly_lifted_period
 
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import design, sensor_observer_gain
-from altitude_lqg.estimator import DEFAULT_INTEGRATE_ESTIMATE
-from altitude_lqg.fused_analysis import corner_margins, fused_controller_matrices, fused_loop
-from altitude_lqg.fused_design import fused_model
-from altitude_lqg.model import NonlinearPlant, PlantBox, load_plant
-from altitude_lqg.robustness import (
+from altitude_lqg.analysis.fused_loop import corner_margins, fused_controller_matrices, fused_loop
+from altitude_lqg.analysis.robustness import (
     _monodromy,
     analyse,
     analyse_command_rate,
@@ -32,7 +27,12 @@ from altitude_lqg.robustness import (
     margins_from_closed_loop,
     zoh_plant_ss,
 )
-from altitude_lqg.sensors import DEFAULT_SENSORS
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.estimators.ltr import DEFAULT_INTEGRATE_ESTIMATE
+from altitude_lqg.evaluation.design_search import fused_model
+from altitude_lqg.plant.model import NonlinearPlant, PlantBox, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.synthesis.design import design, sensor_observer_gain
 
 # measured (docs/px4.md): worst phase margin over the bridge's phases [deg], default design
 MEASURED_PM_DEG = {

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import DigitalGains, design
-from altitude_lqg.model import NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.plant.model import NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.synthesis.design import DigitalGains, design
 
 
 @pytest.fixture(scope="module")

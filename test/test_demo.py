@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from altitude_lqg.demo import MARKER, main, make_scenario, prepare_out
-from altitude_lqg.errors import UserError
-from altitude_lqg.flight_log import FlightData, FlightLog, Series, analyse, command_limits, step_figures
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.demo.flight_log import FlightData, FlightLog, Series, analyse, command_limits, step_figures
+from altitude_lqg.demo.run import MARKER, main, make_scenario, prepare_out
 
 # measured: the 1 m step of `demo --short --lockstep` (nominal plant, seed 0; deterministic), the README's
 # demo row. Re-measure with `altitude-lqg demo --short` (summary.json, figures.step) when the loop changes.
@@ -58,8 +58,8 @@ def test_command_figures_only_of_a_complete_series() -> None:
     """A recorder that fell behind under load (seen in CI-like contention: 1039 of 12000 commands lost, and
     bursts stamped with one clock tick) leaves no series to take a step or a spectrum of: None, not a crash
     (the median period was 0: ZeroDivisionError) nor a step across a gap."""
-    from altitude_lqg.command_quality import command_quality
-    from altitude_lqg.flight_log import _command_figures
+    from altitude_lqg.analysis.command_quality import command_quality
+    from altitude_lqg.demo.flight_log import _command_figures
 
     t = np.arange(0.0, 2.0, 0.001)
     u = 0.4 + 0.01 * np.sin(2 * np.pi * 0.5 * t)
@@ -73,7 +73,7 @@ def test_command_figures_only_of_a_complete_series() -> None:
 
 
 def test_setpoint_held_between_messages() -> None:
-    from altitude_lqg.flight_log import _held
+    from altitude_lqg.demo.flight_log import _held
 
     held = _held(Series(np.array([1.0, 5.0]), np.array([0.0, 2.0])), 2.0, 8.0)
     assert list(held.t) == [2.0, 5.0, 8.0] and list(held.y) == [0.0, 2.0, 2.0]
@@ -221,7 +221,7 @@ def test_failures_are_one_line_and_nonzero(
     """A node that dies, or a simulator that never publishes: exit 1, one line, no process left behind."""
     import sys
 
-    import altitude_lqg.demo as demo
+    import altitude_lqg.demo.run as demo
 
     real_command = demo.command
     fakes = {
@@ -263,8 +263,8 @@ def test_real_time_flight_meets_the_command_quality_targets(tmp_path: Path) -> N
     2 m, a 5 m step, the reference moved to SLAM. The take-off and the step overshoot <= 5 % with no command
     at an in-flight limit while airborne; in hover the command's std is <= 0.02 on the barometer and <= 0.01 on
     SLAM, its largest step <= 0.02. What `demo --realtime` shows (README), in a shorter flight."""
-    from altitude_lqg import demo
-    from altitude_lqg.flight_log import read_flight
+    from altitude_lqg.demo import run as demo
+    from altitude_lqg.demo.flight_log import read_flight
 
     sc = demo.Scenario(
         takeoff_s=0.5,

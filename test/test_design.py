@@ -7,10 +7,10 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from altitude_lqg.design import DesignWeights, design, design_continuous, digital_gains, observer_gain
-from altitude_lqg.errors import UserError
-from altitude_lqg.model import PlantParams, load_plant
-from altitude_lqg.robustness import digital_controller_ss, response
+from altitude_lqg.analysis.robustness import digital_controller_ss, response
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.plant.model import PlantParams, load_plant
+from altitude_lqg.synthesis.design import DesignWeights, design, design_continuous, digital_gains, observer_gain
 
 # Table 1 nominal, typed in again from the paper rather than taken from model.py
 M, TAU, ZETA, TMAX = 1.7, 0.0487, 0.4286, 43.5417

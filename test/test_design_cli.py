@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from altitude_lqg import design_cli, fused_gusts
-from altitude_lqg.cli_common import exit_code
-from altitude_lqg.gains_io import load_gains_file
-from altitude_lqg.model import load_plant
-from altitude_lqg.robustness import analyse
+from altitude_lqg.analysis.robustness import analyse
+from altitude_lqg.cli import design as design_cli
+from altitude_lqg.core.cli_common import exit_code
+from altitude_lqg.evaluation import gusts as fused_gusts
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.synthesis.gains_io import load_gains_file
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results.json"
 
@@ -158,7 +159,7 @@ def test_text_report_names_every_bound(paper_run):
 
 
 def test_figures_are_written(paper_run, tmp_path):
-    from altitude_lqg.design_figures import write_figures
+    from altitude_lqg.evaluation.design_figures import write_figures
 
     g = load_gains_file(paper_run[2] / "gains.yaml")
     paths = write_figures(g, load_plant(), tmp_path)

@@ -31,7 +31,7 @@ def test_derivation_page_covers_what_the_docstrings_rely_on():
     text = (ROOT / "docs" / "derivation.md").read_text()
     for heading in ("Model", "Continuous LQG/LTR design", "Discretisation", "Robustness bounds", "identifiability"):
         assert re.search(rf"^## \d\. .*{heading}", text, re.M | re.I), heading
-    for module in ("design.py", "robustness.py", "identification.py"):
+    for module in ("synthesis/design.py", "analysis/robustness.py", "identification/identify.py"):
         assert "docs/derivation.md" in (ROOT / "altitude_lqg" / module).read_text(), module
 
 
@@ -83,8 +83,8 @@ def test_docs_evaluation_holds_what_the_documented_evaluate_command_writes(tmp_p
     import shlex
     from types import SimpleNamespace
 
-    from altitude_lqg import evaluation_cli, evaluation_figures
-
+    from altitude_lqg.cli import evaluate as evaluation_cli
+    from altitude_lqg.evaluation import figures as evaluation_figures
     doc = (ROOT / "docs" / "results-evaluation.md").read_text()
     (cmd,) = [ln.split("#")[0] for ln in doc.splitlines() if "evaluate" in ln and "--out docs/evaluation" in ln]
     argv = shlex.split(cmd)

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from altitude_lqg.design import FUSED_WEIGHTS, _van_loan, design, design_continuous
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
-from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
-from altitude_lqg.fusion import V, Z
-from altitude_lqg.model import PlantParams
+from altitude_lqg.estimation.fusion_filter import V, Z
+from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, _van_loan, design, design_continuous
 
 GAINS = design(PlantParams(), rate_hz=1000.0)
 

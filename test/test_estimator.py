@@ -7,18 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.design import design
-from altitude_lqg.errors import UserError
-from altitude_lqg.estimator import (
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimators.ltr import (
     AltitudeEstimator,
     EstimatorConfig,
     GpsConverter,
     PressureConverter,
     SlamConverter,
 )
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.vehicle import SimulatedVehicle
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.sim.vehicle import SimulatedVehicle
+from altitude_lqg.synthesis.design import design
 
 DT = 1e-3
 
@@ -240,8 +240,8 @@ def test_gps_offset_is_a_running_mean(gains):
 
 def test_gains_file_given_as_params_file_overrides(gains):
     """The controller node flies a gains file passed with --params-file (its flattened parameter overrides)."""
-    from altitude_lqg.gains_io import gains_to_dict
     from altitude_lqg.nodes.controller_config import gains_from_overrides, load_gains
+    from altitude_lqg.synthesis.gains_io import gains_to_dict
 
     def flatten(d, prefix=""):
         out = {}
@@ -276,7 +276,7 @@ def test_gains_file_prefilter_is_flown_unless_overridden():
     """reference_time_constant_s = -1 (default) flies the prefilter `design --search` stored in the gains."""
     import dataclasses
 
-    from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
+    from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
 
     gains = dataclasses.replace(design(PlantParams()), ref_time_constant_s=1.0)
     dt = gains.dt
@@ -293,7 +293,7 @@ def test_heavy_corner_climbs_without_blaming_its_sensors(gains, z0, setpoint):
     less than the observer's model and starts below its trim, so innovations reach 0.6-0.8 m (15 sigma).
     Every sensor sees that alike, so the cross-check must keep healthy sensors from being faulted (before
     it: 4-11 fallbacks, the vehicle landed or flew 1.4 m off its frame)."""
-    from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
+    from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
 
     heavy = PlantParams(m=2.45, tau=0.1192, zeta=0.6176, tmax=41.9049)
     est = AltitudeEstimator(gains, EstimatorConfig(sensor_source="pressure"))
@@ -339,8 +339,8 @@ def test_a_heavy_vehicle_on_one_precise_source_takes_off_and_keeps_its_estimate(
     estimate is re-synchronised to the measurement (accepting one sample again left it 8.6 m up while
     the vehicle sat on the ground). The paper's slow observer still lets it drift: measured, each
     resync moves it by 0.3-0.7 m, which is issue 9's case for the fused estimator."""
-    from altitude_lqg.model import NonlinearPlant, load_plant
-    from altitude_lqg.sensors import AltitudeSensorModel
+    from altitude_lqg.plant.model import NonlinearPlant, load_plant
+    from altitude_lqg.plant.sensors import AltitudeSensorModel
 
     heavy = load_plant().corners()[12]
     est = make(gains, sensor_source="slam", source_priority=("slam",))

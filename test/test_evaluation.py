@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from altitude_lqg.cli_common import exit_code
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import design
-from altitude_lqg.evaluation import (
+from altitude_lqg.cli.evaluate import main
+from altitude_lqg.core.cli_common import exit_code
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.evaluation.ltr_loop import (
     StepMetrics,
     StepScenario,
     aggregate,
@@ -20,10 +20,10 @@ from altitude_lqg.evaluation import (
     monte_carlo,
     step_metrics,
 )
-from altitude_lqg.evaluation_cli import main
-from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.simulation import SimResult, simulate
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.sim.closed_loop import SimResult, simulate
+from altitude_lqg.synthesis.design import design
 
 # a short flight keeps the test cheap: take-off to 1 m, step to 2 m at 2.5 s, end at 5 s
 SHORT = StepScenario(step_time_s=2.5, duration_s=5.0, hover_window_s=(1.5, 2.5), stable_window_s=1.5)

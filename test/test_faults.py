@@ -3,7 +3,7 @@
 The loop is the lockstep loop of the nodes without the transport: the simulator's
 :class:`SimulatedVehicle` (nonlinear plant, three sensors with noise, latency, drift) with a
 :class:`~altitude_lqg.testing.faults.FaultInjector` on its sensor hooks, the controller node's converters
-and :class:`~altitude_lqg.estimator.AltitudeEstimator` (validation, innovation gating, fallback).
+and :class:`~altitude_lqg.estimators.ltr.AltitudeEstimator` (validation, innovation gating, fallback).
 
 Every scenario is flown twice with the same noise seeds, without and with the fault, so the
 "altitude deviation" printed is the fault's own effect: max |z_fault - z_clean| after the fault.
@@ -20,15 +20,21 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, DigitalGains, design
-from altitude_lqg.errors import UserError
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
-from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES, SOURCES
-from altitude_lqg.simulation import SimResult, simulate_fused
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.estimators.ltr import (
+    AltitudeEstimator,
+    EstimatorConfig,
+    GpsConverter,
+    PressureConverter,
+    SlamConverter,
+)
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, ONBOARD_SOURCES, SOURCES
+from altitude_lqg.sim.closed_loop import SimResult, simulate_fused
+from altitude_lqg.sim.vehicle import SimulatedVehicle
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, DigitalGains, design
 from altitude_lqg.testing.faults import Fault, FaultInjector
-from altitude_lqg.vehicle import SimulatedVehicle
 
 HOME_M = 350.0
 DT = 1e-3

@@ -4,13 +4,13 @@ present (the controller's defaults): 5 m steps up and down, and a landing from a
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.errors import UserError
-from altitude_lqg.flight import FLIGHT, LANDED, FlightLimits
-from altitude_lqg.fused_evaluation import arrival_time, first_time, settle_time
-from altitude_lqg.model import load_plant
-from altitude_lqg.simulation import simulate_fused
-from altitude_lqg.trajectory import TrajectoryLimits
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.evaluation.fused_loop import arrival_time, first_time, settle_time
+from altitude_lqg.flight.controller import FLIGHT, LANDED, FlightLimits
+from altitude_lqg.flight.trajectory import TrajectoryLimits
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.sim.closed_loop import simulate_fused
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 BOX = load_plant()
 CORNERS = BOX.corners()
@@ -169,9 +169,9 @@ def test_gps_alone_takes_off_once_its_home_is_known(gains, sources) -> None:
 def test_the_take_off_climbs_at_its_own_acceleration_and_the_steps_at_the_trajectorys(gains) -> None:
     """The take-off trajectory accelerates at most at ``takeoff_accel_mps2`` until its plan arrives; a
     later step has the trajectory's full acceleration (``max_accel_mps2``); never above the trajectory's."""
-    from altitude_lqg.flight import FlightController
-    from altitude_lqg.fusion import FusedFilter, FusionModel
-    from altitude_lqg.simulation import default_fusion_noise
+    from altitude_lqg.estimation.fusion_filter import FusedFilter, FusionModel
+    from altitude_lqg.flight.controller import FlightController
+    from altitude_lqg.sim.closed_loop import default_fusion_noise
 
     model = FusionModel(gains.plant, gains.dt, default_fusion_noise())
     traj = TrajectoryLimits()
@@ -196,7 +196,7 @@ def test_the_braking_curve_takes_off_within_4_s_and_what_it_costs(gains) -> None
     instead of its linear law's tail. Take-off to 2 m, every source fused, 16 corners: the true altitude within
     5 cm of 2 m at most 3.4 s after the setpoint (issue 24's 4 s; the default's linear law: 5.1-6.0 s), but the
     heaviest corners' take-off reaches the in-flight maximum (why it is not the default)."""
-    from altitude_lqg.trajectory import TrajectoryLimits
+    from altitude_lqg.flight.trajectory import TrajectoryLimits
 
     def flown(trajectory: TrajectoryLimits):
         res = simulate_fused(BOX.corners(), gains, 12.0, lambda t: 2.0 if t >= 1.0 else 0.0, seed=0, record_every=5,

@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.disturbance_adaptation import AdaptationSettings
-from altitude_lqg.fused_analysis import command_noise_std, corner_margins, flown_margins, fused_loop, gain_ratio
-from altitude_lqg.fused_design import (
+from altitude_lqg.analysis.fused_loop import command_noise_std, corner_margins, flown_margins, fused_loop, gain_ratio
+from altitude_lqg.analysis.robustness import analyse
+from altitude_lqg.estimation.disturbance_adaptation import AdaptationSettings
+from altitude_lqg.estimators.fused import FusedSettings
+from altitude_lqg.evaluation.design_search import (
     COMMAND_STD_TARGETS,
     MIN_GAIN_MARGIN_DB,
     MIN_PHASE_MARGIN_DEG,
@@ -17,11 +18,10 @@ from altitude_lqg.fused_design import (
     fused_model,
     search,
 )
-from altitude_lqg.fused_estimator import FusedSettings
-from altitude_lqg.model import load_plant
-from altitude_lqg.robustness import analyse
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.simulation import simulate_fused
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.sim.closed_loop import simulate_fused
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 BOX = load_plant()
 
@@ -130,8 +130,8 @@ def test_the_margins_with_latency_agree_with_the_eigenvalues_of_the_delay_states
     against ``margins_from_closed_loop`` on the same loop with SLAM's 30 ms as 30 delay states (69 in all),
     on the heaviest slow-motor corner, and the stability test on both sides of each gain margin. Measured:
     +8.95 / -33.23 dB, 33.89 deg both ways (43.2 -> 41.6 deg on the nominal: the latency's cost)."""
-    from altitude_lqg.fused_analysis import _loop_function, _stable, frequency_grid_rad_s, sample_ages
-    from altitude_lqg.robustness import loop_closed_matrix, margins_from_closed_loop
+    from altitude_lqg.analysis.fused_loop import _loop_function, _stable, frequency_grid_rad_s, sample_ages
+    from altitude_lqg.analysis.robustness import loop_closed_matrix, margins_from_closed_loop
 
     model = fused_model(gains)
     ages = sample_ages(model, ("slam",))
@@ -167,7 +167,7 @@ def test_linear_command_noise_and_trim_match_the_simulated_hover(gains, source, 
     same on every run): pressure 0.00663 / 0.00988 simulated against 0.00667 / 0.00997 predicted (-0.7 /
     -0.9 %), SLAM 0.00743 / 0.01133 against 0.00737 / 0.01116 (+0.8 / +1.5 %; without the latency the
     prediction is 0.00717 / 0.01084, +3.6 / +4.5 %); the mean command within 0.014 % of m g / Tmax."""
-    from altitude_lqg.fused_analysis import sample_ages
+    from altitude_lqg.analysis.fused_loop import sample_ages
 
     model = fused_model(gains)
     heavy = max(BOX.corners(), key=lambda p: gain_ratio(gains, p))
@@ -204,8 +204,8 @@ def test_the_linear_loop_with_latency_predicts_the_simulated_response_to_a_wind_
     import control
     import scipy.signal
 
-    from altitude_lqg.fused_analysis import fused_controller_matrices, sample_ages
-    from altitude_lqg.model import linear_plant
+    from altitude_lqg.analysis.fused_loop import fused_controller_matrices, sample_ages
+    from altitude_lqg.plant.model import linear_plant
 
     w0, t0, end = 0.5, 10.0, 16.0
     model = fused_model(gains)
@@ -256,8 +256,8 @@ def test_the_precise_position_weight_trades_command_noise_for_gust_peaks(gains) 
     does most of the work, the weight matters most for the small gusts, docs/nodes.md)."""
     import dataclasses
 
-    from altitude_lqg.evaluation import GustBatch
-    from altitude_lqg.wind import Gust
+    from altitude_lqg.evaluation.ltr_loop import GustBatch
+    from altitude_lqg.plant.wind import Gust
 
     figures = {}
     for q in (3.0, 30.0):

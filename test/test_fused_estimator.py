@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.estimator import EstimatorConfig
-from altitude_lqg.fused_estimator import FusedEstimator
-from altitude_lqg.model import NonlinearPlant, PlantParams, load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.estimators.fused import FusedEstimator
+from altitude_lqg.estimators.ltr import EstimatorConfig
+from altitude_lqg.plant.model import NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 DT = 1e-3
 WEIGHTS = FUSED_WEIGHTS
@@ -73,7 +73,7 @@ def test_idles_on_the_ground_until_the_frame_zero_is_averaged(gains):
 
 def test_a_start_in_the_air_hovers_there_until_a_setpoint_arrives(gains):
     """initial_altitude_m: in flight from the first tick, at that altitude, with no setpoint (0 would land)."""
-    from altitude_lqg.fused_estimator import FusedSettings
+    from altitude_lqg.estimators.fused import FusedSettings
 
     est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), FusedSettings(initial_altitude_m=2.0))
     f = Flight(BOX.nominal, est)
@@ -92,7 +92,7 @@ def test_a_start_in_the_air_waits_for_its_first_sample_without_moving_the_frame(
     two-host flight). Nothing is lost yet, so no failsafe: the state and the hover command are held, and the
     first samples anchor the frame where the vehicle is (a dead-reckoned descent meanwhile put the frame
     0.9 m off)."""
-    from altitude_lqg.fused_estimator import FusedSettings
+    from altitude_lqg.estimators.fused import FusedSettings
 
     est = FusedEstimator(gains, EstimatorConfig(sensor_source="pressure"), FusedSettings(initial_altitude_m=2.0))
     for k in range(3000):  # 3 s without any sample
@@ -222,7 +222,7 @@ def test_px4_samples_are_gated_with_their_own_variance(gains) -> None:
 
 
 def test_a_malformed_px4_variance_is_a_counted_rejection(gains) -> None:
-    from altitude_lqg.sensors import px4_std_reason
+    from altitude_lqg.plant.sensors import px4_std_reason
 
     assert [px4_std_reason(v) for v in (1e-4, 0.0, math.nan, math.inf, -1e-6, 1e9)] == [
         None, None, "non_finite", "non_finite", "out_of_range", "out_of_range"
@@ -317,7 +317,7 @@ def test_each_precise_source_alone_on_every_corner(gains, source) -> None:
 def test_gps_alone_holds_every_corner_for_a_minute(gains) -> None:
     """Issue 9's GPS-alone target offline (barometer and SLAM absent; GPS's altitude and Doppler velocity):
     take-off to 2 m, then 60 s of hover from 5 s after the take-off trajectory, on the 16 corners."""
-    from altitude_lqg.fused_evaluation import FusedScenario, arrival_time, fly
+    from altitude_lqg.evaluation.fused_loop import FusedScenario, arrival_time, fly
 
     sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=90.0)
     res = fly(BOX.corners(), gains, ("gps",), "gps", 0, sc)
@@ -343,7 +343,7 @@ def test_a_minute_of_hover_keeps_the_estimate_on_the_truth_on_every_corner(gains
     """Issue 9: every source fused, the barometer, SLAM or GPS the reference, 60 s of hover from 5 s after
     the take-off trajectory on the 16 corners: estimate minus truth (frame error included) <= 5 cm RMS,
     and no drift (the hover's last 10 s against its first)."""
-    from altitude_lqg.fused_evaluation import FusedScenario, arrival_time, fly
+    from altitude_lqg.evaluation.fused_loop import FusedScenario, arrival_time, fly
 
     sc = FusedScenario(step_s=1e9, land_s=1e9, duration_s=80.0)
     measured = {"pressure": (0.0110, 0.0137), "slam": (0.0055, 0.0074), "gps": (0.0086, 0.0076)}

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.fused_evaluation import (
+from altitude_lqg.evaluation.fused_loop import (
     LOST_ALTITUDE_M,
     STEPS_5M,
     FusedScenario,
@@ -15,7 +15,7 @@ from altitude_lqg.fused_evaluation import (
     hover_scenario,
     summarise_hover,
 )
-from altitude_lqg.simulation import SimResult
+from altitude_lqg.sim.closed_loop import SimResult
 
 
 def _hover_run(z: np.ndarray, t: np.ndarray, arrive_s: np.ndarray, frame_std: float) -> SimResult:
@@ -72,7 +72,7 @@ def test_a_step_down_holds_the_step_up_until_it() -> None:
 
 def test_cli_hover_of_gps_alone_writes_its_criteria(tmp_path, capsys) -> None:
     """``evaluate --estimator fused --source gps --sources gps --hover-s S``: the long hover's summary."""
-    from altitude_lqg.evaluation_cli import main
+    from altitude_lqg.cli.evaluate import main
 
     out = tmp_path / "ev"
     argv = ["--estimator", "fused", "--source", "gps", "--sources", "gps", "--hover-s", "10", "--draws", "0"]
@@ -96,7 +96,7 @@ def test_cli_hover_of_gps_alone_writes_its_criteria(tmp_path, capsys) -> None:
     ],
 )
 def test_cli_bad_hover_input_is_one_line_and_exit_2(argv, fragment, capsys, tmp_path) -> None:
-    from altitude_lqg.evaluation_cli import main
+    from altitude_lqg.cli.evaluate import main
 
     assert main([*argv, "--draws", "0", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err

@@ -13,9 +13,9 @@ import functools
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, DigitalGains, design
-from altitude_lqg.model import PlantParams, load_plant
-from altitude_lqg.simulation import SimResult, simulate_fused
+from altitude_lqg.plant.model import PlantParams, load_plant
+from altitude_lqg.sim.closed_loop import SimResult, simulate_fused
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, DigitalGains, design
 
 BOX = load_plant()
 PLANTS: list[PlantParams] = [BOX.nominal, *BOX.corners()]
@@ -164,9 +164,9 @@ def test_a_sample_older_than_the_latency_buffer_is_refused_and_counted() -> None
     """The buffer holds ``max_measurement_age_s`` (here 2 s, at most fusion.MAX_BUFFER_S): a 1.9 s old sample is
     fused at its stamp; one older than the buffer (the validator's age limit set beyond it: 20 s) is refused
     as ``stale``, never fused as a newer one."""
-    from altitude_lqg.estimator import EstimatorConfig
-    from altitude_lqg.fused_estimator import FusedEstimator
-    from altitude_lqg.fusion import MAX_BUFFER_S
+    from altitude_lqg.estimation.fusion_filter import MAX_BUFFER_S
+    from altitude_lqg.estimators.fused import FusedEstimator
+    from altitude_lqg.estimators.ltr import EstimatorConfig
 
     est = FusedEstimator(gains(), EstimatorConfig(max_measurement_age_s=2.0))
     assert est.model.max_age_ticks == 2000
@@ -184,8 +184,8 @@ def test_a_command_held_at_the_floor_in_the_air_does_not_land() -> None:
     """Landing from 2 m while something holds the vehicle up (the samples keep reading 2 m: the command sinks
     to the floor and stays there): the staged detector needs low height, no vertical speed and no vertical
     movement as well as the floor, so it never declares touchdown; the same landing on the ground lands."""
-    from altitude_lqg.estimator import EstimatorConfig
-    from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
+    from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+    from altitude_lqg.estimators.ltr import EstimatorConfig
 
     est = FusedEstimator(gains(), EstimatorConfig(sensor_source="slam", source_priority=("slam",)),
                          FusedSettings(initial_altitude_m=2.0))

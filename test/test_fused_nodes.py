@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from nodes_harness import start_pair, window
 
-from altitude_lqg.client import LoopClient
+from altitude_lqg.demo.client import LoopClient
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.design import DesignWeights, design
-from altitude_lqg.flight import FLIGHT, LANDED
-from altitude_lqg.fusion import FusedFilter, FusionModel
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.simulation import default_fusion_noise, simulate_fused
+from altitude_lqg.estimation.fusion_filter import FusedFilter, FusionModel
+from altitude_lqg.flight.controller import FLIGHT, LANDED
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.sim.closed_loop import default_fusion_noise, simulate_fused
+from altitude_lqg.synthesis.design import DesignWeights, design
 
 DT = 1e-3
 SEARCH_WEIGHTS = DesignWeights(q_z=1, q_v=1e-3, q_t=2.4e-5, q_i=0.255, r=1, mu=1e-4)
@@ -163,7 +163,7 @@ def test_a_late_velocity_sample_is_compared_with_the_estimate_at_its_stamp(model
     """A velocity sample ``age`` ticks old meets the estimate of then, extrapolated back over the commands
     applied since (its innovation is zero if it reads what the estimate was), and fusing true speeds
     converges on them."""
-    from altitude_lqg.errors import UserError
+    from altitude_lqg.core.errors import UserError
 
     f = FusedFilter(model, "gps")
     f.set_landed(False)
@@ -212,8 +212,8 @@ def test_the_filters_covariance_converges_to_scipys_discrete_riccati_solution() 
     samples (4e-5 after 500: the trim state's slow convergence)."""
     import scipy.linalg
 
-    from altitude_lqg.design import FUSED_WEIGHTS
-    from altitude_lqg.fusion import MOTION
+    from altitude_lqg.estimation.fusion_filter import MOTION
+    from altitude_lqg.synthesis.design import FUSED_WEIGHTS
 
     gains = design(PlantParams(), FUSED_WEIGHTS, 1000.0)
     model = FusionModel(gains.plant, gains.dt, default_fusion_noise())

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from nodes_harness import log_dir, start_pair, window
 
-from altitude_lqg.client import LoopClient
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.evaluation import PRE_WINDOW_S, GustBatch
-from altitude_lqg.model import load_plant
-from altitude_lqg.procs import ProcessSet, ros_env
-from altitude_lqg.simulation import simulate_fused
-from altitude_lqg.wind import Gust
+from altitude_lqg.core.procs import ProcessSet, ros_env
+from altitude_lqg.demo.client import LoopClient
+from altitude_lqg.evaluation.ltr_loop import PRE_WINDOW_S, GustBatch
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.wind import Gust
+from altitude_lqg.sim.closed_loop import simulate_fused
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -14,9 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg import identification_cli
-from altitude_lqg.design import design
-from altitude_lqg.identification import (
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.identification.identify import (
     FlightData,
     _Problem,
     estimate_noise_std,
@@ -24,8 +23,9 @@ from altitude_lqg.identification import (
     load_flight,
     regularise_command_times,
 )
-from altitude_lqg.model import PlantParams, load_plant
-from altitude_lqg.sensors import ONBOARD_SOURCES as SOURCES
+from altitude_lqg.plant.model import PlantParams, load_plant
+from altitude_lqg.plant.sensors import ONBOARD_SOURCES as SOURCES
+from altitude_lqg.synthesis.design import design
 from altitude_lqg.testing.synthetic_bags import simulate_flights, write_flight_bag
 
 # inside the Table 1 box; outside it (every parameter); inside with a lag too short for 50 Hz baro

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from altitude_lqg.model import load_plant
+from altitude_lqg.plant.model import load_plant
 from altitude_lqg.testing.synthetic_bags import interval_coverage
 
 PLANTS = 24

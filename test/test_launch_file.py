@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from altitude_lqg import params
-from altitude_lqg.cli import COMMANDS
+from altitude_lqg.cli.commands import COMMANDS
+from altitude_lqg.config import params
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH_FILE = ROOT / "launch" / "sim.launch.py"
@@ -209,7 +209,7 @@ def test_launch_file_is_installed(description) -> None:
 @pytest.mark.ros
 def test_nodes_accept_the_launch_parameters(description, tmp_path: Path) -> None:
     """Start both nodes the way `ros2 launch` would: parameters file, then the overrides."""
-    from altitude_lqg.procs import ProcessSet, command, ros_args
+    from altitude_lqg.core.procs import ProcessSet, command, ros_args
 
     desc, mods = description
     # a user's parameters file with a section per node, and a log level, as `ros2 launch` passes them

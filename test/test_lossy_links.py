@@ -11,12 +11,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
-from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import DEFAULT_SENSORS
-from altitude_lqg.vehicle import SimulatedVehicle
+from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.estimators.ltr import (
+    AltitudeEstimator,
+    EstimatorConfig,
+    GpsConverter,
+    PressureConverter,
+    SlamConverter,
+)
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS
+from altitude_lqg.sim.vehicle import SimulatedVehicle
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 DT = 1e-3
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from nodes_harness import CTL_MODULE, SIM_MODULE, log_dir, logs, node_argv, start_pair, window
 
-from altitude_lqg.client import LoopClient
-from altitude_lqg.procs import ProcessSet, ros_env
+from altitude_lqg.core.procs import ProcessSet, ros_env
+from altitude_lqg.demo.client import LoopClient
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from altitude_lqg import params
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
-from altitude_lqg.model import NonlinearPlant, load_plant
+from altitude_lqg.config import params
+from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
 from altitude_lqg.nodes.controller_config import config_from
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel
+from altitude_lqg.plant.model import NonlinearPlant, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, AltitudeSensorModel
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 DT = 1e-3
 BOX = load_plant()

@@ -17,8 +17,8 @@ import time
 
 import pytest
 
-from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env
-from altitude_lqg.sensors import SOURCES
+from altitude_lqg.core.procs import NodeProcess, command, ros_args, ros_env
+from altitude_lqg.plant.sensors import SOURCES
 
 pytestmark = pytest.mark.ros
 

@@ -1,4 +1,4 @@
-"""The parameter spec (altitude_lqg/params.py) is the one definition: generated files, running nodes and
+"""The parameter spec (altitude_lqg/config/params.py) is the one definition: generated files, running nodes and
 the core's own checks agree with it.
 
 ROS-free: config/*.yaml and docs/nodes.md are what the generator writes; parameters that set one core
@@ -19,15 +19,15 @@ from pathlib import Path
 import pytest
 import yaml
 
-from altitude_lqg import params
-from altitude_lqg.design import design
-from altitude_lqg.errors import UserError
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, SourceSettings, default_sources
-from altitude_lqg.model import PlantParams
+from altitude_lqg.config import params
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.paths import config_file
+from altitude_lqg.core.procs import NodeProcess, command, ros_args, ros_env
+from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig, SourceSettings, default_sources
 from altitude_lqg.nodes.controller_config import config_from
-from altitude_lqg.paths import config_file
-from altitude_lqg.procs import NodeProcess, command, ros_args, ros_env
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec
+from altitude_lqg.synthesis.design import design
 
 ROOT = Path(__file__).resolve().parent.parent
 GAINS = design(PlantParams(), rate_hz=1000.0)
@@ -36,7 +36,7 @@ GAINS = design(PlantParams(), rate_hz=1000.0)
 @pytest.mark.smoke
 def test_generated_files_are_up_to_date():
     for path, text in params.generated_files(ROOT).items():
-        assert path.read_text() == text, f"{path} is out of date: python -m altitude_lqg.params --write"
+        assert path.read_text() == text, f"{path} is out of date: python -m altitude_lqg.config.params --write"
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -66,9 +66,9 @@ def test_parameters_that_set_one_core_field_have_one_rule():
     assert by_field, "no parameter names a core field"
     assert {f: r for f, r in by_field.items() if len(r) > 1} == {}
     # every named field exists on its class
-    from altitude_lqg.flight import FlightLimits
-    from altitude_lqg.fused_estimator import FusedSettings
-    from altitude_lqg.trajectory import TrajectoryLimits
+    from altitude_lqg.estimators.fused import FusedSettings
+    from altitude_lqg.flight.controller import FlightLimits
+    from altitude_lqg.flight.trajectory import TrajectoryLimits
 
     classes = {
         "EstimatorConfig": EstimatorConfig,
@@ -78,8 +78,8 @@ def test_parameters_that_set_one_core_field_have_one_rule():
         "TrajectoryLimits": TrajectoryLimits,
         "FlightLimits": FlightLimits,
     }
-    from altitude_lqg.disturbance_adaptation import AdaptationSettings
-    from altitude_lqg.fusion import SCHEDULE_CLASSES, ForceModel
+    from altitude_lqg.estimation.disturbance_adaptation import AdaptationSettings
+    from altitude_lqg.estimation.fusion_filter import SCHEDULE_CLASSES, ForceModel
 
     classes["AdaptationSettings"] = AdaptationSettings
     for f in by_field:

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from altitude_lqg import design_cli, identification_cli
-from altitude_lqg.gains_io import load_gains_file
-from altitude_lqg.model import load_plant
+from altitude_lqg.cli import design as design_cli
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.synthesis.gains_io import load_gains_file
 
 SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, and it takes off
 
@@ -30,8 +31,8 @@ SEED = 8  # m 1.91 kg, tau 0.118 s, zeta 0.36 kg/s, Tmax 44.5 N: non-nominal, an
 # lost commands and identify found the flight split into stretches too short to fit (a clean CI run)
 @pytest.mark.realtime
 def test_record_identify_design_fly(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from altitude_lqg import demo
-    from altitude_lqg.vehicle import plant_from
+    from altitude_lqg.demo import run as demo
+    from altitude_lqg.sim.vehicle import plant_from
 
     truth = plant_from("", "random", SEED, {})
     scenario = demo.Scenario(

@@ -30,14 +30,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 
-from altitude_lqg import estimator as est
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import FUSED_WEIGHTS, DigitalGains, design, design_continuous, observer_gain
-from altitude_lqg.errors import UserError
-from altitude_lqg.fused_estimator import FusedEstimator, FusedSettings
-from altitude_lqg.model import PARAMETER_NAMES, NonlinearPlant, PlantParams, load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, altitude_to_pressure_pa
-from altitude_lqg.simulation import simulate, step_reference
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.estimators import ltr as est
+from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.plant.model import PARAMETER_NAMES, NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, altitude_to_pressure_pa
+from altitude_lqg.sim.closed_loop import simulate, step_reference
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, DigitalGains, design, design_continuous, observer_gain
 
 EXAMPLES = int(os.environ.get("ALTITUDE_LQG_EXAMPLES", "50"))
 DERANDOMIZE = os.environ.get("ALTITUDE_LQG_FUZZ_RANDOM", "0") != "1"

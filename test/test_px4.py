@@ -1,4 +1,4 @@
-"""altitude_lqg.px4 and px4_lockstep without ROS: thrust curve, attitude, PX4 clock mapping, resets, local
+"""altitude_lqg.px4.bridge and px4_lockstep without ROS: thrust curve, attitude, PX4 clock mapping, resets, local
 position input, hold, offboard handshake, lockstep relay."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.px4 import (
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.px4.bridge import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
     BRIDGE_PARAMETERS,
@@ -31,9 +31,9 @@ from altitude_lqg.px4 import (
     tilt_cosine,
     yaw_of,
 )
-from altitude_lqg.px4_link import LinkConfig, OffboardLink, YawLatch
-from altitude_lqg.px4_lockstep import MAX_START_RESENDS, LockstepRelay, Watchdog
-from altitude_lqg.px4_time import Px4ClockMapper
+from altitude_lqg.px4.clock import Px4ClockMapper
+from altitude_lqg.px4.link import LinkConfig, OffboardLink, YawLatch
+from altitude_lqg.px4.lockstep import MAX_START_RESENDS, LockstepRelay, Watchdog
 
 
 @pytest.mark.parametrize("f", [0.0, 1e-12, 0.3, 0.7, 1.0])
@@ -469,7 +469,7 @@ def test_px4_env_puts_the_built_subset_first_on_every_path(tmp_path) -> None:
     import os
     import sys
 
-    from altitude_lqg.px4_env import px4_env, px4_msgs_built
+    from altitude_lqg.px4.env import px4_env, px4_msgs_built
 
     base = {"PYTHONPATH": "/x", "LD_LIBRARY_PATH": "/y", "AMENT_PREFIX_PATH": "/z", "OTHER": "1"}
     env = px4_env(base, prefix=tmp_path)

@@ -23,10 +23,10 @@ import pytest
 from fake_px4 import NAVIGATION_STATE_AUTO_LOITER, NAVIGATION_STATE_POSCTL, STATE_LABELS
 from nodes_harness import CTL_MODULE, log_dir, logs, node_argv
 
-from altitude_lqg.client import LoopClient
-from altitude_lqg.procs import ProcessSet, ros_env
-from altitude_lqg.px4 import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAVIGATION_STATE_AUTO_LAND
-from altitude_lqg.px4_env import px4_env, px4_msgs_built
+from altitude_lqg.core.procs import ProcessSet, ros_env
+from altitude_lqg.demo.client import LoopClient
+from altitude_lqg.px4.bridge import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAVIGATION_STATE_AUTO_LAND
+from altitude_lqg.px4.env import px4_env, px4_msgs_built
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parent.parent
@@ -205,7 +205,7 @@ def start_stand_in(procs: ProcessSet, fake: dict[str, object], bridge: dict[str,
 
 
 def node_argv_path(script: str, params: dict[str, object], ns: str | None = None) -> list[str]:
-    from altitude_lqg.procs import ros_args
+    from altitude_lqg.core.procs import ros_args
 
     return [sys.executable, script, *ros_args(params=params, remap={"__ns": ns} if ns else None)]
 

@@ -14,11 +14,11 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig
-from altitude_lqg.fused_estimator import FusedEstimator
-from altitude_lqg.model import NonlinearPlant, PlantParams, load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.estimators.fused import FusedEstimator
+from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
+from altitude_lqg.plant.model import NonlinearPlant, PlantParams, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 DT = 1e-3
 BOX = load_plant()

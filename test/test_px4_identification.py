@@ -31,10 +31,10 @@ from px4_fixtures import (
 )
 from pyulog import ULog
 
-from altitude_lqg import identification_cli
-from altitude_lqg.identification import fit_flight
-from altitude_lqg.model import GRAVITY, PlantParams
-from altitude_lqg.px4_logs import (
+from altitude_lqg.cli import identify as identification_cli
+from altitude_lqg.identification.identify import fit_flight
+from altitude_lqg.plant.model import GRAVITY, PlantParams
+from altitude_lqg.px4.logs import (
     fit_px4_flight,
     flight_data,
     inverse_thrust_curve,
@@ -329,7 +329,7 @@ def test_thrust_from_the_attitude_setpoint(hop, tmp_path: Path) -> None:
 def test_short_flight_intervals_hold_the_truth(tmp_path: Path) -> None:
     """10 hops of plants from the Table 1 box, each through a ULog: the single-window intervals
     hold the truth (measured: 10, 9 and 10 of 10 for tau, Tmax/m, zeta/m; 39 of 40 each in a longer run)."""
-    from altitude_lqg.model import load_plant
+    from altitude_lqg.plant.model import load_plant
 
     held = {"tau": 0, "tmax_over_m": 0, "zeta_over_m": 0}
     plants = load_plant().sample(np.random.default_rng(5), 10)

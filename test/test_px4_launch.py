@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 from test_launch_file import _arguments, _log_level, _node_params, _nodes, _stub_modules
 
-from altitude_lqg.cli import COMMANDS
+from altitude_lqg.cli.commands import COMMANDS
 from altitude_lqg.nodes.controller_node import parameter_table
-from altitude_lqg.px4 import BRIDGE_PARAMETERS
+from altitude_lqg.px4.bridge import BRIDGE_PARAMETERS
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH_FILE = ROOT / "launch" / "px4.launch.py"
@@ -41,7 +41,7 @@ def test_px4_launch_starts_bridge_and_controller_on_px4_altitude(description) ->
     assert set(bridge) <= {p.name for p in BRIDGE_PARAMETERS} and bridge["thrust_model_factor"] == 0.3
     assert set(ctl) <= {n for n, _, _ in parameter_table()}
     # the controller's px4 source on the bridge's px4/altitude, flown alone
-    from altitude_lqg.params import defaults
+    from altitude_lqg.config.params import defaults
 
     bridge_out = {p.name: p.default for p in BRIDGE_PARAMETERS}["altitude_topic"]
     assert defaults("controller")["px4_topic"] == bridge_out and "px4_topic" not in ctl
@@ -72,7 +72,7 @@ def test_px4_launch_namespaces_a_vehicle(description) -> None:
     bridge.pop("use_sim_time")  # rclpy's own parameter
     defaults = _arguments(desc, mods)
     assert defaults["px4_namespace"] == "" and defaults["target_system"] == "1"
-    from altitude_lqg.px4 import BridgeConfig
+    from altitude_lqg.px4.bridge import BridgeConfig
 
     cfg = BridgeConfig.from_values({p.name: p.default for p in BRIDGE_PARAMETERS} | bridge)
     assert cfg.topic("local_position_topic") == "/px4_1/fmu/out/vehicle_local_position_v1"

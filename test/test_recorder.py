@@ -18,9 +18,9 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from altitude_lqg.errors import UserError
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.procs import NodeProcess, command, ros_env
 from altitude_lqg.nodes.recorder_node import LOST_KEY, BagWriter, clock_ns_from_cdr, import_message_type, main
-from altitude_lqg.procs import NodeProcess, command, ros_env
 
 N_MESSAGES = 300
 SIM_T0_S = 100.0  # sim time of the first /clock in the use_sim_time run

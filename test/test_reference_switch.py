@@ -13,9 +13,9 @@ import itertools
 import numpy as np
 import pytest
 
-from altitude_lqg.design import FUSED_WEIGHTS, design
-from altitude_lqg.model import load_plant
-from altitude_lqg.simulation import simulate_fused
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.sim.closed_loop import simulate_fused
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, design
 
 BOX = load_plant()
 SOURCES = ("pressure", "gps", "slam")

@@ -16,9 +16,9 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from altitude_lqg.errors import UserError
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.procs import NodeProcess, command, ros_env
 from altitude_lqg.nodes.replay_node import CLOCK_TOPIC, BagSource, main, schedule
-from altitude_lqg.procs import NodeProcess, command, ros_env
 
 N = 100
 SPACING_NS = 10_000_000  # 10 ms between messages: a 0.99 s bag

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from altitude_lqg import report, report_cli
-from altitude_lqg.sensors import ONBOARD_SOURCES
+from altitude_lqg.cli import report as report_cli
+from altitude_lqg.cli import report_sections as report
+from altitude_lqg.plant.sensors import ONBOARD_SOURCES
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results.json"

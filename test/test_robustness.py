@@ -9,10 +9,7 @@ import scipy.linalg
 import scipy.signal
 from lifted_loop import fly_lifted_period
 
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import design, design_continuous, sensor_observer_gain
-from altitude_lqg.model import PlantBox, PlantParams, load_plant
-from altitude_lqg.robustness import (
+from altitude_lqg.analysis.robustness import (
     _monodromy,
     analyse,
     analyse_multirate,
@@ -25,7 +22,10 @@ from altitude_lqg.robustness import (
     response,
     sample_schedule,
 )
-from altitude_lqg.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.plant.model import PlantBox, PlantParams, load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, AltitudeSensorModel
+from altitude_lqg.synthesis.design import design, design_continuous, sensor_observer_gain
 
 # measured (README, `altitude-lqg report`): the paper's design, continuous loop, worst margin per bound [dB]
 PAPER_BOUNDS_DB = {"14a": 16.80, "14b": 31.41, "15": -3.42, "19": -4.31}

@@ -143,7 +143,7 @@ def test_message_variances_are_each_samples_noise() -> None:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import NavSatFix
 
-    from altitude_lqg.sensors import pressure_altitude_scale_m_per_pa
+    from altitude_lqg.plant.sensors import pressure_altitude_scale_m_per_pa
 
     k = pressure_altitude_scale_m_per_pa(101325.0)
     with node("controller", "-p", "lockstep:=true", "-p", "slam_msg_type:=pose_with_covariance") as ctl:
@@ -200,7 +200,7 @@ def _fused_variance_after(noise_std_m: float, variance_pa2: float) -> float:
 def test_a_positive_message_variance_wins_over_noise_std_m() -> None:
     """The parameter's effect: with variance 0 in the messages, pressure.noise_std_m sets the estimate's
     variance; with a positive one, the message's variance does and the parameter no longer matters."""
-    from altitude_lqg.sensors import pressure_altitude_scale_m_per_pa
+    from altitude_lqg.plant.sensors import pressure_altitude_scale_m_per_pa
 
     var_pa2 = (0.01 / pressure_altitude_scale_m_per_pa(101325.0)) ** 2  # 1 cm
     by_param = [_fused_variance_after(n, 0.0) for n in (0.05, 0.5)]
@@ -215,8 +215,8 @@ def test_simulator_publishes_its_own_noise_variances() -> None:
     from sensor_msgs.msg import NavSatFix
 
     from altitude_lqg.nodes.simulator_ros import sample_message
-    from altitude_lqg.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
-    from altitude_lqg.vehicle import Sample
+    from altitude_lqg.plant.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
+    from altitude_lqg.sim.vehicle import Sample
 
     with node("simulator", "-p", "pressure.noise_std_m:=0.07", "-p", "gps.noise_std_m:=1.5",
               "-p", "slam_msg_type:=pose_with_covariance", "-p", "slam.noise_std_m:=0.02") as sim:
@@ -236,7 +236,7 @@ def test_simulator_publishes_its_own_noise_variances() -> None:
 
 def test_frames_are_parameters_with_a_prefix() -> None:
     from altitude_lqg.nodes.simulator_ros import sample_message
-    from altitude_lqg.vehicle import Sample
+    from altitude_lqg.sim.vehicle import Sample
 
     with node("controller", "-p", "lockstep:=true") as ctl:
         sent: list[Any] = []
@@ -275,7 +275,7 @@ def test_frames_are_parameters_with_a_prefix() -> None:
 def test_a_bad_frame_id_is_a_one_line_error() -> None:
     import subprocess
 
-    from altitude_lqg.procs import command, ros_env
+    from altitude_lqg.core.procs import command, ros_env
 
     for exe, param in (("controller", "frame_id:=/odom"), ("plant_simulator", "gps.frame_id:=my gps")):
         proc = subprocess.run(

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.sensors import (
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.plant.sensors import (
     GpsConverter,
     PressureConverter,
     SlamConverter,

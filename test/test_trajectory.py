@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.trajectory import ReferenceTrajectory, TrajectoryLimits
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.flight.trajectory import ReferenceTrajectory, TrajectoryLimits
 
 DT = 1e-3
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.wind import Gust, WindConfig, WindModel, dryden_autocorrelation, dryden_vertical_ss
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.plant.wind import Gust, WindConfig, WindModel, dryden_autocorrelation, dryden_vertical_ss
 
 
 def test_gust_shape_peak_and_window() -> None:

@@ -13,8 +13,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.params import Param
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.parameters import Param
 
 # Reliable, keep-last: the lockstep handshake must not lose a command or a clock tick, and a
 # sensor sample lost on loopback would make a lockstep run non-deterministic.

@@ -1,7 +1,7 @@
 """Controller parameters -> the core's configuration and gains; no ROS.
 
 :func:`config_from` sets each parameter on the core field its spec entry names
-(``altitude_lqg.params``); :func:`load_gains` picks the flown gains (a gains file, the gains of a
+(``altitude_lqg.config.params``); :func:`load_gains` picks the flown gains (a gains file, the gains of a
 ``--params-file``, or a design at start-up).
 """
 
@@ -10,16 +10,16 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from altitude_lqg import params
-from altitude_lqg.design import DesignWeights, DigitalGains, design
-from altitude_lqg.errors import UserError
-from altitude_lqg.estimator import EstimatorConfig, SourceSettings
-from altitude_lqg.flight import FlightLimits
-from altitude_lqg.fused_estimator import FusedSettings
-from altitude_lqg.gains_io import gains_from_dict, load_gains_file
-from altitude_lqg.model import load_plant
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES
-from altitude_lqg.trajectory import TrajectoryLimits
+from altitude_lqg.config import params
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimators.fused import FusedSettings
+from altitude_lqg.estimators.ltr import EstimatorConfig, SourceSettings
+from altitude_lqg.flight.controller import FlightLimits
+from altitude_lqg.flight.trajectory import TrajectoryLimits
+from altitude_lqg.plant.model import load_plant
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES
+from altitude_lqg.synthesis.design import DesignWeights, DigitalGains, design
+from altitude_lqg.synthesis.gains_io import gains_from_dict, load_gains_file
 
 
 def config_from(values: dict[str, object]) -> EstimatorConfig:

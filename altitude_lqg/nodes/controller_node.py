@@ -1,9 +1,9 @@
 """`controller` (node `altitude_controller`): the altitude controller as a ROS 2 node.
 
 A thin wrapper of the estimator core: by default (``estimator: fused``)
-:class:`~altitude_lqg.fused_estimator.FusedEstimator` (every healthy source in one Kalman filter, the
+:class:`~altitude_lqg.estimators.fused.FusedEstimator` (every healthy source in one Kalman filter, the
 flight controller's trajectory and phases), with ``estimator:=ltr`` the paper's LQG/LTR loop
-:class:`~altitude_lqg.estimator.AltitudeEstimator`. Message callbacks convert and submit measurements,
+:class:`~altitude_lqg.estimators.ltr.AltitudeEstimator`. Message callbacks convert and submit measurements,
 the tick (a timer at ``rate_hz``, or in lockstep one tick per /clock message) calls
 ``estimator.tick(now)`` and publishes ``thrust_cmd``. Parameters are validated before they are declared
 or set (the on-set callback builds the new configuration and rejects it with the reason if it is
@@ -19,7 +19,7 @@ applied in the command of tick k.
 This module is the entry point and imports neither rclpy nor scipy (``--help`` answers at once, and
 SIGINT is handled from the start); the node class is
 :class:`altitude_lqg.nodes.controller_ros.AltitudeControllerNode`, its parameters are
-``altitude_lqg.params.CONTROLLER``, parameters -> core configuration and gains in
+``altitude_lqg.config.params.CONTROLLER``, parameters -> core configuration and gains in
 :mod:`altitude_lqg.nodes.controller_config`.
 """
 
@@ -27,20 +27,7 @@ from __future__ import annotations
 
 import sys
 
-from altitude_lqg import params
-
-NODE_NAME = "altitude_controller"
-STATE_LABELS = (
-    "z_hat_m",
-    "v_hat_mps",
-    "thrust_hat_n",
-    "integrator_m_s",
-    "thrust_cmd",
-    "reference_m",
-    "setpoint_m",
-    "failsafe",
-    "phase",  # 0 landed, 1 takeoff, 2 flight, 3 landing (flight.PHASES); the LTR estimator: 2 once initialised
-)
+from altitude_lqg.config import params
 
 USAGE = "\n".join(
     [

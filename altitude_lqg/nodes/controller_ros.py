@@ -5,7 +5,7 @@ The estimator is ``FusedEstimator`` by default (``estimator: fused``, gains desi
 with ``estimator:=ltr``.
 
 Started by :mod:`altitude_lqg.nodes.controller_node` (the entry point, which answers ``--help``
-without importing this module). Parameters come from ``altitude_lqg.params.CONTROLLER``: the on-set
+without importing this module). Parameters come from ``altitude_lqg.config.params.CONTROLLER``: the on-set
 callback, registered before they are declared (so ``-p`` and ``--params-file`` overrides are
 validated too), builds the new :class:`EstimatorConfig` (the core checks it) and rejects an invalid
 one with the reason, leaving the node unchanged; the post-set callback hands it to the estimator's
@@ -34,11 +34,16 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, NavSatFix
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from altitude_lqg import params
-from altitude_lqg.design import FUSED_WEIGHTS, sensor_observer_gain
-from altitude_lqg.errors import UserError
-from altitude_lqg.estimator import AltitudeEstimator, EstimatorConfig, GpsConverter, PressureConverter, SlamConverter
-from altitude_lqg.fused_estimator import FusedEstimator
+from altitude_lqg.config import params
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimators.fused import FusedEstimator
+from altitude_lqg.estimators.ltr import (
+    AltitudeEstimator,
+    EstimatorConfig,
+    GpsConverter,
+    PressureConverter,
+    SlamConverter,
+)
 from altitude_lqg.nodes.common import (
     TickTiming,
     clock_qos,
@@ -54,8 +59,10 @@ from altitude_lqg.nodes.common import (
     stream_subscription_qos,
 )
 from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
-from altitude_lqg.nodes.controller_node import NODE_NAME, STATE_LABELS
-from altitude_lqg.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
+from altitude_lqg.nodes.names import CONTROLLER_NODE as NODE_NAME
+from altitude_lqg.nodes.names import CONTROLLER_STATE_LABELS as STATE_LABELS
+from altitude_lqg.plant.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
+from altitude_lqg.synthesis.design import FUSED_WEIGHTS, sensor_observer_gain
 
 
 class AltitudeControllerNode(Node):

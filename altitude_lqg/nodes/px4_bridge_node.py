@@ -40,8 +40,8 @@ from typing import Any
 
 from rclpy.node import Node
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.px4 import (
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.px4.bridge import (
     BRIDGE_PARAMETERS,
     AltitudeSample,
     BridgeConfig,
@@ -49,8 +49,8 @@ from altitude_lqg.px4 import (
     attitude_setpoint,
     yaw_of,
 )
-from altitude_lqg.px4_link import Command, OffboardLink, VehicleState
-from altitude_lqg.px4_lockstep import LockstepRelay, Watchdog
+from altitude_lqg.px4.link import Command, OffboardLink, VehicleState
+from altitude_lqg.px4.lockstep import LockstepRelay, Watchdog
 
 NODE_NAME = "px4_bridge"
 # parameters that may change in flight; the rest are read-only
@@ -72,7 +72,7 @@ STATE_PERIOD_S = 0.02  # px4/state at least this often (and on every change)
 MISSING_PX4_MSGS = (
     "px4_msgs is not installed: build it in your ROS workspace as PX4 documents "
     "(https://docs.px4.io/main/en/ros2/user_guide), or run scripts/build_px4_msgs.sh and use "
-    "altitude_lqg.px4_env for a pip venv"
+    "altitude_lqg.px4.env for a pip venv"
 )
 
 USAGE = (

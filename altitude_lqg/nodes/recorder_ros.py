@@ -10,8 +10,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.nodes.recorder_node import (
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.nodes.recorder_core import (
     CLOCK_DEPTH,
     CLOCK_HISTORY,
     QUEUE_DEPTH,

@@ -19,9 +19,9 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.nodes.recorder_node import StopFlag, import_message_type
-from altitude_lqg.procs import OneLineArgumentParser, run_command, strip_ros_args
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.procs import OneLineArgumentParser, run_command, strip_ros_args
+from altitude_lqg.nodes.recorder_core import StopFlag, import_message_type
 
 CLOCK_TOPIC = "/clock"
 DEFAULT_CLOCK_HZ = 100.0  # ros2 bag play publishes /clock at 40 Hz by default; 100 Hz resolves 10 ms

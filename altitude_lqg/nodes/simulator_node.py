@@ -1,9 +1,9 @@
 """`plant_simulator`: the nonlinear plant, vertical wind and the three altitude sensors as a ROS 2 node.
 
-The physics and the sensors live in :class:`altitude_lqg.vehicle.SimulatedVehicle` (no rclpy,
+The physics and the sensors live in :class:`altitude_lqg.sim.vehicle.SimulatedVehicle` (no rclpy,
 unit-testable, with fault-injection hooks); the node class
 :class:`altitude_lqg.nodes.simulator_ros.PlantSimulatorNode` only translates it to topics and
-parameters (``altitude_lqg.params.SIMULATOR``). This entry module imports no rclpy, so ``--help``
+parameters (``altitude_lqg.config.params.SIMULATOR``). This entry module imports no rclpy, so ``--help``
 answers without it.
 
 Real time (``lockstep: false``): a wall timer at the control rate advances the plant to the wall
@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import sys
 
-from altitude_lqg import params
-
-NODE_NAME = "plant_simulator"
+from altitude_lqg.config import params
 
 USAGE = "\n".join(
     [

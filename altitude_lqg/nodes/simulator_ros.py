@@ -21,9 +21,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, NavSatFix, NavSatStatus
 from std_msgs.msg import Float64
 
-from altitude_lqg import params
-from altitude_lqg.errors import UserError
-from altitude_lqg.model import PARAMETER_NAMES
+from altitude_lqg.config import params
+from altitude_lqg.core.errors import UserError
 from altitude_lqg.nodes.common import (
     UNKNOWN_VARIANCE,
     declare_spec,
@@ -37,9 +36,10 @@ from altitude_lqg.nodes.common import (
     stream_qos,
     stream_subscription_qos,
 )
-from altitude_lqg.nodes.simulator_node import NODE_NAME
-from altitude_lqg.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_scale_m_per_pa
-from altitude_lqg.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from
+from altitude_lqg.nodes.names import SIMULATOR_NODE as NODE_NAME
+from altitude_lqg.plant.model import PARAMETER_NAMES
+from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_scale_m_per_pa
+from altitude_lqg.sim.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from
 
 # source -> the SensorSpec fields its parameters <s>.<field> set (node_params gives each its source, a
 # parameter of one source only as well: gps.velocity_noise_std_mps)

@@ -10,7 +10,7 @@ Fault kinds (``magnitude`` in metres of altitude, or metres per second for ``dri
 Each fault lasts ``duration_s`` (inf = until the end); when it ends, the sensor is healthy again
 (an offset goes back to 0).
 
-:class:`FaultInjector` acts on :class:`~altitude_lqg.vehicle.SimulatedVehicle` through its fault
+:class:`FaultInjector` acts on :class:`~altitude_lqg.sim.vehicle.SimulatedVehicle` through its fault
 hooks (``faults[name].bias_m``, ``faults[name].frozen``, ``sensors[name].enabled``):
 ``injector.apply(vehicle)`` once per control period before ``vehicle.samples()``. The offline tests
 (``test/test_faults.py``) drive it so. The simulator node does not run a schedule; a live run injects
@@ -25,8 +25,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
-from altitude_lqg.errors import UserError
-from altitude_lqg.sensors import SOURCES
+from altitude_lqg.core.errors import UserError
+from altitude_lqg.plant.sensors import SOURCES
 
 KINDS = ("step", "jump", "drift", "freeze", "dropout")
 

@@ -1,6 +1,6 @@
 """Bags of simulated flights with known plant parameters, for the identification tests and benchmark.
 
-The closed loop of :func:`altitude_lqg.simulation.simulate` (nonlinear plant, the digital controller
+The closed loop of :func:`altitude_lqg.sim.closed_loop.simulate` (nonlinear plant, the digital controller
 designed for the nominal plant, one altitude source in the loop) flies a climb/descent sequence with a
 plant of known, typically non-nominal, parameters. The bag holds what the nodes publish, with the
 same topics and types:
@@ -29,17 +29,17 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from altitude_lqg.controller import DigitalController
-from altitude_lqg.design import DigitalGains, ObserverGain, design
-from altitude_lqg.model import PlantParams
-from altitude_lqg.sensors import (
+from altitude_lqg.estimation.digital_controller import DigitalController
+from altitude_lqg.plant.model import PlantParams
+from altitude_lqg.plant.sensors import (
     DEFAULT_SENSORS,
     ONBOARD_SOURCES,
     AltitudeSensorModel,
     SensorSpec,
     altitude_to_pressure_pa,
 )
-from altitude_lqg.simulation import simulate
+from altitude_lqg.sim.closed_loop import simulate
+from altitude_lqg.synthesis.design import DigitalGains, ObserverGain, design
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 GROUND_PRESSURE_PA = 97_000.0  # a site about 350 m above sea level
@@ -302,8 +302,8 @@ def write_flight_bag(
 def flight_data(flight: SyntheticFlight, source: str):  # -> identification.FlightData
     """What ``identification.load_flight`` reads from the bag of ``flight`` for ``source``, without
     writing the bag: raw values as the messages carry them, through the same conversion."""
-    from altitude_lqg.identification import FlightData
-    from altitude_lqg.sensors import altitude_series
+    from altitude_lqg.identification.identify import FlightData
+    from altitude_lqg.plant.sensors import altitude_series
 
     tm, _, ys = flight.samples[source]
     if source == "pressure":
@@ -328,8 +328,8 @@ def interval_coverage(
 ) -> list[dict]:
     """Closed-loop flights on ``source``, identified from ``source``: per plant, whether each 95 %
     interval holds the truth, the relative errors and the flags (the identification benchmark)."""
-    from altitude_lqg.errors import UserError
-    from altitude_lqg.identification import fit_flight
+    from altitude_lqg.core.errors import UserError
+    from altitude_lqg.identification.identify import fit_flight
 
     rows = []
     for start in range(0, len(plants), batch):

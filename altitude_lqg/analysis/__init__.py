@@ -1,0 +1,1 @@
+"""Loop analysis: robustness bounds, the flown loop's margins, command quality."""

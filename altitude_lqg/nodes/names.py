@@ -1,0 +1,16 @@
+"""The nodes' names and the controller's state labels: shared by the entry points (which import no rclpy) and
+the node classes."""
+
+CONTROLLER_NODE = "altitude_controller"
+SIMULATOR_NODE = "plant_simulator"
+CONTROLLER_STATE_LABELS = (
+    "z_hat_m",
+    "v_hat_mps",
+    "thrust_hat_n",
+    "integrator_m_s",
+    "thrust_cmd",
+    "reference_m",
+    "setpoint_m",
+    "failsafe",
+    "phase",  # 0 landed, 1 takeoff, 2 flight, 3 landing (flight.PHASES); the LTR estimator: 2 once initialised
+)

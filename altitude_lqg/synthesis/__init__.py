@@ -1,0 +1,1 @@
+"""Controller synthesis: the LQR / Kalman / LTR design, the digital gains and their file."""
