@@ -177,6 +177,59 @@ def simulate(
 SampleHook = Callable[[str, float, np.ndarray], "np.ndarray | None"]
 
 
+def _sensor_models(
+    specs: dict[str, SensorSpec], sources: Sequence[str], seeds: Sequence[Sequence[int]], seed: int, dt: float
+) -> dict[str, AltitudeSensorModel]:
+    """Each source's simulated sensor for the vehicles of ``seeds``: its own noise stream per vehicle
+    (``seeds[i] + [100 + source index]``, the velocity's ``+ [200 + index]``)."""
+    n = len(seeds)
+    return {
+        s: AltitudeSensorModel(
+            specs[s],
+            n,
+            PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k),
+            dt,
+            velocity_rng=PerDrawNoise([[*map(int, sd), 200 + k] for sd in seeds], seed + 200 + k)
+            if specs[s].velocity_noise_std_mps > 0
+            else None,
+        )
+        for k, s in enumerate(sources)
+    }
+
+
+def _checked_switches(switches: Sequence[tuple[float, str]], sources: Sequence[str]) -> list[tuple[float, str]]:
+    """The reference switches in time order, each to one of ``sources``."""
+    for _, source in switches:
+        if source not in sources:
+            raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
+    return sorted(switches)
+
+
+def _deliver_samples(
+    core: FusedCore,
+    sensors: dict[str, AltitudeSensorModel],
+    t: float,
+    state: np.ndarray,
+    sample_hook: SampleHook | None,
+    age: dict[str, int],
+    with_velocity: Sequence[str],
+) -> None:
+    """The samples each source's sensor delivers at t (changed or dropped by ``sample_hook``), fused with their
+    latency ``age`` [ticks]."""
+    for s, sensor in sensors.items():
+        y = sensor.step(t, state[:, 0], state[:, 1])
+        if y is None:
+            continue
+        if sample_hook is not None:
+            y = sample_hook(s, t, y)
+            if y is None:
+                continue
+        core.arrived(s, t)
+        core.apply(s, y, age[s], t)
+        if s in with_velocity:
+            core.apply_velocity(s, sensor.velocity, age[s], t)
+
+
 def simulate_fused(
     plants: PlantParams | list[PlantParams],
     gains: DigitalGains,
@@ -240,18 +293,7 @@ def simulate_fused(
         initial_altitude_m=max(z0_m, 0.0),
     )
     core = FusedCore(gains, cfg, fs, n)
-    sens = {
-        s: AltitudeSensorModel(
-            specs[s],
-            n,
-            PerDrawNoise([[*map(int, sd), 100 + k] for sd in seeds], seed + k),
-            dt,
-            velocity_rng=PerDrawNoise([[*map(int, sd), 200 + k] for sd in seeds], seed + 200 + k)
-            if specs[s].velocity_noise_std_mps > 0
-            else None,
-        )
-        for k, s in enumerate(sources)
-    }
+    sens = _sensor_models(specs, sources, seeds, seed, dt)
     with_velocity = [s for s in sources if specs[s].velocity_noise_std_mps > 0 and core.model.r_velocity[s] > 0]
     age = {s: round(specs[s].latency_s / dt) for s in sources}
     force_rng = PerDrawNoise([[*map(int, sd), 99] for sd in seeds], seed)
@@ -268,10 +310,7 @@ def simulate_fused(
     t_rec = np.empty(k_rec)
     sp_rec = np.empty(k_rec)
     force_to_v = dt / np.array([p.m for p in plist])
-    switches = sorted(reference_switches)
-    for _, source in switches:
-        if source not in sources:
-            raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
+    switches = _checked_switches(reference_switches, sources)
     changes = sorted(plant_changes, key=lambda c: c[0])
     ctl, filt = core.flight, core.filter
     for k in range(steps):
@@ -283,18 +322,7 @@ def simulate_fused(
             plant = NonlinearPlant(list(changes.pop(0)[1]), dt)
             plant.state = state
             force_to_v = dt / np.array([p.m for p in plant.params])
-        for s in sources:
-            y = sens[s].step(t, plant.state[:, 0], plant.state[:, 1])
-            if y is None:
-                continue
-            if sample_hook is not None:
-                y = sample_hook(s, t, y)
-                if y is None:
-                    continue
-            core.arrived(s, t)
-            core.apply(s, y, age[s], t)
-            if s in with_velocity:
-                core.apply_velocity(s, sens[s].velocity, age[s], t)
+        _deliver_samples(core, sens, t, plant.state, sample_hook, age, with_velocity)
         sp = setpoint(t)
         u = core.step(t, sp)
         w = 0.0 if wind is None else wind(t)
@@ -305,16 +333,10 @@ def simulate_fused(
             j = k // record_every
             t_rec[j] = t + dt
             sp_rec[j] = sp
-            out["z"][j] = state[:, 0]
-            out["v"][j] = state[:, 1]
-            out["thrust_n"][j] = state[:, 2]
-            out["u"][j] = u
-            out["z_hat"][j] = filt.z
-            out["wind_mps"][j] = w
-            out["r"][j] = ctl.reference_m
-            out["phase"][j] = ctl.phase
-            out["d_hat"][j] = filt.disturbance_n
-            out["w"][j] = core.adaptation.w
+            row = (state[:, 0], state[:, 1], state[:, 2], u, filt.z, w, ctl.reference_m, ctl.phase,
+                   filt.disturbance_n, core.adaptation.w)
+            for key, value in zip(keys, row, strict=True):
+                out[key][j] = value
     for key in keys:
         out[key] = np.ascontiguousarray(out[key].T)
     extra = {"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"], "w": out["w"],
