@@ -481,7 +481,8 @@ def _multirate_lines(rep: dict) -> list[str]:
     return lines
 
 
-def text_report(rep: dict, robust: RobustnessReport) -> str:
+def _design_lines(rep: dict, robust: RobustnessReport) -> list[str]:
+    """The weights and gains, the paper's four bounds and the margins, continuous and sampled."""
     w = rep["weights"]
     lines = [
         f"LQG/LTR design: q = [{w['q_z']:.4g}, {w['q_v']:.4g}, {w['q_t']:.4g}, {w['q_i']:.4g}], R = {w['r']:.4g}, "
@@ -519,9 +520,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"min|1+L| {m.stability_margin:.3f}; "
             f"16 corners {'stable' if getattr(robust, kind).corners_stable else 'UNSTABLE'}"
         )
-    lines.append("")
-    lines += _multirate_lines(rep)
-    lines.append("")
+    return lines
+
+
+def _fused_lines(rep: dict) -> list[str]:
+    """The loop flown with the fused estimator: margins, per source set the gust and the command noise, the search."""
+    lines: list[str] = []
     lines.append(
         f"flown with the fused estimator (steady-state gains, nominal + 16 corners; need PM >= "
         f"{fused_design.MIN_PHASE_MARGIN_DEG:g} deg, GM >= {fused_design.MIN_GAIN_MARGIN_DB:g} dB):"
@@ -572,6 +576,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"{w2['q_i']:g}], R = {w2['r']:g} (meets all, each loop's command-noise target, "
             f"fastest slowest mode); Pareto front of {len(fs['pareto'])} designs in fused_pareto.png"
         )
+    return lines
+
+
+def _warning_lines(rep: dict) -> list[str]:
+    """Corner plants that some multirate loop leaves unstable."""
+    lines: list[str] = []
     unstable = [n for n, mr in rep["multirate"].items() if not mr.get("corners_stable", True)]
     if unstable:
         lines.append(f"  WARNING: with {', '.join(unstable)} some Table 1 corner plant is unstable with this design")
@@ -581,6 +591,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  WARNING: with commands held at {rep['command_rate_hz']:g} Hz, the loop with {', '.join(held)} is "
             "unstable on some corner plant (or nominally) at some bridge phase"
         )
+    return lines
+
+
+def _step_lines(rep: dict) -> list[str]:
+    """The 1 m step from hover: nominal, the corners' worst, with noise."""
+    lines: list[str] = []
     td = rep["time_domain"]
     lines.append("")
     lines.append("1 m step from hover (5 % band):")
@@ -594,6 +610,12 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             f"  {label:<28} overshoot {m['overshoot_pct']:.1f} %, settling {_fmt(m['settling_s'], ' s')}, "
             f"steady error {m['steady_error_m'] * 100:.1f} cm, saturated {m['saturated_fraction'] * 100:.1f} % of ticks"
         )
+    return lines
+
+
+def _search_lines(rep: dict) -> list[str]:
+    """The weight search's verdict and the reference prefilter's choice."""
+    lines: list[str] = []
     if "search" in rep:
         s = rep["search"]
         lines.append("")
@@ -611,6 +633,13 @@ def text_report(rep: dict, robust: RobustnessReport) -> str:
             lines.append(f"  weights on the edge of the searched range: {', '.join(s['at_range_edge'])}")
         tried = ", ".join(f"{r['ref_time_constant_s']:g}" for r in s["prefilter_candidates"])
         lines.append(f"  reference prefilter {rep['ref_time_constant_s']:g} s chosen from [{tried}] s on the 1 m step")
+    return lines
+
+
+def text_report(rep: dict, robust: RobustnessReport) -> str:
+    lines = _design_lines(rep, robust)
+    lines += ["", *_multirate_lines(rep), "", *_fused_lines(rep), *_warning_lines(rep), *_step_lines(rep)]
+    lines += _search_lines(rep)
     if "files" in rep:
         lines.append("")
         lines.append("wrote " + ", ".join(rep["files"]["written"]))
