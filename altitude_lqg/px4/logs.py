@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -314,23 +315,31 @@ def _fields_of(msgs: list[object], names: tuple[str, ...]) -> dict:
     return out
 
 
-def read_px4_bag(
-    path: str | Path,
-    source: str | None = None,
-    thrust_topic: str | None = None,
-    altitude_topic: str | None = None,
-    attitude_topic: str | None = None,
-) -> Px4Signals:
-    """The signals of a bag recorded next to the bridge (/fmu/out/..., any version suffix, any namespace).
+class _BagTopics(NamedTuple):
+    """What :func:`read_px4_bag` read: the topics found for each signal (None: not in the bag), their messages and
+    the recorder's receive stamps [ns]."""
 
-    Topics are found by their px4_msgs type; a topic option names one explicitly."""
+    topics: dict[str, str]
+    thrust: str
+    altitude: str
+    attitude: str | None
+    status: str | None
+    land: str | None
+    sync: str | None
+    bridge_setpoints: bool
+    msgs: dict[str, list[object]]
+    log_ns: dict[str, list[int]]
+
+
+def _read_bag_topics(
+    p: Path, source: str, thrust_topic: str | None, altitude_topic: str | None, attitude_topic: str | None
+) -> _BagTopics:
+    """Find each signal's topic in bag ``p`` by its px4_msgs type (or the option naming it) and read them."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     from altitude_lqg.identification.bags import resolve_topic
 
-    source = _check_source(source)
-    p = Path(path)
     where = f"bag {p}"
     try:
         reader = AnyReader([p], default_typestore=get_typestore(Stores.ROS2_JAZZY))
@@ -379,21 +388,15 @@ def read_px4_bag(
             raise UserError(f"{where} is truncated or corrupt: {type(exc).__name__}: {exc}") from None
     finally:
         reader.close()
-    for t in (thrust_t, alt_t):
-        if not msgs[t]:
-            raise UserError(f"{where}: topic {t} has no messages")
-    ft = _fields_of(msgs[thrust_t], ("timestamp", "xyz", "thrust_body", "thrust"))
-    if "timestamp" not in ft:
-        raise UserError(f"{where}: topic {thrust_t} [{topics[thrust_t]}] is not a PX4 thrust setpoint")
-    u = -ft["xyz"].astype(float)[:, 2] if "xyz" in ft else _thrust_from_attitude_setpoint(ft, where)
-    names = ("z", "z_valid", "z_reset_counter", "delta_z", "baro_alt_meter", "pressure")
-    fa = _fields_of(msgs[alt_t], ("timestamp", "timestamp_sample", *names))
-    needed = {"local_position": "z", "air_data": "baro_alt_meter", "sensor_baro": "pressure"}[source]
-    if needed not in fa or "timestamp" not in fa:
-        raise UserError(f"{where}: topic {alt_t} [{topics[alt_t]}] has no field '{needed}' for the {source} altitude")
+    return _BagTopics(topics, thrust_t, alt_t, att_t, status_t, land_t, sync_t, bridge_sp, msgs, log_ns)
+
+
+def _bag_clock(where: str, bag: _BagTopics, ft: dict[str, np.ndarray]) -> tuple[float, float, str]:
+    """PX4's clock offset and the bridge setpoints' [us] to the recorder's clock, and what was done (text)."""
+    msgs, log_ns, thrust_t, bridge_sp, sync_t = bag.msgs, bag.log_ns, bag.thrust, bag.bridge_setpoints, bag.sync
     # one offset per clock: PX4's (every /fmu/out topic, fitted on their own timestamps) and, for the
     # bridge's stream, the bridge's; everything on the recorder's clock
-    px4_topics = [t for t in wanted if not (bridge_sp and t == thrust_t) and msgs[t]]
+    px4_topics = [t for t in msgs if not (bridge_sp and t == thrust_t) and msgs[t]]
     stamps = np.concatenate([_fields_of(msgs[t], ("timestamp",))["timestamp"].astype(np.int64) for t in px4_topics])
     logs = np.concatenate([np.asarray(log_ns[t], dtype=np.int64) for t in px4_topics])
     px4_off = clock_offset_us(stamps, logs)
@@ -414,6 +417,38 @@ def read_px4_bag(
         clock += f"; the bridge's setpoints {sp_off * 1e-3:+.1f} ms from it" + (", used as they are" if same else "")
         if same:
             sp_off = 0.0
+    return px4_off, sp_off, clock
+
+
+def read_px4_bag(
+    path: str | Path,
+    source: str | None = None,
+    thrust_topic: str | None = None,
+    altitude_topic: str | None = None,
+    attitude_topic: str | None = None,
+) -> Px4Signals:
+    """The signals of a bag recorded next to the bridge (/fmu/out/..., any version suffix, any namespace).
+
+    Topics are found by their px4_msgs type; a topic option names one explicitly."""
+    source = _check_source(source)
+    p = Path(path)
+    where = f"bag {p}"
+    bag = _read_bag_topics(p, source, thrust_topic, altitude_topic, attitude_topic)
+    topics, msgs, bridge_sp = bag.topics, bag.msgs, bag.bridge_setpoints
+    thrust_t, alt_t, att_t, status_t, land_t = bag.thrust, bag.altitude, bag.attitude, bag.status, bag.land
+    for t in (thrust_t, alt_t):
+        if not msgs[t]:
+            raise UserError(f"{where}: topic {t} has no messages")
+    ft = _fields_of(msgs[thrust_t], ("timestamp", "xyz", "thrust_body", "thrust"))
+    if "timestamp" not in ft:
+        raise UserError(f"{where}: topic {thrust_t} [{topics[thrust_t]}] is not a PX4 thrust setpoint")
+    u = -ft["xyz"].astype(float)[:, 2] if "xyz" in ft else _thrust_from_attitude_setpoint(ft, where)
+    names = ("z", "z_valid", "z_reset_counter", "delta_z", "baro_alt_meter", "pressure")
+    fa = _fields_of(msgs[alt_t], ("timestamp", "timestamp_sample", *names))
+    needed = {"local_position": "z", "air_data": "baro_alt_meter", "sensor_baro": "pressure"}[source]
+    if needed not in fa or "timestamp" not in fa:
+        raise UserError(f"{where}: topic {alt_t} [{topics[alt_t]}] has no field '{needed}' for the {source} altitude")
+    px4_off, sp_off, clock = _bag_clock(where, bag, ft)
     px4_us = lambda a: np.asarray(a, dtype=np.int64) + round(px4_off)  # noqa: E731
     warnings: list[str] = []
     t_att = q = None
