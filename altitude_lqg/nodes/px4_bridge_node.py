@@ -389,28 +389,14 @@ class Px4BridgeNode(Node):
         # lockstep: the tick being served, the samples waiting for it, the handshake's counting
         self._t = 0.0
         self._pending_positions: list[Any] = []
-        self._pending_clock: Any = None
         self.relay = LockstepRelay(float(c["lockstep_thrust_wait_s"]))  # type: ignore[arg-type]
-        if self.lockstep:
-            self._create_lockstep(c)
-        else:
+        self.clock_relay = LockstepClock(self, c) if self.lockstep else None
+        if not self.lockstep:
             self.create_timer(self.period_s, shutdown_safe(self._on_timer))
         if c["engage_on_start"]:
             self.get_logger().info(self.link.request_engage())
         self.service_thread = ServiceThread(self)
         self.get_logger().info(startup_line(c))
-
-    def _create_lockstep(self, c: BridgeConfig) -> None:
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import UInt64MultiArray
-
-        from altitude_lqg.nodes.common import reliable_qos, shutdown_safe
-
-        self._ack_msg = UInt64MultiArray()
-        self.relay_pub = self.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
-        self.ack_pub = self.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
-        self.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
-        self.create_timer(0.02, shutdown_safe(self._lockstep_watchdog))
 
     # -- parameters --------------------------------------------------------------------------------
 
@@ -472,8 +458,8 @@ class Px4BridgeNode(Node):
         else:
             self.u = min(max(u, 0.0), 1.0)
             self.link.on_thrust(self._now())
-        if self.lockstep and self.relay.on_thrust(time.monotonic()):
-            self._finish_tick()
+        if self.clock_relay is not None and self.relay.on_thrust(time.monotonic()):
+            self.clock_relay.finish_tick()
 
     @locked
     def _on_attitude(self, msg: Any) -> None:
@@ -605,92 +591,10 @@ class Px4BridgeNode(Node):
             self.get_logger().info(line)
         self.link.events.clear()
 
-    # -- lockstep (the counting is px4_lockstep.LockstepRelay's) -------------------------------------
-
-    @locked
-    def _on_clock(self, msg: Any) -> None:
-        from altitude_lqg.nodes.common import stamp_to_s
-
-        t = stamp_to_s(msg.clock)
-        if self.relay.tick_open:
-            self.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
-            self._finish_tick()
-        self._t = t
-        for m in self._pending_positions:
-            self._handle_position(m, t)
-        self._pending_positions.clear()
-        self._maybe_publish_state(t)  # the controller's tick t sees PX4's state of t
-        self._pending_clock = msg
-        if self.relay.on_clock(self._controller_ready):
-            self._relay()
-        # else: the watchdog relays it once the controller is there
-
-    def _controller_ready(self) -> bool:
-        return self.relay_pub.get_subscription_count() > 0 and self.thrust_sub.get_publisher_count() > 0
-
-    def _relay(self) -> None:
-        finish_now = self.relay.relayed(time.monotonic())
-        self.relay_pub.publish(self._pending_clock)
-        if finish_now:
-            self._finish_tick()
-
-    @locked
-    def _lockstep_watchdog(self) -> None:
-        action = self.relay.watchdog(time.monotonic(), self._controller_ready)
-        if action is Watchdog.RELAY:
-            self.get_logger().info("lockstep: controller found, relaying the clock")
-            self._relay()
-        elif action is Watchdog.RESEND:
-            self.get_logger().info("lockstep: no answer to the first clock yet; sending it again")
-            self.relay_pub.publish(self._pending_clock)
-        elif action is Watchdog.TIMEOUT:
-            self.get_logger().warning(
-                f"lockstep: no thrust_cmd within {self.cfg['lockstep_thrust_wait_s']} s of wall time; "
-                "ticking on without waiting until it answers again"
-            )
-            self._finish_tick()
-
-    def _finish_tick(self) -> None:
-        self.relay.close()
-        self._tick(self._t)
-        k = self.counts
-        self._ack_msg.data = [round(self._t * 1e9), k["setpoints"], k["control_modes"], k["commands"]]
-        self.ack_pub.publish(self._ack_msg)
-
     # -- diagnostics -------------------------------------------------------------------------------
 
     def diagnostics_values(self, now: float) -> dict[str, str]:
-        link = self.link
-
-        def age(name: str) -> str:
-            a = now - link.topics[name].last_s
-            return f"{a:.3f}" if math.isfinite(a) else "never"
-
-        state = link.vehicle_state(now)
-        return {
-            **{k: str(v) for k, v in self.counts.items()},
-            "streaming": str(link.stream_since_s is not None),
-            "engaged": str(state.engaged),
-            "armed": str(state.armed),
-            "landed": str(state.landed),
-            "nav_state": str(link.nav_state),
-            "arming_state": str(link.arming_state),
-            "px4_system_id": str(link.system_id),
-            "thrust_timeouts": str(link.timeouts),
-            "losses": str(link.losses),
-            "on_thrust_loss": str(self.cfg["on_thrust_loss"]),
-            "refusals": str(link.refusals),
-            "last_refusal": link.last_refusal,
-            **{f"{name}.age_s": age(name) for name in link.topics},
-            **{f"{name}.stale_events": str(t.stale_events) for name, t in link.topics.items()},
-            "px4_clock": self.position.clock_map.describe(now),
-            "px4_timesync": str(self.position.clock_map.synced(now)),
-            "px4_clock_offset_s": f"{self.position.clock_map.offset_s:.6f}",
-            "px4_clock_steps": str(self.position.clock_map.steps),
-            "z_resets": str(self.position.altitude.resets),
-            "horizontal_hold": str(self.hold_on),
-            "yaw_setpoint_rad": f"{self.yaw_latch.latched:.4f}" if self.yaw_latch.latched is not None else "follows",
-        }
+        return bridge_diagnostics(self, now)
 
     @locked
     def _publish_diagnostics(self) -> None:
@@ -699,6 +603,118 @@ class Px4BridgeNode(Node):
         if self.system_mismatch:
             level, text = 2, self.system_mismatch
         self.diag_pub.publish(diagnostic_array(self, level, text, self.diagnostics_values(now)))
+
+
+def bridge_diagnostics(bridge: Px4BridgeNode, now: float) -> dict[str, str]:
+    """The key-value pairs of the bridge's /diagnostics status at ``now``."""
+    link = bridge.link
+
+    def age(name: str) -> str:
+        a = now - link.topics[name].last_s
+        return f"{a:.3f}" if math.isfinite(a) else "never"
+
+    state = link.vehicle_state(now)
+    return {
+        **{k: str(v) for k, v in bridge.counts.items()},
+        "streaming": str(link.stream_since_s is not None),
+        "engaged": str(state.engaged),
+        "armed": str(state.armed),
+        "landed": str(state.landed),
+        "nav_state": str(link.nav_state),
+        "arming_state": str(link.arming_state),
+        "px4_system_id": str(link.system_id),
+        "thrust_timeouts": str(link.timeouts),
+        "losses": str(link.losses),
+        "on_thrust_loss": str(bridge.cfg["on_thrust_loss"]),
+        "refusals": str(link.refusals),
+        "last_refusal": link.last_refusal,
+        **{f"{name}.age_s": age(name) for name in link.topics},
+        **{f"{name}.stale_events": str(t.stale_events) for name, t in link.topics.items()},
+        "px4_clock": bridge.position.clock_map.describe(now),
+        "px4_timesync": str(bridge.position.clock_map.synced(now)),
+        "px4_clock_offset_s": f"{bridge.position.clock_map.offset_s:.6f}",
+        "px4_clock_steps": str(bridge.position.clock_map.steps),
+        "z_resets": str(bridge.position.altitude.resets),
+        "horizontal_hold": str(bridge.hold_on),
+        "yaw_setpoint_rad": f"{bridge.yaw_latch.latched:.4f}" if bridge.yaw_latch.latched is not None else "follows",
+    }
+
+
+
+class LockstepClock:
+    """The bridge in lockstep: each /clock from the simulator is relayed to the controller after PX4's state of that
+    tick is out, and the tick is finished (setpoints sent, acknowledged to the simulator) when its thrust arrives
+    or the watchdog gives up; the counting is :class:`altitude_lqg.px4.lockstep.LockstepRelay`'s."""
+
+    def __init__(self, bridge: Px4BridgeNode, c: BridgeConfig) -> None:
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import UInt64MultiArray
+
+        from altitude_lqg.nodes.common import reliable_qos, shutdown_safe
+
+        self.bridge = bridge
+        self.relay = bridge.relay
+        self._pending_clock: Any = None
+        self._ack_msg = UInt64MultiArray()
+        self.relay_pub = bridge.create_publisher(Clock, str(c["lockstep_clock_topic"]), reliable_qos(10))
+        self.ack_pub = bridge.create_publisher(UInt64MultiArray, str(c["lockstep_ack_topic"]), reliable_qos(100))
+        bridge.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
+        bridge.create_timer(0.02, shutdown_safe(self._watchdog))
+
+    def _on_clock(self, msg: Any) -> None:
+        from altitude_lqg.nodes.common import stamp_to_s
+
+        b = self.bridge
+        with b.cond:
+            t = stamp_to_s(msg.clock)
+            if self.relay.tick_open:
+                b.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
+                self.finish_tick()
+            b._t = t
+            for m in b._pending_positions:
+                b._handle_position(m, t)
+            b._pending_positions.clear()
+            b._maybe_publish_state(t)  # the controller's tick t sees PX4's state of t
+            self._pending_clock = msg
+            if self.relay.on_clock(self._controller_ready):
+                self._relay()
+            # else: the watchdog relays it once the controller is there
+            b.cond.notify_all()
+
+    def _controller_ready(self) -> bool:
+        return self.relay_pub.get_subscription_count() > 0 and self.bridge.thrust_sub.get_publisher_count() > 0
+
+    def _relay(self) -> None:
+        finish_now = self.relay.relayed(time.monotonic())
+        self.relay_pub.publish(self._pending_clock)
+        if finish_now:
+            self.finish_tick()
+
+    def _watchdog(self) -> None:
+        b = self.bridge
+        with b.cond:
+            action = self.relay.watchdog(time.monotonic(), self._controller_ready)
+            if action is Watchdog.RELAY:
+                b.get_logger().info("lockstep: controller found, relaying the clock")
+                self._relay()
+            elif action is Watchdog.RESEND:
+                b.get_logger().info("lockstep: no answer to the first clock yet; sending it again")
+                self.relay_pub.publish(self._pending_clock)
+            elif action is Watchdog.TIMEOUT:
+                b.get_logger().warning(
+                    f"lockstep: no thrust_cmd within {b.cfg['lockstep_thrust_wait_s']} s of wall time; "
+                    "ticking on without waiting until it answers again"
+                )
+                self.finish_tick()
+            b.cond.notify_all()
+
+    def finish_tick(self) -> None:
+        b = self.bridge
+        self.relay.close()
+        b._tick(b._t)
+        k = b.counts
+        self._ack_msg.data = [round(b._t * 1e9), k["setpoints"], k["control_modes"], k["commands"]]
+        self.ack_pub.publish(self._ack_msg)
 
 
 def make_node() -> Px4BridgeNode:
