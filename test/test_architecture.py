@@ -189,3 +189,19 @@ def test_old_names_in_moved_packages_warn() -> None:
 
     with pytest.warns(DeprecationWarning, match="altitude_lqg.flight.controller"):
         assert flight.FlightController is FlightController
+
+
+def test_the_architecture_page_draws_these_layers_in_this_order() -> None:
+    text = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    picture = text.split("<!-- layers -->", 1)[1].split("```")[1]
+    drawn = [line.split("/")[0] for line in picture.splitlines() if line[:1].isalpha()]
+    assert drawn == list(reversed(LAYERS))
+
+
+def test_the_changelog_lists_every_moved_module() -> None:
+    from altitude_lqg._compat import FORWARDED, MOVED
+
+    text = (PACKAGE.parent / "CHANGELOG.rst").read_text()
+    rows = {old: f"``altitude_lqg.{old}`` -> ``altitude_lqg.{new}``" for old, new in {**MOVED, **FORWARDED}.items()}
+    missing = [old for old, row in rows.items() if row not in text]
+    assert not missing, missing
