@@ -87,6 +87,18 @@ def imports(name: str) -> set[str]:
     return out
 
 
+def unresolved_imports(path: Path) -> list[str]:
+    """The package modules ``path`` imports that are not in the tree (a 0.1.0 path: it would only warn)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names if a.name.startswith("altitude_lqg") and a.name not in MODULES]
+        elif isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").startswith("altitude_lqg"):
+            if node.module not in MODULES:
+                out.append(node.module or "")
+    return out
+
+
 def layer(name: str) -> str | None:
     parts = name.split(".")
     return parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else None
@@ -96,6 +108,14 @@ def test_every_module_is_in_a_layer() -> None:
     top = [n for n in MODULES if n != "altitude_lqg" and n.count(".") == 1 and n.split(".")[1] not in LAYERS]
     assert top == ["altitude_lqg._compat"], f"modules outside every layer: {top}"
     assert {n.split(".")[1] for n in MODULES if n.count(".") >= 1} - {"_compat"} == set(LAYERS)
+
+
+def test_every_import_names_a_module_of_the_tree() -> None:
+    root = PACKAGE.parent
+    files = [p for n, p in MODULES.items() if n != "altitude_lqg._compat"]
+    files += [p for folder in ("test", "scripts", "benchmarks", "launch") for p in (root / folder).rglob("*.py")]
+    old = {str(p.relative_to(root)): u for p in files if (u := unresolved_imports(p))}
+    assert not old, old
 
 
 def test_layers_import_only_downwards() -> None:
