@@ -52,14 +52,26 @@ import scipy.linalg
 import scipy.signal
 
 from altitude_lqg.core.errors import UserError
+from altitude_lqg.estimation.fusion_covariance import CovarianceBook
+from altitude_lqg.estimation.fusion_delay import CommandHistory
+from altitude_lqg.estimation.fusion_frame import FrameKeeper
+from altitude_lqg.estimation.fusion_states import BIAS as BIAS
+from altitude_lqg.estimation.fusion_states import MOTION as MOTION
+from altitude_lqg.estimation.fusion_states import N_STATES as N_STATES
+from altitude_lqg.estimation.fusion_states import PROPAGATION_TABLE_TICKS as PROPAGATION_TABLE_TICKS
+from altitude_lqg.estimation.fusion_states import SCHEDULE_CLASSES as SCHEDULE_CLASSES
+from altitude_lqg.estimation.fusion_states import TOUCHDOWN_V_STD_MPS as TOUCHDOWN_V_STD_MPS
+from altitude_lqg.estimation.fusion_states import TOUCHDOWN_Z_STD_M as TOUCHDOWN_Z_STD_M
+from altitude_lqg.estimation.fusion_states import D as D
+from altitude_lqg.estimation.fusion_states import T as T
+from altitude_lqg.estimation.fusion_states import V as V
+from altitude_lqg.estimation.fusion_states import Value as Value
+from altitude_lqg.estimation.fusion_states import Z as Z
+from altitude_lqg.estimation.fusion_states import as_mask as _as_mask
 from altitude_lqg.plant.model import PlantParams, linear_plant
 from altitude_lqg.plant.sensors import SOURCES
 from altitude_lqg.synthesis.design import _van_loan
 
-Z, V, T, D = 0, 1, 2, 3
-MOTION = 4  # the motion block [z, z', T, d]; the biases follow
-BIAS = {name: MOTION + i for i, name in enumerate(SOURCES)}
-N_STATES = MOTION + len(SOURCES)
 # d's uncertainty never falls below this fraction of the hover thrust while the ground holds a vehicle in
 # flight (hold_trim_uncertainty): the full prior (then 0.15) learnt the weight so fast at lift-off that the
 # command swung to its in-flight limits on 10 of the 16 corners; none does at this floor
@@ -67,12 +79,7 @@ GROUND_TRIM_STD_FRACTION = 0.015
 INITIAL_TRIM_STD_FRACTION = 0.1  # d's prior std before the first flight, of the hover thrust (FusedFilter)
 DEFAULT_MAX_AGE_S = 0.5  # the latency buffer when the caller names none (the node's max_measurement_age_s)
 MAX_BUFFER_S = 10.0  # longest latency buffer [s]: a sample older than the buffer is refused, never fused as newer
-PROPAGATION_TABLE_TICKS = 1000  # powers of the transition kept for the lazy propagation (longer gaps chain)
-SCHEDULE_CLASSES = ("precise", "barometer", "gps")
-TOUCHDOWN_Z_STD_M = 0.02  # how well "on the ground" says z = 0 at a touchdown (the ground's own unevenness)
-TOUCHDOWN_V_STD_MPS = 0.05
 
-Value = float | np.ndarray
 
 
 @dataclass(frozen=True)
@@ -308,12 +315,6 @@ class FusionModel:
         self.w_back = w_back
 
 
-def _as_mask(mask: Value | bool | None, n: int) -> np.ndarray:
-    if mask is None:
-        return np.ones(n, dtype=bool)
-    return np.broadcast_to(np.asarray(mask, dtype=bool), (n,))
-
-
 class FusedFilter:
     """The fused Kalman filter of one vehicle (``n`` None) or a batch of n, each with its own covariance.
 
@@ -345,10 +346,10 @@ class FusedFilter:
         self.q_force = np.full(k, base.force_noise_n**2)
         self.q_dist = np.full(k, base.disturbance_rw_n**2)
         self.manoeuvre = np.ones(k, dtype=bool)  # d's random walk grows with the planned acceleration
-        self._a2 = np.zeros(k)  # sum of the squared planned acceleration since the covariance's tick
-        self._du = np.zeros((model.max_age_ticks + 1, k))  # commands of the last ticks, a ring
-        self._k = 0  # ticks predicted so far
-        self._kp = 0  # the tick the covariance is at
+        # the filter's parts: the late samples' command history, the lazy covariance, the frame and the ground
+        self.history = CommandHistory(model.max_age_ticks, k)
+        self.cov = CovarianceBook(self)
+        self.frame = FrameKeeper(self)
 
     # -- shape helpers ---------------------------------------------------------------------------
 
@@ -391,12 +392,7 @@ class FusedFilter:
         self.sync()
         old = self.model
         self.model = model
-        if model.max_age_ticks != old.max_age_ticks:
-            ring = np.zeros((model.max_age_ticks + 1, self._n))
-            keep = min(old.max_age_ticks, model.max_age_ticks) + 1
-            for j in range(keep):  # the newest commands, by tick
-                ring[(self._k - j) % ring.shape[0]] = self._du[(self._k - j) % self._du.shape[0]]
-            self._du = ring
+        self.history.resize(old.max_age_ticks, model.max_age_ticks)
 
     def set_noise(self, cls: Value, q_force: Value, q_dist: Value, manoeuvre: Value = True) -> None:
         """The force model's intensities per vehicle (schedule class index, [N^2 s], [N^2/s]); they act from now
@@ -416,122 +412,35 @@ class FusedFilter:
         self.set_noise(SCHEDULE_CLASSES.index(name), qf, qd, self.manoeuvre)
 
     def set_reference(self, source: str, mask: Value | bool | None = None) -> None:
-        """Make ``source`` the height reference of the selected vehicles: pin its bias (conditioning; no
-        estimate moves)."""
-        if source not in BIAS:
-            raise UserError(f"unknown altitude source {source!r} (one of: {', '.join(SOURCES)})")
-        sel = _as_mask(mask, self._n) & (self.ref != BIAS[source])
-        if not sel.any():
-            return
-        self.sync()
-        self.ref = np.where(sel, BIAS[source], self.ref)
-        self._pin(BIAS[source], sel & ~self.landed_mask)
-
-    def _pin(self, j: int, sel: np.ndarray) -> None:
-        if not sel.any():
-            return
-        p = self.p[sel]
-        pjj = p[:, j, j]
-        col = p[:, :, j]
-        safe = np.where(pjj > 0, pjj, 1.0)
-        p = p - np.where(pjj[:, None, None] > 0, col[:, :, None] * col[:, None, :] / safe[:, None, None], 0.0)
-        p[:, j, :] = 0.0
-        p[:, :, j] = 0.0
-        self.p[sel] = p
+        """Make ``source`` the height reference of the selected vehicles: pin its bias (FrameKeeper)."""
+        self.frame.set_reference(source, mask)
 
     def set_landed(self, landed: Value | bool, gps_home: Value | bool = False) -> None:
-        """On the ground (z = z' = 0 known, d frozen) or airborne (the reference's bias pinned), per vehicle.
-
-        ``gps_home``: at lift-off with GPS alone the frame becomes the reference's home as estimated (z takes
-        the home's uncertainty); with precise sources the ground's z = 0 stays exact (see :meth:`_move_frame`)."""
-        new = _as_mask(landed, self._n)
-        change = new != self.landed_mask
-        if not change.any():
-            return
-        self.sync()
-        down = change & new
-        up = change & ~new
-        self.landed_mask = new.copy()
-        self._any_landed = bool(new.any())
-        if down.any():
-            self._ground(down)
-        if up.any():
-            home = up & _as_mask(gps_home, self._n)
-            for j in np.unique(self.ref[up]):
-                self._move_frame(int(j), home & (self.ref == j))
-                self._pin(int(j), up & ~home & (self.ref == j))
+        """On the ground or airborne, per vehicle; ``gps_home``: lift-off in the GPS home's frame (FrameKeeper)."""
+        self.frame.set_landed(landed, gps_home)
 
     def touch_down(self, mask: Value | bool | None = None) -> None:
-        """The selected vehicles landed (the flight controller's staged detection): "on the ground" is fused as
-        measurements, z = 0 within ``TOUCHDOWN_Z_STD_M`` and z' = 0 within ``TOUCHDOWN_V_STD_MPS`` (the estimate
-        and the biases move by their Kalman shares, not by a reset), then the filter holds z = z' = 0."""
-        sel = _as_mask(mask, self._n) & ~self.landed_mask
-        if not sel.any():
-            return
-        self.sync()
-        for idx, std in ((Z, TOUCHDOWN_Z_STD_M), (V, TOUCHDOWN_V_STD_MPS)):
-            h = np.zeros(N_STATES)
-            h[idx] = 1.0
-            s = self.p[:, idx, idx] + std * std
-            self.update(-self.x[:, idx], np.sqrt(s), h, sel)
-        self.set_landed(self.landed_mask | sel)
-
-    def _move_frame(self, j: int, sel: np.ndarray) -> None:
-        """Lift-off with GPS alone: the frame becomes the reference's home as estimated, so z takes the
-        home's uncertainty (z' = z + the home's error; the other known biases relative to it), and the bias
-        is pinned. Pinning alone (conditioning, as with precise sources, whose homes are known to millimetres)
-        kept z = 0 exact beside an uncertain home: the fixes then moved the estimate to the home's frame
-        over the first minute of hover (a 1.1 m home error crept in over 50 s)."""
-        for i in np.flatnonzero(sel):
-            dz = np.zeros(N_STATES)
-            dz[Z] = 1.0
-            for s in SOURCES:
-                if BIAS[s] != j and self.bias_known[i, BIAS[s] - MOTION]:
-                    dz[BIAS[s]] = -1.0
-            tr = np.eye(N_STATES)
-            tr[:, j] += dz
-            p = tr @ self.p[i] @ tr.T
-            p[j, :] = 0.0
-            p[:, j] = 0.0
-            self.p[i] = 0.5 * (p + p.T)
-
-    def _ground(self, sel: np.ndarray) -> None:
-        self.x[sel, Z] = 0.0
-        self.x[sel, V] = 0.0
-        p = self.p[sel]
-        p[:, [Z, V], :] = 0.0
-        p[:, :, [Z, V]] = 0.0
-        d = p[:, D, D].copy()  # d is frozen on the ground: uncorrelated with what the samples see now
-        p[:, D, :] = 0.0
-        p[:, :, D] = 0.0
-        p[:, D, D] = d
-        self.p[sel] = p
+        """The selected vehicles landed: "on the ground" fused as measurements, then held (FrameKeeper)."""
+        self.frame.touch_down(mask)
 
     def frame_std_m(self) -> Value:
-        """Uncertainty of the frame zero: the reference bias's std while landed (pinned in flight: that
-        std at take-off, kept by the filter's users)."""
-        self.sync()
-        idx = np.arange(self._n)
-        return self._out(np.sqrt(np.maximum(self.p[idx, self.ref, self.ref], 0.0)))
+        """Uncertainty of the frame zero (CovarianceBook)."""
+        return self.cov.frame_std_m()
 
     def covariance(self) -> np.ndarray:
         """The error covariance now: (8, 8) for one vehicle, (n, 8, 8) for a batch (a copy)."""
-        self.sync()
-        return self.p[0].copy() if self.n is None else self.p.copy()
+        return self.cov.covariance()
 
     def bias_std_m(self, source: str) -> Value:
-        self.sync()
-        j = BIAS[source]
-        return self._out(np.sqrt(np.maximum(self.p[:, j, j], 0.0)))
+        return self.cov.state_std(BIAS[source])
 
     def z_std_m(self) -> Value:
         """The altitude estimate's std as of the last propagation (a sample's tick: at most a sample period old)."""
-        return self._out(np.sqrt(np.maximum(self.p[:, Z, Z], 0.0)))
+        return self.cov.z_std_m()
 
     def state_std(self, index: int) -> Value:
         """Std of state ``index`` now."""
-        self.sync()
-        return self._out(np.sqrt(np.maximum(self.p[:, index, index], 0.0)))
+        return self.cov.state_std(index)
 
     # -- time update -----------------------------------------------------------------------------
 
@@ -557,51 +466,19 @@ class FusedFilter:
         self.x = x
         if np.any(accel_mps2):
             a = self._vec(accel_mps2)
-            self._a2 += np.where(self.manoeuvre & flying, a * a, 0.0)
-        self._k += 1
-        self._du[self._k % self._du.shape[0]] = dv
+            self.cov.a2 += np.where(self.manoeuvre & flying, a * a, 0.0)
+        self.history.record(dv)
 
     def sync(self) -> None:
-        """Bring the covariance to the current tick (exact for the intensities held since it was last here)."""
-        while self._kp < self._k:
-            m = min(self._k - self._kp, PROPAGATION_TABLE_TICKS)
-            self._propagate(m, self._a2 * (m / (self._k - self._kp)))
-            self._a2 *= 1.0 - m / (self._k - self._kp)
-            self._kp += m
-
-    def _propagate(self, m: int, a2: np.ndarray) -> None:
-        tab, mdl = self.model.tab, self.model
-        p = self.p
-        flying = ~self.landed_mask
-        q_dist = self.q_dist + mdl.q_manoeuvre * a2 / m  # the interval's mean squared acceleration
-        th = mdl.noise.thrust_noise_n**2
-        if flying.all():
-            phi = tab["phi"][m]
-            q = (self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m]
-                 + q_dist[:, None, None] * tab["dist"][m])
-            mm = phi @ p[:, :MOTION, :MOTION] @ phi.T + q
-            mb = phi @ p[:, :MOTION, MOTION:]
-        else:
-            phi = np.where(flying[:, None, None], tab["phi"][m], tab["gphi"][m])
-            qf = (self.q_force[:, None, None] * tab["force"][m] + th * tab["thrust"][m]
-                  + q_dist[:, None, None] * tab["dist"][m])
-            q = np.where(flying[:, None, None], qf, th * tab["gthrust"][m])
-            mm = phi @ p[:, :MOTION, :MOTION] @ np.swapaxes(phi, 1, 2) + q
-            mb = phi @ p[:, :MOTION, MOTION:]
-        p[:, :MOTION, :MOTION] = mm
-        p[:, :MOTION, MOTION:] = mb
-        p[:, MOTION:, :MOTION] = np.swapaxes(mb, 1, 2)
-        bias = np.broadcast_to(mdl.bias_var_per_tick * m, (self._n, len(SOURCES))).copy()
-        bias[np.arange(MOTION, N_STATES)[None, :] == self.ref[:, None]] = 0.0  # the reference's: pinned / averaged
-        idx = np.arange(MOTION, N_STATES)
-        p[:, idx, idx] += bias
+        """Bring the covariance to the current tick (CovarianceBook)."""
+        self.cov.sync()
 
     # -- measurement update -------------------------------------------------------------------------
 
     def age_ticks(self, age_ticks: int) -> int:
         """The age a sample is fused at: at most the ticks predicted so far (the buffer is the caller's to
         check: :meth:`within_buffer`)."""
-        return min(max(int(age_ticks), 0), self.model.max_age_ticks, self._k)
+        return self.history.age(age_ticks, self.model.max_age_ticks)
 
     def within_buffer(self, age_ticks: int) -> bool:
         """Whether a sample this old can be fused at its stamp (else the caller refuses it)."""
@@ -613,8 +490,7 @@ class FusedFilter:
         m = self.model
         z = self.x @ m.row_back[age, row]
         if age:
-            idx = np.arange(self._k - age + 1, self._k + 1) % self._du.shape[0]
-            z = z - m.w_back[1 : age + 1, row] @ self._du[idx]
+            z = z - self.history.input_effect(m.w_back, age, row)
         if self._any_landed:
             z = np.where(self.landed_mask, self.x[:, (Z, V)[row]], z)
         return z
@@ -622,24 +498,8 @@ class FusedFilter:
     def initialise_bias(
         self, source: str, y: Value, age_ticks: int = 0, mask: Value | bool | None = None, r_m2: Value | None = None
     ) -> None:
-        """First sample of a source: its bias is what it reads minus the estimate (std of both; the sample's
-        own variance ``r_m2`` when it carries one, else the source's)."""
-        sel = _as_mask(mask, self._n)
-        if not sel.any():
-            return
-        self.sync()
-        j = BIAS[source]
-        z_then = self._z_then(self.age_ticks(age_ticks))
-        self.x[sel, j] = (self._vec(y) - z_then)[sel]
-        r = self.model.r[source] if r_m2 is None else self._vec(r_m2)[sel]
-        p = self.p[sel]
-        row = -p[:, Z, :].copy()
-        row[:, j] = p[:, Z, Z] + r
-        p[:, j, :] = row
-        p[:, :, j] = row
-        self.p[sel] = p
-        self.bias_known[sel, j - MOTION] = True
-        self._pin(j, sel & (self.ref == j) & ~self.landed_mask)
+        """First sample of a source: its bias is what it reads minus the estimate (FrameKeeper.anchor)."""
+        self.frame.anchor(source, y, age_ticks, mask, r_m2)
 
     def _innovation_at(
         self, y: Value, age_ticks: int, row: int, r: Value, bias: int | None = None
@@ -707,38 +567,16 @@ class FusedFilter:
     # -- what the estimator's logic does to the covariance ------------------------------------------
 
     def hold_trim_uncertainty(self, mask: Value | bool | None = None) -> None:
-        """The ground still holds a vehicle in flight (thrust below its weight): its not moving says only
-        that the trim is at least this far off, so d's uncertainty is kept from collapsing (at least
-        ``GROUND_TRIM_STD_FRACTION`` of the hover thrust) until the vehicle lifts. Not with GPS alone: its
-        1 m noise cannot tell the ground from a climb (the reason for its slow schedule)."""
-        sel = _as_mask(mask, self._n) & (self.cls != SCHEDULE_CLASSES.index("gps")) & ~self.landed_mask
-        if sel.any():
-            self.sync()
-            self.p[sel, D, D] = np.maximum(self.p[sel, D, D], self.d_ground_var)
+        """d's uncertainty held while the ground may still hold a vehicle in flight (CovarianceBook)."""
+        self.cov.hold_trim_uncertainty(mask)
 
     def floor_variances(self, var_v: Value, var_d: Value, mask: Value | bool | None = None) -> None:
-        """z' and d at least this uncertain [(m/s)^2, N^2] (the adaptation opens the filter to its fastest
-        setting's steady state at once, not over the seconds its process noise would take)."""
-        sel = _as_mask(mask, self._n) & ~self.landed_mask
-        if not sel.any():
-            return
-        self.sync()
-        self.p[sel, V, V] = np.maximum(self.p[sel, V, V], self._vec(var_v)[sel])
-        self.p[sel, D, D] = np.maximum(self.p[sel, D, D], self._vec(var_d)[sel])
+        """z' and d at least this uncertain [(m/s)^2, N^2] (CovarianceBook)."""
+        self.cov.floor_variances(var_v, var_d, mask)
 
     def open_motion_uncertainty(self, error_m: Value, window_s: Value, mask: Value | bool | None = None) -> None:
-        """Model error of ``error_m`` in z, built over ``window_s``: z as uncertain as that error, z' as the
-        speed that builds it in that time, d as the force that does (2 m e / t^2), so the next samples pull
-        them back at once."""
-        sel = _as_mask(mask, self._n) & ~self.landed_mask
-        if not sel.any():
-            return
-        self.sync()
-        e = self._vec(error_m)[sel]
-        t = np.maximum(self._vec(window_s)[sel], 0.05)
-        self.p[sel, Z, Z] += e * e
-        self.p[sel, V, V] += (e / t) ** 2
-        self.p[sel, D, D] += (2.0 * self.model.plant.m * e / (t * t)) ** 2
+        """Model error of ``error_m`` in z, built over ``window_s`` (CovarianceBook)."""
+        self.cov.open_motion_uncertainty(error_m, window_s, mask)
 
     def shift_bias(self, source: str, delta_m: Value, mask: Value | bool | None = None) -> None:
         """Move ``source``'s bias by ``delta_m`` (the reference: the frame moves, no estimate does)."""
