@@ -10,10 +10,10 @@ so flies what the node flies), of small units:
                                            error, a sustained step with nothing to contradict it)
     disturbance_adaptation                 calm force model in still air, the fastest one while the
                                            innovations say a force acts that the filter does not follow
-    _select (here)                         the height reference: the requested source while healthy, else
-                                           the first healthy one of ``source_priority`` (a fallback: the
-                                           reference moves, the estimate does not)
-    the schedule (here)                    the force model of the healthy sources' class (fusion.py)
+    fused_sources.SourceSelector           health, faults and the height reference: the requested source
+                                           while healthy, else the first healthy one of ``source_priority``
+                                           (a fallback: the reference moves, the estimate does not)
+    fused_schedule.ForceScheduler          the force model of the healthy sources' class (fusion.py)
     flight.FlightController                trajectory, control law, flight phases
     _failsafe (here)                       no healthy source in flight: the law holds the altitude where they
                                            were lost on the dead-reckoned estimate for
@@ -53,7 +53,6 @@ from altitude_lqg.estimation.fusion_filter import (
     DEFAULT_POSITION_WEIGHT,
     DEFAULT_SCHEDULE,
     SCHEDULE_CLASSES,
-    D,
     ForceModel,
     FusedFilter,
     FusionModel,
@@ -61,7 +60,6 @@ from altitude_lqg.estimation.fusion_filter import (
     SourceNoise,
     V,
     Z,
-    steady_state,
 )
 from altitude_lqg.estimation.innovation_monitor import (
     FAULT,
@@ -72,6 +70,9 @@ from altitude_lqg.estimation.innovation_monitor import (
     MonitorSettings,
 )
 from altitude_lqg.estimation.validation import REASONS, SampleValidator
+from altitude_lqg.estimators.fused_schedule import CLASS_SOURCE as CLASS_SOURCE
+from altitude_lqg.estimators.fused_schedule import ForceScheduler
+from altitude_lqg.estimators.fused_sources import NONE, SourceSelector, _idx
 from altitude_lqg.estimators.ltr import EstimatorConfig, TickInfo, check_source
 from altitude_lqg.flight.controller import LANDED, PHASES, FlightController, FlightLimits
 from altitude_lqg.flight.trajectory import TrajectoryLimits
@@ -80,9 +81,6 @@ from altitude_lqg.synthesis.design import DigitalGains, with_position_weight
 
 MAX_ABS_VERTICAL_SPEED_MPS = 100.0  # a reported vertical velocity beyond this is absurd (out_of_range)
 DEFAULT_LATENCY_S = {"pressure": 0.0, "gps": 0.1, "slam": 0.03, "px4": 0.0}
-# the source each schedule class is designed with alone (its fastest setting's steady state opens the filter)
-CLASS_SOURCE = {"precise": "slam", "barometer": "pressure", "gps": "gps"}
-NONE = -1  # no height reference (every source lost)
 _TRUE = np.ones(1, dtype=bool)
 
 
@@ -150,10 +148,6 @@ class FusedSettings:
             gate_max_consecutive=config.gate_max_consecutive,
             height_reset_s=self.height_reset_s,
         )
-
-
-def _idx(source: str) -> int:
-    return SOURCES.index(source)
 
 
 def trajectory_limits(fused: FusedSettings, config: EstimatorConfig) -> TrajectoryLimits:
@@ -226,6 +220,9 @@ class FusedCore:
         self._healthy = np.zeros(shape, dtype=bool)
         self._cls = np.full(nn, 1)
         self._unselected = True  # the health changed since the reference was last selected
+        # the logic's parts: the sources' health and the height reference, the force model's schedule
+        self.sources = SourceSelector(self)
+        self.forces = ForceScheduler(self)
         if fused.initial_altitude_m > 0:
             self.flight.start_airborne(fused.initial_altitude_m)
 
@@ -247,18 +244,11 @@ class FusedCore:
         return ph if type(ph) is np.ndarray else np.array([ph])
 
     def fresh(self, source: str, now_s: float) -> bool:
-        return now_s - self.last_arrival[source] <= self.timeout_s[source]
+        return self.sources.fresh(source, now_s)
 
     def healthy(self, now_s: float) -> np.ndarray:
-        """(sources, n): delivering within its timeout, not faulted, its bias known."""
-        fresh = np.array([self.fresh(s, now_s) for s in SOURCES])[:, None]
-        return fresh & (now_s >= self.faulted_until) & self.filter.bias_known.T
-
-    def _eligible(self, healthy: np.ndarray) -> np.ndarray:
-        """(sources, n): healthy and fit to be the height reference: a source faulted in flight is fused again
-        once re-anchored, and is the reference again after ``min_switch_samples`` samples (one sample's noise
-        would be the frame otherwise)."""
-        return healthy & ~self.reanchoring
+        """(sources, n): delivering within its timeout, not faulted, its bias known (SourceSelector)."""
+        return self.sources.healthy(now_s)
 
     def arrived(self, source: str, now_s: float) -> None:
         self.last_arrival[source] = now_s
@@ -266,19 +256,6 @@ class FusedCore:
     def request(self, source: str) -> None:
         self.requested = check_source(source)
         self._dirty = True
-
-    def _health_now(self, now_s: float) -> bool:
-        """Recompute the health if anything it depends on changed; True if it was recomputed."""
-        key = tuple(now_s - self.last_arrival[s] <= self.timeout_s[s] for s in SOURCES)
-        if not self._dirty and key == self._fresh_key and now_s < self._next_recovery:
-            return False
-        self._dirty = False
-        self._fresh_key = key
-        self._healthy = self.healthy(now_s)
-        later = self.faulted_until[self.faulted_until > now_s]
-        self._next_recovery = float(later.min()) if later.size else math.inf
-        self._unselected = True
-        return True
 
     # -- samples ---------------------------------------------------------------------------------
 
@@ -341,7 +318,7 @@ class FusedCore:
         self.ground_samples[k] += accept & landed
         fault = judged & (v.action == FAULT)
         if fault.any():
-            self._fault(source, fault, now_s)
+            self.sources.fault(source, fault, now_s)
         if landed.any():
             ref = accept & landed & (f.ref == BIAS[source])
             if ref.any():
@@ -352,7 +329,7 @@ class FusedCore:
     ) -> None:
         """A vertical-velocity sample of ``source`` [m/s], fused only beside its healthy altitude."""
         k = _idx(source)
-        self._health_now(now_s)
+        self.sources.health_now(now_s)
         sel = self._mask(present) & self._healthy[k]
         if not sel.any():
             return
@@ -363,102 +340,11 @@ class FusedCore:
         f.update(e, std, h, ok)
         self.velocity_applied[k] += ok
 
-    def _fault(self, source: str, mask: np.ndarray, now_s: float) -> None:
-        k = _idx(source)
-        self._dirty = True
-        self.faults[k] += mask
-        self.faulted_until[k] = np.where(mask, now_s + self.config.recovery_s, self.faulted_until[k])
-        self.reanchoring[k] |= mask & (self.phase != LANDED)
-        self.filter.forget_bias(source, mask)  # re-anchored at its first sample after recovery
-        self.monitor.reset(source, mask)
-        self._event(mask, f"{source}: faulted (its gated samples disagree with the other sources or with the model),"
-                    f" re-anchored after {self.config.recovery_s:g} s")
-
     def _event(self, mask: np.ndarray, text: str) -> None:
         if self.n is None and mask.any():
             self.events.append(text)
 
     # -- the tick --------------------------------------------------------------------------------
-
-    def _select(self, now_s: float, healthy: np.ndarray) -> None:
-        cfg, f = self.config, self.filter
-        healthy = self._eligible(healthy)
-        req = _idx(self.requested)
-        idx = np.arange(self._n)
-        act = self.active
-        keep = (act >= 0) & healthy[np.maximum(act, 0), idx]
-        target = np.where(healthy[req], req, np.where(keep, act, NONE))
-        for s in reversed(cfg.source_priority):  # the first healthy one of the priority wins
-            k = _idx(s)
-            target = np.where(~healthy[req] & ~keep & healthy[k], k, target)
-        change = target != act
-        if not change.any():
-            return
-        flying = self.phase != LANDED
-        lost = change & (target == NONE) & flying & self.seen
-        self.failsafe_entries += lost
-        self._event(lost, "no altitude source left: failsafe, braking to a slow descent")
-        for k in np.unique(target[change & (target != NONE)]):
-            sel = change & (target == k)
-            f.set_reference(SOURCES[int(k)], sel)
-            moved = sel & (act != NONE)
-            self.switches += moved
-            fell = sel & (k != req)
-            self.fallbacks += fell
-            if self.n is None and sel.any():
-                old = "none" if act[0] == NONE else SOURCES[int(act[0])]
-                why = "" if k == req else f" (fallback; {self.requested} unavailable)"
-                self.events.append(f"height reference {old} -> {SOURCES[int(k)]}{why}")
-        self.active = target
-
-    def _schedule(self, healthy: np.ndarray, now_s: float, changed: bool) -> None:
-        """The force model of each vehicle's healthy class, at its adaptation level."""
-        f = self.filter
-        if changed:
-            precise = healthy[_idx("slam")] | healthy[_idx("px4")]
-            cls = np.where(precise, 0, np.where(healthy[_idx("pressure")], 1, 2))
-            self._cls = np.where(healthy.any(axis=0), cls, f.cls)  # nothing healthy: keep the last class
-        elif not self._sampled:
-            return
-        cls = self._cls
-        if self._sampled:
-            rose = self.adaptation.update(now_s, now_s - self._last_adapt_s if self._last_adapt_s > -math.inf else 0.0)
-            self._last_adapt_s = now_s
-            self._sampled = False
-            if rose.any():
-                self._open_to_fast(cls, rose)
-        w = self.adaptation.w
-        sched = self.fused.schedule
-        qf = np.empty(self._n)
-        qd = np.empty(self._n)
-        for c, name in enumerate(SCHEDULE_CLASSES):
-            sel = cls == c
-            if sel.any():
-                a, b = sched[name].intensities(w[sel])
-                qf[sel], qd[sel] = a, b
-        f.set_noise(cls, qf, qd, cls != 2)
-
-    def _open_to_fast(self, cls: np.ndarray, rose: np.ndarray) -> None:
-        w = self.adaptation.w
-        var_v = np.zeros(self._n)
-        var_d = np.zeros(self._n)
-        for c, name in enumerate(SCHEDULE_CLASSES):
-            sel = rose & (cls == c)
-            if sel.any():
-                fv, fd = self._fast_variances(name)
-                var_v[sel], var_d[sel] = w[sel] * fv, w[sel] * fd
-        self.filter.floor_variances(var_v, var_d, rose)
-
-    def _fast_variances(self, cls: str) -> tuple[float, float]:
-        """z' and d variances of class ``cls``'s fastest setting in steady state (its source alone)."""
-        if cls not in self._fast_floor:
-            if not self.fused.schedule[cls].adapts:
-                self._fast_floor[cls] = (0.0, 0.0)
-            else:
-                src = CLASS_SOURCE[cls]
-                _, p = steady_state(self.model, (src,), src, cls, 1.0)
-                self._fast_floor[cls] = (float(p[V, V]), float(p[D, D]))
-        return self._fast_floor[cls]
 
     def step(
         self,
@@ -476,11 +362,11 @@ class FusedCore:
         f, fl = self.filter, self.flight
         for _ in range(extra_periods):
             f.predict(fl.filter_input(fl.u))
-        self._health_now(now_s)
+        self.sources.health_now(now_s)
         changed, self._unselected = self._unselected, False
         if changed:
-            self._select(now_s, self._healthy)
-        self._schedule(self._healthy, now_s, changed)
+            self.sources.select(now_s, self._healthy)
+        self.forces.schedule(self._healthy, now_s, changed)
         if held:
             return self._step_held(held_u)
         phase = self.phase
@@ -507,7 +393,7 @@ class FusedCore:
             if self.failsafe.any():
                 self.fs_since[:] = math.nan
                 self.failsafe = none
-        ready = self._can_take_off() if (phase == LANDED).any() else _TRUE
+        ready = self.sources.can_take_off() if (phase == LANDED).any() else _TRUE
         if self.n is None:
             sp = float(setpoint_m) if ready[0] else 0.0
             if hold is not None:
@@ -542,15 +428,6 @@ class FusedCore:
         fl.u = fl.u_cmd = fl.u_roll = u  # the roll-off starts from it on release
         f.predict(fl.filter_input(u if applied_u is None else applied_u))
         return np.array([u])
-
-    def _can_take_off(self) -> np.ndarray:
-        act = self.active
-        idx = np.arange(self._n)
-        landed = self.phase == LANDED
-        k = np.maximum(act, 0)
-        known = self.filter.bias_known[idx, k]
-        enough = self.ground_samples[k, idx] >= self.fused.frame_samples
-        return (act != NONE) & (~landed | (known & enough))
 
     def _failsafe(self, waiting: np.ndarray) -> np.ndarray:
         """The command after the dead-reckoning: the learnt hover command minus ``failsafe_margin`` (a slow
