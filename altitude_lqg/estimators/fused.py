@@ -65,11 +65,11 @@ from altitude_lqg.estimation.innovation_monitor import (
     FAULT,
     FRAME_RESET,
     MODEL_ERROR,
-    VERDICTS,
     InnovationMonitor,
     MonitorSettings,
 )
-from altitude_lqg.estimation.validation import REASONS, SampleValidator
+from altitude_lqg.estimation.validation import SampleValidator
+from altitude_lqg.estimators.fused_readout import FusedReadout
 from altitude_lqg.estimators.fused_schedule import CLASS_SOURCE as CLASS_SOURCE
 from altitude_lqg.estimators.fused_schedule import ForceScheduler
 from altitude_lqg.estimators.fused_sources import NONE, SourceSelector, _idx
@@ -483,6 +483,7 @@ class FusedEstimator(SetpointMixin):
         self.held = False  # PX4 does not fly the commands (set_hold)
         self._hold_u: float | None = None
         self.holds = 0
+        self.readout = FusedReadout(self)  # the diagnostics
         if self.fused.initial_altitude_m > 0:
             # hovering there until a setpoint arrives (a setpoint of 0 would land it)
             self._setpoint_m = min(max(self.fused.initial_altitude_m, cfg.min_altitude_m), cfg.max_altitude_m)
@@ -677,68 +678,9 @@ class FusedEstimator(SetpointMixin):
         return int(self.core.model_resets[0])
 
     def status(self, now_s: float) -> dict[str, object]:
-        """Everything the diagnostics report, as plain values (keys as the LTR estimator's where they carry over)."""
-        core, f = self.core, self.filter
-        z, v, thrust, x_i = self.state_vector()
-        landed = self.flight.phase == LANDED
-        out: dict[str, object] = {
-            "estimator": self.kind,
-            "requested_source": self.requested,
-            "active_source": self.active or "none",
-            "initialised": bool(f.known(self.active)) if self.active else False,
-            "failsafe": self.info.failsafe,
-            "fallback": self.active is not None and self.active != self.requested,
-            "fallbacks": self.fallbacks,
-            "switches": self.switches,
-            "failsafe_entries": self.failsafe_entries,
-            "setpoint_m": self._setpoint_m,
-            "reference_m": float(self.flight.traj.r),
-            "z_hat_m": z,
-            "v_hat_mps": v,
-            "thrust_hat_n": thrust,
-            "integrator_m_s": x_i,
-            "thrust_cmd": self.u,
-            "saturated": self.info.saturated,
-            "setpoints_rejected": self.setpoints_rejected,
-            "setpoints_clamped": self.setpoints_clamped,
-            "u_hover": float(self.flight.hover_command()),
-            "clock_jumps": self.clock.clock_jumps,
-            "phase": self.phase,
-            "disturbance_n": float(f.disturbance_n),
-            "model_resets": self.model_resets,
-            "frame_resets": int(core.frame_resets[0]),
-            "adaptation_level": float(core.adaptation.w[0]),
-            "adaptation_evidence": float(core.adaptation.evidence[0]),
-            "adaptation_rises": int(core.adaptation.rises[0]),
-            "schedule_class": SCHEDULE_CLASSES[int(f.cls[0])],
-            "frame_std_m": float(f.frame_std_m()) if landed else float(core.frame_std[0]),
-            "z_std_m": float(f.state_std(0)),
-            "px4_hold": self.held,
-            "holds": self.holds,
-        }
-        healthy = core.healthy(now_s)
-        mon = core.monitor.counts
-        for k, name in enumerate(SOURCES):
-            val = self.valid[name]
-            age = now_s - val.last_arrival
-            out[f"{name}.age_s"] = age if math.isfinite(age) else -1.0
-            out[f"{name}.healthy"] = bool(healthy[k, 0])
-            out[f"{name}.accepted"] = val.accepted
-            out[f"{name}.applied"] = int(core.applied[k, 0])
-            out[f"{name}.offset_m"] = float(f.bias_m(name)) if f.known(name) else 0.0
-            out[f"{name}.bias_std_m"] = float(f.bias_std_m(name))
-            out[f"{name}.faults"] = int(core.faults[k, 0])
-            for reason in REASONS:
-                out[f"{name}.rejected.{reason}"] = val.rejected[reason]
-            out[f"{name}.rejected.gated"] = int(mon["gated"][k, 0] + mon["fault"][k, 0])
-            for verdict in VERDICTS[2:]:
-                out[f"{name}.{verdict}s"] = int(mon[verdict][k, 0])
-        for k, name in ((k, s) for k, s in enumerate(SOURCES) if self.fuses_velocity(s)):
-            out[f"{name}.velocity_applied"] = int(core.velocity_applied[k, 0])
-            for reason in REASONS:
-                out[f"{name}.velocity_rejected.{reason}"] = self.velocity_valid[name].rejected[reason]
-            out[f"{name}.velocity_rejected.gated"] = int(core.velocity_gated[k, 0])
-        return out
+        """Everything the diagnostics report, as plain values (keys as the LTR estimator's where they carry over;
+        FusedReadout)."""
+        return self.readout.status(now_s)
 
     def rejected_total(self) -> int:
         gated = int(self.core.monitor.counts["gated"].sum() + self.core.monitor.counts["fault"].sum())

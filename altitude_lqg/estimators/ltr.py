@@ -71,6 +71,7 @@ from altitude_lqg.estimation.source_selection import OFFSET_LEARN_NOISE_RATIO as
 from altitude_lqg.estimation.source_selection import OFFSET_SLEW_S as OFFSET_SLEW_S
 from altitude_lqg.estimation.source_selection import SourceSelection, _Source
 from altitude_lqg.estimation.validation import REASONS as REASONS
+from altitude_lqg.estimators.ltr_readout import LtrReadout
 
 # The conversions and their limits are defined once, in sensors.py; re-exported for the node and tests.
 from altitude_lqg.plant.sensors import (
@@ -275,6 +276,7 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
         self.holds = 0
         self.events: list[str] = []  # human-readable log lines for the node to emit, drained by it
         self.clock = TickClock(gains.dt, self.events)
+        self.readout = LtrReadout(self)  # the diagnostics and the estimate's variances
 
     # -- configuration changes (the node's post-set callback) ---------------------------------
 
@@ -447,52 +449,6 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
             rf = float(ctl.z)
             ctl.x_i = (float(self.gains.u_trim) - self.u - kz * (ctl.z - rf) - kv * ctl.v - kt * ctl.dt_n) / ki
 
-    def status(self, now_s: float) -> dict[str, object]:
-        """Everything the diagnostics report, as plain values."""
-        out: dict[str, object] = {
-            "requested_source": self.requested,
-            "active_source": self.active or "none",
-            "initialised": self.initialised,
-            "failsafe": self.info.failsafe,
-            "fallback": self.active is not None and self.active != self.requested,
-            "fallbacks": self.fallbacks,
-            "switches": self.switches,
-            "failsafe_entries": self.failsafe_entries,
-            "setpoint_m": self._setpoint_m,
-            "reference_m": self._r_m,
-            "z_hat_m": float(self.ctl.z),
-            "v_hat_mps": float(self.ctl.v),
-            "thrust_hat_n": float(self.ctl.dt_n + self.gains.hover_thrust_n),
-            "integrator_m_s": float(self.ctl.x_i),
-            "thrust_cmd": self.u,
-            "saturated": self.info.saturated,
-            "saturated_fraction": self.saturated_ticks / self.ticks if self.ticks else 0.0,
-            "setpoints_rejected": self.setpoints_rejected,
-            "setpoints_clamped": self.setpoints_clamped,
-            "forced_accepts": self.forced_accepts,
-            "model_accepts": self.model_accepts,
-            "resyncs": self.resyncs,
-            "u_hover": self.u_hover,
-            "multi_period_ticks": self.clock.multi_period_ticks,
-            "clock_jumps": self.clock.clock_jumps,
-            "px4_hold": self.held,
-            "holds": self.holds,
-        }
-        for name, s in self.sources.items():
-            age = now_s - s.last_arrival
-            out[f"{name}.age_s"] = age if math.isfinite(age) else -1.0
-            out[f"{name}.healthy"] = self._healthy(s, now_s)
-            out[f"{name}.accepted"] = s.accepted
-            out[f"{name}.offset_m"] = s.offset_m
-            out[f"{name}.offset_samples"] = s.offset_n
-            out[f"{name}.faults"] = s.faults
-            out[f"{name}.applied"] = s.applied
-            out[f"{name}.offset_resets"] = s.offset_resets
-            out[f"{name}.observer_gain"] = list(s.gain.l)
-            for reason, n in s.rejected.items():
-                out[f"{name}.rejected.{reason}"] = n
-        return out
-
     kind = "ltr"
 
     @property
@@ -517,28 +473,10 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
     def rejected_total(self) -> int:
         return sum(sum(s.rejected.values()) for s in self.sources.values())
 
+    def status(self, now_s: float) -> dict[str, object]:
+        """Everything the diagnostics report, as plain values (LtrReadout)."""
+        return self.readout.status(now_s)
+
     def estimate_variances(self) -> tuple[float, float]:
-        """(z [m^2], z' [(m/s)^2]) as the active source's observer design expects them: the steady-state error
-        covariance just before a correction (what it grows to between samples) of that observer with its
-        design noise (the LTR intensity and ``noise_std_m``), from the discrete Lyapunov equation of its error
-        dynamics with the gain it flies; cached per gain. inf before the first measurement and with no source."""
-        if not self.initialised or self.active is None:
-            return math.inf, math.inf
-        import scipy.linalg
-
-        from altitude_lqg.synthesis.design import _van_loan, design_continuous
-
-        src = self.sources[self.active]
-        g, scale = src.gain, src.settings.spec.input_noise_scale
-        cache: dict[tuple, tuple[float, float]] = self.__dict__.setdefault("_variance_cache", {})
-        key = (g.l, g.period_s, g.noise_std_m, scale)
-        if key not in cache:
-            d = design_continuous(self.gains.plant, self.gains.weights)
-            phi, qd = _van_loan(d.a, d.weights.mu**2 * d.weights.qn + scale * (d.b @ d.b.T), g.period_s)
-            gain = np.array(g.l).reshape(3, 1)
-            # e[k+1] = phi (I - L C) e[k] - phi L v[k] + w[k], v ~ noise_std_m^2, w ~ Qd
-            a_err = phi @ (np.eye(3) - gain @ d.c)
-            drive = g.noise_std_m**2 * (phi @ gain @ gain.T @ phi.T) + qd
-            p = scipy.linalg.solve_discrete_lyapunov(a_err, drive)
-            cache[key] = (float(p[0, 0]), float(p[1, 1]))
-        return cache[key]
+        """(z [m^2], z' [(m/s)^2]) as the active source's observer design expects them (LtrReadout)."""
+        return self.readout.estimate_variances()
