@@ -612,6 +612,9 @@ class FusedEstimator(SetpointMixin):
             self._pending_v.append((source, float(value), float(stamp_s)))
         return reason
 
+    def check_reconfigure(self, config: EstimatorConfig) -> None:
+        """Nothing to check beyond the configuration's own rules: :meth:`reconfigure` applies every valid one."""
+
     def _age_ticks(self, source: str, stamp_s: float, now_s: float) -> int:
         """A sample's age in ticks from its stamp (0: unstamped, the source's assumed latency)."""
         age_s = now_s - stamp_s if stamp_s > 0 else self.fused.latency_s[source]
@@ -645,6 +648,14 @@ class FusedEstimator(SetpointMixin):
         return u
 
     # -- output ----------------------------------------------------------------------------------
+
+    def diagnostics(self, now_s: float) -> dict[str, object]:
+        """What the node publishes on /diagnostics (:meth:`status`)."""
+        return self.status(now_s)
+
+    def state(self) -> tuple[float, float, float, float]:
+        """The estimate the node publishes (:meth:`state_vector`)."""
+        return self.state_vector()
 
     def state_vector(self) -> tuple[float, float, float, float]:
         """(altitude [m], climb rate [m/s], thrust [N], integrator [m s]) for ``controller_state``."""

@@ -199,6 +199,19 @@ def check_source(name: object) -> str:
 
 
 
+def _check_observers(gains: DigitalGains, old: EstimatorConfig, new: EstimatorConfig) -> None:
+    """An observer gain exists for every source whose settings' spec changes (UserError naming it if not)."""
+    for name, st in new.sources.items():
+        if st.spec == old.sources[name].spec:
+            continue
+        try:
+            sensor_observer_gain(gains, st.spec.period_s, st.spec.noise_std_m, st.spec.input_noise_scale)
+        except UserError:
+            raise
+        except Exception as err:
+            raise UserError(f"no observer for these {name} settings: {err}") from None
+
+
 @dataclass
 class TickInfo:
     """What happened at the last tick (for the node's diagnostics)."""
@@ -356,6 +369,17 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
             self._pending.append((source, float(value), float(stamp_s)))
         return reason
 
+    def submit_velocity(self, source: str, value: float, stamp_s: float, now_s: float) -> str | None:
+        """A vertical-velocity sample: the LTR observer flies the altitude alone, so it is ``ignored``."""
+        return "ignored"
+
+    def fuses_velocity(self, source: str) -> bool:
+        return False  # the observer's measurement is the altitude alone
+
+    def check_reconfigure(self, config: EstimatorConfig) -> None:
+        """Raise UserError if no observer gain exists for a source whose rate, noise or LTR weight changes."""
+        _check_observers(self.gains, self.config, config)
+
     # -- the tick --------------------------------------------------------------------------------
 
     def tick(self, now_s: float) -> float:
@@ -458,6 +482,14 @@ class AltitudeEstimator(SetpointMixin, SourceSelection, FailsafeMixin):
     @property
     def multi_period_ticks(self) -> int:
         return self.clock.multi_period_ticks
+
+    def diagnostics(self, now_s: float) -> dict[str, object]:
+        """What the node publishes on /diagnostics (:meth:`status`)."""
+        return self.status(now_s)
+
+    def state(self) -> tuple[float, float, float, float]:
+        """The estimate the node publishes (:meth:`state_vector`)."""
+        return self.state_vector()
 
     def state_vector(self) -> tuple[float, float, float, float]:
         """(altitude [m], climb rate [m/s], thrust [N], integrator [m s]) for ``controller_state``."""

@@ -2,7 +2,10 @@
 
 The estimator is ``FusedEstimator`` by default (``estimator: fused``, gains designed at start-up with
 ``FUSED_WEIGHTS`` unless ``gains_file`` or ``--params-file`` gives them), ``AltitudeEstimator`` (the paper's LTR)
-with ``estimator:=ltr``.
+with ``estimator:=ltr``: built by ``estimators.factory.make_estimator`` and driven through the
+``estimators.interface.Estimator`` protocol only (this module never asks which one flies). Sensor messages are
+:mod:`~altitude_lqg.nodes.controller_inputs`' to convert, the estimate and diagnostics
+:mod:`~altitude_lqg.nodes.controller_outputs`' to publish.
 
 Started by :mod:`altitude_lqg.nodes.controller_node` (the entry point, which answers ``--help``
 without importing this module). Parameters come from ``altitude_lqg.config.params.CONTROLLER``: the on-set
@@ -24,7 +27,7 @@ import math
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -36,19 +39,13 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from altitude_lqg.config import params
 from altitude_lqg.core.errors import UserError
-from altitude_lqg.estimators.fused import FusedEstimator
-from altitude_lqg.estimators.ltr import (
-    AltitudeEstimator,
-    EstimatorConfig,
-    GpsConverter,
-    PressureConverter,
-    SlamConverter,
-)
+from altitude_lqg.estimators.factory import check_settings, design_weights, make_estimator
+from altitude_lqg.estimators.interface import Estimator
+from altitude_lqg.estimators.ltr import PressureConverter
 from altitude_lqg.nodes.common import (
     TickTiming,
     clock_qos,
     declare_spec,
-    diagonal_covariance,
     endpoint_qos,
     qos_overrides,
     reliable_qos,
@@ -59,10 +56,10 @@ from altitude_lqg.nodes.common import (
     stream_subscription_qos,
 )
 from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
+from altitude_lqg.nodes.controller_inputs import SampleInputs
+from altitude_lqg.nodes.controller_outputs import EstimateOutputs
 from altitude_lqg.nodes.names import CONTROLLER_NODE as NODE_NAME
 from altitude_lqg.nodes.names import CONTROLLER_STATE_LABELS as STATE_LABELS
-from altitude_lqg.plant.sensors import navsat_altitude_variance_m2, pressure_sample_std_m, sample_std_m
-from altitude_lqg.synthesis.design import FUSED_WEIGHTS, sensor_observer_gain
 
 
 class AltitudeControllerNode(Node):
@@ -73,7 +70,7 @@ class AltitudeControllerNode(Node):
         super().__init__(NODE_NAME, **node_kwargs)
         self._spec = params.node_params("controller")
         self._values: dict[str, Any] = params.defaults("controller")
-        self.estimator: AltitudeEstimator | FusedEstimator | None = None
+        self.estimator: Estimator | None = None  # the one interface: which estimator flies is make_estimator's
         # validate before declaring, so -p and --params-file overrides are validated too
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -89,8 +86,7 @@ class AltitudeControllerNode(Node):
         self.rate_hz = float(v["rate_hz"])
         self.lockstep = bool(v["lockstep"])
         overrides = {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
-        self.fused = v["estimator"] == "fused"
-        weights = FUSED_WEIGHTS if self.fused else None
+        weights = design_weights(v["estimator"])
         self.gains = load_gains(v["gains_file"], v["plant_file"], self.rate_hz, overrides, weights)
         origin = (
             f"from {v['gains_file']}"
@@ -100,18 +96,14 @@ class AltitudeControllerNode(Node):
             else "designed at start-up"
         )
         try:
-            if self.fused:
-                self.estimator = FusedEstimator(self.gains, config_from(v), fused_from(v))
-            else:
-                self.estimator = AltitudeEstimator(self.gains, config_from(v))
+            # the fused settings are built (so checked) only by the estimator that reads them
+            self.estimator = make_estimator(v["estimator"], self.gains, config_from(v), lambda: fused_from(v))
         except UserError:
             raise
         except Exception as err:  # e.g. a Riccati solver failing for extreme noise settings
             raise UserError(f"observer design failed for these source settings: {err}") from None
-        self.conv_pressure = PressureConverter(float(v["reference_pressure_pa"]))
-        self.conv_gps = GpsConverter(home_samples=int(v["gps_home_samples"]))
-        self.conv_slam = SlamConverter()
-        self.conv_px4 = SlamConverter()
+        self.inputs = SampleInputs(self, v)  # sensor messages -> the estimator's samples
+        self.outputs = EstimateOutputs(self)  # the estimate, controller_state and /diagnostics
         self._make_topics(v)
         self._px4_state: tuple[float, bool, float] | None = None  # arrival, engaged, thrust flown
         self.px4_state_rejected = 0
@@ -144,9 +136,9 @@ class AltitudeControllerNode(Node):
         for msg_type, topic, callback, profile in (
             (FluidPressure, v["pressure_topic"], self._on_pressure, sensor_qos),
             (NavSatFix, v["gps_topic"], self._on_gps, sensor_qos),
-            (TwistStamped, v["gps_velocity_topic"], self._on_gps_velocity, sensor_qos),
+            (TwistStamped, v["gps_velocity_topic"], self.inputs.on_gps_velocity, sensor_qos),
             (slam_type, v["slam_topic"], self._on_slam, sensor_qos),
-            (PoseWithCovarianceStamped, v["px4_topic"], self._on_px4, sensor_qos),
+            (PoseWithCovarianceStamped, v["px4_topic"], self.inputs.on_px4, sensor_qos),
             (Float64, "altitude_setpoint", self._on_setpoint, qos),
         ):
             self.create_subscription(
@@ -195,30 +187,14 @@ class AltitudeControllerNode(Node):
             cfg = config_from(merged)
             if float(merged["reference_pressure_pa"]) != 0.0:
                 PressureConverter(float(merged["reference_pressure_pa"]))
-            fused = merged["estimator"] == "fused"
-            if self.estimator is not None and not fused:
-                self._check_observers(cfg)
-            if fused:
-                fused_from(merged)
+            if self.estimator is not None:
+                self.estimator.check_reconfigure(cfg)
+            check_settings(merged["estimator"], lambda: fused_from(merged))
         except UserError as err:
             return SetParametersResult(successful=False, reason=str(err))
         except (TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=f"bad parameter value: {err}")
         return SetParametersResult(successful=True)
-
-    def _check_observers(self, cfg: EstimatorConfig) -> None:
-        """An observer gain exists for every source whose rate, noise or LTR weight changes."""
-        assert self.estimator is not None
-        old = self.estimator.config.sources
-        for name, st in cfg.sources.items():
-            if st.spec == old[name].spec:
-                continue
-            try:
-                sensor_observer_gain(self.gains, st.spec.period_s, st.spec.noise_std_m, st.spec.input_noise_scale)
-            except UserError:
-                raise
-            except Exception as err:
-                raise UserError(f"no observer for these {name} settings: {err}") from None
 
     def _apply(self, changes: list[Parameter]) -> None:
         for p in changes:
@@ -242,61 +218,16 @@ class AltitudeControllerNode(Node):
             return 0.0 if self._last_tick_t is None else self._last_tick_t
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _submit(self, source: str, value: float | str, stamp: Any, std_m: float | None = None) -> None:
-        assert self.estimator is not None
-        st = stamp_to_s(stamp)
-        reason = self.estimator.submit(source, value, st, self._now(), std_m)
-        if reason is None and not self.lockstep:
-            self.timing.sample_arrived(source, st)
-        elif reason is not None and reason != "initialising":
-            self.get_logger().warning(f"{source} sample rejected: {reason}", throttle_duration_sec=2.0)
-
-    # A positive variance in the message is that sample's noise (the fused estimator weighs it so; the LTR
-    # observer's gains are fixed per source and ignore it); 0 or absent: the source's noise_std_m. A malformed
-    # variance (a reason) rejects the sample, counted, before its value reaches the converter (a first
-    # pressure or GPS fix sets the frame).
+    # the sensor callbacks (SampleInputs)
 
     def _on_pressure(self, msg: FluidPressure) -> None:
-        pressure = float(msg.fluid_pressure)
-        std = pressure_sample_std_m(pressure, float(msg.variance))
-        if isinstance(std, str):
-            self._submit("pressure", std, msg.header.stamp)
-            return
-        self._submit("pressure", self.conv_pressure(pressure), msg.header.stamp, std)
+        self.inputs.on_pressure(msg)
 
     def _on_gps(self, msg: NavSatFix) -> None:
-        std = sample_std_m(navsat_altitude_variance_m2(int(msg.position_covariance_type), msg.position_covariance))
-        if isinstance(std, str):
-            self._submit("gps", std, msg.header.stamp)
-            return
-        self._submit("gps", self.conv_gps(int(msg.status.status), float(msg.altitude)), msg.header.stamp, std)
-
-    def _on_gps_velocity(self, msg: TwistStamped) -> None:
-        # the LTR estimator flies the altitude alone (and so does gps.velocity_noise_std_mps 0)
-        est = self.estimator
-        if not isinstance(est, FusedEstimator) or not est.fuses_velocity("gps"):
-            return
-        reason = est.submit_velocity("gps", float(msg.twist.linear.z), stamp_to_s(msg.header.stamp), self._now())
-        if reason is not None:
-            self.get_logger().warning(f"gps velocity sample rejected: {reason}", throttle_duration_sec=2.0)
+        self.inputs.on_gps(msg)
 
     def _on_slam(self, msg: Any) -> None:
-        # PoseStamped: pose.position; Odometry and PoseWithCovarianceStamped: pose.pose and pose.covariance
-        with_cov = hasattr(msg.pose, "covariance")
-        pose = msg.pose.pose if with_cov else msg.pose
-        std = sample_std_m(float(msg.pose.covariance[14])) if with_cov else None
-        if isinstance(std, str):
-            self._submit("slam", std, msg.header.stamp)
-            return
-        self._submit("slam", self.conv_slam(float(pose.position.z)), msg.header.stamp, std)
-
-    def _on_px4(self, msg: PoseWithCovarianceStamped) -> None:
-        # epv^2 as each sample's noise, as the px4_bridge publishes it
-        std = sample_std_m(float(msg.pose.covariance[14]))
-        if isinstance(std, str):
-            self._submit("px4", std, msg.header.stamp)  # counted as the malformed sample it is
-            return
-        self._submit("px4", self.conv_px4(float(msg.pose.pose.position.z)), msg.header.stamp, std)
+        self.inputs.on_slam(msg)
 
     def _on_px4_state(self, msg: Float64MultiArray) -> None:
         """px4_bridge's [engaged, armed, landed, nav_state, thrust_flown]: held while PX4 does not fly us."""
@@ -326,6 +257,10 @@ class AltitudeControllerNode(Node):
                 f"{self.estimator.setpoint_m if reason == 'clamped' else reason}",
                 throttle_duration_sec=2.0,
             )
+
+    def diagnostics_values(self, now: float) -> dict[str, str]:
+        """What /diagnostics carries now (EstimateOutputs)."""
+        return self.outputs.diagnostics_values(now)
 
     # -- ticking -------------------------------------------------------------------------------
 
@@ -369,79 +304,10 @@ class AltitudeControllerNode(Node):
             est.events.clear()
         if now >= self._next_estimate:
             self._next_estimate = max(self._next_estimate + self._estimate_period, now)
-            self._publish_estimate(now)
+            self.outputs.publish_estimate(now)
         if now >= self._next_diag:
             self._next_diag = max(self._next_diag + self._diag_period, now)
-            self._publish_diagnostics(now)
+            self.outputs.publish_diagnostics(now)
         self.timing.compute.add(time.monotonic() - w0)
 
     # -- outputs -------------------------------------------------------------------------------
-
-    def _publish_estimate(self, now: float) -> None:
-        e = self.estimator
-        assert e is not None
-        z, v, thrust_n, x_i = e.state_vector()
-        m = Odometry()
-        s_to_stamp(now, m.header.stamp)
-        m.header.frame_id = self.frame_id
-        m.child_frame_id = self.child_frame_id
-        m.pose.pose.position.z = z
-        m.pose.pose.orientation.w = 1.0
-        m.twist.twist.linear.z = v
-        # the estimator's own variances of z and z' (index 14: z, linear z); the entries it does not estimate,
-        # and an estimate it cannot vouch for (LTR before its first sample or without a source: inf), get
-        # UNKNOWN_VARIANCE
-        var_z, var_v = e.estimate_variances()
-        m.pose.covariance = diagonal_covariance(var_z)
-        m.twist.covariance = diagonal_covariance(var_v)
-        self.estimate_pub.publish(m)
-        self._state_msg.data = [
-            z,
-            v,
-            thrust_n,
-            x_i,
-            float(e.u),
-            float(e.info.r_m),
-            float(e.setpoint_m),
-            1.0 if e.info.failsafe else 0.0,
-            float(e.phase_index),
-        ]
-        self.state_pub.publish(self._state_msg)
-
-    def diagnostics_values(self, now: float) -> dict[str, str]:
-        assert self.estimator is not None
-        st = self.estimator.status(now)
-        out = {k: (f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in st.items()}
-        out.update(self.timing.values(time.monotonic()))
-        out["clock.repeats"] = str(self.clock_repeats)
-        out["clock.backwards"] = str(self.clock_backwards)
-        out["px4_state.rejected"] = str(self.px4_state_rejected)
-        return out
-
-    def _publish_diagnostics(self, now: float) -> None:
-        e = self.estimator
-        assert e is not None
-        values = self.diagnostics_values(now)
-        if e.info.failsafe:
-            level = DiagnosticStatus.ERROR
-            msg = (
-                "waiting for the first altitude measurement"
-                if e.failsafe_entries == 0
-                else "failsafe descent: no altitude source"
-            )
-        elif e.active != e.requested:
-            level = DiagnosticStatus.WARN
-            msg = f"fallback: {e.active} active, {e.requested} unavailable"
-        else:
-            level = DiagnosticStatus.OK
-            msg = f"{e.active} active"
-        status = DiagnosticStatus(
-            level=level,
-            name=f"{self.get_fully_qualified_name()}: altitude estimator",
-            message=msg,
-            hardware_id="altitude_lqg",
-            values=[KeyValue(key=k, value=v) for k, v in values.items()],
-        )
-        arr = DiagnosticArray(status=[status])
-        s_to_stamp(now, arr.header.stamp)
-        self.diag_pub.publish(arr)
