@@ -5,11 +5,15 @@ that keeps it near the estimate (``controller``'s module docstring)."""
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from altitude_lqg.estimation.fusion_filter import FusedFilter
 from altitude_lqg.flight.trajectory import ReferenceTrajectory, TrajectoryLimits
+
+if TYPE_CHECKING:
+    from altitude_lqg.flight.controller import FlightLimits
 
 Value = float | np.ndarray
 
@@ -31,7 +35,9 @@ class ReferenceKeeper:
     """The reference a :class:`~altitude_lqg.flight.controller.FlightController` tracks, for one vehicle (``n``
     None) or a batch; ``limits`` the controller's :class:`~altitude_lqg.flight.controller.FlightLimits`."""
 
-    def __init__(self, trajectory: TrajectoryLimits, limits, filt: FusedFilter, dt: float, n: int | None) -> None:
+    def __init__(
+        self, trajectory: TrajectoryLimits, limits: FlightLimits, filt: FusedFilter, dt: float, n: int | None
+    ) -> None:
         self.limits = limits
         self.filter = filt
         self.n = n
@@ -128,7 +134,7 @@ class ReferenceKeeper:
 
     # -- rest and leash --------------------------------------------------------------------------
 
-    def keep_on_leash(self, leash: Value, flying) -> None:
+    def keep_on_leash(self, leash: Value, flying: Value | bool) -> None:
         """Batch: each flying vehicle's reference at most ``leash`` from its estimate."""
         tr, z = self.traj, self.filter.z
         tr.r = np.where(flying, z + np.minimum(np.maximum(tr.r - z, -leash), leash), tr.r)
