@@ -22,6 +22,7 @@ import pytest
 
 from altitude_lqg.core.errors import UserError
 from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.estimators.interface import Estimator
 from altitude_lqg.estimators.ltr import (
     AltitudeEstimator,
     EstimatorConfig,
@@ -68,9 +69,6 @@ def fused_gains() -> DigitalGains:
     return design(PlantParams(), FUSED_WEIGHTS)
 
 
-Estimator = AltitudeEstimator | FusedEstimator
-
-
 def make_estimator(kind: str, source: str) -> Estimator:
     """``ltr``: the paper's loop; ``fused``: the node's default, started in hover at 2 m (``initial_altitude_m``)."""
     if kind == "ltr":
@@ -94,7 +92,7 @@ def vehicle(present: tuple[str, ...] | None) -> SimulatedVehicle:
 
 
 def estimate_m(e: Estimator) -> float:
-    return float(e.state_vector()[0])
+    return float(e.state()[0])
 
 
 @dataclass
@@ -131,7 +129,7 @@ def submit_sample(e: Estimator, conv: dict[str, object], source: str, value: flo
                   stamp_s: float, now_s: float) -> None:
     """As the node's handlers do: the converted altitude, and GPS's Doppler velocity where the estimator fuses it."""
     e.submit(source, conv["gps"](0, value) if source == "gps" else conv[source](value), stamp_s, now_s)
-    if velocity is not None and isinstance(e, FusedEstimator):
+    if velocity is not None and e.fuses_velocity(source):
         e.submit_velocity(source, velocity, stamp_s, now_s)
 
 
