@@ -8,6 +8,7 @@ own effect, max |z_fault - z_clean| after it. Run with ``-s`` for the figures (d
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -35,9 +36,10 @@ def setpoint(airborne: bool):
 
 
 def fly(sources, reference, start: str, offsets: np.ndarray | None, source: str, lasting: bool,
-        duration_s: float, drop: bool = False) -> SimResult:
+        duration_s: float, drop: bool = False, counts_at_s: tuple[float, ...] = ()) -> SimResult:
     """``offsets`` (n,) added to ``source``'s samples from the fault time: once (an outlier) or from then on;
-    ``drop``: that one sample lost instead (the outlier's reference: a rejected sample is a lost one)."""
+    ``drop``: that one sample lost instead (the outlier's reference: a rejected sample is a lost one).
+    ``counts_at_s``: the estimator's counts also at those times (simulate_fused)."""
     airborne, t_fault = STARTS[start]
     n = len(PLANTS) * (1 if offsets is None else offsets.size // len(PLANTS))
     plants = PLANTS * (n // len(PLANTS))
@@ -51,7 +53,36 @@ def fly(sources, reference, start: str, offsets: np.ndarray | None, source: str,
 
     return simulate_fused(plants, gains(), duration_s, setpoint(airborne), sources=sources, reference=reference,
                           seed=7, noise_seeds=[[7, i % len(PLANTS)] for i in range(n)],
-                          z0_m=HOVER_M if airborne else 0.0, sample_hook=hook, record_every=2)
+                          z0_m=HOVER_M if airborne else 0.0, sample_hook=hook, record_every=2, counts_at_s=counts_at_s)
+
+
+def fly_together(sources, reference, start: str, variants: list[np.ndarray], source: str, lasting: bool,
+                 duration_s: float, counts_at_s: tuple[float, ...] = ()) -> list[SimResult]:
+    """The flights of ``variants`` (offsets, each as ``fly`` takes them) as one batch, split back: vehicle i of
+    each has the noise streams of vehicle i flown alone and its own estimator (counts identical, the
+    trajectories up to BLAS rounding, 1e-13 m), at about a third of the time of flying them one by one."""
+    res = fly(sources, reference, start, np.concatenate(variants), source, lasting, duration_s,
+              counts_at_s=counts_at_s)
+    edges = np.cumsum([0] + [v.size for v in variants])
+    n = int(edges[-1])
+
+    def part(a: np.ndarray, i: int) -> np.ndarray:
+        return a[edges[i] : edges[i + 1]] if a.ndim >= 1 and a.shape[0] == n else a
+
+    out = []
+    for i in range(len(variants)):
+        per_vehicle = {f.name: part(getattr(res, f.name), i) for f in dataclasses.fields(res)
+                       if f.name not in ("t", "r", "extra") and getattr(res, f.name) is not None}
+        extra = {k: part(v, i) for k, v in (res.extra or {}).items()}
+        out.append(dataclasses.replace(res, **per_vehicle, extra=extra))
+    return out
+
+
+def until(res: SimResult, t_s: float) -> SimResult:
+    """The flight as if it had lasted ``t_s``: its counts then (flown with ``counts_at_s`` holding ``t_s``)."""
+    suffix = f"@{t_s:g}"
+    extra = {k.removesuffix(suffix): v for k, v in (res.extra or {}).items() if k.endswith(suffix)}
+    return dataclasses.replace(res, extra=extra)
 
 
 def after(res: SimResult, t0: float, t1: float = np.inf) -> np.ndarray:
@@ -81,9 +112,9 @@ def test_a_single_outlier_of_any_size_is_rejected(case: str, start: str) -> None
     sources, reference, source = OUTLIER_SETS[case]
     t_fault = STARTS[start][1]
     offsets = np.repeat(np.array(OUTLIER_SIZES_M[source]), len(PLANTS))
-    unfaulted = fly(sources, reference, start, np.zeros_like(offsets), source, False, t_fault + 3.0)
-    clean = fly(sources, reference, start, offsets, source, False, t_fault + 3.0, drop=True)
-    hit = fly(sources, reference, start, offsets, source, False, t_fault + 3.0)
+    unfaulted, hit = fly_together(sources, reference, start, [np.zeros_like(offsets), offsets], source, False,
+                                  t_fault + 3.0)
+    clean = fly(sources, reference, start, offsets, source, False, t_fault + 3.0, drop=True)  # every vehicle's lost
     sel = after(hit, t_fault)
     dz = np.abs(hit.z[:, sel] - clean.z[:, sel]).max(axis=1)
     near = after(hit, t_fault, t_fault + 0.5)
@@ -123,9 +154,9 @@ def test_a_lasting_step_on_the_reference_is_a_fault_within_2_s_and_falls_back(ca
     sources, reference, source, step, bound = STEP_SETS[case]
     t_fault = STARTS[start][1]
     offsets = np.full(len(PLANTS), step)
-    by_2s = fly(sources, reference, start, offsets, source, True, t_fault + 2.0)
-    clean = fly(sources, reference, start, np.zeros_like(offsets), source, True, t_fault + 6.0)
-    hit = fly(sources, reference, start, offsets, source, True, t_fault + 6.0)
+    clean, hit = fly_together(sources, reference, start, [np.zeros_like(offsets), offsets], source, True,
+                              t_fault + 6.0, counts_at_s=(t_fault + 2.0,))
+    by_2s = until(hit, t_fault + 2.0)  # the same flight 2 s after the fault
     sel = after(hit, t_fault)
     dz = np.abs(hit.z[:, sel] - clean.z[:, sel]).max(axis=1)
     print(f"\n{case}, {start}: dz max {dz.max() * 100:.1f} cm (corner {int(dz.argmax())}), faults "
@@ -148,8 +179,7 @@ def test_a_lasting_step_with_nothing_to_contradict_it_is_reset_to_not_flown(sour
     the ground, it stays within 0.3 m of the clean flight, on every corner."""
     t_fault = STARTS[start][1]
     offsets = np.full(len(PLANTS), step)
-    clean = fly((source,), source, start, np.zeros_like(offsets), source, True, t_fault + 6.0)
-    hit = fly((source,), source, start, offsets, source, True, t_fault + 6.0)
+    clean, hit = fly_together((source,), source, start, [np.zeros_like(offsets), offsets], source, True, t_fault + 6.0)
     sel = after(hit, t_fault)
     dz = np.abs(hit.z[:, sel] - clean.z[:, sel]).max(axis=1)
     print(f"\n{source} {step:+g} m alone, {start}: dz max {dz.max() * 100:.1f} cm, lowest "

@@ -199,6 +199,7 @@ def simulate_fused(
     reference_switches: Sequence[tuple[float, str]] = (),
     sample_hook: SampleHook | None = None,
     plant_changes: Sequence[tuple[float, list[PlantParams]]] = (),
+    counts_at_s: Sequence[float] = (),
 ) -> SimResult:
     """Fly ``plants`` with the controller node's fused estimator (:class:`~altitude_lqg.estimators.fused.FusedCore`,
     every vehicle its own covariance, gating, faults, fallback and adaptation), every listed source present.
@@ -209,7 +210,8 @@ def simulate_fused(
     ``sensors`` (the simulated sensors' specs), as the node's parameters would state them.
     ``sample_hook(source, t, y)``: the sample every vehicle's sensor delivers at t, changed (a fault: an
     offset, an outlier) or None (dropped). ``plant_changes``: (time [s], plants) from which the vehicles
-    are those plants (a payload picked up: the state is kept).
+    are those plants (a payload picked up: the state is kept). ``counts_at_s``: times at which the estimator's
+    counts are also kept, as a flight of that duration ends with them (``extra["count_<key>@<t>"]``).
 
     The vehicles start on the ground (landed, idle) unless ``z0_m`` > 0 (in hover there, airborne).
     Each source's samples come from its own noise stream per vehicle (``noise_seeds[i] + [source
@@ -273,6 +275,8 @@ def simulate_fused(
         if source not in sources:
             raise ValueError(f"reference switch to {source!r}: not among the sources {list(sources)}")
     changes = sorted(plant_changes, key=lambda c: c[0])
+    count_steps = {round(t_s / dt): t_s for t_s in counts_at_s}
+    counts_at: dict[str, np.ndarray] = {}
     ctl, filt = core.flight, core.filter
     for k in range(steps):
         t = k * dt
@@ -301,6 +305,8 @@ def simulate_fused(
         state = plant.step(u, w)
         if process_noise_n > 0:
             state[:, 1] += force_rng.normal(0.0, process_noise_n, n) * force_to_v
+        if k + 1 in count_steps:
+            counts_at |= {f"count_{key}@{count_steps[k + 1]:g}": v.astype(float) for key, v in core.counts().items()}
         if k % record_every == 0:
             j = k // record_every
             t_rec[j] = t + dt
@@ -320,6 +326,7 @@ def simulate_fused(
     extra = {"r_traj": out["r"], "phase": out["phase"], "d_hat": out["d_hat"], "w": out["w"],
              "frame_std_m": core.frame_std.copy()}
     extra.update({f"count_{key}": v.astype(float) for key, v in core.counts().items()})
+    extra.update(counts_at)
     return SimResult(
         t=t_rec,
         r=sp_rec,
