@@ -20,30 +20,42 @@ find_python() {  # $1 = 3.12: python3.12 on PATH, else the newest pyenv build of
   return 1
 }
 
-failed=0
 missing=0
-for v in "${versions[@]}"; do
-  if ! py="$(find_python "$v")"; then
-    echo "smoke: ########## Python $v NOT FOUND: not tested (install it, e.g. 'pyenv install $v') ##########" >&2
-    missing=1
-    continue
-  fi
-  venv=".venv-smoke-$v"
+smoke_one() {  # $1 = version, $2 = interpreter: set-up, design, demo; one line per step on stdout
+  local v="$1" py="$2" venv=".venv-smoke-$1"
   step() {  # $1 = name, then the command
-    local name="$1"; shift
+    local name="$1" start=$SECONDS; shift
     if "$@" >"$out/$v-$name.log" 2>&1; then
-      echo "smoke: Python $v: $name ok"
+      echo "smoke: Python $v: $name ok ($((SECONDS - start)) s)"
     else
-      echo "smoke: Python $v: $name FAILED; last lines:" >&2
-      tail -n 15 "$out/$v-$name.log" >&2
+      echo "smoke: Python $v: $name FAILED; last lines:"
+      tail -n 15 "$out/$v-$name.log"
       return 1
     fi
   }
   echo "smoke: Python $v: $("$py" -c 'import platform; print(platform.python_version())') at $py"
   step setup env PYTHON="$py" VENV="$venv" ./scripts/setup.sh requirements.txt \
     && step design "$venv/bin/altitude-lqg" design --no-figures --out "$out/design-$v" \
-    && step demo "$venv/bin/altitude-lqg" demo --short --lockstep --out "$out/demo-$v" \
-    || failed=1
+    && step demo "$venv/bin/altitude-lqg" demo --short --lockstep --out "$out/demo-$v"
+}
+# the interpreters side by side (each its own venv, ROS domain and output), their lines printed in order
+pids=()
+ran=()
+for i in "${!versions[@]}"; do
+  v="${versions[$i]}"
+  if ! py="$(find_python "$v")"; then
+    echo "smoke: ########## Python $v NOT FOUND: not tested (install it, e.g. 'pyenv install $v') ##########" >&2
+    missing=1
+    continue
+  fi
+  ROS_DOMAIN_ID=$(( (ROS_DOMAIN_ID + 50 + i) % 100 )) smoke_one "$v" "$py" >"$out/$v.out" 2>&1 &
+  pids+=($!)
+  ran+=("$v")
+done
+failed=0
+for i in "${!pids[@]}"; do
+  wait "${pids[$i]}" || failed=1
+  cat "$out/${ran[$i]}.out"
 done
 if [ "$failed" = 1 ]; then
   echo "smoke: FAILED on at least one interpreter" >&2
