@@ -177,6 +177,34 @@ def simulate(
 SampleHook = Callable[[str, float, np.ndarray], "np.ndarray | None"]
 
 
+def _fused_core(
+    gains: DigitalGains,
+    config: EstimatorConfig | None,
+    fused: FusedSettings | None,
+    specs: dict[str, SensorSpec],
+    reference: str,
+    trajectory: TrajectoryLimits | None,
+    flight: FlightLimits | None,
+    z0_m: float,
+    n: int,
+) -> FusedCore:
+    """The fused estimator of n vehicles with the node's settings: the reference source, each source's measurement
+    model the simulated sensor's spec, the trajectory and flight limits if given, started at ``z0_m``."""
+    cfg = config or EstimatorConfig()
+    cfg = cfg.with_(
+        sensor_source=reference,
+        sources={s: dataclasses.replace(cfg.sources[s], spec=specs[s]) for s in cfg.sources},
+    )
+    fs = fused or FusedSettings()
+    fs = dataclasses.replace(
+        fs,
+        trajectory=trajectory or fs.trajectory,
+        flight=flight or fs.flight,
+        initial_altitude_m=max(z0_m, 0.0),
+    )
+    return FusedCore(gains, cfg, fs, n)
+
+
 def _sensor_models(
     specs: dict[str, SensorSpec], sources: Sequence[str], seeds: Sequence[Sequence[int]], seed: int, dt: float
 ) -> dict[str, AltitudeSensorModel]:
@@ -282,19 +310,7 @@ def simulate_fused(
     seeds = noise_seeds or [[seed, i] for i in range(n)]
     if len(seeds) != n:
         raise ValueError(f"noise_seeds has {len(seeds)} entries for {n} plants")
-    cfg = config or EstimatorConfig()
-    cfg = cfg.with_(
-        sensor_source=reference,
-        sources={s: dataclasses.replace(cfg.sources[s], spec=specs[s]) for s in cfg.sources},
-    )
-    fs = fused or FusedSettings()
-    fs = dataclasses.replace(
-        fs,
-        trajectory=trajectory or fs.trajectory,
-        flight=flight or fs.flight,
-        initial_altitude_m=max(z0_m, 0.0),
-    )
-    core = FusedCore(gains, cfg, fs, n)
+    core = _fused_core(gains, config, fused, specs, reference, trajectory, flight, z0_m, n)
     sens = _sensor_models(specs, sources, seeds, seed, dt)
     with_velocity = [s for s in sources if specs[s].velocity_noise_std_mps > 0 and core.model.r_velocity[s] > 0]
     age = {s: round(specs[s].latency_s / dt) for s in sources}
