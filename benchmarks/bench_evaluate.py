@@ -32,6 +32,7 @@ def main() -> None:
     gains = design(box.nominal)
     d = args.duration
     sc = StepScenario(duration_s=d, step_time_s=d / 2, hover_window_s=(0.3 * d, 0.5 * d), stable_window_s=0.2 * d)
+    cpu_of: dict[str, float] = {}
     for kind in CONTROLLERS:
         prof = cProfile.Profile() if args.profile else None
         w0, c0 = time.perf_counter(), time.process_time()
@@ -41,6 +42,7 @@ def main() -> None:
         if prof:
             prof.disable()
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        cpu_of[kind] = cpu
         n = len(mc.plants)
         ticks = round(args.duration * gains.rate_hz)
         print(
@@ -62,8 +64,10 @@ def main() -> None:
     print(
         f"fused   : {n} vehicles x {args.duration:g} s at {fused.rate_hz:g} Hz: wall {wall:.1f} s "
         f"(cpu {cpu:.1f} s), {n * args.duration / wall:.0f} draw-s per wall s, "
-        f"{wall / ticks * 1e6:.0f} us per tick for the batch (issue 9: within 2x of the LQG/LTR's)"
+        f"{wall / ticks * 1e6:.0f} us per tick for the batch"
     )
+    ltr = cpu_of[CONTROLLERS[0]]
+    print(f"fused / {CONTROLLERS[0]} CPU time in this run: {cpu / ltr:.2f}x (issue 29's target: at most 1.2x)")
 
 
 if __name__ == "__main__":
