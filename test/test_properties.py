@@ -22,6 +22,7 @@ import collections
 import functools
 import math
 import os
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -34,6 +35,7 @@ from altitude_lqg.core.errors import UserError
 from altitude_lqg.estimation.digital_controller import DigitalController
 from altitude_lqg.estimators import ltr as est
 from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
+from altitude_lqg.estimators.interface import Estimator
 from altitude_lqg.plant.model import PARAMETER_NAMES, NonlinearPlant, PlantParams, load_plant
 from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, altitude_to_pressure_pa
 from altitude_lqg.sim.closed_loop import simulate, step_reference
@@ -426,6 +428,38 @@ def _garbage_strategy():
     )
 
 
+def _fly_with_garbage(make: Callable[[], Estimator], garbage: list, seed: int) -> tuple[np.ndarray, int]:
+    """1.5 s of hover at 1 m on the nonlinear plant, a 50 Hz barometer with 5 cm noise, ``garbage`` (tick, (kind,
+    value)) submitted beside it through the estimator interface: the thrust of every tick and the rejections."""
+    e = make()
+    conv = est.PressureConverter(reference_pa=float(altitude_to_pressure_pa(0.0)))
+    plant = NonlinearPlant(PlantParams(), 1e-3)
+    plant.reset(z=1.0)
+    rng = np.random.default_rng(seed)
+    e.set_setpoint(1.0)
+    inject = collections.defaultdict(list)
+    for k, g in garbage:
+        inject[k].append(g)
+    us = []
+    last = 0.0
+    for k in range(1500):
+        now = (k + 1) * 1e-3
+        if k % 20 == 0:
+            z = float(plant.state[0, 0]) + rng.normal(0.0, 0.05)
+            assert e.submit("pressure", conv(float(altitude_to_pressure_pa(z))), now, now) is None
+            last = now
+        for kind, val in inject.get(k, []):
+            # a clean sample went in at k = 0, so `last` is set for the duplicate and the older stamp
+            stamps = {"value": now, "stale": now - val, "future": now + val, "duplicate": last, "older": last - val}
+            stamp = stamps[kind]
+            value = val if kind in ("value", "duplicate") else 1.0
+            assert e.submit("pressure", value, stamp, now) is not None, (kind, val)
+        u = e.tick(now)
+        us.append(u)
+        plant.step(u)
+    return np.array(us), e.rejected_total()
+
+
 @profile(0.3)
 @given(
     garbage=st.lists(st.tuples(st.integers(min_value=0, max_value=1499), _garbage_strategy()), max_size=60),
@@ -436,41 +470,7 @@ def test_rejected_messages_do_not_change_the_flight(garbage, seed):
     same flight with garbage messages mixed in (non-finite or huge values, stale, future,
     duplicated and out-of-order stamps) gives bit-identical thrust: all of it is rejected at
     arrival and counted, none of it reaches the observer."""
-    runs = []
-    for with_garbage in (False, True):
-        e = fresh_estimator()
-        conv = est.PressureConverter(reference_pa=float(altitude_to_pressure_pa(0.0)))
-        plant = NonlinearPlant(PlantParams(), 1e-3)
-        plant.reset(z=1.0)
-        rng = np.random.default_rng(seed)
-        e.set_setpoint(1.0)
-        inject = collections.defaultdict(list)
-        for k, g in garbage if with_garbage else []:
-            inject[k].append(g)
-        us = []
-        last = 0.0
-        for k in range(1500):
-            now = (k + 1) * 1e-3
-            if k % 20 == 0:
-                z = float(plant.state[0, 0]) + rng.normal(0.0, 0.05)
-                assert e.submit("pressure", conv(float(altitude_to_pressure_pa(z))), now, now) is None
-                last = now
-            for kind, val in inject.get(k, []):
-                if kind == "value":
-                    reason = e.submit("pressure", val, now, now)
-                elif kind == "stale":
-                    reason = e.submit("pressure", 1.0, now - val, now)
-                elif kind == "future":
-                    reason = e.submit("pressure", 1.0, now + val, now)
-                elif kind == "duplicate":  # a clean sample went in at k = 0, so `last` is set
-                    reason = e.submit("pressure", val, last, now)
-                else:
-                    reason = e.submit("pressure", 1.0, last - val, now)
-                assert reason is not None, (kind, val)
-            u = e.tick(now)
-            us.append(u)
-            plant.step(u)
-        runs.append((np.array(us), e.rejected_total()))
+    runs = [_fly_with_garbage(fresh_estimator, garbage if dirty else [], seed) for dirty in (False, True)]
     (u_clean, rej_clean), (u_dirty, rej_dirty) = runs
     assert rej_clean == 0
     np.testing.assert_array_equal(u_dirty, u_clean)
@@ -573,34 +573,8 @@ def test_fused_estimator_any_message_sequence_keeps_thrust_safe(seq, warmup, bas
 def test_fused_rejected_messages_do_not_change_the_flight(garbage, seed):
     """The default estimator in a closed loop (nonlinear plant, 50 Hz barometer with 5 cm noise, 1.5 s of hover
     at 1 m, started there): garbage messages mixed in (as the LTR property above) give bit-identical thrust."""
-    runs = []
-    for with_garbage in (False, True):
-        e = fresh_fused(start_m=1.0)
-        conv = est.PressureConverter(reference_pa=float(altitude_to_pressure_pa(0.0)))
-        plant = NonlinearPlant(PlantParams(), 1e-3)
-        plant.reset(z=1.0)
-        rng = np.random.default_rng(seed)
-        e.set_setpoint(1.0)
-        inject = collections.defaultdict(list)
-        for k, g in garbage if with_garbage else []:
-            inject[k].append(g)
-        us = []
-        last = 0.0
-        for k in range(1500):
-            now = (k + 1) * 1e-3
-            if k % 20 == 0:
-                z = float(plant.state[0, 0]) + rng.normal(0.0, 0.05)
-                assert e.submit("pressure", conv(float(altitude_to_pressure_pa(z))), now, now) is None
-                last = now
-            for kind, val in inject.get(k, []):
-                stamp = {"value": now, "stale": now - val, "future": now + val, "duplicate": last,
-                         "older": last - val}[kind]
-                value = val if kind in ("value", "duplicate") else 1.0
-                assert e.submit("pressure", value, stamp, now) is not None, (kind, val)
-            u = e.tick(now)
-            us.append(u)
-            plant.step(u)
-        runs.append((np.array(us), e.rejected_total()))
+    make = functools.partial(fresh_fused, start_m=1.0)
+    runs = [_fly_with_garbage(make, garbage if dirty else [], seed) for dirty in (False, True)]
     (u_clean, rej_clean), (u_dirty, rej_dirty) = runs
     np.testing.assert_array_equal(u_dirty, u_clean)
     assert rej_dirty - rej_clean == len(garbage)  # rej_clean: samples gated in the clean flight itself (0 here)
