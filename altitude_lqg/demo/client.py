@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-CONTROLLER_NODE = "altitude_controller"
-SIMULATOR_NODE = "plant_simulator"
+from altitude_lqg.core.node_names import CONTROLLER_NODE as CONTROLLER_NODE
+from altitude_lqg.core.node_names import SIMULATOR_NODE as SIMULATOR_NODE
+
 DT_S = 1e-3  # the control period; lockstep pauses hold the clock at t - DT_S
 
 

@@ -39,6 +39,8 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from altitude_lqg.config import params
 from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.node_names import CONTROLLER_NODE as NODE_NAME
+from altitude_lqg.core.node_names import CONTROLLER_STATE_LABELS as STATE_LABELS
 from altitude_lqg.estimators.factory import check_settings, design_weights, make_estimator
 from altitude_lqg.estimators.interface import Estimator
 from altitude_lqg.estimators.ltr import PressureConverter
@@ -58,8 +60,6 @@ from altitude_lqg.nodes.common import (
 from altitude_lqg.nodes.controller_config import config_from, fused_from, load_gains
 from altitude_lqg.nodes.controller_inputs import SampleInputs
 from altitude_lqg.nodes.controller_outputs import EstimateOutputs
-from altitude_lqg.nodes.names import CONTROLLER_NODE as NODE_NAME
-from altitude_lqg.nodes.names import CONTROLLER_STATE_LABELS as STATE_LABELS
 
 
 class AltitudeControllerNode(Node):

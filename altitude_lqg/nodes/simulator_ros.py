@@ -23,6 +23,7 @@ from std_msgs.msg import Float64
 
 from altitude_lqg.config import params
 from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.node_names import SIMULATOR_NODE as NODE_NAME
 from altitude_lqg.nodes.common import (
     UNKNOWN_VARIANCE,
     declare_spec,
@@ -36,7 +37,6 @@ from altitude_lqg.nodes.common import (
     stream_qos,
     stream_subscription_qos,
 )
-from altitude_lqg.nodes.names import SIMULATOR_NODE as NODE_NAME
 from altitude_lqg.plant.model import PARAMETER_NAMES
 from altitude_lqg.plant.sensors import DEFAULT_SENSORS, SOURCES, SensorSpec, pressure_altitude_scale_m_per_pa
 from altitude_lqg.sim.vehicle import Sample, SensorFault, SimulatedVehicle, plant_from, wind_from

@@ -1,5 +1,5 @@
-"""The nodes' names and the controller's state labels: shared by the entry points (which import no rclpy) and
-the node classes."""
+"""The nodes' names and the controller's state labels, interface facts that the node classes and the ROS client
+(which drives a running graph by these names) share."""
 
 CONTROLLER_NODE = "altitude_controller"
 SIMULATOR_NODE = "plant_simulator"
