@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from altitude_lqg.core.errors import UserError
-from altitude_lqg.estimators.factory import ESTIMATORS, design_weights, make_estimator
+from altitude_lqg.estimators.factory import ESTIMATORS, KINDS, design_weights, make_estimator
 from altitude_lqg.estimators.fused import FusedCore, FusedEstimator, FusedSettings
 from altitude_lqg.estimators.interface import BatchEstimator, Estimator
 from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
@@ -146,3 +146,7 @@ def test_the_controller_node_has_no_branch_on_the_estimator() -> None:
         a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
     assert not names & {"FusedEstimator", "AltitudeEstimator"}
     assert "Estimator" in names and "make_estimator" in names
+
+
+def test_the_factory_builds_every_estimator_the_parameter_offers() -> None:
+    assert tuple(KINDS) == ESTIMATORS

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.parameters import ESTIMATORS as ESTIMATORS  # the names KINDS must build (a test checks)
 from altitude_lqg.estimators.fused import FusedEstimator, FusedSettings
 from altitude_lqg.estimators.interface import Estimator
 from altitude_lqg.estimators.ltr import AltitudeEstimator, EstimatorConfig
@@ -35,7 +36,6 @@ KINDS: dict[str, _Kind] = {
     "fused": _Kind(lambda g, c, f: FusedEstimator(g, c, _settings(f)), FUSED_WEIGHTS, _settings),
     "ltr": _Kind(lambda g, c, f: AltitudeEstimator(g, c), None, lambda f: None),
 }
-ESTIMATORS = tuple(KINDS)
 
 
 def _kind(name: str) -> _Kind:

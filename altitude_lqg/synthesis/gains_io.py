@@ -29,10 +29,9 @@ import numpy as np
 import yaml
 
 from altitude_lqg.core.errors import UserError
+from altitude_lqg.core.parameters import ESTIMATORS as ESTIMATORS  # the controller's estimator choices
 from altitude_lqg.plant.model import PARAMETER_NAMES, PlantParams
 from altitude_lqg.synthesis.design import DesignWeights, DigitalGains, ObserverGain, design_continuous, observer_gain
-
-ESTIMATORS = ("fused", "ltr")
 
 
 def gains_to_dict(gains: DigitalGains, estimator: str | None = None) -> dict:
