@@ -298,9 +298,10 @@ class ServiceThread:
 
 
 def locked(method: Callable[..., Any]) -> Callable[..., Any]:
-    """Run a bridge method under its lock and wake a waiting service reply afterwards."""
+    """Run a bridge method (or one of its parts', which share its ``cond``) under the bridge's lock and wake a
+    waiting service reply afterwards."""
 
-    def wrapper(self: Px4BridgeNode, *args: Any) -> Any:
+    def wrapper(self: Px4BridgeNode | LockstepClock, *args: Any) -> Any:
         with self.cond:
             out = method(self, *args)
             self.cond.notify_all()
@@ -653,6 +654,7 @@ class LockstepClock:
         from altitude_lqg.nodes.common import reliable_qos, shutdown_safe
 
         self.bridge = bridge
+        self.cond = bridge.cond  # the bridge's lock (``locked``)
         self.relay = bridge.relay
         self._pending_clock: Any = None
         self._ack_msg = UInt64MultiArray()
@@ -661,25 +663,24 @@ class LockstepClock:
         bridge.create_subscription(Clock, str(c["clock_topic"]), shutdown_safe(self._on_clock), reliable_qos(10))
         bridge.create_timer(0.02, shutdown_safe(self._watchdog))
 
+    @locked
     def _on_clock(self, msg: Any) -> None:
         from altitude_lqg.nodes.common import stamp_to_s
 
         b = self.bridge
-        with b.cond:
-            t = stamp_to_s(msg.clock)
-            if self.relay.tick_open:
-                b.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
-                self.finish_tick()
-            b._t = t
-            for m in b._pending_positions:
-                b._handle_position(m, t)
-            b._pending_positions.clear()
-            b._maybe_publish_state(t)  # the controller's tick t sees PX4's state of t
-            self._pending_clock = msg
-            if self.relay.on_clock(self._controller_ready):
-                self._relay()
-            # else: the watchdog relays it once the controller is there
-            b.cond.notify_all()
+        t = stamp_to_s(msg.clock)
+        if self.relay.tick_open:
+            b.get_logger().warning("lockstep: a new clock before the last tick finished; finishing it now")
+            self.finish_tick()
+        b._t = t
+        for m in b._pending_positions:
+            b._handle_position(m, t)
+        b._pending_positions.clear()
+        b._maybe_publish_state(t)  # the controller's tick t sees PX4's state of t
+        self._pending_clock = msg
+        if self.relay.on_clock(self._controller_ready):
+            self._relay()
+        # else: the watchdog relays it once the controller is there
 
     def _controller_ready(self) -> bool:
         return self.relay_pub.get_subscription_count() > 0 and self.bridge.thrust_sub.get_publisher_count() > 0
@@ -690,23 +691,22 @@ class LockstepClock:
         if finish_now:
             self.finish_tick()
 
+    @locked
     def _watchdog(self) -> None:
         b = self.bridge
-        with b.cond:
-            action = self.relay.watchdog(time.monotonic(), self._controller_ready)
-            if action is Watchdog.RELAY:
-                b.get_logger().info("lockstep: controller found, relaying the clock")
-                self._relay()
-            elif action is Watchdog.RESEND:
-                b.get_logger().info("lockstep: no answer to the first clock yet; sending it again")
-                self.relay_pub.publish(self._pending_clock)
-            elif action is Watchdog.TIMEOUT:
-                b.get_logger().warning(
-                    f"lockstep: no thrust_cmd within {b.cfg['lockstep_thrust_wait_s']} s of wall time; "
-                    "ticking on without waiting until it answers again"
-                )
-                self.finish_tick()
-            b.cond.notify_all()
+        action = self.relay.watchdog(time.monotonic(), self._controller_ready)
+        if action is Watchdog.RELAY:
+            b.get_logger().info("lockstep: controller found, relaying the clock")
+            self._relay()
+        elif action is Watchdog.RESEND:
+            b.get_logger().info("lockstep: no answer to the first clock yet; sending it again")
+            self.relay_pub.publish(self._pending_clock)
+        elif action is Watchdog.TIMEOUT:
+            b.get_logger().warning(
+                f"lockstep: no thrust_cmd within {b.cfg['lockstep_thrust_wait_s']} s of wall time; "
+                "ticking on without waiting until it answers again"
+            )
+            self.finish_tick()
 
     def finish_tick(self) -> None:
         b = self.bridge
