@@ -133,7 +133,6 @@ def test_layers_import_only_downwards() -> None:
 
 def test_no_import_cycle() -> None:
     graph = {n: {t for t in imports(n) if t in MODULES} for n in MODULES}
-    # a package __init__ that re-exports is not counted as importing its own submodules' importers
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
